@@ -1,0 +1,1 @@
+"""The wire contract between processes: typed messages (and, later, keys and sessions)."""

@@ -1,0 +1,1 @@
+"""The online learner (the trainer issue)."""
