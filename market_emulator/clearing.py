@@ -1,0 +1,244 @@
+"""Uniform-price merit-order clearing. Pure and vectorised: no I/O, no state.
+
+The market of the paper (eqs. 1-3): dispatch the cheapest offers until the demand is
+met; every dispatched MW is paid the price of the marginal offer.
+
+Inputs of :func:`merit_order` (leading axes are a batch of independent intervals):
+
+==================  ==========  =====  ==================================================
+name                shape       unit   meaning
+==================  ==========  =====  ==================================================
+offer_price         (..., N)    $/MWh  price of each offer, within [floor, cap]
+offer_mw            (..., N)    MW     quantity of each offer, >= 0 (0 = no offer)
+demand_mw           (...)       MW     inelastic demand to serve, >= 0
+cap_aud_per_mwh     (...)       $/MWh  market price cap in force (the price when short)
+floor_aud_per_mwh   (...)       $/MWh  market floor price
+==================  ==========  =====  ==================================================
+
+Outputs (:class:`MeritOrder`): ``price_aud_per_mwh`` (...), ``dispatch_mw`` (..., N),
+``served_mw`` and ``unserved_mw`` (...).
+
+Rules, all of them:
+
+- offers are taken in price order; an offer with 0 MW takes no part;
+- the price is the price of the marginal offer, the one whose quantity completes the
+  demand (an offer exactly used up is marginal: the next one is not needed);
+- offers tied at the marginal price share the remaining demand pro rata to their MW;
+- when demand exceeds all offers, every offer is dispatched, the price is the market
+  price cap and the shortfall is reported as ``unserved_mw``;
+- with zero demand nothing is dispatched and the price is that of the cheapest offer
+  (the floor when there is no offer at all).
+
+:func:`clear` adds the battery to one interval: a generation offer joins the stack (it
+never replaces an offer, unless ``replace_last_offer`` reproduces the authors' code); a
+charging bid is added to the demand (the paper) or is a price-responsive demand bid.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+__all__ = [
+    "BatteryLoadRule",
+    "ClearingInputError",
+    "ClearingResult",
+    "MeritOrder",
+    "clear",
+    "merit_order",
+]
+
+BatteryLoadRule = Literal["add_to_demand", "demand_bid"]
+
+_REL_TOL = 1e-9
+"""Relative tolerance on MW comparisons (float round-off in cumulative sums)."""
+
+
+class ClearingInputError(ValueError):
+    """Offers or demand the market cannot clear (non-finite, negative, out of range)."""
+
+
+@dataclass(frozen=True)
+class MeritOrder:
+    """Result of :func:`merit_order`; arrays shaped like the inputs' batch."""
+
+    price_aud_per_mwh: np.ndarray
+    dispatch_mw: np.ndarray
+    served_mw: np.ndarray
+    unserved_mw: np.ndarray
+
+
+def _check(offer_price: np.ndarray, offer_mw: np.ndarray, demand: np.ndarray,
+           cap: np.ndarray, floor: np.ndarray) -> None:
+    if not (np.all(np.isfinite(offer_price)) and np.all(np.isfinite(offer_mw))):
+        raise ClearingInputError("offer prices and quantities must be finite")
+    if np.any(offer_mw < 0):
+        raise ClearingInputError(f"offer quantities must be >= 0 MW (min {offer_mw.min()})")
+    if not np.all(np.isfinite(demand)) or np.any(demand < 0):
+        raise ClearingInputError(f"demand must be finite and >= 0 MW (got {demand.min()})")
+    if np.any(floor >= cap):
+        raise ClearingInputError("the market floor must be below the price cap")
+    active = offer_mw > 0
+    if np.any(active & ((offer_price > cap[..., None]) | (offer_price < floor[..., None]))):
+        raise ClearingInputError("an offer price lies outside [market floor, price cap]")
+
+
+def merit_order(
+    offer_price: np.ndarray,
+    offer_mw: np.ndarray,
+    demand_mw: np.ndarray | float,
+    cap_aud_per_mwh: np.ndarray | float,
+    floor_aud_per_mwh: np.ndarray | float,
+) -> MeritOrder:
+    """Clear a uniform-price market (see the module docstring for the rules)."""
+    price = np.asarray(offer_price, dtype=float)
+    mw = np.asarray(offer_mw, dtype=float)
+    demand = np.asarray(demand_mw, dtype=float)
+    batch = np.broadcast_shapes(price.shape[:-1], mw.shape[:-1], demand.shape,
+                                np.shape(cap_aud_per_mwh), np.shape(floor_aud_per_mwh))
+    n = max(price.shape[-1], mw.shape[-1])
+    price = np.broadcast_to(price, batch + (n,))
+    mw = np.broadcast_to(mw, batch + (n,))
+    demand = np.broadcast_to(demand, batch)
+    cap = np.broadcast_to(np.asarray(cap_aud_per_mwh, dtype=float), batch)
+    floor = np.broadcast_to(np.asarray(floor_aud_per_mwh, dtype=float), batch)
+    _check(price, mw, demand, cap, floor)
+
+    active = mw > 0
+    q = np.where(active, mw, 0.0)
+    key = np.where(active, price, np.inf)
+    order = np.argsort(key, axis=-1, kind="stable")
+    cum = np.cumsum(np.take_along_axis(q, order, axis=-1), axis=-1)
+    total = cum[..., -1]
+    tol = _REL_TOL * np.maximum(1.0, demand)
+    # Marginal offer: the first whose cumulative supply reaches the demand.
+    k = np.minimum(np.sum(cum < (demand - tol)[..., None], axis=-1), n - 1)
+    marginal = np.take_along_axis(np.take_along_axis(key, order, axis=-1),
+                                  k[..., None], axis=-1)[..., 0]
+    short = demand > total + tol
+    marginal = np.where(np.isfinite(marginal), marginal, floor)  # no offer at all
+
+    below = np.where(price < marginal[..., None], q, 0.0)
+    at = np.where(price == marginal[..., None], q, 0.0)
+    at_total = at.sum(axis=-1)
+    remaining = demand - below.sum(axis=-1)
+    share = np.divide(remaining, at_total, out=np.zeros_like(remaining), where=at_total > 0)
+    share = np.clip(share, 0.0, 1.0)
+    dispatch = below + at * share[..., None]
+    dispatch = np.where(short[..., None], q, dispatch)
+    served = dispatch.sum(axis=-1)
+    return MeritOrder(
+        price_aud_per_mwh=np.where(short, cap, marginal),
+        dispatch_mw=dispatch,
+        served_mw=served,
+        unserved_mw=np.where(short, demand - total, 0.0),
+    )
+
+
+@dataclass(frozen=True)
+class ClearingResult:
+    """One interval cleared with the battery in it."""
+
+    price_aud_per_mwh: float
+    """The uniform clearing price."""
+    battery_dispatch_mw: float
+    """Battery's dispatched power: + generation, - consumption, 0 when not dispatched."""
+    offer_dispatch_mw: np.ndarray
+    """Dispatch of each of the other players' offers, in their order."""
+    demand_mw: float
+    """The native demand (without the battery's load)."""
+    unserved_mw: float
+    """Demand (native plus any battery load under ``add_to_demand``) left unserved."""
+
+
+def clear(
+    offer_price: np.ndarray,
+    offer_mw: np.ndarray,
+    demand_mw: float,
+    *,
+    bid_price_aud_per_mwh: float | None,
+    bid_power_mw: float,
+    cap_aud_per_mwh: float,
+    floor_aud_per_mwh: float,
+    load_rule: BatteryLoadRule = "add_to_demand",
+    replace_last_offer: bool = False,
+) -> ClearingResult:
+    """Clear one interval with the battery's bid (``bid_power_mw``: + sells, - buys, 0 none).
+
+    Generation: the bid is one more offer in the stack, tied pro rata like any other
+    (``replace_last_offer`` makes it overwrite the last offer instead: the authors'
+    code, for the ``faithful`` accounting only).
+
+    Charging under ``add_to_demand`` (the paper): the MW are added to the demand. When the
+    sum exceeds all offers the price is the cap, and the battery's load is curtailed first
+    (native demand is firm; the battery's is not), the rest reported unserved.
+
+    Charging under ``demand_bid``: the battery buys up to its MW while the price is at or
+    below its bid price; where it is partly served, its bid is marginal and sets the price.
+    """
+    offer_price = np.asarray(offer_price, dtype=float)
+    offer_mw = np.asarray(offer_mw, dtype=float)
+    if not np.isfinite(bid_power_mw):
+        raise ClearingInputError(f"battery bid power {bid_power_mw} is not finite")
+    if bid_power_mw != 0.0:
+        if bid_price_aud_per_mwh is None or not np.isfinite(bid_price_aud_per_mwh):
+            raise ClearingInputError("a battery bid needs a finite price")
+        if not floor_aud_per_mwh <= bid_price_aud_per_mwh <= cap_aud_per_mwh:
+            raise ClearingInputError(
+                f"battery bid price {bid_price_aud_per_mwh} outside "
+                f"[{floor_aud_per_mwh}, {cap_aud_per_mwh}]")
+    n = offer_mw.shape[-1]
+
+    if bid_power_mw > 0.0:
+        if replace_last_offer:
+            prices = np.concatenate([offer_price[:-1], [bid_price_aud_per_mwh]])
+            mws = np.concatenate([offer_mw[:-1], [bid_power_mw]])
+            r = merit_order(prices, mws, demand_mw, cap_aud_per_mwh, floor_aud_per_mwh)
+            others = np.concatenate([r.dispatch_mw[:-1], [0.0]])
+        else:
+            prices = np.concatenate([offer_price, [bid_price_aud_per_mwh]])
+            mws = np.concatenate([offer_mw, [bid_power_mw]])
+            r = merit_order(prices, mws, demand_mw, cap_aud_per_mwh, floor_aud_per_mwh)
+            others = r.dispatch_mw[:n]
+        return ClearingResult(float(r.price_aud_per_mwh), float(r.dispatch_mw[-1]), others,
+                              float(demand_mw), float(r.unserved_mw))
+
+    if replace_last_offer and bid_power_mw < 0.0:
+        # The authors' code writes the battery's bid into the last slot whenever it bids.
+        offer_mw = np.concatenate([offer_mw[:-1], [0.0]])
+    load = -float(bid_power_mw)
+    if load == 0.0:
+        r = merit_order(offer_price, offer_mw, demand_mw, cap_aud_per_mwh, floor_aud_per_mwh)
+        return ClearingResult(float(r.price_aud_per_mwh), 0.0, r.dispatch_mw,
+                              float(demand_mw), float(r.unserved_mw))
+
+    supply = float(offer_mw.sum())
+    if load_rule == "add_to_demand":
+        r = merit_order(offer_price, offer_mw, demand_mw + load, cap_aud_per_mwh,
+                        floor_aud_per_mwh)
+        served_load = load
+        if r.unserved_mw > 0:
+            served_load = float(np.clip(supply - demand_mw, 0.0, load))
+        return ClearingResult(float(r.price_aud_per_mwh), -served_load, r.dispatch_mw,
+                              float(demand_mw), float(r.unserved_mw))
+
+    if load_rule != "demand_bid":
+        raise ClearingInputError(f"unknown battery load rule {load_rule!r}")
+    bid_price = float(bid_price_aud_per_mwh)  # type: ignore[arg-type]
+    base = merit_order(offer_price, offer_mw, demand_mw, cap_aud_per_mwh, floor_aud_per_mwh)
+    if base.unserved_mw > 0 or base.price_aud_per_mwh > bid_price:
+        return ClearingResult(float(base.price_aud_per_mwh), 0.0, base.dispatch_mw,
+                              float(demand_mw), float(base.unserved_mw))
+    full = merit_order(offer_price, offer_mw, demand_mw + load, cap_aud_per_mwh,
+                       floor_aud_per_mwh)
+    if full.unserved_mw == 0 and full.price_aud_per_mwh <= bid_price:
+        return ClearingResult(float(full.price_aud_per_mwh), -load, full.dispatch_mw,
+                              float(demand_mw), 0.0)
+    # The bid is marginal: it buys what is offered at or below its price, and sets the price.
+    cheap = float(offer_mw[offer_price <= bid_price].sum())
+    served_load = float(np.clip(cheap - demand_mw, 0.0, load))
+    part = merit_order(offer_price, offer_mw, demand_mw + served_load, cap_aud_per_mwh,
+                       floor_aud_per_mwh)
+    return ClearingResult(bid_price, -served_load, part.dispatch_mw, float(demand_mw), 0.0)
