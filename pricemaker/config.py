@@ -1,0 +1,166 @@
+"""Typed scenario configuration, validated at start.
+
+A scenario YAML (``configs/paper.yaml`` is the paper's) decodes into :class:`ScenarioConfig`.
+Every section is a frozen struct that rejects unknown keys, naming the key and where it
+is (``Object contains unknown field `foo` - at `$.battery```), checks types and ranges,
+and checks cross-field rules in ``__post_init__``. Each field's docstring says what it is
+and its unit.
+"""
+
+from __future__ import annotations
+
+from datetime import datetime
+from pathlib import Path
+from typing import Annotated, Literal
+
+import msgspec
+from msgspec import Meta
+
+__all__ = [
+    "BatteryConfig",
+    "ConfigError",
+    "DataConfig",
+    "MarketConfig",
+    "MPCConfig",
+    "Offer",
+    "ScenarioConfig",
+    "load_config",
+]
+
+PositiveFloat = Annotated[float, Meta(gt=0)]
+NonNegativeFloat = Annotated[float, Meta(ge=0)]
+Efficiency = Annotated[float, Meta(gt=0, le=1)]
+
+
+class ConfigError(ValueError):
+    """A configuration that cannot be used, with the file and the reason."""
+
+
+class _Section(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    pass
+
+
+class Offer(_Section):
+    """One fixed offer of another player: the same every interval."""
+
+    power_mw: PositiveFloat
+    """Offered quantity, MW."""
+    price_aud_per_mwh: float
+    """Offer price, $/MWh (within the market floor and cap)."""
+
+
+class DataConfig(_Section):
+    """Which demand (and historical price) series drives the market."""
+
+    region: Literal["NSW1", "QLD1", "SA1", "TAS1", "VIC1"]
+    """NEM region whose AEMO TOTALDEMAND is the market's demand."""
+    resolution_min: Literal[5, 30]
+    """Interval length in minutes: 5 (DREGION dispatch) or 30 (TREGION trading)."""
+    start: datetime
+    """End of the first simulated interval, NEM time (inclusive)."""
+    end: datetime
+    """End of the last simulated interval, NEM time (inclusive)."""
+    dataset: str | None = None
+    """Path of a dataset built by ``pricemaker data build``; None = the shipped one."""
+
+    def __post_init__(self) -> None:
+        if self.end < self.start:
+            raise ValueError(f"data.end ({self.end}) is before data.start ({self.start})")
+        if self.start.tzinfo is not None or self.end.tzinfo is not None:
+            raise ValueError("data.start and data.end are NEM time: give them without a zone")
+
+
+class MarketConfig(_Section):
+    """The other players and the clearing rules."""
+
+    offers: tuple[Offer, ...]
+    """The other players' offers; the battery's generation offer joins this stack."""
+    battery_load_rule: Literal["add_to_demand", "demand_bid"] = "add_to_demand"
+    """How a charging bid enters the market: ``add_to_demand`` (the paper: its MW are added
+    to the demand, always served) or ``demand_bid`` (a price-responsive bid: served only
+    where the clearing price is at or below its price)."""
+
+    def __post_init__(self) -> None:
+        if not self.offers:
+            raise ValueError("market.offers is empty: the market needs at least one offer")
+
+
+class BatteryConfig(_Section):
+    """The storage unit (the plant's physics and the bidder's model of it)."""
+
+    energy_capacity_mwh: PositiveFloat
+    """Maximum state of energy, MWh."""
+    max_discharge_mw: PositiveFloat
+    """Largest generation (discharge) power, MW."""
+    max_charge_mw: PositiveFloat
+    """Largest consumption (charge) power, MW (a positive number)."""
+    soe_min_mwh: NonNegativeFloat = 0.0
+    """Minimum state of energy, MWh."""
+    charge_efficiency: Efficiency = 1.0
+    """Share of the energy drawn from the grid that is stored."""
+    discharge_efficiency: Efficiency = 1.0
+    """Share of the stored energy withdrawn that reaches the grid."""
+    initial_soe_mwh: NonNegativeFloat = 0.0
+    """State of energy at the start of the run, MWh."""
+
+    def __post_init__(self) -> None:
+        if self.soe_min_mwh >= self.energy_capacity_mwh:
+            raise ValueError(f"battery.soe_min_mwh ({self.soe_min_mwh}) must be below "
+                             f"battery.energy_capacity_mwh ({self.energy_capacity_mwh})")
+        if not self.soe_min_mwh <= self.initial_soe_mwh <= self.energy_capacity_mwh:
+            raise ValueError(f"battery.initial_soe_mwh ({self.initial_soe_mwh}) must lie in "
+                             f"[{self.soe_min_mwh}, {self.energy_capacity_mwh}]")
+
+
+class MPCConfig(_Section):
+    """The price-taker MPC supervisor (paper eqs. 4-9)."""
+
+    horizon: Annotated[int, Meta(ge=1, le=2016)] = 48
+    """Intervals planned ahead, the current one included (48 x 30 min = 24 h)."""
+    forecast: Literal["no_battery_clearing_price"] = "no_battery_clearing_price"
+    """Price forecast: the clearing price of the same market without the battery (the
+    paper's perfect foresight of the no-battery price)."""
+    regularization: Annotated[float, Meta(ge=0, le=0.1)] = 1e-3
+    """Weight of the quadratic term that makes each QP strictly convex, in scaled units
+    (power / max power, price / max |price| of the window); small enough that the plan's
+    revenue stays within 1e-6 of the linear optimum on the paper run."""
+    tolerance: Annotated[float, Meta(gt=0, le=1e-3)] = 1e-6
+    """proxsuite's absolute residual tolerance, in the same scaled units."""
+
+
+class ScenarioConfig(_Section):
+    """One scenario: data, market, battery, supervisor and accounting."""
+
+    name: str
+    """Scenario name, copied into every output."""
+    data: DataConfig
+    market: MarketConfig
+    battery: BatteryConfig
+    mpc: MPCConfig = MPCConfig()
+    seed: int = 0
+    """The one seeding point of a run."""
+    accounting: Literal["corrected", "faithful"] = "corrected"
+    """``corrected``: the model as it should be. ``faithful``: the authors' code's
+    accounting, to compare with their recorded figures (each step moves MW x 1 h of energy
+    whatever the interval length; the battery's offer replaces the last of the other
+    players' offers; the state of energy is clipped to its limits)."""
+
+
+def load_config(path: str | Path, **overrides: object) -> ScenarioConfig:
+    """Read, decode and validate a scenario YAML; ``overrides`` replace top-level fields."""
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read ({exc.strerror})") from exc
+    try:
+        config = msgspec.yaml.decode(raw, type=ScenarioConfig)
+        if overrides:
+            config = msgspec.structs.replace(config, **overrides)
+            # replace() skips validation: round-trip so overrides are checked like the file.
+            config = msgspec.convert(msgspec.to_builtins(config), ScenarioConfig)
+    except (msgspec.ValidationError, msgspec.DecodeError) as exc:
+        raise ConfigError(f"{path}: {exc}") from exc
+    except TypeError as exc:  # an override naming no field
+        raise ConfigError(f"{path}: {exc}") from exc
+    return config
