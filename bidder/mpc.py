@@ -1,0 +1,280 @@
+"""Price-taker MPC supervisor: the paper's eqs. 4-9, solved as proxsuite QPs.
+
+Over a horizon of H intervals, with forecast prices lambda_t, plan discharge g_t >= 0 and
+charge l_t >= 0 (MW) to
+
+    maximise   sum_t lambda_t (g_t - l_t) h                           (4)
+    subject to soe_t = soe_{t-1} - g_t h / eta_d + l_t h eta_c         (5)
+               m_t in {0, 1}, l_t <= m_t P_l, g_t <= (1 - m_t) P_g     (6-8)
+               soe_min <= soe_t <= soe_max                             (9)
+
+where h is the energy hours of one interval (the interval length). The binaries m_t are
+handled as the issue asks: the mode of the first interval (the only one applied) is
+fixed by one QP per mode (discharge-first: l_0 = 0; charge-first: g_0 = 0) and the
+better plan is kept; later intervals are relaxed (0 <= g_t <= P_g, 0 <= l_t <= P_l).
+
+Both mode QPs are restrictions of the *relaxed* QP (no constraint on the first mode), so
+when the relaxed optimum's first step is already single-mode it *is* the better of the
+two, and they need not be solved: one QP per interval instead of two, same answer (a
+test checks it against solving both). With both efficiencies equal to 1 the problem is
+written with net power u_t = g_t - l_t (exact: simultaneous charge and discharge then
+changes neither revenue nor energy), which halves its size.
+
+Each QP is scaled (power / max power, energy / energy range, price / max |price| of the
+window) and made strictly convex by a small quadratic term (``MPCConfig.regularization``).
+A proxsuite dense problem object is built once per (form, mode) and warm-started every
+interval from its previous solution shifted by one step. proxsuite's defaults suit these
+LP-like QPs badly: with ``rho`` = 1e-6 it reports "solved" on wrong answers; ``rho`` =
+1e-3 is correct and fast (measured; see README). Every problem here is feasible by
+construction (idling is), so proxsuite's infeasibility detection, which misfires on
+them, is switched off.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+import proxsuite
+
+from pricemaker.config import BatteryConfig, MPCConfig
+
+__all__ = ["MPCError", "MPCPlan", "PriceTakerMPC"]
+
+log = logging.getLogger(__name__)
+
+Mode = Literal["relaxed", "discharge", "charge"]
+
+_FIRST_STEP_TOL_MW = 1e-2
+"""Largest correction the first step may need to be exactly feasible (solver round-off);
+anything larger is a solver failure, not noise."""
+_SNAP = 1e-5
+"""Scaled distance within which a planned power is snapped onto a bound or zero."""
+
+
+class MPCError(RuntimeError):
+    """The supervisor could not produce a trustworthy plan."""
+
+
+@dataclass(frozen=True)
+class MPCPlan:
+    """A plan over the horizon; only its first step becomes the bid."""
+
+    discharge_mw: np.ndarray
+    charge_mw: np.ndarray
+    soe_mwh: np.ndarray
+    """Planned state of energy after each interval."""
+    objective_aud: float
+    """Planned revenue under the forecast: sum lambda_t (g_t - l_t) h."""
+    first_power_mw: float
+    """The first step, made exactly feasible: + discharge, - charge."""
+    mode: Literal["discharge", "charge", "idle"]
+    qp_solves: int
+    iterations: int
+
+    @property
+    def net_mw(self) -> np.ndarray:
+        return self.discharge_mw - self.charge_mw
+
+
+@dataclass
+class _Problem:
+    qp: object
+    x: np.ndarray | None = None
+    z: np.ndarray | None = None
+
+
+@dataclass
+class _Form:
+    """The matrices of one horizon length (built once)."""
+
+    horizon: int
+    net: bool
+    n: int
+    C: np.ndarray
+    H: np.ndarray
+    problems: dict[str, _Problem] = field(default_factory=dict)
+
+
+class PriceTakerMPC:
+    """The supervisor. :meth:`plan` is pure given its inputs (warm starts change only speed)."""
+
+    def __init__(self, battery: BatteryConfig, energy_hours: float, config: MPCConfig):
+        if not energy_hours > 0:
+            raise ValueError(f"energy_hours must be > 0, got {energy_hours}")
+        self.battery = battery
+        self.energy_hours = energy_hours
+        self.config = config
+        self.p_scale = max(battery.max_discharge_mw, battery.max_charge_mw)
+        self.e_range = battery.energy_capacity_mwh - battery.soe_min_mwh
+        self.net = battery.charge_efficiency == 1.0 and battery.discharge_efficiency == 1.0
+        self._forms: dict[int, _Form] = {}
+
+    # ------------------------------------------------------------------ build
+    def _form(self, horizon: int) -> _Form:
+        form = self._forms.get(horizon)
+        if form is not None:
+            return form
+        b = self.battery
+        a = self.p_scale * self.energy_hours / self.e_range  # scaled energy per scaled power
+        lower = np.tril(np.ones((horizon, horizon)))
+        if self.net:
+            soe_rows = -a * lower
+        else:
+            soe_rows = np.hstack([-(a / b.discharge_efficiency) * lower,
+                                  (a * b.charge_efficiency) * lower])
+        n = soe_rows.shape[1]
+        C = np.vstack([soe_rows, np.eye(n)])
+        reg = np.full(n, self.config.regularization)
+        form = _Form(horizon=horizon, net=self.net, n=n, C=C, H=np.diag(reg))
+        self._forms[horizon] = form
+        return form
+
+    def _new_qp(self, form: _Form) -> object:
+        dense = proxsuite.proxqp.dense
+        qp = dense.QP(form.n, 0, form.C.shape[0], False, dense.HessianType.Diagonal,
+                      dense.DenseBackend.PrimalDualLDLT)
+        s = qp.settings
+        s.eps_abs = self.config.tolerance
+        s.eps_rel = 0.0
+        s.max_iter = 5000
+        s.default_rho = 1e-3
+        s.default_mu_in = 1e-1
+        s.eps_primal_inf = 1e-15
+        s.eps_dual_inf = 1e-15
+        s.verbose = False
+        s.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START
+        return qp
+
+    def _bounds(self, form: _Form, s0: float, mode: Mode) -> tuple[np.ndarray, np.ndarray]:
+        h = form.horizon
+        gmax = self.battery.max_discharge_mw / self.p_scale
+        lmax = self.battery.max_charge_mw / self.p_scale
+        if form.net:
+            lb, ub = np.full(h, -lmax), np.full(h, gmax)
+            if mode == "discharge":
+                lb[0] = 0.0
+            elif mode == "charge":
+                ub[0] = 0.0
+        else:
+            lb = np.zeros(2 * h)
+            ub = np.concatenate([np.full(h, gmax), np.full(h, lmax)])
+            if mode == "discharge":
+                ub[h] = 0.0
+            elif mode == "charge":
+                ub[0] = 0.0
+        lo = np.concatenate([np.full(h, -s0), lb])
+        hi = np.concatenate([np.full(h, 1.0 - s0), ub])
+        return lo, hi
+
+    # ------------------------------------------------------------------ solve
+    def _solve(self, form: _Form, mode: Mode, cost: np.ndarray, s0: float,
+               start: tuple[np.ndarray, np.ndarray] | None) -> tuple[np.ndarray, int]:
+        prob = form.problems.get(mode)
+        lo, hi = self._bounds(form, s0, mode)
+        if prob is None:
+            prob = _Problem(self._new_qp(form))
+            form.problems[mode] = prob
+            prob.qp.init(form.H, cost, None, None, form.C, lo, hi)
+            prob.qp.solve()
+        else:
+            prob.qp.update(g=cost, l=lo, u=hi)
+            if start is None:
+                start = (self._shift(prob.x, form), self._shift(prob.z, form))
+            prob.qp.solve(start[0], np.zeros(0), start[1])
+        res = prob.qp.results
+        iters = int(res.info.iter)
+        if res.info.status != proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED:
+            # A warm start that went astray: one cold start before giving up.
+            prob.qp.settings.initial_guess = (
+                proxsuite.proxqp.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS)
+            prob.qp.solve()
+            prob.qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START
+            res = prob.qp.results
+            iters += int(res.info.iter)
+            if res.info.status != proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED:
+                prob.x = prob.z = None
+                form.problems.pop(mode, None)
+                raise MPCError(f"proxsuite did not solve the {mode} QP: {res.info.status}")
+        prob.x = np.array(res.x)
+        prob.z = np.array(res.z)
+        return prob.x, iters
+
+    @staticmethod
+    def _shift(v: np.ndarray | None, form: _Form) -> np.ndarray | None:
+        # Each block of length H (powers, then constraint rows) moves one step earlier and
+        # repeats its last value: the previous plan, seen from the next interval.
+        if v is None:
+            return None
+        h = form.horizon
+        blocks = v.reshape(-1, h)
+        return np.concatenate([blocks[:, 1:], blocks[:, -1:]], axis=1).ravel()
+
+    def plan(self, price_forecast_aud_per_mwh: np.ndarray, soe_mwh: float) -> MPCPlan:
+        """Plan from ``soe_mwh`` over the forecast (its length is the horizon used)."""
+        lam = np.asarray(price_forecast_aud_per_mwh, dtype=float)
+        b = self.battery
+        if lam.ndim != 1 or lam.size == 0 or not np.all(np.isfinite(lam)):
+            raise MPCError("the price forecast must be a non-empty vector of finite prices")
+        tol = 1e-6
+        if not (b.soe_min_mwh - tol <= soe_mwh <= b.energy_capacity_mwh + tol):
+            raise MPCError(f"state of energy {soe_mwh} MWh outside "
+                           f"[{b.soe_min_mwh}, {b.energy_capacity_mwh}]")
+        form = self._form(lam.size)
+        s0 = float(np.clip((soe_mwh - b.soe_min_mwh) / self.e_range, 0.0, 1.0))
+        scale = float(np.max(np.abs(lam))) or 1.0
+        lam_s = lam / scale
+        cost = -lam_s if form.net else np.concatenate([-lam_s, lam_s])
+
+        x, iters = self._solve(form, "relaxed", cost, s0, None)
+        solves = 1
+        h = form.horizon
+        if not form.net and min(x[0], x[h]) > _SNAP:
+            # Relaxed first step both charges and discharges: fix each mode, keep the better.
+            candidates = []
+            start = (x, form.problems["relaxed"].z)
+            for mode in ("discharge", "charge"):
+                xm, it = self._solve(form, mode, cost, s0, start)
+                iters += it
+                solves += 1
+                candidates.append(xm)
+            x = min(candidates, key=lambda v: float(cost @ v))
+        return self._to_plan(form, x, lam, soe_mwh, solves, iters)
+
+    # ------------------------------------------------------------------ output
+    def _to_plan(self, form: _Form, x: np.ndarray, lam: np.ndarray, soe_mwh: float,
+                 solves: int, iters: int) -> MPCPlan:
+        b = self.battery
+        h = form.horizon
+        gmax = b.max_discharge_mw / self.p_scale
+        lmax = b.max_charge_mw / self.p_scale
+        if form.net:
+            u = np.clip(x, -lmax, gmax)
+            g, l = np.maximum(u, 0.0), np.maximum(-u, 0.0)
+        else:
+            g, l = np.clip(x[:h], 0.0, gmax), np.clip(x[h:], 0.0, lmax)
+        g = np.where(g < _SNAP, 0.0, np.where(g > gmax - _SNAP, gmax, g)) * self.p_scale
+        l = np.where(l < _SNAP, 0.0, np.where(l > lmax - _SNAP, lmax, l)) * self.p_scale
+        e = self.energy_hours
+        soe = soe_mwh + np.cumsum(l * e * b.charge_efficiency - g * e / b.discharge_efficiency)
+
+        # First step: the bid. Net it (the relaxed first step is single-mode, or one of the
+        # mode QPs fixed it) and make it exactly feasible for the plant.
+        first = float(g[0] - l[0])
+        max_dis = min(b.max_discharge_mw,
+                      max(0.0, soe_mwh - b.soe_min_mwh) * b.discharge_efficiency / e)
+        max_chg = min(b.max_charge_mw,
+                      max(0.0, b.energy_capacity_mwh - soe_mwh) / (b.charge_efficiency * e))
+        feasible = min(max(first, -max_chg), max_dis)
+        if abs(feasible - first) > _FIRST_STEP_TOL_MW:
+            raise MPCError(f"first step {first:.6f} MW needs a correction of "
+                           f"{feasible - first:.6f} MW to be feasible: solver inaccuracy")
+        if math.isclose(feasible, 0.0, abs_tol=1e-9):
+            feasible = 0.0
+        mode = "discharge" if feasible > 0 else "charge" if feasible < 0 else "idle"
+        objective = float(np.sum(lam * (g - l)) * e)
+        return MPCPlan(discharge_mw=g, charge_mw=l, soe_mwh=soe, objective_aud=objective,
+                       first_power_mw=feasible, mode=mode, qp_solves=solves, iterations=iters)
