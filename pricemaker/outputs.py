@@ -1,0 +1,160 @@
+"""The outputs of a run: ``intervals.csv`` (one row per interval) and ``summary.json``.
+
+Accounting, stated once. Revenue of an interval is clearing price x dispatched MW x
+interval hours (AUD): the uniform price is paid on every dispatched MWh, and charging
+(negative MW) pays it. ``revenue_aud`` and ``revenue_per_day_aud`` use only this. The
+paper's own figures use other accountings; they are reported beside it, labelled:
+
+- ``paper_figure``: 2 x the mean over intervals of clearing price x dispatched MW (the
+  accounting behind the paper's Table II, $/day in its text);
+- ``authors_code_revenue_per_day``: clearing price x dispatched MW summed per day, with no
+  interval-hours factor (the accounting of the authors' result files; SCENARIO.md).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import platform
+from collections import Counter
+from dataclasses import dataclass
+from importlib import metadata
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["INTERVAL_COLUMNS", "IntervalRecord", "package_versions", "summarize",
+           "write_intervals_csv", "write_summary"]
+
+INTERVAL_COLUMNS = (
+    "interval_end",
+    "demand_mw",
+    "clearing_price_aud_per_mwh",
+    "bid_price_aud_per_mwh",
+    "bid_power_mw",
+    "dispatched_power_mw",
+    "soe_mwh",
+    "revenue_aud",
+    "shield_fired",
+    "violation_before_shield",
+    # Beyond the required columns: what a reader of the run needs next to them.
+    "forecast_price_aud_per_mwh",
+    "supervisor_power_mw",
+    "unserved_mw",
+)
+
+
+@dataclass(frozen=True)
+class IntervalRecord:
+    """One row of ``intervals.csv``; the column docs are in the README."""
+
+    interval_end: str
+    demand_mw: float
+    clearing_price_aud_per_mwh: float
+    bid_price_aud_per_mwh: float
+    """NaN (an empty cell) when there was no bid."""
+    bid_power_mw: float
+    """+ generate, - charge, 0 no bid."""
+    dispatched_power_mw: float
+    soe_mwh: float
+    """State of energy after the interval."""
+    revenue_aud: float
+    shield_fired: int
+    violation_before_shield: int
+    forecast_price_aud_per_mwh: float
+    """The no-battery clearing price (the paper's forecast) of this interval."""
+    supervisor_power_mw: float
+    """The supervisor's planned first step (NaN when it produced none)."""
+    unserved_mw: float
+    violation_kinds: tuple[str, ...] = ()
+    violation_after_shield: int = 0
+    market_rejected: int = 0
+
+
+def _cell(value: object) -> object:
+    if isinstance(value, float) and math.isnan(value):
+        return ""
+    return value  # floats are written with repr: they read back exactly
+
+
+def write_intervals_csv(path: Path, records: list[IntervalRecord]) -> None:
+    with path.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(INTERVAL_COLUMNS)
+        for r in records:
+            w.writerow([_cell(getattr(r, c)) for c in INTERVAL_COLUMNS])
+
+
+def package_versions() -> dict[str, str]:
+    out = {"python": platform.python_version()}
+    for name in ("pricemaker", "numpy", "scipy", "pandas", "proxsuite", "gymnasium",
+                 "msgspec", "matplotlib"):
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = "not installed"
+    return out
+
+
+def summarize(records: list[IntervalRecord], *, scenario: str, controller: str,
+              accounting: str, interval_hours: float, seed: int,
+              extra: dict[str, object] | None = None) -> dict[str, object]:
+    """The run's figures, recomputed from its rows (so the two always agree)."""
+    n = len(records)
+    days = n * interval_hours / 24.0
+    price = np.array([r.clearing_price_aud_per_mwh for r in records])
+    dispatched = np.array([r.dispatched_power_mw for r in records])
+    bid = np.array([r.bid_power_mw for r in records])
+    revenue = float(sum(r.revenue_aud for r in records))
+    bid_total = float(np.abs(bid).sum())
+    price_x_mw = price * dispatched
+    kinds: Counter[str] = Counter()
+    for r in records:
+        kinds.update(r.violation_kinds)
+    bids = int(np.count_nonzero(bid))
+    summary: dict[str, object] = {
+        "scenario": scenario,
+        "controller": controller,
+        "accounting": accounting,
+        "intervals": n,
+        "days": days,
+        "revenue_aud": revenue,
+        "revenue_per_day_aud": revenue / days if days else 0.0,
+        "cleared_share": float(np.abs(dispatched).sum() / bid_total) if bid_total else 0.0,
+        "generator_bid_share": float(np.count_nonzero(bid > 0) / bids) if bids else 0.0,
+        "violations_before_shield_share":
+            float(sum(r.violation_before_shield for r in records) / n) if n else 0.0,
+        "violations_before_shield_by_kind": dict(sorted(kinds.items())),
+        "violations_after_shield": int(sum(r.violation_after_shield for r in records)),
+        "paper_figure": float(2.0 * price_x_mw.mean()) if n else 0.0,
+        "authors_code_revenue_per_day": float(price_x_mw.sum() / days) if days else 0.0,
+        "intervals_with_bid": bids,
+        "intervals_generating": int(np.count_nonzero(dispatched > 0)),
+        "intervals_charging": int(np.count_nonzero(dispatched < 0)),
+        "market_rejected_bids": int(sum(r.market_rejected for r in records)),
+        "unserved_mwh": float(sum(r.unserved_mw for r in records) * interval_hours),
+        "mean_clearing_price_aud_per_mwh": float(price.mean()) if n else 0.0,
+        "mean_forecast_price_aud_per_mwh":
+            float(np.mean([r.forecast_price_aud_per_mwh for r in records])) if n else 0.0,
+        "seed": seed,
+        "definitions": {
+            "revenue_aud": "sum of clearing price x dispatched MW x interval hours",
+            "cleared_share": "sum |dispatched MW| / sum |bid MW|",
+            "generator_bid_share": "intervals with a generator bid / intervals with a bid",
+            "violations_before_shield_share": "intervals whose proposed bid was unsafe / intervals",
+            "violations_after_shield": "intervals whose applied bid was unsafe (must be 0)",
+            "paper_figure": "2 x mean over intervals of clearing price x dispatched MW "
+                            "(the paper's Table II accounting)",
+            "authors_code_revenue_per_day": "sum of clearing price x dispatched MW per day, "
+                                            "no interval-hours factor (authors' result files)",
+        },
+        "versions": package_versions(),
+    }
+    if extra:
+        summary.update(extra)
+    return summary
+
+
+def write_summary(path: Path, summary: dict[str, object]) -> None:
+    path.write_text(json.dumps(summary, indent=2) + "\n")
