@@ -102,12 +102,17 @@ class _Form:
 class PriceTakerMPC:
     """The supervisor. :meth:`plan` is pure given its inputs (warm starts change only speed)."""
 
-    def __init__(self, battery: BatteryConfig, energy_hours: float, config: MPCConfig):
+    def __init__(self, battery: BatteryConfig, energy_hours: float, config: MPCConfig, *,
+                 modes: Literal["relaxed_first", "both"] = "relaxed_first"):
+        """``modes="both"`` always solves the two mode QPs (the reference the shortcut is
+        tested against); ``"relaxed_first"`` solves them only when the relaxed first step
+        mixes charge and discharge."""
         if not energy_hours > 0:
             raise ValueError(f"energy_hours must be > 0, got {energy_hours}")
         self.battery = battery
         self.energy_hours = energy_hours
         self.config = config
+        self.modes = modes
         self.p_scale = max(battery.max_discharge_mw, battery.max_charge_mw)
         self.e_range = battery.energy_capacity_mwh - battery.soe_min_mwh
         self.net = battery.charge_efficiency == 1.0 and battery.discharge_efficiency == 1.0
@@ -229,13 +234,16 @@ class PriceTakerMPC:
         lam_s = lam / scale
         cost = -lam_s if form.net else np.concatenate([-lam_s, lam_s])
 
-        x, iters = self._solve(form, "relaxed", cost, s0, None)
-        solves = 1
         h = form.horizon
-        if not form.net and min(x[0], x[h]) > _SNAP:
+        if self.modes == "both":
+            x, iters, solves, start = None, 0, 0, None
+        else:
+            x, iters = self._solve(form, "relaxed", cost, s0, None)
+            solves = 1
+            start = (x, form.problems["relaxed"].z)
+        if x is None or (not form.net and min(x[0], x[h]) > _SNAP):
             # Relaxed first step both charges and discharges: fix each mode, keep the better.
             candidates = []
-            start = (x, form.problems["relaxed"].z)
             for mode in ("discharge", "charge"):
                 xm, it = self._solve(form, mode, cost, s0, start)
                 iters += it

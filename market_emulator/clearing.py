@@ -26,8 +26,9 @@ Rules, all of them:
 - offers tied at the marginal price share the remaining demand pro rata to their MW;
 - when demand exceeds all offers, every offer is dispatched, the price is the market
   price cap and the shortfall is reported as ``unserved_mw``;
-- with zero demand nothing is dispatched and the price is that of the cheapest offer
-  (the floor when there is no offer at all).
+- with zero demand nothing is dispatched and the price is that of the cheapest offer:
+  the cost of the next MW (the cap when there is no offer at all: the next MW cannot be
+  served, as for any positive demand).
 
 :func:`clear` adds the battery to one interval: a generation offer joins the stack (it
 never replaces an offer, unless ``replace_last_offer`` reproduces the authors' code); a
@@ -118,13 +119,14 @@ def merit_order(
     marginal = np.take_along_axis(np.take_along_axis(key, order, axis=-1),
                                   k[..., None], axis=-1)[..., 0]
     short = demand > total + tol
-    marginal = np.where(np.isfinite(marginal), marginal, floor)  # no offer at all
+    marginal = np.where(np.isfinite(marginal), marginal, cap)  # no offer at all
 
     below = np.where(price < marginal[..., None], q, 0.0)
     at = np.where(price == marginal[..., None], q, 0.0)
     at_total = at.sum(axis=-1)
     remaining = demand - below.sum(axis=-1)
-    share = np.divide(remaining, at_total, out=np.zeros_like(remaining), where=at_total > 0)
+    with np.errstate(over="ignore"):  # a subnormal tied total: the share clips to 1 below
+        share = np.divide(remaining, at_total, out=np.zeros_like(remaining), where=at_total > 0)
     share = np.clip(share, 0.0, 1.0)
     dispatch = below + at * share[..., None]
     dispatch = np.where(short[..., None], q, dispatch)

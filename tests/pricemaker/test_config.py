@@ -1,0 +1,67 @@
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from pricemaker.config import ConfigError, load_config
+from tests.conftest import PAPER_CONFIG
+
+
+def test_paper_config_is_the_papers_setting(paper_config):
+    c = paper_config
+    assert (c.data.region, c.data.resolution_min) == ("SA1", 30)
+    assert str(c.data.start) == "2018-06-02 00:00:00" and str(c.data.end) == "2018-10-01 00:00:00"
+    offers = [(o.power_mw, o.price_aud_per_mwh) for o in c.market.offers]
+    assert len(offers) == 32 and sum(q for q, _ in offers) == 2703
+    assert offers[0] == (200, 5) and offers[-1] == (100, 97)
+    b = c.battery
+    assert (b.energy_capacity_mwh, b.max_discharge_mw, b.max_charge_mw) == (1029, 300, 300)
+    assert (b.charge_efficiency, b.discharge_efficiency, b.initial_soe_mwh) == (1.0, 1.0, 0.0)
+    assert c.mpc.horizon == 48 and c.mpc.forecast == "no_battery_clearing_price"
+    assert c.market.battery_load_rule == "add_to_demand" and c.accounting == "corrected"
+
+
+def _write(tmp_path: Path, text: str) -> Path:
+    p = tmp_path / "c.yaml"
+    p.write_text(text)
+    return p
+
+
+def _with(old: str, new: str, tmp_path: Path) -> Path:
+    text = PAPER_CONFIG.read_text()
+    assert old in text
+    return _write(tmp_path, text.replace(old, new, 1))
+
+
+@pytest.mark.parametrize(("old", "new", "message"), [
+    ("  initial_soe_mwh: 0 ", "  initial_soe_mwh: 0\n  colour: red ",
+     r"unknown field `colour` - at `\$.battery`"),
+    ("seed: 0", "seed: 0\nsede: 1", r"unknown field `sede`"),
+    ("horizon: 48", "horizon: 0", r"Expected `int` >= 1 - at `\$.mpc.horizon`"),
+    ("charge_efficiency: 1.0", "charge_efficiency: 1.5", r"<= 1.0 - at `\$.battery.charge_efficiency`"),
+    ("initial_soe_mwh: 0 ", "initial_soe_mwh: 2000 ", r"initial_soe_mwh \(2000.0\) must lie in"),
+    ("end: 2018-10-01T00:00:00", "end: 2018-05-01T00:00:00", r"data.end .* is before data.start"),
+    ("region: SA1", "region: XX1", r"Invalid enum value 'XX1' - at `\$.data.region`"),
+    ("{power_mw: 200, price_aud_per_mwh: 5}", "{power_mw: -200, price_aud_per_mwh: 5}",
+     r"Expected `float` > 0.0 - at `\$.market.offers\[0\].power_mw`"),
+    ("accounting: corrected", "accounting: fathful", r"Invalid enum value 'fathful'"),
+])
+def test_bad_configs_are_rejected_with_where_and_why(tmp_path, old, new, message):
+    with pytest.raises(ConfigError, match=message):
+        load_config(_with(old, new, tmp_path))
+
+
+def test_missing_file_and_bad_yaml(tmp_path):
+    with pytest.raises(ConfigError, match="cannot read"):
+        load_config(tmp_path / "nope.yaml")
+    with pytest.raises(ConfigError, match="c.yaml"):
+        load_config(_write(tmp_path, "name: [unclosed"))
+
+
+def test_overrides_are_validated_like_the_file():
+    assert load_config(PAPER_CONFIG, accounting="faithful").accounting == "faithful"
+    with pytest.raises(ConfigError, match="Invalid enum value"):
+        load_config(PAPER_CONFIG, accounting="bogus")
+    with pytest.raises(ConfigError):
+        load_config(PAPER_CONFIG, colour="red")
