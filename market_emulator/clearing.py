@@ -37,6 +37,7 @@ charging bid is added to the demand (the paper) or is a price-responsive demand 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal
 
@@ -97,6 +98,11 @@ def merit_order(
     price = np.asarray(offer_price, dtype=float)
     mw = np.asarray(offer_mw, dtype=float)
     demand = np.asarray(demand_mw, dtype=float)
+    if (price.ndim == 1 and mw.shape == price.shape and price.size <= _SCALAR_MAX_OFFERS
+            and demand.ndim == 0 and np.ndim(cap_aud_per_mwh) == 0
+            and np.ndim(floor_aud_per_mwh) == 0):
+        return _merit_order_scalar(price.tolist(), mw.tolist(), float(demand),
+                                   float(cap_aud_per_mwh), float(floor_aud_per_mwh))
     batch = np.broadcast_shapes(price.shape[:-1], mw.shape[:-1], demand.shape,
                                 np.shape(cap_aud_per_mwh), np.shape(floor_aud_per_mwh))
     n = max(price.shape[-1], mw.shape[-1])
@@ -137,6 +143,52 @@ def merit_order(
         served_mw=served,
         unserved_mw=np.where(short, demand - total, 0.0),
     )
+
+
+_SCALAR_MAX_OFFERS = 128
+"""Up to this many offers one interval is cleared by :func:`_merit_order_scalar`: numpy's
+per-call overhead exceeds the work at these sizes; larger stacks use the batched path."""
+
+
+def _merit_order_scalar(price: list[float], mw: list[float], demand: float, cap: float,
+                        floor: float) -> MeritOrder:
+    # One interval, the rules of the module docstring on plain floats. Tests check it
+    # against the batched path, and both against nempy.
+    for p, q in zip(price, mw, strict=True):
+        if not (math.isfinite(p) and math.isfinite(q)):
+            raise ClearingInputError("offer prices and quantities must be finite")
+        if q < 0:
+            raise ClearingInputError(f"offer quantities must be >= 0 MW (got {q})")
+        if q > 0 and not floor <= p <= cap:
+            raise ClearingInputError("an offer price lies outside [market floor, price cap]")
+    if not (math.isfinite(demand) and demand >= 0):
+        raise ClearingInputError(f"demand must be finite and >= 0 MW (got {demand})")
+    if floor >= cap:
+        raise ClearingInputError("the market floor must be below the price cap")
+    total = math.fsum(q for q in mw if q > 0)
+    tol = _REL_TOL * max(1.0, demand)
+    if demand > total + tol:
+        return MeritOrder(np.asarray(cap), np.array([max(q, 0.0) for q in mw]),
+                          np.asarray(total), np.asarray(demand - total))
+    marginal = cap  # no offer at all (and zero demand): the next MW cannot be served
+    cum = 0.0
+    for i in sorted((i for i, q in enumerate(mw) if q > 0), key=price.__getitem__):
+        cum += mw[i]
+        if cum >= demand - tol:
+            marginal = price[i]
+            break
+    below = at = 0.0
+    for p, q in zip(price, mw, strict=True):
+        if q > 0:
+            if p < marginal:
+                below += q
+            elif p == marginal:
+                at += q
+    share = min(max((demand - below) / at, 0.0), 1.0) if at > 0 else 0.0
+    dispatch = [q if p < marginal else q * share if p == marginal else 0.0
+                for p, q in ((p, max(q, 0.0)) for p, q in zip(price, mw, strict=True))]
+    return MeritOrder(np.asarray(marginal), np.array(dispatch), np.asarray(math.fsum(dispatch)),
+                      np.asarray(0.0))
 
 
 @dataclass(frozen=True)

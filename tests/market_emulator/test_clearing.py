@@ -69,9 +69,26 @@ def test_batch_equals_one_interval_at_a_time():
     batch = merit_order(prices, mws, demand, caps, FLOOR)
     for i in range(50):
         one = merit_order(prices[i], mws[i], demand[i], caps[i], FLOOR)
+        # Two engines (scalar one interval, vectorised batch): the price must be the same
+        # number; MW sums may differ in the last bit (different summation order).
         assert float(one.price_aud_per_mwh) == batch.price_aud_per_mwh[i]
-        np.testing.assert_array_equal(one.dispatch_mw, batch.dispatch_mw[i])
-        assert float(one.unserved_mw) == batch.unserved_mw[i]
+        np.testing.assert_allclose(one.dispatch_mw, batch.dispatch_mw[i], rtol=1e-12, atol=1e-9)
+        assert float(one.unserved_mw) == pytest.approx(batch.unserved_mw[i], rel=1e-12, abs=1e-9)
+
+
+def test_scalar_and_batched_engines_agree_on_large_stacks():
+    # Small stacks take the scalar path, large ones (and batches) the vectorised one.
+    rng = np.random.default_rng(11)
+    for _ in range(200):
+        n = int(rng.integers(1, 200))
+        prices = rng.choice([-30.0, 10.0, 55.0, 90.0, 300.0], size=n)
+        mws = rng.choice([0.0, 20.0, 75.5, 300.0], size=n)
+        demand = float(rng.uniform(0, 1.1 * mws.sum() + 1))
+        one = merit_order(prices, mws, demand, CAP, FLOOR)
+        batch = merit_order(prices[None], mws[None], np.array([demand]), CAP, FLOOR)
+        assert float(one.price_aud_per_mwh) == batch.price_aud_per_mwh[0]
+        np.testing.assert_allclose(one.dispatch_mw, batch.dispatch_mw[0], rtol=1e-12, atol=1e-9)
+        assert float(one.unserved_mw) == pytest.approx(batch.unserved_mw[0], abs=1e-9)
 
 
 def _clear(demand, price, power, **kw):

@@ -1,0 +1,129 @@
+"""Benchmark of the foundation: prints figures, asserts nothing (run: ``make bench``).
+
+1. Clearing time per interval, ours and nempy's, on the same stacks (the paper's 32
+   offers plus the battery, at the paper run's demands).
+2. MPC solve time (median, p99) at horizons 48 (30-minute, the paper) and 288 (5-minute
+   data, 24 h), proxsuite and the exact HiGHS MILP, with the objective gap.
+3. The whole paper MPC run's wall time (no outputs written, and with outputs).
+
+Targets on the 2-core machine: clearing >= 1,000x faster than nempy; MPC median <= 1 ms
+at H=48 and <= 10 ms at H=288; the paper MPC run <= 10 s.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from datetime import datetime
+from pathlib import Path
+
+import msgspec
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from bidder.mpc import PriceTakerMPC  # noqa: E402
+from market_emulator.clearing import clear  # noqa: E402
+from market_emulator.scenario import build_scenario  # noqa: E402
+from pricemaker.battery import soe_after  # noqa: E402
+from pricemaker.config import load_config  # noqa: E402
+from pricemaker.simulate import make_controller, run_simulation, simulate  # noqa: E402
+from tests.market_emulator.test_clearing_nempy import nempy_clear  # noqa: E402
+from tests.reference.milp_mpc import solve_milp  # noqa: E402
+
+
+def bench_clearing(paper, n_ours: int, n_nempy: int) -> None:
+    s = build_scenario(paper)
+    rng = np.random.default_rng(0)
+    idx = rng.integers(0, s.n_intervals, n_ours)
+    bids = rng.uniform(-300, 300, n_ours)
+    prices = s.no_battery_price_aud_per_mwh[idx]
+    t0 = time.perf_counter()
+    for i, b, p in zip(idx, bids, prices, strict=True):
+        clear(s.offer_price_aud_per_mwh, s.offer_mw, float(s.demand_mw[i]),
+              bid_price_aud_per_mwh=float(p), bid_power_mw=float(b),
+              cap_aud_per_mwh=float(s.cap_aud_per_mwh[i]),
+              floor_aud_per_mwh=float(s.floor_aud_per_mwh[i]))
+    ours = (time.perf_counter() - t0) / n_ours
+    # Batched: the no-battery forecast of every row in one call.
+    from market_emulator.clearing import merit_order
+
+    t0 = time.perf_counter()
+    merit_order(s.offer_price_aud_per_mwh, s.offer_mw, s.demand_mw, s.cap_aud_per_mwh,
+                s.floor_aud_per_mwh)
+    batched = (time.perf_counter() - t0) / len(s.demand_mw)
+    # nempy on the same stacks (battery generation offers joined as a 33rd unit).
+    t0 = time.perf_counter()
+    for i, b, p in zip(idx[:n_nempy], np.abs(bids[:n_nempy]), prices[:n_nempy], strict=True):
+        nempy_clear(np.append(s.offer_price_aud_per_mwh, p), np.append(s.offer_mw, b),
+                    float(s.demand_mw[i]))
+    theirs = (time.perf_counter() - t0) / n_nempy
+    print("1. clearing, per interval (32 offers + battery)")
+    print(f"   ours, one interval per call : {ours * 1e6:9.1f} us")
+    print(f"   ours, batched ({len(s.demand_mw)} rows) : {batched * 1e6:9.2f} us")
+    print(f"   nempy (LP, HiGHS)           : {theirs * 1e6:9.1f} us   ({n_nempy} stacks)")
+    print(f"   speed-up                    : {theirs / ours:9.0f}x one per call, "
+          f"{theirs / batched:.0f}x batched   (target >= 1,000x)")
+
+
+def bench_mpc(config, horizon: int, windows: int, milp_windows: int, label: str) -> None:
+    s = build_scenario(config)
+    b = config.battery
+    mpc = PriceTakerMPC(b, s.energy_hours, config.mpc)
+    soe, times, iters, gaps, milp_times = b.initial_soe_mwh, [], [], [], []
+    for t in range(windows):
+        window = s.no_battery_price_aud_per_mwh[t:t + horizon]
+        t0 = time.perf_counter()
+        plan = mpc.plan(window, soe)
+        times.append(time.perf_counter() - t0)
+        iters.append(plan.iterations)
+        if t < milp_windows:
+            t0 = time.perf_counter()
+            milp = solve_milp(b, s.energy_hours, window, soe)
+            milp_times.append(time.perf_counter() - t0)
+            gaps.append(abs(plan.objective_aud - milp.objective_aud)
+                        / max(abs(milp.objective_aud), 1.0))
+        soe = min(max(soe_after(b, soe, plan.first_power_mw, s.energy_hours), b.soe_min_mwh),
+                  b.energy_capacity_mwh)
+    tm, tq = np.array(times[1:]) * 1e3, np.array(milp_times) * 1e3
+    print(f"   H={horizon:3d} {label}: proxsuite median {np.median(tm):6.3f} ms, "
+          f"p99 {np.percentile(tm, 99):6.2f} ms, iterations median {np.median(iters):.0f} "
+          f"({windows} windows)")
+    print(f"          HiGHS MILP median {np.median(tq):6.2f} ms, p99 {np.percentile(tq, 99):6.2f} ms; "
+          f"objective gap max {np.max(gaps):.2e}, mean {np.mean(gaps):.2e} ({milp_windows} windows)")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--quick", action="store_true", help="fewer samples")
+    args = ap.parse_args()
+    q = args.quick
+    paper = load_config(REPO / "configs" / "paper.yaml")
+    bench_clearing(paper, 2000 if q else 20000, 10 if q else 50)
+
+    print("2. MPC solve (both first-interval modes decided; proxsuite dense, warm-started)")
+    bench_mpc(paper, 48, 500 if q else 5000, 100 if q else 1000, "paper, 30 min")
+    five = msgspec.structs.replace(
+        paper, data=msgspec.structs.replace(paper.data, resolution_min=5,
+                                            end=datetime(2018, 6, 12, 0, 0)),
+        mpc=msgspec.structs.replace(paper.mpc, horizon=288))
+    bench_mpc(five, 288, 300 if q else 2000, 50 if q else 300, "SA1 5 min   ")
+
+    print("3. paper MPC run (5,809 intervals)")
+    scenario = build_scenario(paper)
+    t0 = time.perf_counter()
+    r = run_simulation(scenario, make_controller("mpc", scenario))
+    loop = time.perf_counter() - t0
+    with tempfile.TemporaryDirectory() as d:
+        t0 = time.perf_counter()
+        simulate(paper, "mpc", d)
+        full = time.perf_counter() - t0
+    print(f"   simulation loop : {loop:6.2f} s ({r.summary['intervals']} intervals)")
+    print(f"   with data load, scenario, CSV, JSON and figures : {full:6.2f} s   (target <= 10 s)")
+
+
+if __name__ == "__main__":
+    main()
