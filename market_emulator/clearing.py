@@ -232,67 +232,68 @@ def clear(
     Charging under ``demand_bid``: the battery buys up to its MW while the price is at or
     below its bid price; where it is partly served, its bid is marginal and sets the price.
     """
-    offer_price = np.asarray(offer_price, dtype=float)
-    offer_mw = np.asarray(offer_mw, dtype=float)
-    if not np.isfinite(bid_power_mw):
+    prices = np.asarray(offer_price, dtype=float).tolist()
+    mws = np.asarray(offer_mw, dtype=float).tolist()
+    if not math.isfinite(bid_power_mw):
         raise ClearingInputError(f"battery bid power {bid_power_mw} is not finite")
     if bid_power_mw != 0.0:
-        if bid_price_aud_per_mwh is None or not np.isfinite(bid_price_aud_per_mwh):
+        if bid_price_aud_per_mwh is None or not math.isfinite(bid_price_aud_per_mwh):
             raise ClearingInputError("a battery bid needs a finite price")
         if not floor_aud_per_mwh <= bid_price_aud_per_mwh <= cap_aud_per_mwh:
             raise ClearingInputError(
                 f"battery bid price {bid_price_aud_per_mwh} outside "
                 f"[{floor_aud_per_mwh}, {cap_aud_per_mwh}]")
-    n = offer_mw.shape[-1]
+    n = len(mws)
+
+    def solve(p: list[float], q: list[float], demand: float) -> MeritOrder:
+        if len(p) <= _SCALAR_MAX_OFFERS:
+            return _merit_order_scalar(p, q, float(demand), float(cap_aud_per_mwh),
+                                       float(floor_aud_per_mwh))
+        return merit_order(np.array(p), np.array(q), demand, cap_aud_per_mwh,
+                           floor_aud_per_mwh)
 
     if bid_power_mw > 0.0:
         if replace_last_offer:
-            prices = np.concatenate([offer_price[:-1], [bid_price_aud_per_mwh]])
-            mws = np.concatenate([offer_mw[:-1], [bid_power_mw]])
-            r = merit_order(prices, mws, demand_mw, cap_aud_per_mwh, floor_aud_per_mwh)
+            r = solve(prices[:-1] + [bid_price_aud_per_mwh], mws[:-1] + [bid_power_mw],
+                      demand_mw)
             others = np.concatenate([r.dispatch_mw[:-1], [0.0]])
         else:
-            prices = np.concatenate([offer_price, [bid_price_aud_per_mwh]])
-            mws = np.concatenate([offer_mw, [bid_power_mw]])
-            r = merit_order(prices, mws, demand_mw, cap_aud_per_mwh, floor_aud_per_mwh)
+            r = solve(prices + [bid_price_aud_per_mwh], mws + [bid_power_mw], demand_mw)
             others = r.dispatch_mw[:n]
         return ClearingResult(float(r.price_aud_per_mwh), float(r.dispatch_mw[-1]), others,
                               float(demand_mw), float(r.unserved_mw))
 
     if replace_last_offer and bid_power_mw < 0.0:
         # The authors' code writes the battery's bid into the last slot whenever it bids.
-        offer_mw = np.concatenate([offer_mw[:-1], [0.0]])
+        mws = mws[:-1] + [0.0]
     load = -float(bid_power_mw)
     if load == 0.0:
-        r = merit_order(offer_price, offer_mw, demand_mw, cap_aud_per_mwh, floor_aud_per_mwh)
+        r = solve(prices, mws, demand_mw)
         return ClearingResult(float(r.price_aud_per_mwh), 0.0, r.dispatch_mw,
                               float(demand_mw), float(r.unserved_mw))
 
-    supply = float(offer_mw.sum())
+    supply = math.fsum(q for q in mws if q > 0)
     if load_rule == "add_to_demand":
-        r = merit_order(offer_price, offer_mw, demand_mw + load, cap_aud_per_mwh,
-                        floor_aud_per_mwh)
+        r = solve(prices, mws, demand_mw + load)
         served_load = load
         if r.unserved_mw > 0:
-            served_load = float(np.clip(supply - demand_mw, 0.0, load))
+            served_load = min(max(supply - demand_mw, 0.0), load)
         return ClearingResult(float(r.price_aud_per_mwh), -served_load, r.dispatch_mw,
                               float(demand_mw), float(r.unserved_mw))
 
     if load_rule != "demand_bid":
         raise ClearingInputError(f"unknown battery load rule {load_rule!r}")
     bid_price = float(bid_price_aud_per_mwh)  # type: ignore[arg-type]
-    base = merit_order(offer_price, offer_mw, demand_mw, cap_aud_per_mwh, floor_aud_per_mwh)
+    base = solve(prices, mws, demand_mw)
     if base.unserved_mw > 0 or base.price_aud_per_mwh > bid_price:
         return ClearingResult(float(base.price_aud_per_mwh), 0.0, base.dispatch_mw,
                               float(demand_mw), float(base.unserved_mw))
-    full = merit_order(offer_price, offer_mw, demand_mw + load, cap_aud_per_mwh,
-                       floor_aud_per_mwh)
+    full = solve(prices, mws, demand_mw + load)
     if full.unserved_mw == 0 and full.price_aud_per_mwh <= bid_price:
         return ClearingResult(float(full.price_aud_per_mwh), -load, full.dispatch_mw,
                               float(demand_mw), 0.0)
     # The bid is marginal: it buys what is offered at or below its price, and sets the price.
-    cheap = float(offer_mw[offer_price <= bid_price].sum())
-    served_load = float(np.clip(cheap - demand_mw, 0.0, load))
-    part = merit_order(offer_price, offer_mw, demand_mw + served_load, cap_aud_per_mwh,
-                       floor_aud_per_mwh)
+    cheap = math.fsum(q for p, q in zip(prices, mws, strict=True) if p <= bid_price and q > 0)
+    served_load = min(max(cheap - demand_mw, 0.0), load)
+    part = solve(prices, mws, demand_mw + served_load)
     return ClearingResult(bid_price, -served_load, part.dispatch_mw, float(demand_mw), 0.0)

@@ -96,6 +96,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ConfigError, DatasetError) as exc:
         print(f"pricemaker: error: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # output piped into `head` and the like: not an error
+        sys.stderr.close()
+        return 0
 
 
 if __name__ == "__main__":
