@@ -123,7 +123,8 @@ class MPCConfig(_Section):
     regularization: Annotated[float, Meta(ge=0, le=0.1)] = 1e-3
     """Weight of the quadratic term that makes each QP strictly convex, in scaled units
     (power / max power, price / max |price| of the window); small enough that the plan's
-    revenue stays within 1e-6 of the linear optimum on the paper run."""
+    revenue stays within 1e-5 (relative) of the exact MILP optimum on the paper run
+    (measured: at most 2.5e-6; ``make bench``)."""
     tolerance: Annotated[float, Meta(gt=0, le=1e-3)] = 1e-6
     """proxsuite's absolute residual tolerance, in the same scaled units."""
 

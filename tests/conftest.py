@@ -1,5 +1,6 @@
-"""Shared fixtures. The raw AEMO reports live outside the project (../shared/data/aemo,
-or PRICEMAKER_AEMO_DIR); tests that need them skip, saying so, when they are absent."""
+"""Shared fixtures. The raw AEMO reports live outside the project: PRICEMAKER_AEMO_DIR, else
+../shared/data/aemo beside the checkout, else /work/shared/data/aemo (this workplace);
+tests that need them skip, saying so, when none is there."""
 
 from __future__ import annotations
 
@@ -15,7 +16,9 @@ if os.environ.get("CI"):
     settings.load_profile("ci")
 
 REPO = Path(__file__).resolve().parents[1]
-AEMO_DIR = Path(os.environ.get("PRICEMAKER_AEMO_DIR", REPO.parent / "shared" / "data" / "aemo"))
+_CANDIDATES = [REPO.parent / "shared" / "data" / "aemo", Path("/work/shared/data/aemo")]
+AEMO_DIR = Path(os.environ.get("PRICEMAKER_AEMO_DIR") or next(
+    (p for p in _CANDIDATES if (p / "PUBLIC_PRICES").is_dir()), _CANDIDATES[0]))
 PAPER_CONFIG = REPO / "configs" / "paper.yaml"
 
 
