@@ -75,10 +75,6 @@ class MPCPlan:
     qp_solves: int
     iterations: int
 
-    @property
-    def net_mw(self) -> np.ndarray:
-        return self.discharge_mw - self.charge_mw
-
 
 @dataclass
 class _Problem:

@@ -181,7 +181,7 @@ def _parse_lines(text: str, source: str, strict: bool) -> MmsReport:
     return MmsReport(source, header, tables, problems, footer)
 
 
-def _decode(data: bytes, source: str) -> str:
+def _decode(data: bytes) -> str:
     try:
         return data.decode("utf-8")
     except UnicodeDecodeError:
@@ -203,11 +203,11 @@ def read_reports(path: str | Path, *, strict: bool = False) -> Iterator[MmsRepor
                     raise MmsFormatError(f"{path}: zip holds no .csv report")
                 for member in members:
                     data = archive.read(member)
-                    yield _parse_lines(_decode(data, member), f"{path.name}:{member}", strict)
+                    yield _parse_lines(_decode(data), f"{path.name}:{member}", strict)
         except (zipfile.BadZipFile, zlib.error, EOFError, OSError) as exc:
             raise MmsFormatError(f"{path}: unreadable zip ({exc})") from exc
     else:
-        yield _parse_lines(_decode(path.read_bytes(), path.name), path.name, strict)
+        yield _parse_lines(_decode(path.read_bytes()), path.name, strict)
 
 
 def read_report(path: str | Path, *, strict: bool = False) -> MmsReport:
