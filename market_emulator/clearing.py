@@ -98,11 +98,16 @@ def merit_order(
     price = np.asarray(offer_price, dtype=float)
     mw = np.asarray(offer_mw, dtype=float)
     demand = np.asarray(demand_mw, dtype=float)
-    if (price.ndim == 1 and mw.shape == price.shape and price.size <= _SCALAR_MAX_OFFERS
-            and demand.ndim == 0 and np.ndim(cap_aud_per_mwh) == 0
-            and np.ndim(floor_aud_per_mwh) == 0):
-        return _merit_order_scalar(price.tolist(), mw.tolist(), float(demand),
-                                   float(cap_aud_per_mwh), float(floor_aud_per_mwh))
+    if (price.ndim == 1 and mw.shape == price.shape and demand.ndim == 0
+            and np.ndim(cap_aud_per_mwh) == 0 and np.ndim(floor_aud_per_mwh) == 0):
+        return _clear_one(price.tolist(), mw.tolist(), float(demand), float(cap_aud_per_mwh),
+                          float(floor_aud_per_mwh))
+    return _merit_order_batched(price, mw, demand, cap_aud_per_mwh, floor_aud_per_mwh)
+
+
+def _merit_order_batched(price: np.ndarray, mw: np.ndarray, demand: np.ndarray,
+                         cap_aud_per_mwh: np.ndarray | float,
+                         floor_aud_per_mwh: np.ndarray | float) -> MeritOrder:
     batch = np.broadcast_shapes(price.shape[:-1], mw.shape[:-1], demand.shape,
                                 np.shape(cap_aud_per_mwh), np.shape(floor_aud_per_mwh))
     n = max(price.shape[-1], mw.shape[-1])
@@ -148,6 +153,14 @@ def merit_order(
 _SCALAR_MAX_OFFERS = 128
 """Up to this many offers one interval is cleared by :func:`_merit_order_scalar`: numpy's
 per-call overhead exceeds the work at these sizes; larger stacks use the batched path."""
+
+
+def _clear_one(price: list[float], mw: list[float], demand: float, cap: float,
+               floor: float) -> MeritOrder:
+    """One interval: the one place that picks the engine for it."""
+    if len(price) <= _SCALAR_MAX_OFFERS:
+        return _merit_order_scalar(price, mw, demand, cap, floor)
+    return _merit_order_batched(np.array(price), np.array(mw), np.asarray(demand), cap, floor)
 
 
 def _merit_order_scalar(price: list[float], mw: list[float], demand: float, cap: float,
@@ -246,11 +259,7 @@ def clear(
     n = len(mws)
 
     def solve(p: list[float], q: list[float], demand: float) -> MeritOrder:
-        if len(p) <= _SCALAR_MAX_OFFERS:
-            return _merit_order_scalar(p, q, float(demand), float(cap_aud_per_mwh),
-                                       float(floor_aud_per_mwh))
-        return merit_order(np.array(p), np.array(q), demand, cap_aud_per_mwh,
-                           floor_aud_per_mwh)
+        return _clear_one(p, q, float(demand), float(cap_aud_per_mwh), float(floor_aud_per_mwh))
 
     if bid_power_mw > 0.0:
         if replace_last_offer:
