@@ -40,6 +40,7 @@ from typing import Literal
 import numpy as np
 import proxsuite
 
+from pricemaker.battery import SOE_TOLERANCE_MWH
 from pricemaker.config import BatteryConfig, MPCConfig
 
 __all__ = ["MPCError", "MPCPlan", "PriceTakerMPC"]
@@ -220,7 +221,7 @@ class PriceTakerMPC:
         b = self.battery
         if lam.ndim != 1 or lam.size == 0 or not np.all(np.isfinite(lam)):
             raise MPCError("the price forecast must be a non-empty vector of finite prices")
-        tol = 1e-6
+        tol = SOE_TOLERANCE_MWH
         if not (b.soe_min_mwh - tol <= soe_mwh <= b.energy_capacity_mwh + tol):
             raise MPCError(f"state of energy {soe_mwh} MWh outside "
                            f"[{b.soe_min_mwh}, {b.energy_capacity_mwh}]")
