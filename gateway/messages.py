@@ -1,17 +1,47 @@
-"""Typed messages between the market side and the bidder, declared once.
+"""Typed messages between the processes, declared once.
 
-In one process (``pricemaker simulate``) they are passed as objects; the services issue
-puts them on Zenoh keys as UTF-8 JSON objects with these field names. Sign convention:
-``power_mw`` > 0 generates (discharges), < 0 consumes (charges).
+In one process (``pricemaker simulate``) they are passed as objects; the services put
+them on the Zenoh keys of :mod:`gateway.keys` as UTF-8 JSON objects whose field names
+are these (any Zenoh client in any language can read them). :func:`encode` and
+:func:`decode` are the only way on and off the wire; a payload that fails validation
+raises :class:`MessageError` with the reason.
+
+Sign convention, stated once for the whole project: ``power_mw`` > 0 generates
+(discharges), < 0 consumes (charges).
+
+Every market-side message carries the emulator's ``epoch`` (a new one each time an
+emulator starts): with ``interval_id`` it orders the stream, so a bidder notices a
+restarted market and a gap in what it received.
 """
 
 from __future__ import annotations
 
+from typing import Literal, TypeVar
+
 import msgspec
 
-__all__ = ["SCHEMA_VERSION", "Bid", "MarketState", "Telemetry"]
+__all__ = [
+    "SCHEMA_VERSION",
+    "Bid",
+    "BidInfo",
+    "Clearing",
+    "Dispatch",
+    "ErrorReport",
+    "MarketState",
+    "MarketStatus",
+    "MessageError",
+    "Telemetry",
+    "decode",
+    "encode",
+]
 
 SCHEMA_VERSION = 1
+
+M = TypeVar("M", bound="_Message")
+
+
+class MessageError(ValueError):
+    """A payload that is not a valid message of the expected type (the reason is the text)."""
 
 
 class _Message(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -39,10 +69,33 @@ class MarketState(_Message):
     """Clearing price of the previous interval (None before the first)."""
     price_cap_aud_per_mwh: float
     price_floor_aud_per_mwh: float
+    epoch: str = ""
+    """The publishing emulator's run (empty in one process)."""
+    gate_closure_unix_s: float | None = None
+    """Wall-clock deadline for bids (Unix seconds; None in lockstep, where the gate
+    closes when every live bidder has bid, or at the gate-closure timeout)."""
+
+
+class BidInfo(_Message):
+    """What the bidder knows of how it made a bid: diagnostics for the run's records.
+
+    The market does not use it to clear; it is carried so that the distributed run
+    writes the same ``intervals.csv`` as the in-process one."""
+
+    supervisor_power_mw: float | None = None
+    """The supervisor's bid MW (None: the supervisor produced none)."""
+    shield_fired: bool = False
+    violations_before_shield: tuple[str, ...] = ()
+    """Kinds of violation of the proposed bid (see :mod:`bidder.shield`)."""
+    controller_failed: bool = False
+    """The controller could not produce a bid this interval (e.g. the MPC failed)."""
 
 
 class Bid(_Message):
-    """One battery's offer for one interval: a price and a signed quantity."""
+    """One battery's offer for one interval: a price and a signed quantity.
+
+    ``abstain`` is an explicit "no offer this interval": it counts as no bid and lets a
+    lockstep gate close without waiting for its timeout."""
 
     agent_id: str
     interval_id: int
@@ -50,6 +103,43 @@ class Bid(_Message):
     power_mw: float
     """+ offer to generate (discharge), - bid to consume (charge)."""
     sequence: int = 0
+    """Strictly increasing per agent within an epoch; a repeated number is rejected."""
+    epoch: str = ""
+    """The epoch of the MarketState this bid answers."""
+    abstain: bool = False
+    info: BidInfo | None = None
+
+
+class Clearing(_Message):
+    """The market's result for one interval."""
+
+    market_id: str
+    epoch: str
+    interval_id: int
+    interval_end: str
+    clearing_price_aud_per_mwh: float
+    demand_mw: float
+    dispatched_total_mw: float
+    """Sum of all generation dispatched (the other players and the battery)."""
+    unserved_mw: float
+
+
+class Dispatch(_Message):
+    """One agent's result for one interval."""
+
+    market_id: str
+    epoch: str
+    agent_id: str
+    interval_id: int
+    dispatched_power_mw: float
+    """+ generated, - consumed."""
+    clearing_price_aud_per_mwh: float
+    revenue_aud: float
+    """clearing price x dispatched MW x interval hours."""
+    accepted: bool
+    """A bid of this agent was cleared this interval."""
+    reason: str = ""
+    """Why not, when ``accepted`` is false ("no bid", or the rejection)."""
 
 
 class Telemetry(_Message):
@@ -63,3 +153,51 @@ class Telemetry(_Message):
     soe_max_mwh: float
     max_discharge_mw: float
     max_charge_mw: float
+    epoch: str = ""
+
+
+class MarketStatus(_Message):
+    """The emulator's run status (``running`` while it clears, then ``finished``)."""
+
+    market_id: str
+    epoch: str
+    status: Literal["waiting", "running", "finished", "failed"]
+    next_interval_id: int
+    intervals: int
+    """Intervals in the run."""
+
+
+class ErrorReport(_Message):
+    """An input that was rejected, with its reason (published on an error key)."""
+
+    source_key: str
+    """The key the rejected input arrived on."""
+    kind: str
+    """A short, stable name for the reason (e.g. ``decode``, ``repeated_sequence``)."""
+    reason: str
+    interval_id: int | None = None
+    epoch: str = ""
+
+
+_ENCODER = msgspec.json.Encoder()
+_DECODERS: dict[type, msgspec.json.Decoder] = {}
+
+
+def encode(message: _Message) -> bytes:
+    """UTF-8 JSON of ``message`` (floats round-trip exactly)."""
+    return _ENCODER.encode(message)
+
+
+def decode(payload: bytes | bytearray | memoryview, type_: type[M]) -> M:
+    """Decode and validate a payload as ``type_``; :class:`MessageError` says why not."""
+    dec = _DECODERS.get(type_)
+    if dec is None:
+        dec = _DECODERS[type_] = msgspec.json.Decoder(type_)
+    try:
+        msg = dec.decode(payload)
+    except (msgspec.DecodeError, msgspec.ValidationError) as exc:
+        raise MessageError(f"not a valid {type_.__name__}: {exc}") from exc
+    if msg.schema_version != SCHEMA_VERSION:
+        raise MessageError(f"{type_.__name__} schema_version {msg.schema_version}, "
+                           f"this build speaks {SCHEMA_VERSION}")
+    return msg

@@ -104,7 +104,7 @@ class MarketEnv(gym.Env):
         return MarketState(
             market_id=self.market_id,
             interval_id=t,
-            interval_end=np.datetime_as_string(s.interval_end[t], unit="s"),
+            interval_end=str(np.datetime_as_string(s.interval_end[t], unit="s")),
             interval_hours=s.interval_hours,
             step_of_day=int(s.step_of_day[t]),
             steps_per_day=s.steps_per_day,

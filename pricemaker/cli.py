@@ -2,6 +2,10 @@
 
     pricemaker data build --source DIR [--out FILE]
     pricemaker simulate --config FILE --controller mpc --out DIR [--accounting faithful]
+    pricemaker run --config FILE --controllers mpc --out DIR      (emulator + bidder processes)
+    pricemaker emulator --config FILE --out DIR [--listen EP] [--connect EP] [--mode M]
+    pricemaker bidder --config FILE [--connect EP] [--mode M] [--exit-on-finish]
+    pricemaker router --listen EP [--zenoh-config FILE]
 """
 
 from __future__ import annotations
@@ -55,6 +59,137 @@ def _simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _service_config(args: argparse.Namespace):
+    """The scenario config with the command line's network and clock overrides applied."""
+    import msgspec
+
+    from pricemaker.config import ConfigError, load_config
+
+    overrides = {"accounting": args.accounting} if getattr(args, "accounting", None) else {}
+    config = load_config(args.config, **overrides)
+    svc = config.services
+    z = svc.zenoh.with_endpoints(
+        mode=args.mode, listen=tuple(args.listen) if args.listen else None,
+        connect=tuple(args.connect) if args.connect else None)
+    changes: dict[str, object] = {}
+    if args.zenoh_config:
+        changes["config_file"] = str(args.zenoh_config)
+    if args.user:
+        changes["user"], changes["password"] = args.user, args.password
+    if args.lease_ms:
+        changes["lease_ms"] = args.lease_ms
+    clock = svc.clock
+    for field, value in (("mode", args.clock), ("gate_timeout_s", args.gate_timeout_s),
+                         ("speed", args.speed), ("start_timeout_s", args.start_timeout_s)):
+        if value is not None:
+            clock = msgspec.structs.replace(clock, **{field: value})
+    try:
+        z = msgspec.convert(msgspec.to_builtins(msgspec.structs.replace(z, **changes)),
+                            type(z))
+        svc = msgspec.structs.replace(svc, zenoh=z, clock=clock)
+        config = msgspec.convert(msgspec.to_builtins(
+            msgspec.structs.replace(config, services=svc)), type(config))
+    except msgspec.ValidationError as exc:
+        raise ConfigError(f"{args.config}: {exc}") from exc
+    return config
+
+
+def _emulator(args: argparse.Namespace) -> int:
+    from market_emulator.service import run_emulator
+    from pricemaker.services import install_stop_handlers
+
+    config = _service_config(args)
+    stop = install_stop_handlers()
+    result = run_emulator(config, args.out, stop=stop, figures=not args.no_figures,
+                          controller=args.controller)
+    s = result.summary
+    svc = s["service"]
+    print(f"emulator: {s['intervals']} intervals, revenue {s['revenue_per_day_aud']:.2f} $/day, "
+          f"{svc['bids_rejected_total']} bids rejected, {svc['intervals_without_bid']} "
+          f"intervals without a bid; outputs in {Path(args.out).resolve()}")
+    return 0 if result.complete else 130
+
+
+def _bidder(args: argparse.Namespace) -> int:
+    from bidder.service import BidderService
+    from pricemaker.services import install_stop_handlers
+
+    config = _service_config(args)
+    stop = install_stop_handlers()
+    stats = BidderService(config, args.controller, stop=stop,
+                          exit_on_finish=args.exit_on_finish).run()
+    print(f"bidder: {stats.bids_sent} bids sent over {len(stats.epochs)} epoch(s); "
+          f"market rejections {dict(stats.market_errors)}; bad input {dict(stats.bad_input)}")
+    return 0
+
+
+def _router(args: argparse.Namespace) -> int:
+    from gateway.session import ZenohConfig, open_session
+    from pricemaker.services import install_stop_handlers
+
+    cfg = ZenohConfig(mode="router", listen=tuple(args.listen or ()),
+                      config_file=str(args.zenoh_config) if args.zenoh_config else None)
+    stop = install_stop_handlers()
+    with open_session(cfg):
+        print(f"router listening on {', '.join(args.listen or ['(config file)'])}", flush=True)
+        stop.wait()
+    return 0
+
+
+def _run(args: argparse.Namespace) -> int:
+    from pricemaker.config import load_config
+    from pricemaker.services import RunFailed, run_loop
+
+    load_config(args.config)  # fail here, with the reason, before any process starts
+    extra: list[str] = []
+    if args.accounting:
+        extra += ["--accounting", args.accounting]
+    for flag in ("clock", "gate_timeout_s", "speed"):
+        value = getattr(args, flag)
+        if value is not None:
+            extra += [f"--{flag.replace('_', '-')}", str(value)]
+    try:
+        outputs = run_loop(args.config, args.controllers, args.out, extra_args=extra,
+                           verbose=args.verbose, figures=not args.no_figures)
+    except RunFailed as exc:
+        print(f"pricemaker run: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("pricemaker run: interrupted; services stopped", file=sys.stderr)
+        return 130
+    for name, out in outputs.items():
+        s = json.loads((out / "summary.json").read_text())
+        keys = ("intervals", "revenue_per_day_aud", "cleared_share", "generator_bid_share",
+                "violations_after_shield", "paper_figure", "wall_time_s")
+        print(json.dumps({"controller": name, **{k: s[k] for k in keys},
+                          "service": s["service"]}, indent=2))
+        print(f"outputs in {out.resolve()}")
+    return 0
+
+
+def _network_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", required=True, type=Path)
+    p.add_argument("--controller", default="mpc")
+    p.add_argument("--accounting", choices=("corrected", "faithful"), default=None)
+    p.add_argument("--mode", choices=("peer", "client", "router"), default=None,
+                   help="Zenoh mode (default: the config's, peer)")
+    p.add_argument("--listen", action="append", help="Zenoh endpoint to listen on (repeatable)")
+    p.add_argument("--connect", action="append", help="Zenoh endpoint to connect to (repeatable)")
+    p.add_argument("--zenoh-config", type=Path, default=None,
+                   help="Zenoh JSON5 file (authentication, access control)")
+    p.add_argument("--user", default=None, help="Zenoh user (user-password authentication)")
+    p.add_argument("--password", default=None)
+    p.add_argument("--lease-ms", type=int, default=None)
+    _clock_args(p)
+
+
+def _clock_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--clock", choices=("lockstep", "realtime"), default=None)
+    p.add_argument("--gate-timeout-s", type=float, default=None)
+    p.add_argument("--speed", type=float, default=None, help="real-time speed factor")
+    p.add_argument("--start-timeout-s", type=float, default=None)
+
+
 def _parser() -> argparse.ArgumentParser:
     from pricemaker.simulate import CONTROLLERS
 
@@ -81,6 +216,35 @@ def _parser() -> argparse.ArgumentParser:
     sim.add_argument("--no-figures", action="store_true")
     sim.add_argument("--no-progress", action="store_true")
     sim.set_defaults(func=_simulate)
+
+    run = sub.add_parser("run", help="the loop as separate processes: emulator and bidder")
+    run.add_argument("--config", required=True, type=Path)
+    run.add_argument("--controllers", nargs="+", default=["mpc"], choices=CONTROLLERS)
+    run.add_argument("--out", required=True, type=Path, help="output directory (one per controller)")
+    run.add_argument("--accounting", choices=("corrected", "faithful"), default=None)
+    run.add_argument("--no-figures", action="store_true")
+    p_clock = run.add_argument_group("clock")
+    p_clock.add_argument("--clock", choices=("lockstep", "realtime"), default=None)
+    p_clock.add_argument("--gate-timeout-s", type=float, default=None)
+    p_clock.add_argument("--speed", type=float, default=None)
+    run.set_defaults(func=_run)
+
+    emu = sub.add_parser("emulator", help="the market emulator service")
+    _network_args(emu)
+    emu.add_argument("--out", required=True, type=Path)
+    emu.add_argument("--no-figures", action="store_true")
+    emu.set_defaults(func=_emulator)
+
+    bid = sub.add_parser("bidder", help="the bidder service")
+    _network_args(bid)
+    bid.add_argument("--exit-on-finish", action="store_true",
+                     help="exit once the market reports the run finished")
+    bid.set_defaults(func=_bidder)
+
+    router = sub.add_parser("router", help="a Zenoh router (for runs across hosts)")
+    router.add_argument("--listen", action="append")
+    router.add_argument("--zenoh-config", type=Path, default=None)
+    router.set_defaults(func=_router)
     return p
 
 
@@ -88,12 +252,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
+    from gateway.session import SessionError
     from market_emulator.dataset import DatasetError
     from pricemaker.config import ConfigError
 
     try:
         return int(args.func(args))
-    except (ConfigError, DatasetError) as exc:
+    except (ConfigError, DatasetError, SessionError) as exc:
         print(f"pricemaker: error: {exc}", file=sys.stderr)
         return 2
     except BrokenPipeError:  # output piped into `head` and the like: not an error

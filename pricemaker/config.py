@@ -16,6 +16,8 @@ from typing import Annotated, Literal
 import msgspec
 from msgspec import Meta
 
+from gateway.session import ZenohConfig
+
 __all__ = [
     "BatteryConfig",
     "ConfigError",
@@ -24,6 +26,8 @@ __all__ = [
     "MPCConfig",
     "Offer",
     "ScenarioConfig",
+    "ServicesConfig",
+    "ZenohConfig",
     "load_config",
 ]
 
@@ -129,6 +133,43 @@ class MPCConfig(_Section):
     """proxsuite's absolute residual tolerance, in the same scaled units."""
 
 
+class ClockConfig(_Section):
+    """How the emulator service paces the intervals."""
+
+    mode: Literal["lockstep", "realtime"] = "lockstep"
+    """``lockstep``: each interval's gate closes as soon as every live bidder has bid (or
+    at ``gate_timeout_s``), then the next interval starts at once. ``realtime``: intervals
+    follow the wall clock, ``interval length / speed`` each; late bids miss the gate."""
+    speed: PositiveFloat = 1.0
+    """Real time only: how many times faster than the market's own clock."""
+    gate_timeout_s: PositiveFloat = 2.0
+    """Lockstep: longest wait for the live bidders' bids, seconds (with no bidder alive,
+    each interval waits this long, then clears with no bid). Real time ignores it: the
+    gate closes when the interval's wall-clock window (length / ``speed``) ends."""
+    start_timeout_s: NonNegativeFloat = 60.0
+    """Longest wait for the scenario's bidder to come alive before the first interval
+    (0: start at once); after it the run starts anyway and records no bids."""
+
+
+class ServicesConfig(_Section):
+    """The distributed run: names on the network, how to reach it, and the clock."""
+
+    prefix: str = "pm"
+    """First chunk(s) of every key."""
+    market_id: str = "emulated"
+    agent_id: str = "battery"
+    """The battery's agent id (its bid, dispatch and telemetry keys)."""
+    zenoh: ZenohConfig = ZenohConfig()
+    """The network: peer on loopback by default. ``pricemaker run`` fills in endpoints."""
+    clock: ClockConfig = ClockConfig()
+
+    def __post_init__(self) -> None:
+        from gateway.keys import Keys, validate_id
+
+        Keys(self.prefix, self.market_id)
+        validate_id("agent id", self.agent_id)
+
+
 class ScenarioConfig(_Section):
     """One scenario: data, market, battery, supervisor and accounting."""
 
@@ -145,6 +186,8 @@ class ScenarioConfig(_Section):
     accounting, to compare with their recorded figures (each step moves MW x 1 h of energy
     whatever the interval length; the battery's offer replaces the last of the other
     players' offers; the state of energy is clipped to its limits)."""
+    services: ServicesConfig = ServicesConfig()
+    """The services' names, network and clock (only the distributed run reads it)."""
 
 
 def load_config(path: str | Path, **overrides: object) -> ScenarioConfig:

@@ -22,10 +22,17 @@ from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
-__all__ = ["INTERVAL_COLUMNS", "IntervalRecord", "package_versions", "summarize",
-           "write_intervals_csv", "write_summary"]
+from gateway.messages import Bid, BidInfo
+
+if TYPE_CHECKING:
+    from market_emulator.env import IntervalOutcome
+
+__all__ = ["INTERVAL_COLUMNS", "IntervalRecord", "interval_record", "package_versions",
+           "summarize", "write_intervals_csv", "write_summary"]
 
 INTERVAL_COLUMNS = (
     "interval_end",
@@ -70,6 +77,35 @@ class IntervalRecord:
     violation_kinds: tuple[str, ...] = ()
     violation_after_shield: int = 0
     market_rejected: int = 0
+    controller_failed: int = 0
+
+
+def interval_record(outcome: IntervalOutcome, bid: Bid | None, *,
+                    violation_after_shield: bool) -> IntervalRecord:
+    """The row of one interval: the market's outcome and the bid the bidder sent (with
+    its :class:`~gateway.messages.BidInfo`); the same function for both runs."""
+    info = bid.info if bid is not None and bid.info is not None else BidInfo()
+    offered = bid is not None and not bid.abstain
+    return IntervalRecord(
+        interval_end=str(np.datetime_as_string(outcome.interval_end, unit="s")),
+        demand_mw=outcome.demand_mw,
+        clearing_price_aud_per_mwh=outcome.clearing.price_aud_per_mwh,
+        bid_price_aud_per_mwh=bid.price_aud_per_mwh if offered else float("nan"),
+        bid_power_mw=bid.power_mw if offered else 0.0,
+        dispatched_power_mw=outcome.clearing.battery_dispatch_mw,
+        soe_mwh=outcome.soe_mwh,
+        revenue_aud=outcome.revenue_aud,
+        shield_fired=int(info.shield_fired),
+        violation_before_shield=int(bool(info.violations_before_shield)),
+        forecast_price_aud_per_mwh=outcome.forecast_price_aud_per_mwh,
+        supervisor_power_mw=(info.supervisor_power_mw if info.supervisor_power_mw is not None
+                             else float("nan")),
+        unserved_mw=outcome.clearing.unserved_mw,
+        violation_kinds=info.violations_before_shield,
+        violation_after_shield=int(violation_after_shield),
+        market_rejected=int(outcome.rejected is not None),
+        controller_failed=int(info.controller_failed),
+    )
 
 
 def _cell(value: object) -> object:

@@ -13,26 +13,34 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-
+from bidder.agent import BidderCore
 from bidder.controller import Controller, MPCController
 from bidder.shield import Shield
 from market_emulator.env import MarketEnv
 from market_emulator.scenario import Scenario, build_scenario
 from pricemaker.config import ScenarioConfig
-from pricemaker.outputs import IntervalRecord, summarize, write_intervals_csv, write_summary
+from pricemaker.outputs import (IntervalRecord, interval_record, summarize, write_intervals_csv,
+                                write_summary)
 
-__all__ = ["CONTROLLERS", "SimulationResult", "make_controller", "run_simulation", "simulate"]
+__all__ = ["CONTROLLERS", "SimulationResult", "energy_hours", "make_controller", "run_simulation", "simulate"]
 
 log = logging.getLogger(__name__)
 
 CONTROLLERS = ("mpc",)
 
 
-def make_controller(name: str, scenario: Scenario, *, record: bool = False) -> Controller:
-    cfg = scenario.config
+def energy_hours(config: ScenarioConfig) -> float:
+    """Hours of energy one interval's MW move (the interval length; 1 h under the
+    ``faithful`` accounting), from the config alone: a bidder needs no market data."""
+    return 1.0 if config.accounting == "faithful" else config.data.resolution_min / 60.0
+
+
+def make_controller(name: str, scenario: Scenario | ScenarioConfig, *,
+                    record: bool = False) -> Controller:
+    cfg = scenario.config if isinstance(scenario, Scenario) else scenario
     if name == "mpc":
-        return MPCController(cfg.battery, scenario.energy_hours, cfg.mpc, record=record)
+        return MPCController(cfg.battery, energy_hours(cfg), cfg.mpc,
+                             agent_id=cfg.services.agent_id, record=record)
     raise ValueError(f"unknown controller {name!r} (known: {', '.join(CONTROLLERS)})")
 
 
@@ -52,39 +60,24 @@ def run_simulation(
 ) -> SimulationResult:
     """Run every interval of ``scenario`` with ``controller``; nothing is written."""
     cfg = scenario.config
-    env = MarketEnv(scenario)
+    env = MarketEnv(scenario, market_id=cfg.services.market_id, agent_id=cfg.services.agent_id)
     env.reset(seed=cfg.seed)
     shield = Shield(cfg.battery, scenario.energy_hours)
+    core = BidderCore(controller, shield, env.agent_id)
+    # The market's own check of the applied bid, independent of the bidder's shield: a
+    # shield bug cannot hide here.
+    audit = Shield(cfg.battery, scenario.energy_hours)
     records: list[IntervalRecord] = []
     started = time.perf_counter()
     steps: Iterable[int] = range(scenario.n_intervals)
     for _ in (progress(steps) if progress else steps):
         state = env.market_state()
         telemetry = env.telemetry()
-        out = controller.decide(state, telemetry)
-        decision = shield.apply(out.proposed, out.supervisor, state, telemetry)
-        # Checked again, independently of the decision: a shield bug cannot hide here.
-        after = shield.check(decision.bid, state, telemetry)
-        outcome = env.step_bid(decision.bid)
-        bid = decision.bid
-        records.append(IntervalRecord(
-            interval_end=np.datetime_as_string(outcome.interval_end, unit="s"),
-            demand_mw=outcome.demand_mw,
-            clearing_price_aud_per_mwh=outcome.clearing.price_aud_per_mwh,
-            bid_price_aud_per_mwh=bid.price_aud_per_mwh if bid else float("nan"),
-            bid_power_mw=bid.power_mw if bid else 0.0,
-            dispatched_power_mw=outcome.clearing.battery_dispatch_mw,
-            soe_mwh=outcome.soe_mwh,
-            revenue_aud=outcome.revenue_aud,
-            shield_fired=int(decision.fired),
-            violation_before_shield=int(decision.proposed.any),
-            forecast_price_aud_per_mwh=outcome.forecast_price_aud_per_mwh,
-            supervisor_power_mw=out.supervisor.power_mw if out.supervisor else float("nan"),
-            unserved_mw=outcome.clearing.unserved_mw,
-            violation_kinds=decision.proposed.kinds,
-            violation_after_shield=int(after.any),
-            market_rejected=int(outcome.rejected is not None),
-        ))
+        bid = core.act(state, telemetry)
+        offer = None if bid.abstain else bid
+        after = audit.check(offer, state, telemetry)
+        outcome = env.step_bid(offer)
+        records.append(interval_record(outcome, bid, violation_after_shield=after.any))
     wall = time.perf_counter() - started
     extra: dict[str, object] = {"wall_time_s": wall}
     if isinstance(controller, MPCController):

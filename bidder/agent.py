@@ -1,0 +1,42 @@
+"""The bidder's pure core: controller, then shield, then the bid that goes out.
+
+The same object runs in one process (``pricemaker simulate``) and in the bidder service,
+so the two make the same bid from the same state, bit for bit. It keeps no state of
+energy: each decision takes it from the plant's telemetry.
+"""
+
+from __future__ import annotations
+
+import msgspec
+
+from bidder.controller import Controller
+from bidder.shield import Shield
+from gateway.messages import Bid, BidInfo, MarketState, Telemetry
+
+__all__ = ["BidderCore"]
+
+
+class BidderCore:
+    """Turns (market state, telemetry) into the one bid of an interval."""
+
+    def __init__(self, controller: Controller, shield: Shield, agent_id: str):
+        self.controller = controller
+        self.shield = shield
+        self.agent_id = agent_id
+
+    def act(self, state: MarketState, telemetry: Telemetry, *, sequence: int = 0) -> Bid:
+        """The bid for ``state.interval_id`` (``abstain=True`` when there is none), with
+        what the shield found in :attr:`Bid.info`."""
+        out = self.controller.decide(state, telemetry)
+        decision = self.shield.apply(out.proposed, out.supervisor, state, telemetry)
+        info = BidInfo(
+            supervisor_power_mw=out.supervisor.power_mw if out.supervisor else None,
+            shield_fired=decision.fired,
+            violations_before_shield=decision.proposed.kinds,
+            controller_failed=out.proposed is None and out.supervisor is None,
+        )
+        common = {"agent_id": self.agent_id, "interval_id": state.interval_id,
+                  "sequence": sequence, "epoch": state.epoch, "info": info}
+        if decision.bid is None:
+            return Bid(price_aud_per_mwh=0.0, power_mw=0.0, abstain=True, **common)
+        return msgspec.structs.replace(decision.bid, **common)

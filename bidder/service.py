@@ -1,0 +1,236 @@
+"""The bidder service: supervisor and shield (later the policy) behind the gateway.
+
+Inputs:  ``<p>/market/<m>/state`` (MarketState), ``<p>/asset/<agent>/telemetry``
+         (Telemetry), ``<p>/market/<m>/dispatch/<agent>`` (Dispatch), ``status`` and the
+         agent's error key.
+Outputs: ``<p>/market/<m>/bid/<agent>`` (Bid); liveliness ``<p>/alive/bidder/<m>/<agent>``.
+
+It keeps nothing it cannot recompute: the state of energy comes only from Telemetry
+(the one with the same epoch and the interval before the state's), the sequence number
+of a bid is ``interval_id * 1000`` (a restarted bidder recomputes it), and a new epoch
+(a restarted emulator) resets the controller, as a fresh run would. On start it asks
+the emulator's queryables for the latest telemetry and state, so it resumes at once.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+
+from bidder.agent import BidderCore
+from bidder.shield import Shield
+from gateway.keys import Keys
+from gateway.messages import (
+    Dispatch,
+    ErrorReport,
+    MarketState,
+    MarketStatus,
+    MessageError,
+    Telemetry,
+    decode,
+    encode,
+)
+from gateway.session import QOS, ZenohConfig, open_session
+from pricemaker.config import ScenarioConfig
+
+__all__ = ["BidderService", "BidderStats", "SEQUENCE_PER_INTERVAL"]
+
+log = logging.getLogger(__name__)
+
+SEQUENCE_PER_INTERVAL = 1000
+"""Bid sequence = interval id x this + revision: increasing, and recomputable."""
+
+_QUEUE_SIZE = 10_000
+
+
+@dataclass
+class BidderStats:
+    states: int = 0
+    bids_sent: int = 0
+    epochs: list[str] = field(default_factory=list)
+    dispatch_accepted: int = 0
+    dispatch_not_accepted: int = 0
+    market_errors: Counter[str] = field(default_factory=Counter)
+    """Rejections the market reported on this agent's error key, by kind."""
+    bad_input: Counter[str] = field(default_factory=Counter)
+    """Inputs this bidder could not use, by stream (undecodable, missing telemetry, late)."""
+    finished: bool = False
+
+
+class BidderService:
+    """One battery's bidder. :meth:`run` blocks until stopped (or the market finishes)."""
+
+    def __init__(self, config: ScenarioConfig, controller: str = "mpc", *,
+                 zenoh: ZenohConfig | None = None, stop: threading.Event | None = None,
+                 exit_on_finish: bool = False, telemetry_wait_s: float = 1.0):
+        self.config = config
+        self.controller_name = controller
+        svc = config.services
+        self.zenoh = zenoh or svc.zenoh
+        self.keys = Keys(svc.prefix, svc.market_id)
+        self.agent_id = svc.agent_id
+        self.stop = stop or threading.Event()
+        self.exit_on_finish = exit_on_finish
+        self.telemetry_wait_s = telemetry_wait_s
+        self.stats = BidderStats()
+        self._inbox: queue.Queue[tuple[str, bytes]] = queue.Queue(_QUEUE_SIZE)
+        self._epoch: str | None = None
+        self._core: BidderCore | None = None
+        self._telemetry: Telemetry | None = None
+        self._last_bid_interval = -1
+        self._pending: MarketState | None = None
+
+    def _new_core(self) -> BidderCore:
+        from pricemaker.simulate import energy_hours, make_controller
+
+        ctrl = make_controller(self.controller_name, self.config)
+        return BidderCore(ctrl, Shield(self.config.battery, energy_hours(self.config)),
+                          self.agent_id)
+
+    # ------------------------------------------------------------ callbacks: queue only
+    def _cb(self, stream: str):
+        def put(sample) -> None:
+            self._inbox.put((stream, sample.payload.to_bytes()))
+        return put
+
+    # ------------------------------------------------------------ handling
+    def _decode(self, stream: str, payload: bytes, type_):
+        try:
+            return decode(payload, type_)
+        except MessageError as exc:
+            self.stats.bad_input[f"{stream}_undecodable"] += 1
+            log.warning("ignored a %s sample: %s", stream, exc)
+            return None
+
+    def _handle(self, stream: str, payload: bytes) -> None:
+        if stream == "telemetry":
+            tel = self._decode(stream, payload, Telemetry)
+            if tel is not None and tel.agent_id == self.agent_id:
+                self._on_epoch(tel.epoch)
+                if tel.epoch == self._epoch and (self._telemetry is None
+                                                 or tel.interval_id >= self._telemetry.interval_id):
+                    self._telemetry = tel
+        elif stream == "state":
+            state = self._decode(stream, payload, MarketState)
+            if state is not None:
+                self.stats.states += 1
+                self._on_epoch(state.epoch)
+                if state.epoch == self._epoch and state.interval_id > self._last_bid_interval:
+                    if self._pending is None or state.interval_id >= self._pending.interval_id:
+                        self._pending = state  # a newer state supersedes an unanswered one
+        elif stream == "dispatch":
+            d = self._decode(stream, payload, Dispatch)
+            if d is not None and d.epoch == self._epoch:
+                if d.accepted:
+                    self.stats.dispatch_accepted += 1
+                else:
+                    self.stats.dispatch_not_accepted += 1
+        elif stream == "status":
+            st = self._decode(stream, payload, MarketStatus)
+            if st is not None:
+                self._on_epoch(st.epoch)
+                if st.status == "finished" and st.epoch == self._epoch:
+                    self.stats.finished = True
+        elif stream == "error":
+            rep = self._decode(stream, payload, ErrorReport)
+            if rep is not None:
+                self.stats.market_errors[rep.kind] += 1
+                log.warning("the market rejected input on %s: %s", rep.source_key, rep.reason)
+
+    def _on_epoch(self, epoch: str) -> None:
+        if epoch == self._epoch:
+            return
+        if self._epoch is not None:
+            log.info("new market epoch %s (was %s): resynchronising", epoch, self._epoch)
+        self._epoch = epoch
+        self.stats.epochs.append(epoch)
+        self._core = self._new_core()  # a fresh run, as the in-process one starts
+        self._telemetry = None
+        self._last_bid_interval = -1
+        self._pending = None
+        self.stats.finished = False
+
+    def _drain(self, timeout: float) -> None:
+        try:
+            stream, payload = self._inbox.get(timeout=timeout)
+        except queue.Empty:
+            return
+        self._handle(stream, payload)
+        while True:
+            try:
+                stream, payload = self._inbox.get_nowait()
+            except queue.Empty:
+                return
+            self._handle(stream, payload)
+
+    def _query(self, session, key: str, stream: str) -> None:
+        try:
+            for reply in session.get(key, timeout=1.0):
+                if reply.ok is not None:
+                    self._handle(stream, reply.ok.payload.to_bytes())
+        except Exception as exc:  # no emulator yet, or it went away: the stream resumes it
+            log.info("query %s: %s", key, exc)
+
+    def _telemetry_for(self, session, state: MarketState) -> Telemetry | None:
+        want = state.interval_id - 1
+
+        def ok() -> bool:
+            t = self._telemetry
+            return t is not None and t.epoch == state.epoch and t.interval_id == want
+
+        deadline = time.monotonic() + self.telemetry_wait_s
+        while not ok() and time.monotonic() < deadline and not self.stop.is_set():
+            self._drain(0.01)
+            if self._pending is not state:
+                return None  # superseded while waiting
+        if not ok():
+            self._query(session, self.keys.telemetry(self.agent_id), "telemetry")
+        return self._telemetry if ok() else None
+
+    # ------------------------------------------------------------ run
+    def run(self) -> BidderStats:
+        k, agent = self.keys, self.agent_id
+        with open_session(self.zenoh) as session:
+            bid_pub = session.declare_publisher(k.bid(agent), **QOS["bid"].publisher_kwargs())
+            subs = [session.declare_subscriber(key, self._cb(stream)) for stream, key in (
+                ("state", k.state), ("telemetry", k.telemetry(agent)),
+                ("dispatch", k.dispatch(agent)), ("status", k.status), ("error", k.error(agent)))]
+            # Subscribed first, then announced: the emulator waits for this token.
+            token = session.liveliness().declare_token(k.alive("bidder", agent))
+            self._query(session, k.telemetry(agent), "telemetry")
+            self._query(session, k.state, "state")
+            log.info("bidder %s up (market %s)", agent, k.market_id)
+            while not self.stop.is_set():
+                if self.exit_on_finish and self.stats.finished:
+                    break
+                if self._pending is None:
+                    self._drain(0.1)
+                    continue
+                state = self._pending
+                tel = self._telemetry_for(session, state)
+                if self._pending is not state:
+                    continue
+                self._pending = None
+                if tel is None:
+                    self.stats.bad_input["missing_telemetry"] += 1
+                    log.warning("interval %d: no telemetry for interval %d: no bid",
+                                state.interval_id, state.interval_id - 1)
+                    continue
+                if state.gate_closure_unix_s is not None and time.time() > state.gate_closure_unix_s:
+                    self.stats.bad_input["state_after_gate_closure"] += 1
+                    continue
+                assert self._core is not None
+                bid = self._core.act(state, tel,
+                                     sequence=state.interval_id * SEQUENCE_PER_INTERVAL)
+                bid_pub.put(encode(bid))
+                self.stats.bids_sent += 1
+                self._last_bid_interval = state.interval_id
+            token.undeclare()
+            for s in subs:
+                s.undeclare()
+        log.info("bidder %s stopped: %d bids sent", agent, self.stats.bids_sent)
+        return self.stats

@@ -1,0 +1,135 @@
+"""Zenoh session set-up from config, and the QoS of each stream.
+
+Default: a peer on loopback with explicit endpoints and multicast scouting off, so a
+test or a laptop run never talks to anything it did not name. Client or router mode,
+remote endpoints and a Zenoh JSON5 file (authentication, access control, TLS) come from
+config: the same services then run across hosts through a router with no code change.
+
+Open sessions only inside the process that uses them (never across ``fork``) and close
+them with ``with``.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated, Literal
+
+import msgspec
+from msgspec import Meta
+
+__all__ = ["QOS", "Qos", "SessionError", "ZenohConfig", "open_session", "zenoh_config"]
+
+log = logging.getLogger(__name__)
+
+
+class SessionError(RuntimeError):
+    """A Zenoh session could not be opened (bad config, nothing to connect to, refused)."""
+
+
+class ZenohConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """How a process joins the Zenoh network."""
+
+    mode: Literal["peer", "client", "router"] = "peer"
+    listen: tuple[str, ...] = ()
+    """Endpoints to listen on, e.g. ``tcp/127.0.0.1:7447``."""
+    connect: tuple[str, ...] = ()
+    """Endpoints to connect to (a router, or a peer that listens)."""
+    multicast_scouting: bool = False
+    """Zenoh's multicast discovery; off by default (explicit endpoints only)."""
+    config_file: str | None = None
+    """A Zenoh JSON5 file applied first (authentication, access control, TLS); the fields
+    above then override its mode and endpoints when they are given."""
+    user: str | None = None
+    """User name for Zenoh user-password authentication (``password`` with it)."""
+    password: str | None = None
+    lease_ms: Annotated[int, Meta(ge=500)] | None = None
+    """Transport lease: how soon a dead peer is noticed (Zenoh's default is 10 s)."""
+
+    def __post_init__(self) -> None:
+        if (self.user is None) != (self.password is None):
+            raise ValueError("zenoh.user and zenoh.password go together")
+
+    def with_endpoints(self, *, mode: str | None = None, listen: tuple[str, ...] | None = None,
+                       connect: tuple[str, ...] | None = None) -> ZenohConfig:
+        changes: dict[str, object] = {}
+        if mode is not None:
+            changes["mode"] = mode
+        if listen is not None:
+            changes["listen"] = tuple(listen)
+        if connect is not None:
+            changes["connect"] = tuple(connect)
+        return msgspec.convert(msgspec.structs.asdict(msgspec.structs.replace(self, **changes)),
+                               ZenohConfig)
+
+
+def zenoh_config(cfg: ZenohConfig):  # -> zenoh.Config (imported lazily)
+    import zenoh
+
+    if cfg.config_file:
+        path = Path(cfg.config_file)
+        if not path.is_file():
+            raise SessionError(f"zenoh config file {path} does not exist")
+        try:
+            zc = zenoh.Config.from_file(str(path))
+        except Exception as exc:  # zenoh raises its own ZError
+            raise SessionError(f"zenoh config file {path}: {exc}") from exc
+    else:
+        zc = zenoh.Config()
+    zc.insert_json5("mode", json.dumps(cfg.mode))
+    if cfg.listen or not cfg.config_file:
+        zc.insert_json5("listen/endpoints", json.dumps(list(cfg.listen)))
+    if cfg.connect or not cfg.config_file:
+        zc.insert_json5("connect/endpoints", json.dumps(list(cfg.connect)))
+    zc.insert_json5("scouting/multicast/enabled", json.dumps(cfg.multicast_scouting))
+    if cfg.user is not None:
+        zc.insert_json5("transport/auth/usrpwd",
+                        json.dumps({"user": cfg.user, "password": cfg.password}))
+    if cfg.lease_ms is not None:
+        zc.insert_json5("transport/link/tx/lease", json.dumps(cfg.lease_ms))
+    return zc
+
+
+def open_session(cfg: ZenohConfig):  # -> zenoh.Session
+    """Open a session (use it as a context manager); :class:`SessionError` says why not."""
+    import zenoh
+
+    try:
+        return zenoh.open(zenoh_config(cfg))
+    except SessionError:
+        raise
+    except Exception as exc:
+        raise SessionError(f"cannot open a Zenoh {cfg.mode} session "
+                           f"(listen {list(cfg.listen)}, connect {list(cfg.connect)}): {exc}") from exc
+
+
+@dataclass(frozen=True)
+class Qos:
+    """The delivery of one stream (``../shared/DESIGN.md``, "Delivery, per stream")."""
+
+    priority: str
+    congestion: str
+    express: bool = False
+
+    def publisher_kwargs(self) -> dict[str, object]:
+        import zenoh
+
+        return {
+            "encoding": zenoh.Encoding.APPLICATION_JSON,
+            "priority": getattr(zenoh.Priority, self.priority),
+            "congestion_control": getattr(zenoh.CongestionControl, self.congestion),
+            "express": self.express,
+        }
+
+
+QOS: dict[str, Qos] = {
+    # The control loop: never dropped by congestion; a gap is still detected by
+    # (epoch, interval id) and repaired by query.
+    "market": Qos("DATA_HIGH", "BLOCK", express=True),
+    # Bids are small and on the critical path: interactive priority, sent at once.
+    "bid": Qos("INTERACTIVE_HIGH", "BLOCK", express=True),
+    # Rejections are advisory: their count in the summary is what is authoritative.
+    "error": Qos("DATA", "DROP"),
+}

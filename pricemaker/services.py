@@ -1,0 +1,112 @@
+"""Process entry points of the services, and ``pricemaker run``: the loop as OS processes.
+
+Each service runs in its own process, opens its Zenoh session there, and stops cleanly on
+SIGINT or SIGTERM (the emulator then writes what it has cleared, marked incomplete).
+``run_loop`` starts the emulator and the bidder as separate processes (a fresh
+interpreter each: no Zenoh state crosses a ``fork``), waits for them, and stops both on
+Ctrl-C or when either fails.
+"""
+
+from __future__ import annotations
+
+import logging
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+__all__ = ["RunFailed", "free_tcp_port", "install_stop_handlers", "run_loop"]
+
+log = logging.getLogger(__name__)
+
+
+class RunFailed(RuntimeError):
+    """A service of the loop failed; the text says which and how."""
+
+
+def install_stop_handlers() -> threading.Event:
+    """SIGINT and SIGTERM set the returned event (the service finishes its step and stops)."""
+    stop = threading.Event()
+
+    def handler(signum, frame) -> None:  # noqa: ARG001
+        log.info("signal %d: stopping", signum)
+        stop.set()
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+    return stop
+
+
+def free_tcp_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@dataclass
+class _Proc:
+    name: str
+    popen: subprocess.Popen
+
+    def stop(self, grace_s: float = 10.0) -> int:
+        if self.popen.poll() is None:
+            self.popen.send_signal(signal.SIGTERM)
+            try:
+                self.popen.wait(grace_s)
+            except subprocess.TimeoutExpired:
+                log.warning("%s did not stop in %.0f s: killed", self.name, grace_s)
+                self.popen.kill()
+                self.popen.wait()
+        return int(self.popen.returncode)
+
+
+def _cli(*args: str) -> list[str]:
+    return [sys.executable, "-m", "pricemaker.cli", *args]
+
+
+def run_loop(config: Path, controllers: Sequence[str], out_dir: Path, *,
+             extra_args: Sequence[str] = (), verbose: bool = False,
+             figures: bool = True, poll_s: float = 0.05) -> dict[str, Path]:
+    """Run each controller's loop (emulator + bidder processes) into ``out_dir/<name>``."""
+    outputs: dict[str, Path] = {}
+    for name in controllers:
+        out = out_dir / name
+        port = free_tcp_port()
+        endpoint = f"tcp/127.0.0.1:{port}"
+        common = ["--config", str(config), *extra_args]
+        flags = ["-v"] if verbose else []
+        emu = _Proc("emulator", subprocess.Popen(_cli(
+            *flags, "emulator", *common, "--controller", name, "--out", str(out),
+            "--listen", endpoint, *([] if figures else ["--no-figures"]))))
+        bid = _Proc("bidder", subprocess.Popen(_cli(
+            *flags, "bidder", *common, "--controller", name, "--connect", endpoint,
+            "--exit-on-finish")))
+        procs = (emu, bid)
+        try:
+            while True:
+                rc_emu, rc_bid = emu.popen.poll(), bid.popen.poll()
+                if rc_emu is not None:
+                    if rc_emu != 0:
+                        bid.stop()
+                        raise RunFailed(f"{name}: the emulator exited with code {rc_emu}")
+                    try:  # the bidder ends by itself once it sees the run finished
+                        bid.popen.wait(15.0)
+                    except subprocess.TimeoutExpired:
+                        bid.stop()
+                    break
+                if rc_bid is not None:
+                    emu.stop()
+                    raise RunFailed(f"{name}: the bidder exited with code {rc_bid} "
+                                    "before the run finished")
+                time.sleep(poll_s)
+        except KeyboardInterrupt:
+            for p in procs:
+                p.stop()
+            raise
+        outputs[name] = out
+    return outputs
