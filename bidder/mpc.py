@@ -25,7 +25,9 @@ window) and made strictly convex by a small quadratic term (``MPCConfig.regulari
 A proxsuite dense problem object is built once per (form, mode) and warm-started every
 interval from its previous solution shifted by one step. proxsuite's defaults suit these
 LP-like QPs badly: with ``rho`` = 1e-6 it reports "solved" on wrong answers; ``rho`` =
-1e-3 is correct and fast (measured; see README). Every problem here is feasible by
+1e-3 is correct and fast (measured; see README). proxsuite's portable build is used
+(:mod:`bidder._proxsuite`): its vectorised builds make the last bits of a plan depend on
+heap addresses. Every problem here is feasible by
 construction (idling is), so proxsuite's infeasibility detection, which misfires on
 them, is switched off.
 """
@@ -38,7 +40,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
-import proxsuite
+from bidder._proxsuite import proxsuite
 
 from pricemaker.battery import SOE_TOLERANCE_MWH
 from pricemaker.config import BatteryConfig, MPCConfig

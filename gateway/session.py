@@ -45,6 +45,8 @@ class ZenohConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fiel
     user: str | None = None
     """User name for Zenoh user-password authentication (``password`` with it)."""
     password: str | None = None
+    credentials_file: str | None = None
+    """Router or listening peer: the ``user:password`` file it authenticates others with."""
     lease_ms: Annotated[int, Meta(ge=500)] | None = None
     """Transport lease: how soon a dead peer is noticed (Zenoh's default is 10 s)."""
 
@@ -84,9 +86,19 @@ def zenoh_config(cfg: ZenohConfig):  # -> zenoh.Config (imported lazily)
     if cfg.connect or not cfg.config_file:
         zc.insert_json5("connect/endpoints", json.dumps(list(cfg.connect)))
     zc.insert_json5("scouting/multicast/enabled", json.dumps(cfg.multicast_scouting))
+    if cfg.connect and not cfg.config_file:
+        # A peer that starts before the one it connects to (or outlives it) retries soon:
+        # Zenoh's default first retry is after 1 s, doubling to 4 s.
+        zc.insert_json5("connect/retry", json.dumps(
+            {"period_init_ms": 50, "period_max_ms": 500, "period_increase_factor": 2}))
     if cfg.user is not None:
         zc.insert_json5("transport/auth/usrpwd",
                         json.dumps({"user": cfg.user, "password": cfg.password}))
+    if cfg.credentials_file is not None:
+        if not Path(cfg.credentials_file).is_file():
+            raise SessionError(f"credentials file {cfg.credentials_file} does not exist")
+        zc.insert_json5("transport/auth/usrpwd/dictionary_file",
+                        json.dumps(str(Path(cfg.credentials_file).resolve())))
     if cfg.lease_ms is not None:
         zc.insert_json5("transport/link/tx/lease", json.dumps(cfg.lease_ms))
     return zc

@@ -107,7 +107,7 @@ def _emulator(args: argparse.Namespace) -> int:
     print(f"emulator: {s['intervals']} intervals, revenue {s['revenue_per_day_aud']:.2f} $/day, "
           f"{svc['bids_rejected_total']} bids rejected, {svc['intervals_without_bid']} "
           f"intervals without a bid; outputs in {Path(args.out).resolve()}")
-    return 0 if result.complete else 130
+    return 0 if result.complete else (stop.exit_code or 1)
 
 
 def _bidder(args: argparse.Namespace) -> int:
@@ -120,7 +120,7 @@ def _bidder(args: argparse.Namespace) -> int:
                           exit_on_finish=args.exit_on_finish).run()
     print(f"bidder: {stats.bids_sent} bids sent over {len(stats.epochs)} epoch(s); "
           f"market rejections {dict(stats.market_errors)}; bad input {dict(stats.bad_input)}")
-    return 0
+    return stop.exit_code if stop.is_set() else 0
 
 
 def _router(args: argparse.Namespace) -> int:
@@ -128,7 +128,8 @@ def _router(args: argparse.Namespace) -> int:
     from pricemaker.services import install_stop_handlers
 
     cfg = ZenohConfig(mode="router", listen=tuple(args.listen or ()),
-                      config_file=str(args.zenoh_config) if args.zenoh_config else None)
+                      config_file=str(args.zenoh_config) if args.zenoh_config else None,
+                      credentials_file=str(args.credentials.resolve()) if args.credentials else None)
     stop = install_stop_handlers()
     with open_session(cfg):
         print(f"router listening on {', '.join(args.listen or ['(config file)'])}", flush=True)
@@ -243,7 +244,10 @@ def _parser() -> argparse.ArgumentParser:
 
     router = sub.add_parser("router", help="a Zenoh router (for runs across hosts)")
     router.add_argument("--listen", action="append")
-    router.add_argument("--zenoh-config", type=Path, default=None)
+    router.add_argument("--zenoh-config", type=Path, default=None,
+                        help="Zenoh JSON5 file, e.g. configs/zenoh/router-acl.json5")
+    router.add_argument("--credentials", type=Path, default=None,
+                        help="user:password file for user-password authentication")
     router.set_defaults(func=_router)
     return p
 

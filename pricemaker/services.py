@@ -29,12 +29,23 @@ class RunFailed(RuntimeError):
     """A service of the loop failed; the text says which and how."""
 
 
-def install_stop_handlers() -> threading.Event:
+class StopEvent(threading.Event):
+    """Set by SIGINT or SIGTERM; remembers which (exit with ``128 + signum``)."""
+
+    signum: int | None = None
+
+    @property
+    def exit_code(self) -> int:
+        return 128 + self.signum if self.signum else 0
+
+
+def install_stop_handlers() -> StopEvent:
     """SIGINT and SIGTERM set the returned event (the service finishes its step and stops)."""
-    stop = threading.Event()
+    stop = StopEvent()
 
     def handler(signum, frame) -> None:  # noqa: ARG001
         log.info("signal %d: stopping", signum)
+        stop.signum = signum
         stop.set()
 
     signal.signal(signal.SIGINT, handler)
@@ -99,10 +110,11 @@ def run_loop(config: Path, controllers: Sequence[str], out_dir: Path, *,
                     except subprocess.TimeoutExpired:
                         bid.stop()
                     break
-                if rc_bid is not None:
+                if rc_bid is not None and rc_bid != 0:
                     emu.stop()
                     raise RunFailed(f"{name}: the bidder exited with code {rc_bid} "
                                     "before the run finished")
+                # rc_bid == 0: the bidder saw the run finish; the emulator is writing.
                 time.sleep(poll_s)
         except KeyboardInterrupt:
             for p in procs:

@@ -1,0 +1,101 @@
+"""The wire contract: JSON objects with the schema's field names, strict decoding."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from gateway.messages import (
+    SCHEMA_VERSION,
+    Bid,
+    BidInfo,
+    Clearing,
+    Dispatch,
+    ErrorReport,
+    MarketState,
+    MarketStatus,
+    MessageError,
+    Telemetry,
+    decode,
+    encode,
+)
+
+STATE = MarketState(
+    market_id="emulated", interval_id=3, interval_end="2018-06-02T02:00:00", interval_hours=0.5,
+    step_of_day=3, steps_per_day=48, price_forecast_aud_per_mwh=(72.0, 74.5, -30.25),
+    demand_forecast_mw=(1301.5, 1290.0, 1288.0), last_clearing_price_aud_per_mwh=None,
+    price_cap_aud_per_mwh=14200.0, price_floor_aud_per_mwh=-1000.0, epoch="e1",
+    gate_closure_unix_s=None)
+
+EXAMPLES = [
+    STATE,
+    Bid(agent_id="battery", interval_id=3, price_aud_per_mwh=72.0, power_mw=-150.0,
+        sequence=3000, epoch="e1", info=BidInfo(supervisor_power_mw=-150.0)),
+    Bid(agent_id="battery", interval_id=4, price_aud_per_mwh=0.0, power_mw=0.0, abstain=True),
+    Clearing(market_id="emulated", epoch="e1", interval_id=3, interval_end="2018-06-02T02:00:00",
+             clearing_price_aud_per_mwh=74.0, demand_mw=1301.5, dispatched_total_mw=1301.5,
+             unserved_mw=0.0),
+    Dispatch(market_id="emulated", epoch="e1", agent_id="battery", interval_id=3,
+             dispatched_power_mw=-150.0, clearing_price_aud_per_mwh=74.0, revenue_aud=-5550.0,
+             accepted=True),
+    Telemetry(agent_id="battery", interval_id=2, soe_mwh=75.0, soe_min_mwh=0.0, soe_max_mwh=1029.0,
+              max_discharge_mw=300.0, max_charge_mw=300.0, epoch="e1"),
+    MarketStatus(market_id="emulated", epoch="e1", status="running", next_interval_id=4,
+                 intervals=5809),
+    ErrorReport(source_key="pm/market/emulated/bid/battery", kind="decode", reason="bad"),
+]
+
+
+@pytest.mark.parametrize("message", EXAMPLES, ids=lambda m: type(m).__name__)
+def test_round_trip_and_field_names(message) -> None:
+    payload = encode(message)
+    obj = json.loads(payload.decode("utf-8"))  # plain JSON any client can read
+    assert set(obj) == set(message.__struct_fields__)
+    assert obj["schema_version"] == SCHEMA_VERSION
+    assert decode(payload, type(message)) == message
+
+
+def test_unknown_field_is_rejected_with_its_name() -> None:
+    obj = json.loads(encode(EXAMPLES[1]))
+    obj["power_kw"] = 1.0
+    with pytest.raises(MessageError, match="power_kw"):
+        decode(json.dumps(obj).encode(), Bid)
+
+
+@pytest.mark.parametrize("payload, match", [
+    (b"\xff\xfe not json", "malformed|invalid"),
+    (b'{"agent_id": "battery"}', "missing required field"),
+    (b'{"agent_id": "battery", "interval_id": "3", "price_aud_per_mwh": 1, "power_mw": 1}',
+     "Expected `int`"),
+    (b"[1, 2, 3]", "Expected `object`"),
+])
+def test_invalid_payloads_say_why(payload, match) -> None:
+    with pytest.raises(MessageError, match=match):
+        decode(payload, Bid)
+
+
+def test_other_schema_version_is_rejected() -> None:
+    obj = json.loads(encode(EXAMPLES[1]))
+    obj["schema_version"] = SCHEMA_VERSION + 1
+    with pytest.raises(MessageError, match="schema_version"):
+        decode(json.dumps(obj).encode(), Bid)
+
+
+@given(st.lists(st.floats(allow_nan=False, allow_infinity=False), min_size=1, max_size=300),
+       st.floats(allow_nan=False, allow_infinity=False))
+def test_floats_cross_the_wire_exactly(prices, soe) -> None:
+    # The distributed run equals the in-process one bit for bit only if they do.
+    state = decode(encode(_with(STATE, price_forecast_aud_per_mwh=tuple(prices))), MarketState)
+    assert state.price_forecast_aud_per_mwh == tuple(prices)
+    tel = decode(encode(_with(EXAMPLES[5], soe_mwh=soe)), Telemetry)
+    assert tel.soe_mwh == soe and math.copysign(1.0, tel.soe_mwh) == math.copysign(1.0, soe)
+
+
+def _with(msg, **changes):
+    import msgspec
+
+    return msgspec.structs.replace(msg, **changes)

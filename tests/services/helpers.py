@@ -1,0 +1,141 @@
+"""Real processes on loopback for the service tests: configs, launch, observe, compare."""
+
+from __future__ import annotations
+
+import csv
+import io
+import os
+import queue
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from datetime import datetime
+from pathlib import Path
+
+import msgspec
+
+from pricemaker.config import ScenarioConfig, load_config
+from tests.conftest import PAPER_CONFIG, REPO
+
+START = "2018-06-02T00:00:00"
+
+
+def write_config(tmp_path: Path, *, end: str = "2018-06-08T00:00:00", name: str = "short",
+                 clock: dict | None = None, zenoh: dict | None = None,
+                 resolution_min: int = 30) -> Path:
+    """The paper's scenario cut to ``[START, end]``, with service settings, as a YAML file."""
+    cfg = msgspec.to_builtins(load_config(PAPER_CONFIG), builtin_types=(datetime,))
+    cfg["name"] = name
+    cfg["data"]["end"] = datetime.fromisoformat(end)
+    cfg["data"]["resolution_min"] = resolution_min
+    cfg["services"]["clock"].update(clock or {})
+    cfg["services"]["zenoh"].update(zenoh or {})
+    path = tmp_path / f"{name}.yaml"
+    path.write_bytes(msgspec.yaml.encode(cfg))
+    msgspec.yaml.decode(path.read_bytes(), type=ScenarioConfig)  # valid, or fail here
+    return path
+
+
+def simulate_csv(config: Path, out: Path) -> str:
+    from pricemaker.simulate import simulate
+
+    simulate(load_config(config), "mpc", out, figures=False)
+    return (out / "intervals.csv").read_text()
+
+
+def read_rows(path: Path) -> list[dict[str, str]]:
+    return list(csv.DictReader(io.StringIO(path.read_text())))
+
+
+@dataclass
+class Service:
+    name: str
+    popen: subprocess.Popen
+    log: Path
+
+    def output(self) -> str:
+        return self.log.read_text(errors="replace")
+
+    def wait(self, timeout: float) -> int:
+        try:
+            return self.popen.wait(timeout)
+        except subprocess.TimeoutExpired as exc:
+            raise AssertionError(f"{self.name} still running after {timeout} s; its log:\n"
+                                 f"{self.output()[-3000:]}") from exc
+
+    def kill9(self) -> None:
+        self.popen.send_signal(signal.SIGKILL)
+        self.popen.wait(10)
+
+    def stop(self) -> None:
+        if self.popen.poll() is None:
+            self.popen.send_signal(signal.SIGTERM)
+            try:
+                self.popen.wait(10)
+            except subprocess.TimeoutExpired:
+                self.popen.kill()
+                self.popen.wait()
+
+
+def start(name: str, tmp_path: Path, *args: str) -> Service:
+    """``pricemaker <args>`` in a fresh interpreter, its output in ``tmp_path/<name>.log``."""
+    log = tmp_path / f"{name}.log"
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    f = log.open("ab")
+    p = subprocess.Popen([sys.executable, "-m", "pricemaker.cli", "-v", *args],
+                         stdout=f, stderr=subprocess.STDOUT, cwd=REPO, env=env)
+    f.close()
+    return Service(name, p, log)
+
+
+def wait_for(predicate, timeout: float, what: str, poll: float = 0.02):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(poll)
+    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+
+class Observer:
+    """A test's own Zenoh session: collects decoded samples of the keys it is told."""
+
+    def __init__(self, session):
+        self.session = session
+        self.samples: dict[str, queue.Queue] = {}
+        self._subs = []
+
+    def watch(self, key: str, type_) -> queue.Queue:
+        from gateway.messages import decode
+
+        q: queue.Queue = queue.Queue()
+        self._subs.append(self.session.declare_subscriber(
+            key, lambda s: q.put(decode(s.payload.to_bytes(), type_))))
+        self.samples[key] = q
+        return q
+
+
+def drain(q: queue.Queue) -> list:
+    out = []
+    while True:
+        try:
+            out.append(q.get_nowait())
+        except queue.Empty:
+            return out
+
+
+def wait_market(session, timeout: float = 60.0):
+    """Block until the emulator answers on its status key (this session is connected)."""
+    from gateway.keys import Keys
+    from gateway.messages import MarketStatus, decode
+
+    def ask():
+        for reply in session.get(Keys().status, timeout=0.5):
+            if reply.ok is not None:
+                return decode(reply.ok.payload.to_bytes(), MarketStatus)
+        return None
+
+    return wait_for(ask, timeout, "the emulator's status", poll=0.05)
