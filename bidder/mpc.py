@@ -24,8 +24,10 @@ Each QP is scaled (power / max power, energy / energy range, price / max |price|
 window) and made strictly convex by a small quadratic term (``MPCConfig.regularization``).
 A proxsuite dense problem object is built once per (form, mode) and warm-started every
 interval from its previous solution shifted by one step. proxsuite's defaults suit these
-LP-like QPs badly: with ``rho`` = 1e-6 it reports "solved" on wrong answers; ``rho`` =
-1e-3 is correct and fast (measured; see README). proxsuite's portable build is used
+LP-like QPs badly: with ``rho`` = 1e-6 it reports "solved" on wrong answers. ``rho`` =
+1e-4 with ``mu_in`` = 1 is correct (within 1e-5 of the MILP on the paper run) and takes
+~10 iterations per interval in the closed loop, against ~18 for ``rho`` = 1e-3 with
+``mu_in`` = 0.1 (measured; see README). proxsuite's portable build is used
 (:mod:`bidder._proxsuite`): its vectorised builds make the last bits of a plan depend on
 heap addresses. Every problem here is feasible by
 construction (idling is), so proxsuite's infeasibility detection, which misfires on
@@ -145,8 +147,8 @@ class PriceTakerMPC:
         s.eps_abs = self.config.tolerance
         s.eps_rel = 0.0
         s.max_iter = 5000
-        s.default_rho = 1e-3
-        s.default_mu_in = 1e-1
+        s.default_rho = 1e-4
+        s.default_mu_in = 1.0
         s.eps_primal_inf = 1e-15
         s.eps_dual_inf = 1e-15
         s.verbose = False

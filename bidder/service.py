@@ -59,6 +59,8 @@ class BidderStats:
     bad_input: Counter[str] = field(default_factory=Counter)
     """Inputs this bidder could not use, by stream (undecodable, missing telemetry, late)."""
     finished: bool = False
+    decide_s: list[float] = field(default_factory=list)
+    """Per bid: time from the state's arrival in this process to the bid's publication."""
 
 
 class BidderService:
@@ -77,12 +79,13 @@ class BidderService:
         self.exit_on_finish = exit_on_finish
         self.telemetry_wait_s = telemetry_wait_s
         self.stats = BidderStats()
-        self._inbox: queue.Queue[tuple[str, bytes]] = queue.Queue(_QUEUE_SIZE)
+        self._inbox: queue.Queue[tuple[str, bytes, float]] = queue.Queue(_QUEUE_SIZE)
         self._epoch: str | None = None
         self._core: BidderCore | None = None
         self._telemetry: Telemetry | None = None
         self._last_bid_interval = -1
         self._pending: MarketState | None = None
+        self._pending_since = 0.0
 
     def _new_core(self) -> BidderCore:
         from pricemaker.simulate import energy_hours, make_controller
@@ -94,7 +97,7 @@ class BidderService:
     # ------------------------------------------------------------ callbacks: queue only
     def _cb(self, stream: str):
         def put(sample) -> None:
-            self._inbox.put((stream, sample.payload.to_bytes()))
+            self._inbox.put((stream, sample.payload.to_bytes(), time.perf_counter()))
         return put
 
     # ------------------------------------------------------------ handling
@@ -106,7 +109,7 @@ class BidderService:
             log.warning("ignored a %s sample: %s", stream, exc)
             return None
 
-    def _handle(self, stream: str, payload: bytes) -> None:
+    def _handle(self, stream: str, payload: bytes, arrived: float) -> None:
         if stream == "telemetry":
             tel = self._decode(stream, payload, Telemetry)
             if tel is not None and tel.agent_id == self.agent_id:
@@ -122,6 +125,7 @@ class BidderService:
                 if state.epoch == self._epoch and state.interval_id > self._last_bid_interval:
                     if self._pending is None or state.interval_id >= self._pending.interval_id:
                         self._pending = state  # a newer state supersedes an unanswered one
+                        self._pending_since = arrived
         elif stream == "dispatch":
             d = self._decode(stream, payload, Dispatch)
             if d is not None and d.epoch == self._epoch:
@@ -156,22 +160,22 @@ class BidderService:
 
     def _drain(self, timeout: float) -> None:
         try:
-            stream, payload = self._inbox.get(timeout=timeout)
+            item = self._inbox.get(timeout=timeout)
         except queue.Empty:
             return
-        self._handle(stream, payload)
+        self._handle(*item)
         while True:
             try:
-                stream, payload = self._inbox.get_nowait()
+                item = self._inbox.get_nowait()
             except queue.Empty:
                 return
-            self._handle(stream, payload)
+            self._handle(*item)
 
     def _query(self, session, key: str, stream: str) -> None:
         try:
             for reply in session.get(key, timeout=1.0):
                 if reply.ok is not None:
-                    self._handle(stream, reply.ok.payload.to_bytes())
+                    self._handle(stream, reply.ok.payload.to_bytes(), time.perf_counter())
         except Exception as exc:  # no emulator yet, or it went away: the stream resumes it
             log.info("query %s: %s", key, exc)
 
@@ -227,6 +231,7 @@ class BidderService:
                 bid = self._core.act(state, tel,
                                      sequence=state.interval_id * SEQUENCE_PER_INTERVAL)
                 bid_pub.put(encode(bid))
+                self.stats.decide_s.append(time.perf_counter() - self._pending_since)
                 self.stats.bids_sent += 1
                 self._last_bid_interval = state.interval_id
             token.undeclare()

@@ -112,6 +112,9 @@ class EmulatorService:
         self.rejected: Counter[str] = Counter()
         self.bids_received = 0
         self._last_sequence: dict[str, int] = {}
+        self.gate_to_state_s: list[float] = []
+        """Per interval after the first: from gate closure (the bid in) to the next state
+        out: the emulator's own time per interval (clear, publish, record)."""
         self.state_to_bid_s: list[float] = []
         """Per interval with a valid bid: from publishing the state to receiving the bid."""
         self._closed_through = -1
@@ -298,7 +301,10 @@ class EmulatorService:
                 self._publish(pubs["telemetry"], k.telemetry(agent), telemetry)
                 self._publish(pubs["state"], k.state, state)
                 self._published_at = self._now()
+                if records:
+                    self.gate_to_state_s.append(self._published_at - gate_closed_at)
                 bid = self._collect(session, t, deadline, lockstep)
+                gate_closed_at = self._now()
                 if self.stop.is_set() and bid is None:
                     break  # stopped during the gate: this interval is not cleared
                 offer = None if bid is None or bid.abstain else bid
@@ -350,6 +356,7 @@ class EmulatorService:
                 "bids_rejected_total": int(sum(self.rejected.values())),
                 "intervals_without_bid": no_bid,
                 "state_to_bid_ms": _percentiles(self.state_to_bid_s),
+                "gate_to_next_state_ms": _percentiles(self.gate_to_state_s),
                 "intervals_per_s": len(records) / loop_s if loop_s > 0 else 0.0,
                 "bid_rule": "the last valid bid before gate closure (lockstep: the first "
                             "valid bid closes the gate)",

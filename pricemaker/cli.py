@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -118,8 +119,14 @@ def _bidder(args: argparse.Namespace) -> int:
     stop = install_stop_handlers()
     stats = BidderService(config, args.controller, stop=stop,
                           exit_on_finish=args.exit_on_finish).run()
+    import numpy as np
+
+    ms = np.asarray(stats.decide_s) * 1e3
+    timing = (f"; state in to bid out p50 {np.median(ms):.3f} ms, p99 "
+              f"{np.percentile(ms, 99):.3f} ms" if ms.size else "")
     print(f"bidder: {stats.bids_sent} bids sent over {len(stats.epochs)} epoch(s); "
-          f"market rejections {dict(stats.market_errors)}; bad input {dict(stats.bad_input)}")
+          f"market rejections {dict(stats.market_errors)}; bad input {dict(stats.bad_input)}"
+          f"{timing}")
     return stop.exit_code if stop.is_set() else 0
 
 
@@ -252,7 +259,24 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+_SERVICE_COMMANDS = ("run", "emulator", "bidder", "router")
+
+
+def _single_threaded_numerics() -> None:
+    """One thread for OpenMP and BLAS in the services (unless the user says otherwise).
+
+    The loop alternates between two processes on a 2-core machine: OpenMP threads that
+    spin-wait after proxsuite's parallel regions steal the other process's core
+    (measured: 420 intervals/s with the defaults, 500 with one thread). Must run before
+    numpy or proxsuite is imported."""
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    tokens = list(sys.argv[1:] if argv is None else argv)
+    if next((t for t in tokens if not t.startswith("-")), None) in _SERVICE_COMMANDS:
+        _single_threaded_numerics()  # before the parser imports numpy
     args = _parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")

@@ -92,3 +92,25 @@ def test_qp_within_0_1_percent_of_milp_on_real_prices_eta_0_9(resolution, horizo
                             charge_efficiency=0.9, discharge_efficiency=0.9)
     worst, _ = rolling_qp_vs_milp(prices, battery, resolution / 60.0, horizon)
     assert worst <= REL_GAP
+
+
+def test_plans_depend_on_their_inputs_alone(paper_config):
+    """Two fresh controllers in one process, with different heap histories in between,
+    make bit-identical plans over a week of the paper run (with proxsuite's vectorised
+    builds they drift apart within a few dozen intervals: bidder/_proxsuite.py)."""
+    from bidder._proxsuite import BUILD
+    from market_emulator.scenario import build_scenario
+    from pricemaker.simulate import make_controller, run_simulation
+
+    assert BUILD == "proxsuite_pywrap"
+    import msgspec
+    from datetime import datetime
+
+    cfg = msgspec.structs.replace(paper_config, data=msgspec.structs.replace(
+        paper_config.data, end=datetime(2018, 6, 9)))
+    scenario = build_scenario(cfg)
+    first = run_simulation(scenario, make_controller("mpc", scenario, record=True)).records
+    clutter = [np.random.default_rng(i).random(97 + i) for i in range(300)]  # move the heap
+    second = run_simulation(scenario, make_controller("mpc", scenario)).records
+    del clutter
+    assert first == second

@@ -1,0 +1,98 @@
+"""Benchmark of the distributed loop: prints figures, asserts nothing (run: ``make bench``).
+
+1. Zenoh loopback round trip between two processes (for scale).
+2. The paper's MPC run as two processes in lockstep (``pricemaker run``): intervals per
+   second, and the state-to-bid latency across processes (p50, p99), measured by the
+   emulator from publishing MarketState to receiving the Bid.
+3. The full paper span checked against ``pricemaker simulate``: intervals.csv identical.
+
+Targets on the 2-core machine: >= 500 intervals per second; p99 state-to-bid <= 5 ms at
+horizon 48.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import queue
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from gateway.session import QOS, ZenohConfig, open_session  # noqa: E402
+from pricemaker.services import free_tcp_port  # noqa: E402
+
+
+def bench_rtt(n: int) -> None:
+    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    with open_session(ZenohConfig(listen=(ep,))) as s:
+        pongs: queue.Queue = queue.Queue()
+        alive: queue.Queue = queue.Queue()
+        s.declare_subscriber("bench/pong", lambda smp: pongs.put(time.perf_counter()))
+        s.liveliness().declare_subscriber("bench/alive/*", lambda smp: alive.put(1), history=True)
+        echo = subprocess.Popen([sys.executable, str(REPO / "benchmarks" / "zenoh_echo.py"), ep],
+                                cwd=REPO, env=env)
+        alive.get(timeout=60)
+        pub = s.declare_publisher("bench/ping", **QOS["market"].publisher_kwargs())
+        payload = b"x" * 1024  # about a MarketState with a 48-step forecast
+        rtts = []
+        for i in range(n + 100):
+            t0 = time.perf_counter()
+            pub.put(payload)
+            t1 = pongs.get(timeout=10)
+            if i >= 100:
+                rtts.append(t1 - t0)
+        pub.put(b"stop")
+        echo.wait(30)
+    r = np.array(rtts) * 1e3
+    print(f"1. Zenoh loopback round trip (1 KiB, two processes, {n} pings): "
+          f"p50 {np.median(r):.3f} ms, p99 {np.percentile(r, 99):.3f} ms")
+
+
+def bench_loop(config: Path) -> None:
+    with tempfile.TemporaryDirectory() as d:
+        out = Path(d)
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "pricemaker.cli", "run", "--config", str(config),
+                        "--controllers", "mpc", "--out", str(out / "run"), "--no-figures"],
+                       cwd=REPO, check=True, stdout=subprocess.DEVNULL)
+        total = time.perf_counter() - t0
+        s = json.loads((out / "run" / "mpc" / "summary.json").read_text())
+        svc = s["service"]
+        lat = svc["state_to_bid_ms"]
+        print(f"2. paper MPC run as two processes, lockstep ({s['intervals']} intervals)")
+        print(f"   intervals per second : {svc['intervals_per_s']:8.1f}   (target >= 500)")
+        print(f"   state-to-bid latency : p50 {lat['p50']:.3f} ms, p99 {lat['p99']:.3f} ms, "
+              f"max {lat['max']:.2f} ms   (target p99 <= 5 ms)")
+        print(f"   wall time, start-up included : {total:.2f} s "
+              f"(loop {s['wall_time_s']:.2f} s)")
+        subprocess.run([sys.executable, "-m", "pricemaker.cli", "simulate", "--config",
+                        str(config), "--controller", "mpc", "--out", str(out / "sim"),
+                        "--no-figures", "--no-progress"], cwd=REPO, check=True,
+                       stdout=subprocess.DEVNULL)
+        same = (out / "run" / "mpc" / "intervals.csv").read_bytes() == \
+            (out / "sim" / "intervals.csv").read_bytes()
+        print(f"3. intervals.csv of the distributed run equals the in-process run's: "
+              f"{'yes, bit for bit' if same else 'NO'} ({s['intervals']} rows)")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--quick", action="store_true", help="fewer pings")
+    ap.add_argument("--config", type=Path, default=REPO / "configs" / "paper.yaml")
+    args = ap.parse_args()
+    bench_rtt(500 if args.quick else 5000)
+    bench_loop(args.config)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,123 @@
+"""The shipped Zenoh router config: authentication, and per-agent publish rights."""
+
+from __future__ import annotations
+
+import json
+import queue
+import threading
+
+import pytest
+
+from gateway.keys import Keys
+from gateway.messages import Bid, MarketState, decode, encode
+from gateway.session import SessionError, ZenohConfig, open_session
+from pricemaker.services import free_tcp_port
+from tests.conftest import REPO
+from tests.services.helpers import simulate_csv, start, wait_for, write_config
+
+ZENOH_DIR = REPO / "configs" / "zenoh"
+KEYS = Keys()
+
+
+def _creds() -> dict[str, str]:
+    return dict(line.split(":", 1) for line in
+                (ZENOH_DIR / "credentials.txt").read_text().split())
+
+
+@pytest.fixture
+def acl_router(tmp_path):
+    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    router = start("router", tmp_path, "router", "--listen", ep,
+                   "--zenoh-config", str(ZENOH_DIR / "router-acl.json5"),
+                   "--credentials", str(ZENOH_DIR / "credentials.txt"))
+    wait_for(lambda: "router listening" in router.output(), 30, "the router")
+    yield ep
+    router.stop()
+
+
+def _client(ep: str, user: str | None, password: str | None = None) -> ZenohConfig:
+    if user is None:
+        return ZenohConfig(mode="client", connect=(ep,))
+    return ZenohConfig(mode="client", connect=(ep,), user=user,
+                       password=password if password is not None else _creds()[user])
+
+
+@pytest.mark.parametrize("user, password", [(None, None), ("bidder-battery", "wrong"),
+                                            ("nobody", "x")])
+def test_no_session_without_valid_credentials(acl_router, user, password) -> None:
+    with pytest.raises(SessionError, match="cannot open"):
+        with open_session(_client(acl_router, user, password)):
+            pass
+
+
+def test_only_the_agents_bidder_gets_a_bid_accepted(acl_router, tmp_path) -> None:
+    """An authenticated intruder (the viewer's credentials) answers every market state
+    with a bid on agent battery's key before the real bidder can: the router drops them
+    all, so the run equals the in-process one and the market never saw a foreign bid."""
+    cfg = write_config(tmp_path, end="2018-06-04T00:00:00")  # 97 intervals
+    creds = _creds()
+    emu = start("emulator", tmp_path, "emulator", "--config", str(cfg), "--out",
+                str(tmp_path / "out"), "--no-figures", "--mode", "client", "--connect",
+                acl_router, "--user", "emulator", "--password", creds["emulator"])
+    with open_session(_client(acl_router, "viewer")) as session:
+        states: queue.Queue = queue.Queue()
+        session.declare_subscriber(KEYS.state, lambda s: states.put(s.payload.to_bytes()))
+        pub = session.declare_publisher(KEYS.bid("battery"))
+        done = threading.Event()
+        forged = [0]
+
+        def forge() -> None:
+            while not done.is_set():
+                try:
+                    st = decode(states.get(timeout=0.1), MarketState)
+                except queue.Empty:
+                    continue
+                pub.put(encode(Bid(agent_id="battery", interval_id=st.interval_id,
+                                   price_aud_per_mwh=st.price_cap_aud_per_mwh, power_mw=-300.0,
+                                   sequence=st.interval_id * 1000 + 999, epoch=st.epoch)))
+                forged[0] += 1
+
+        worker = threading.Thread(target=forge, daemon=True)
+        worker.start()
+        bidder = start("bidder", tmp_path, "bidder", "--config", str(cfg), "--exit-on-finish",
+                       "--mode", "client", "--connect", acl_router, "--user", "bidder-battery",
+                       "--password", creds["bidder-battery"])
+        assert emu.wait(120) == 0, emu.output()
+        assert bidder.wait(30) == 0, bidder.output()
+        done.set()
+        worker.join(5)
+    assert forged[0] >= 96  # the viewer may read the market: it did, and tried every time
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["service"]["bids_received"] == 97  # the real bidder's, nothing else
+    assert summary["service"]["bids_rejected_total"] == 0
+    assert (tmp_path / "out" / "intervals.csv").read_text() == \
+        simulate_csv(cfg, tmp_path / "sim")
+
+
+def test_without_acl_the_forged_bids_would_count(tmp_path) -> None:
+    """The control for the test above: through a router without access control the same
+    forger does reach the market (so the test above can fail)."""
+    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    router = start("router", tmp_path, "router", "--listen", ep)
+    try:
+        wait_for(lambda: "router listening" in router.output(), 30, "the router")
+        cfg = write_config(tmp_path, end="2018-06-02T03:00:00",  # 7 intervals
+                           clock={"gate_timeout_s": 0.5, "start_timeout_s": 0.0})
+        with open_session(ZenohConfig(mode="client", connect=(ep,))) as session:
+            states: queue.Queue = queue.Queue()
+            session.declare_subscriber(KEYS.state, lambda s: states.put(s.payload.to_bytes()))
+            pub = session.declare_publisher(KEYS.bid("battery"))
+            emu = start("emulator", tmp_path, "emulator", "--config", str(cfg), "--out",
+                        str(tmp_path / "out"), "--no-figures", "--mode", "client",
+                        "--connect", ep)
+            for _ in range(7):
+                st = decode(states.get(timeout=30), MarketState)
+                pub.put(encode(Bid(agent_id="battery", interval_id=st.interval_id,
+                                   price_aud_per_mwh=st.price_cap_aud_per_mwh, power_mw=-300.0,
+                                   sequence=st.interval_id, epoch=st.epoch)))
+            assert emu.wait(60) == 0, emu.output()
+    finally:
+        router.stop()
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["service"]["bids_received"] == 7
+    assert summary["intervals_charging"] > 0
