@@ -1,10 +1,11 @@
-# The two commands of the README: `make run` (the paper scenario end to end) and
-# `make test`. Both create the virtual environment and install on first use.
+# The two commands of the README: `make run` (the paper scenario end to end: emulator
+# and bidder as separate processes over Zenoh) and `make test`. Both create the virtual
+# environment and install on first use.
 PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
-RUN_DIR ?= runs/paper-mpc
+RUN_DIR ?= runs/paper
 
 .PHONY: run test test-slow bench data clean
 
@@ -19,7 +20,7 @@ $(STAMP): pyproject.toml | $(BIN)/python
 	touch $(STAMP)
 
 run: $(STAMP)
-	$(BIN)/pricemaker simulate --config configs/paper.yaml --controller mpc --out $(RUN_DIR)
+	$(BIN)/pricemaker run --config configs/paper.yaml --controllers mpc --out $(RUN_DIR)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -n 2
@@ -29,6 +30,7 @@ test-slow: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_foundation.py
+	$(BIN)/python benchmarks/bench_services.py
 
 # Rebuild the shipped dataset from the raw AEMO reports (needs ../shared/data/aemo).
 data: $(STAMP)

@@ -7,7 +7,9 @@
 3. The whole paper MPC run's wall time (no outputs written, and with outputs).
 
 Targets on the 2-core machine: clearing >= 1,000x faster than nempy; MPC median <= 1 ms
-at H=48 and <= 10 ms at H=288; the paper MPC run <= 10 s.
+at H=48 and <= 10 ms at H=288; the paper MPC run <= 10 s. Section 2 runs twice: with the
+portable proxsuite build the project uses (bit-reproducible) and with proxsuite's
+vectorised build.
 """
 
 from __future__ import annotations
@@ -96,21 +98,38 @@ def bench_mpc(config, horizon: int, windows: int, milp_windows: int, label: str)
           f"objective gap max {np.max(gaps):.2e}, mean {np.mean(gaps):.2e} ({milp_windows} windows)")
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--quick", action="store_true", help="fewer samples")
-    args = ap.parse_args()
-    q = args.quick
-    paper = load_config(REPO / "configs" / "paper.yaml")
-    bench_clearing(paper, 2000 if q else 20000, 10 if q else 50)
+def bench_mpc_both(paper, q: bool) -> None:
+    from bidder._proxsuite import BUILD
 
-    print("2. MPC solve (both first-interval modes decided; proxsuite dense, warm-started)")
+    print(f"2. MPC solve (both first-interval modes decided; proxsuite dense, warm-started; "
+          f"build {BUILD})")
     bench_mpc(paper, 48, 500 if q else 5000, 100 if q else 1000, "paper, 30 min")
     five = msgspec.structs.replace(
         paper, data=msgspec.structs.replace(paper.data, resolution_min=5,
                                             end=datetime(2018, 6, 12, 0, 0)),
         mpc=msgspec.structs.replace(paper.mpc, horizon=288))
     bench_mpc(five, 288, 300 if q else 2000, 50 if q else 300, "SA1 5 min   ")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--quick", action="store_true", help="fewer samples")
+    ap.add_argument("--mpc-only", action="store_true", help="only section 2")
+    args = ap.parse_args()
+    q = args.quick
+    paper = load_config(REPO / "configs" / "paper.yaml")
+    if args.mpc_only:
+        bench_mpc_both(paper, q)
+        return
+    bench_clearing(paper, 2000 if q else 20000, 10 if q else 50)
+    bench_mpc_both(paper, q)
+    # The same with proxsuite's vectorised build (faster; not bit-reproducible across
+    # processes, see bidder/_proxsuite.py): a build is chosen once per process.
+    import os
+    import subprocess
+
+    subprocess.run([sys.executable, __file__, "--mpc-only", *(["--quick"] if q else [])],
+                   env=dict(os.environ, PRICEMAKER_PROXSUITE_NATIVE="1"), check=True)
 
     print("3. paper MPC run (5,809 intervals)")
     scenario = build_scenario(paper)
