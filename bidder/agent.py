@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import msgspec
 
-from bidder.controller import Controller
-from bidder.shield import Shield
+from bidder.controller import Controller, ControllerOutput
+from bidder.shield import Shield, ShieldDecision
 from gateway.messages import Bid, BidInfo, MarketState, Telemetry
 
 __all__ = ["BidderCore"]
@@ -23,6 +23,9 @@ class BidderCore:
         self.controller = controller
         self.shield = shield
         self.agent_id = agent_id
+        self.last_decision: ShieldDecision | None = None
+        self.last_output: ControllerOutput | None = None
+        """The shield's verdict on the last bid (its violations feed a learner's penalty)."""
 
     def act(self, state: MarketState, telemetry: Telemetry, *, sequence: int = 0) -> Bid:
         """The bid for ``state.interval_id`` (``abstain=True`` when there is none), with
@@ -30,11 +33,14 @@ class BidderCore:
         out = self.controller.decide(state, telemetry)
         decision = self.shield.apply(out.proposed, out.supervisor, state, telemetry)
         info = BidInfo(
-            supervisor_power_mw=out.supervisor.power_mw if out.supervisor else None,
+            supervisor_bid_power_mw=out.supervisor.power_mw if out.supervisor else None,
             shield_fired=decision.fired,
             violations_before_shield=decision.proposed.kinds,
             controller_failed=out.proposed is None and out.supervisor is None,
+            actor_bid_power_mw=out.actor_bid_power_mw, k=out.k, policy_version=out.policy_version,
         )
+        self.last_decision = decision
+        self.last_output = out
         common = {"agent_id": self.agent_id, "interval_id": state.interval_id,
                   "sequence": sequence, "epoch": state.epoch, "info": info}
         if decision.bid is None:

@@ -28,6 +28,10 @@ class ControllerOutput:
     """The bid the controller wants to send (None: no bid)."""
     supervisor: Bid | None
     """The supervisor's bid: the shield's fallback."""
+    actor_bid_power_mw: float | None = None
+    k: float | None = None
+    policy_version: int | None = None
+    """Learned controllers only: see :class:`gateway.messages.BidInfo`."""
 
 
 class Controller(Protocol):

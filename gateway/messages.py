@@ -82,13 +82,20 @@ class BidInfo(_Message):
     The market does not use it to clear; it is carried so that the distributed run
     writes the same ``intervals.csv`` as the in-process one."""
 
-    supervisor_power_mw: float | None = None
+    supervisor_bid_power_mw: float | None = None
     """The supervisor's bid MW (None: the supervisor produced none)."""
     shield_fired: bool = False
     violations_before_shield: tuple[str, ...] = ()
     """Kinds of violation of the proposed bid (see :mod:`bidder.shield`)."""
     controller_failed: bool = False
     """The controller could not produce a bid this interval (e.g. the MPC failed)."""
+    actor_bid_power_mw: float | None = None
+    """A learned controller: the actor's own MW (its mean plus exploration), before the
+    blend with the supervisor (None for other controllers)."""
+    k: float | None = None
+    """A learned controller: the risk factor of the blend a = k (a_A + a_E) + (1 - k) a_S."""
+    policy_version: int | None = None
+    """A learned controller: the version of the weights that acted."""
 
 
 class Bid(_Message):

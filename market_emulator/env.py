@@ -133,6 +133,19 @@ class MarketEnv(gym.Env):
             return f"bid price {bid.price_aud_per_mwh} outside [{floor}, {cap}]"
         return self._plant.check(bid.power_mw)
 
+    def preview_revenue(self, bid: Bid | None) -> float:
+        """Revenue the current interval would pay ``bid`` alone (the plant untouched):
+        a counterfactual for comparing controllers."""
+        if self.done or bid is None or self._reject_reason(bid) is not None or bid.power_mw == 0:
+            return 0.0
+        s, t = self.scenario, self._t
+        r = clear(s.offer_price_aud_per_mwh, s.offer_mw, float(s.demand_mw[t]),
+                  bid_price_aud_per_mwh=bid.price_aud_per_mwh, bid_power_mw=bid.power_mw,
+                  cap_aud_per_mwh=float(s.cap_aud_per_mwh[t]),
+                  floor_aud_per_mwh=float(s.floor_aud_per_mwh[t]),
+                  load_rule=s.config.market.battery_load_rule, replace_last_offer=s.faithful)
+        return r.price_aud_per_mwh * r.battery_dispatch_mw * s.interval_hours
+
     def step_bid(self, bid: Bid | None) -> IntervalOutcome:
         """Clear interval ``interval_id`` with ``bid`` and advance."""
         if self.done:

@@ -27,6 +27,7 @@ __all__ = [
     "Offer",
     "ScenarioConfig",
     "ServicesConfig",
+    "SupervisedACConfig",
     "ZenohConfig",
     "load_config",
 ]
@@ -133,6 +134,50 @@ class MPCConfig(_Section):
     """proxsuite's absolute residual tolerance, in the same scaled units."""
 
 
+class SupervisedACConfig(_Section):
+    """The paper's Supervised Actor-Critic (``supervised_ac``; not torchrl's Soft
+    Actor-Critic). Defaults: the paper's architecture and the authors' code's rates."""
+
+    actor_hidden: tuple[Annotated[int, Meta(ge=1)], ...] = (20, 40, 50, 30, 12)
+    """Hidden layer widths of the actor (its output: normalised MW and price)."""
+    critic_hidden: tuple[Annotated[int, Meta(ge=1)], ...] = (20, 40, 30, 8)
+    """Hidden layer widths of the critic (its output: the state value)."""
+    activation: Literal["leaky_relu", "relu", "tanh"] = "leaky_relu"
+    gamma: Annotated[float, Meta(ge=0, le=1)] = 0.98
+    """Discount factor of the TD(0) target."""
+    supervised_lr: PositiveFloat = 5e-3
+    """beta_1: Adagrad step of the supervised actor update on 1/2 |a_A - a_S|^2."""
+    policy_gradient_lr: PositiveFloat = 5e-3
+    """beta_2: Adagrad step of the policy-gradient update, theta += beta_2 delta grad ln pi."""
+    critic_lr: PositiveFloat = 1e-3
+    """alpha: Adagrad step of the critic update on 1/2 delta^2."""
+    exploration_sigma: NonNegativeFloat = 1.0
+    """sigma of the exploration a_E ~ N(0, sigma), in normalised action units (the
+    paper: 1)."""
+    power_scale_mw: PositiveFloat | None = None
+    """MW of one normalised power unit (None: the battery's largest power)."""
+    price_scale_aud_per_mwh: PositiveFloat = 100.0
+    """$/MWh of one normalised price unit."""
+    k_schedule: Literal["paper", "adaptive"] = "paper"
+    """``paper``: k = 0 for ``k_hold_intervals``, then + ``k_step`` every ``k_every``
+    intervals up to ``k_max``. ``adaptive``: the same steps, taken only while the
+    learner's recent realised revenue beats the supervisor's counterfactual."""
+    k_hold_intervals: Annotated[int, Meta(ge=0)] = 400
+    k_step: Annotated[float, Meta(ge=0, le=1)] = 0.005
+    k_every: Annotated[int, Meta(ge=1)] = 10
+    k_max: Annotated[float, Meta(ge=0, le=1)] = 0.5
+    penalty_aud_per_mw: NonNegativeFloat = 50.0
+    """mu for the power limits (eqs. 7-8): AUD per MW beyond the limit."""
+    penalty_aud_per_mwh: NonNegativeFloat = 50.0
+    """mu for the energy limits (eqs. 5, 9): AUD per MWh outside them if fully dispatched."""
+    penalty_aud_per_aud_per_mwh: NonNegativeFloat = 1.0
+    """mu for the price range: AUD per $/MWh beyond the cap or below the floor."""
+    penalty_non_finite_aud: NonNegativeFloat = 10_000.0
+    """Penalty for a bid that is not a finite number."""
+    reward_scale: PositiveFloat = 1e-3
+    """Reward fed to the learner = (revenue AUD - penalty AUD) x this (1e-3: thousands)."""
+
+
 class ClockConfig(_Section):
     """How the emulator service paces the intervals."""
 
@@ -186,6 +231,8 @@ class ScenarioConfig(_Section):
     accounting, to compare with their recorded figures (each step moves MW x 1 h of energy
     whatever the interval length; the battery's offer replaces the last of the other
     players' offers; the state of energy is clipped to its limits)."""
+    supervised_ac: SupervisedACConfig = SupervisedACConfig()
+    """The learned controller (``--controller supervised_ac``)."""
     services: ServicesConfig = ServicesConfig()
     """The services' names, network and clock (only the distributed run reads it)."""
 

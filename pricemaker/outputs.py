@@ -31,7 +31,7 @@ from gateway.messages import Bid, BidInfo
 if TYPE_CHECKING:
     from market_emulator.env import IntervalOutcome
 
-__all__ = ["INTERVAL_COLUMNS", "IntervalRecord", "interval_record", "package_versions",
+__all__ = ["INTERVAL_COLUMNS", "LEARNER_COLUMNS", "IntervalRecord", "interval_record", "package_versions",
            "summarize", "write_intervals_csv", "write_summary"]
 
 INTERVAL_COLUMNS = (
@@ -47,9 +47,11 @@ INTERVAL_COLUMNS = (
     "violation_before_shield",
     # Beyond the required columns: what a reader of the run needs next to them.
     "forecast_price_aud_per_mwh",
-    "supervisor_power_mw",
+    "supervisor_bid_power_mw",
     "unserved_mw",
 )
+LEARNER_COLUMNS = ("actor_bid_power_mw", "k", "policy_version")
+"""Written after the others when the controller learns."""
 
 
 @dataclass(frozen=True)
@@ -71,13 +73,17 @@ class IntervalRecord:
     violation_before_shield: int
     forecast_price_aud_per_mwh: float
     """The no-battery clearing price (the paper's forecast) of this interval."""
-    supervisor_power_mw: float
+    supervisor_bid_power_mw: float
     """The supervisor's planned first step (NaN when it produced none)."""
     unserved_mw: float
     violation_kinds: tuple[str, ...] = ()
     violation_after_shield: int = 0
     market_rejected: int = 0
     controller_failed: int = 0
+    actor_bid_power_mw: float | None = None
+    """Learned controllers only (None, an empty cell, otherwise): the actor's MW."""
+    k: float | None = None
+    policy_version: int | None = None
 
 
 def interval_record(outcome: IntervalOutcome, bid: Bid | None, *,
@@ -98,28 +104,33 @@ def interval_record(outcome: IntervalOutcome, bid: Bid | None, *,
         shield_fired=int(info.shield_fired),
         violation_before_shield=int(bool(info.violations_before_shield)),
         forecast_price_aud_per_mwh=outcome.forecast_price_aud_per_mwh,
-        supervisor_power_mw=(info.supervisor_power_mw if info.supervisor_power_mw is not None
+        supervisor_bid_power_mw=(info.supervisor_bid_power_mw if info.supervisor_bid_power_mw is not None
                              else float("nan")),
         unserved_mw=outcome.clearing.unserved_mw,
         violation_kinds=info.violations_before_shield,
         violation_after_shield=int(violation_after_shield),
         market_rejected=int(outcome.rejected is not None),
         controller_failed=int(info.controller_failed),
+        actor_bid_power_mw=info.actor_bid_power_mw,
+        k=info.k,
+        policy_version=info.policy_version,
     )
 
 
 def _cell(value: object) -> object:
-    if isinstance(value, float) and math.isnan(value):
+    if value is None or (isinstance(value, float) and math.isnan(value)):
         return ""
     return value  # floats are written with repr: they read back exactly
 
 
 def write_intervals_csv(path: Path, records: list[IntervalRecord]) -> None:
+    learner = any(r.policy_version is not None for r in records)
+    columns = INTERVAL_COLUMNS + (LEARNER_COLUMNS if learner else ())
     with path.open("w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(INTERVAL_COLUMNS)
+        w.writerow(columns)
         for r in records:
-            w.writerow([_cell(getattr(r, c)) for c in INTERVAL_COLUMNS])
+            w.writerow([_cell(getattr(r, c)) for c in columns])
 
 
 def package_versions() -> dict[str, str]:

@@ -26,7 +26,7 @@ __all__ = ["CONTROLLERS", "SimulationResult", "energy_hours", "make_controller",
 
 log = logging.getLogger(__name__)
 
-CONTROLLERS = ("mpc",)
+CONTROLLERS = ("mpc", "supervised_ac")
 
 
 def energy_hours(config: ScenarioConfig) -> float:
@@ -41,6 +41,11 @@ def make_controller(name: str, scenario: Scenario | ScenarioConfig, *,
     if name == "mpc":
         return MPCController(cfg.battery, energy_hours(cfg), cfg.mpc,
                              agent_id=cfg.services.agent_id, record=record)
+    if name == "supervised_ac":
+        from bidder.learned import SupervisedACController
+
+        return SupervisedACController(cfg.battery, energy_hours(cfg), cfg.mpc, cfg.supervised_ac,
+                                      seed=cfg.seed, agent_id=cfg.services.agent_id)
     raise ValueError(f"unknown controller {name!r} (known: {', '.join(CONTROLLERS)})")
 
 
@@ -68,6 +73,7 @@ def run_simulation(
     # shield bug cannot hide here.
     audit = Shield(cfg.battery, scenario.energy_hours)
     records: list[IntervalRecord] = []
+    observe = getattr(controller, "observe", None)  # a learning controller's feedback
     started = time.perf_counter()
     steps: Iterable[int] = range(scenario.n_intervals)
     for _ in (progress(steps) if progress else steps):
@@ -76,12 +82,26 @@ def run_simulation(
         bid = core.act(state, telemetry)
         offer = None if bid.abstain else bid
         after = audit.check(offer, state, telemetry)
+        learns = observe is not None and core.last_decision is not None
+        counterfactual = (env.preview_revenue(core.last_output.supervisor)
+                          if learns and core.last_output is not None else 0.0)
         outcome = env.step_bid(offer)
         records.append(interval_record(outcome, bid, violation_after_shield=after.any))
+        if learns:
+            observe(outcome.revenue_aud, core.last_decision.proposed, counterfactual)
+    if hasattr(controller, "finish"):
+        controller.finish()
     wall = time.perf_counter() - started
     extra: dict[str, object] = {"wall_time_s": wall}
     if isinstance(controller, MPCController):
         extra["mpc_failures"] = controller.failures
+    if getattr(controller, "updates", None) is not None and hasattr(controller, "learner"):
+        extra["mpc_failures"] = controller.failures
+        extra["learner"] = {
+            "updates": len(controller.updates),
+            "policy_version": controller.learner.version,
+            "final_k": float(records[-1].k) if records else 0.0,
+        }
     if scenario.faithful:
         extra["faithful_soe_clip_events"] = env.plant.clip_events
         extra["faithful_soe_clipped_mwh"] = env.plant.clipped_mwh

@@ -46,7 +46,7 @@ def test_a_safe_bid_goes_out_stamped_with_interval_epoch_and_sequence() -> None:
     out = core(bid(20.0), bid(10.0)).act(STATE, TEL, sequence=7001)
     assert (out.agent_id, out.interval_id, out.epoch, out.sequence) == ("battery", 7, "e9", 7001)
     assert out.power_mw == 20.0 and not out.abstain
-    assert out.info.supervisor_power_mw == 10.0 and not out.info.shield_fired
+    assert out.info.supervisor_bid_power_mw == 10.0 and not out.info.shield_fired
 
 
 def test_an_unsafe_proposal_is_replaced_and_reported() -> None:

@@ -34,7 +34,7 @@ STATE = MarketState(
 EXAMPLES = [
     STATE,
     Bid(agent_id="battery", interval_id=3, price_aud_per_mwh=72.0, power_mw=-150.0,
-        sequence=3000, epoch="e1", info=BidInfo(supervisor_power_mw=-150.0)),
+        sequence=3000, epoch="e1", info=BidInfo(supervisor_bid_power_mw=-150.0)),
     Bid(agent_id="battery", interval_id=4, price_aud_per_mwh=0.0, power_mw=0.0, abstain=True),
     Clearing(market_id="emulated", epoch="e1", interval_id=3, interval_end="2018-06-02T02:00:00",
              clearing_price_aud_per_mwh=74.0, demand_mw=1301.5, dispatched_total_mw=1301.5,

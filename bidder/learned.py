@@ -1,0 +1,180 @@
+"""The learned bidder: the MPC supervises an actor; the blend goes to the shield.
+
+Each interval t:
+
+    a_S = the MPC's bid (normalised: MW / power scale, $/MWh / price scale)
+    a_A = the actor's mean for the state; a_E ~ N(0, sigma) (one seeded generator)
+    a   = k (a_A + a_E) + (1 - k) a_S        (the paper's text and its authors' code)
+
+computed in physical units so that k = 0 proposes exactly the supervisor's bid. The
+shield then checks ``a``. The reward of t, known once t has cleared, is the realised
+revenue (clearing price x dispatched MW x interval hours) minus the Lagrangian penalty
+mu . (violations of the proposed bid before the shield), times ``reward_scale``.
+
+:class:`SupervisedACController` learns in the same process (``pricemaker simulate
+--controller supervised_ac``): the transition of t is completed with the state of t+1
+and learned from before the bid of t+1 is made.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from tensordict import TensorDict
+
+from bidder.controller import ControllerOutput, MPCController
+from bidder.shield import Violations
+from gateway.messages import Bid, MarketState, Telemetry
+from pricemaker.config import BatteryConfig, MPCConfig, SupervisedACConfig
+
+__all__ = ["RiskSchedule", "SupervisedACController", "observation", "penalty_aud"]
+
+log = logging.getLogger(__name__)
+
+
+def observation(state: MarketState, telemetry: Telemetry) -> np.ndarray:
+    """The paper's state: [price forecast $/MWh, last clearing price $/MWh, state of
+    energy MWh, step of day, demand forecast MW] (last price = the forecast before the
+    first clearing)."""
+    forecast = state.price_forecast_aud_per_mwh[0]
+    last = state.last_clearing_price_aud_per_mwh
+    return np.array([forecast, forecast if last is None else last, telemetry.soe_mwh,
+                     state.step_of_day, state.demand_forecast_mw[0]], dtype=np.float64)
+
+
+def penalty_aud(v: Violations, cfg: SupervisedACConfig) -> float:
+    """mu . Y: the penalty of a proposed bid's violations (AUD, >= 0)."""
+    if v.non_finite:
+        return cfg.penalty_non_finite_aud
+    return (cfg.penalty_aud_per_mw * v.power_excess_mw
+            + cfg.penalty_aud_per_mwh * (v.soe_below_min_mwh + v.soe_above_max_mwh)
+            + cfg.penalty_aud_per_aud_per_mwh * v.price_excess_aud_per_mwh)
+
+
+@dataclass
+class RiskSchedule:
+    """k over the run. ``paper``: 0 for the hold, then + step every ``every`` intervals
+    up to the max. ``adaptive``: a step is taken only while the learner's realised revenue
+    over the last ``every`` intervals beat the supervisor's counterfactual (its bid
+    cleared alone at the no-battery price, the best the supervisor can claim)."""
+
+    cfg: SupervisedACConfig
+    k: float = 0.0
+    _learner_aud: list[float] = field(default_factory=list)
+    _supervisor_aud: list[float] = field(default_factory=list)
+
+    def at(self, t: int) -> float:
+        c = self.cfg
+        if t < c.k_hold_intervals:
+            return 0.0
+        if c.k_schedule == "paper":
+            steps = (t - c.k_hold_intervals) // c.k_every
+            return min(c.k_max, steps * c.k_step)
+        if (t - c.k_hold_intervals) % c.k_every == 0 and self._learner_aud:
+            if sum(self._learner_aud[-c.k_every:]) > sum(self._supervisor_aud[-c.k_every:]):
+                self.k = min(c.k_max, self.k + c.k_step)
+        return self.k
+
+    def record(self, learner_aud: float, supervisor_aud: float) -> None:
+        self._learner_aud.append(learner_aud)
+        self._supervisor_aud.append(supervisor_aud)
+
+
+@dataclass
+class _Pending:
+    observation: np.ndarray
+    supervisor_action: np.ndarray
+    actor_action: np.ndarray
+    interval_id: int
+    reward: float | None = None
+
+
+@dataclass
+class SupervisedACController:
+    """Supervisor (the MPC), actor, blend and an in-process learner."""
+
+    battery: BatteryConfig
+    energy_hours: float
+    mpc_config: MPCConfig
+    config: SupervisedACConfig
+    seed: int = 0
+    agent_id: str = "battery"
+    name: str = "supervised_ac"
+    failures: int = 0
+    updates: list = field(default_factory=list)
+    """The :class:`trainer.supervised_ac.UpdateStats` of every learning step."""
+
+    def __post_init__(self) -> None:
+        from trainer.supervised_ac import SupervisedAC
+
+        self.supervisor = MPCController(self.battery, self.energy_hours, self.mpc_config,
+                                        agent_id=self.agent_id)
+        self.learner = SupervisedAC(self.config, seed=self.seed)
+        self.noise = torch.Generator().manual_seed(self.seed + 1)
+        self.risk = RiskSchedule(self.config)
+        self.power_scale_mw = self.config.power_scale_mw or max(self.battery.max_discharge_mw,
+                                                                self.battery.max_charge_mw)
+        self._t = 0
+        self._pending: _Pending | None = None
+
+    @property
+    def scales(self) -> np.ndarray:
+        return np.array([self.power_scale_mw, self.config.price_scale_aud_per_mwh])
+
+    def _learn_pending(self, next_obs: np.ndarray, *, terminal: bool = False) -> None:
+        p = self._pending
+        self._pending = None
+        if p is None or p.reward is None:
+            return
+        f32 = torch.float32
+        td = TensorDict({
+            "observation": torch.as_tensor(p.observation, dtype=f32).reshape(1, -1),
+            "supervisor_action": torch.as_tensor(p.supervisor_action, dtype=f32).reshape(1, -1),
+            "actor_action": torch.as_tensor(p.actor_action, dtype=f32).reshape(1, -1),
+            "next": {
+                "observation": torch.as_tensor(next_obs, dtype=f32).reshape(1, -1),
+                "reward": torch.tensor([[p.reward]], dtype=f32),
+                "done": torch.tensor([[terminal]]),
+                "terminated": torch.tensor([[terminal]]),
+            },
+        }, batch_size=[1])
+        self.updates.append(self.learner.learn(td))
+
+    def decide(self, state: MarketState, telemetry: Telemetry) -> ControllerOutput:
+        obs = observation(state, telemetry)
+        self._learn_pending(obs)
+        sup, _ = self.supervisor.supervise(state, telemetry)
+        t, self._t = self._t, self._t + 1
+        if sup is None:
+            self.failures += 1
+            return ControllerOutput(None, None, k=None, policy_version=self.learner.version)
+        a_s = np.array([sup.power_mw, sup.price_aud_per_mwh]) / self.scales
+        loc = self.learner.actor_mean(torch.as_tensor(obs)).double().numpy()
+        eps = self.config.exploration_sigma * torch.randn(2, generator=self.noise,
+                                                          dtype=torch.float64).numpy()
+        x = loc + eps
+        k = self.risk.at(t)
+        power = k * x[0] * self.scales[0] + (1.0 - k) * sup.power_mw
+        price = k * x[1] * self.scales[1] + (1.0 - k) * sup.price_aud_per_mwh
+        proposed = Bid(agent_id=self.agent_id, interval_id=state.interval_id,
+                       price_aud_per_mwh=float(price), power_mw=float(power))
+        self._pending = _Pending(obs, a_s, x, state.interval_id)
+        return ControllerOutput(proposed, sup, actor_bid_power_mw=float(x[0] * self.scales[0]),
+                                k=k, policy_version=self.learner.version)
+
+    def observe(self, revenue_aud: float, violations: Violations,
+                supervisor_counterfactual_aud: float = 0.0) -> None:
+        """The outcome of the last decision: its realised revenue and the violations of
+        the proposed bid before the shield."""
+        if self._pending is None:
+            return
+        cost = penalty_aud(violations, self.config)
+        self._pending.reward = (revenue_aud - cost) * self.config.reward_scale
+        self.risk.record(revenue_aud, supervisor_counterfactual_aud)
+
+    def finish(self) -> None:
+        """End of the run: the last transition has no next state and is not learned."""
+        self._pending = None

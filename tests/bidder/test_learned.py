@@ -1,0 +1,96 @@
+"""The learned bidder: the blend, the risk schedule, the penalty, and a short run."""
+
+from __future__ import annotations
+
+import math
+from datetime import datetime
+
+import msgspec
+import numpy as np
+import pytest
+
+from bidder.learned import RiskSchedule, penalty_aud
+from bidder.shield import Violations
+from pricemaker.config import SupervisedACConfig
+
+
+def test_paper_risk_schedule() -> None:
+    r = RiskSchedule(SupervisedACConfig())
+    assert [r.at(t) for t in (0, 399, 400, 409, 410, 419, 420)] == \
+        [0.0, 0.0, 0.0, 0.0, 0.005, 0.005, 0.01]
+    assert r.at(400 + 10 * 100) == pytest.approx(0.5)
+    assert r.at(100_000) == 0.5
+
+
+def test_adaptive_schedule_rises_only_while_the_learner_wins() -> None:
+    r = RiskSchedule(SupervisedACConfig(k_schedule="adaptive", k_hold_intervals=0, k_every=2))
+    for _ in range(2):
+        r.record(learner_aud=10.0, supervisor_aud=5.0)
+    assert r.at(2) == 0.005
+    for _ in range(2):
+        r.record(learner_aud=1.0, supervisor_aud=5.0)
+    assert r.at(4) == 0.005  # lost: no step
+
+
+def test_penalty_weights_each_violation() -> None:
+    cfg = SupervisedACConfig(penalty_aud_per_mw=2.0, penalty_aud_per_mwh=3.0,
+                             penalty_aud_per_aud_per_mwh=5.0, penalty_non_finite_aud=99.0)
+    assert penalty_aud(Violations(), cfg) == 0.0
+    assert penalty_aud(Violations(power_excess_mw=10.0, soe_below_min_mwh=1.0,
+                                  soe_above_max_mwh=0.5, price_excess_aud_per_mwh=4.0),
+                       cfg) == 20.0 + 4.5 + 20.0
+    assert penalty_aud(Violations(non_finite=True), cfg) == 99.0
+
+
+@pytest.fixture(scope="module")
+def short_run(paper_config):
+    from pricemaker.simulate import make_controller, run_simulation
+    from market_emulator.scenario import build_scenario
+
+    cfg = msgspec.structs.replace(
+        paper_config, data=msgspec.structs.replace(paper_config.data, end=datetime(2018, 6, 14)),
+        supervised_ac=msgspec.structs.replace(paper_config.supervised_ac, k_hold_intervals=100))
+    scenario = build_scenario(cfg)
+    controller = make_controller("supervised_ac", scenario)
+    mpc = run_simulation(scenario, make_controller("mpc", scenario))
+    return run_simulation(scenario, controller), controller, mpc
+
+
+def test_k_zero_bids_exactly_the_supervisor(short_run) -> None:
+    result, _, mpc = short_run
+    # Until k rises, the learned bidder is the MPC, bit for bit.
+    for r, m in zip(result.records[:100], mpc.records[:100], strict=True):
+        assert r.k == 0.0 and r.bid_power_mw == m.bid_power_mw
+        assert r.bid_price_aud_per_mwh == m.bid_price_aud_per_mwh
+        assert r.soe_mwh == m.soe_mwh
+
+
+def test_learned_run_is_safe_and_learns(short_run) -> None:
+    result, controller, _ = short_run
+    recs = result.records
+    n = len(recs)
+    assert result.summary["violations_after_shield"] == 0
+    assert [r.policy_version for r in recs] == list(range(n))
+    assert controller.learner.version == n - 1  # the last transition has no next state
+    assert max(r.k for r in recs) > 0.0
+    blended = [r for r in recs if r.k > 0]
+    assert any(r.bid_power_mw != r.supervisor_bid_power_mw for r in blended)
+    assert all(math.isfinite(r.actor_bid_power_mw) for r in recs)
+    # The shield caught the unsafe blends: each such interval bid the supervisor (or nothing).
+    for r in recs:
+        if r.shield_fired:
+            assert r.bid_power_mw in (0.0, r.supervisor_bid_power_mw)
+    stats = controller.updates
+    assert len(stats) == n - 1 and all(np.isfinite(s.critic_loss) for s in stats)
+    assert result.summary["learner"]["updates"] == n - 1
+
+
+def test_csv_has_the_learner_columns(short_run, tmp_path) -> None:
+    from pricemaker.outputs import INTERVAL_COLUMNS, LEARNER_COLUMNS, write_intervals_csv
+
+    result, _, mpc = short_run
+    write_intervals_csv(tmp_path / "a.csv", result.records)
+    write_intervals_csv(tmp_path / "m.csv", mpc.records)
+    assert (tmp_path / "a.csv").read_text().splitlines()[0].split(",") == \
+        list(INTERVAL_COLUMNS + LEARNER_COLUMNS)
+    assert (tmp_path / "m.csv").read_text().splitlines()[0].split(",") == list(INTERVAL_COLUMNS)

@@ -1,0 +1,123 @@
+"""Each of Algorithm 1's updates moves the parameters by the step its formula asks for.
+
+The expected gradients are computed here, independently, from the formulas (plain
+autograd on copies of the networks); Adagrad's first step from a zero accumulator is
+-lr g / (|g| + 1e-10). The authors' code had an inert policy-gradient step: this one is
+live, and its direction follows the sign of delta."""
+
+from __future__ import annotations
+
+import copy
+import math
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from pricemaker.config import SupervisedACConfig
+from trainer.supervised_ac import SupervisedAC
+
+CFG = SupervisedACConfig(supervised_lr=0.01, policy_gradient_lr=0.02, critic_lr=0.03,
+                         exploration_sigma=0.5)
+S = torch.tensor([[72.0, 61.0, 300.0, 14.0, 1250.0]])
+S_NEXT = torch.tensor([[80.0, 72.0, 450.0, 15.0, 1300.0]])
+
+
+def transition(reward: float) -> TensorDict:
+    return TensorDict({
+        "observation": S, "supervisor_action": torch.tensor([[-0.5, 0.72]]),
+        "actor_action": torch.tensor([[0.3, -0.2]]),
+        "next": {"observation": S_NEXT, "reward": torch.tensor([[reward]]),
+                 "done": torch.tensor([[False]]), "terminated": torch.tensor([[False]])},
+    }, batch_size=[1])
+
+
+def adagrad_first_step(lr: float, grads: list[torch.Tensor]) -> list[torch.Tensor]:
+    return [-lr * g / (g.abs() + 1e-10) for g in grads]
+
+
+def params(net) -> list[torch.Tensor]:
+    return [p.detach().clone() for p in net.parameters()]
+
+
+def prepared(reward: float = 1.0) -> tuple[SupervisedAC, TensorDict]:
+    ac = SupervisedAC(CFG, seed=3)
+    # A few states so the running normaliser has a real mean and spread.
+    for row in (S, S_NEXT, S * 1.1):
+        ac.norm.update(row)
+    return ac, transition(reward)
+
+
+def test_supervised_step() -> None:
+    ac, td = prepared()
+    net = copy.deepcopy(ac.actor_net)
+    loss = 0.5 * (net(ac.norm(td["observation"])) - td["supervisor_action"]).pow(2).sum()
+    expected = adagrad_first_step(CFG.supervised_lr, torch.autograd.grad(loss, list(net.parameters())))
+    before = params(ac.actor_net)
+    ac.supervised_step(td)
+    for b, a, e in zip(before, params(ac.actor_net), expected, strict=True):
+        torch.testing.assert_close(a - b, e, rtol=1e-5, atol=1e-7)
+    assert any((a != b).any() for a, b in zip(before, params(ac.actor_net), strict=True))
+
+
+def test_td_error_is_the_bellman_residual() -> None:
+    ac, td = prepared(reward=2.5)
+    delta, target = ac.td_error(td)
+    v = lambda s: ac.critic_net(ac.norm(s)).item()  # noqa: E731
+    assert delta.item() == pytest.approx(2.5 + CFG.gamma * v(S_NEXT) - v(S), rel=1e-5)
+    assert target.item() == pytest.approx(2.5 + CFG.gamma * v(S_NEXT), rel=1e-5)
+
+
+@pytest.mark.parametrize("reward", [5.0, -5.0])
+def test_policy_gradient_step_is_live_and_follows_delta(reward) -> None:
+    ac, td = prepared(reward)
+    delta, _ = ac.td_error(td)
+    net = copy.deepcopy(ac.actor_net)
+    loc = net(ac.norm(td["observation"]))
+    sigma = CFG.exploration_sigma
+    x = td["actor_action"]
+    log_prob = (-((x - loc) ** 2) / (2 * sigma**2) - math.log(sigma)
+                - 0.5 * math.log(2 * math.pi)).sum()
+    # ascent on delta * ln pi: the step is +beta_2 delta grad ln pi, i.e. descent on -delta ln pi
+    grads = torch.autograd.grad(-(delta.item() * log_prob), list(net.parameters()))
+    expected = adagrad_first_step(CFG.policy_gradient_lr, grads)
+    before = params(ac.actor_net)
+    ac.policy_gradient_step(td, delta)
+    moved = [a - b for a, b in zip(params(ac.actor_net), before, strict=True)]
+    for m, e in zip(moved, expected, strict=True):
+        torch.testing.assert_close(m, e, rtol=1e-5, atol=1e-7)
+    assert sum(float(m.abs().sum()) for m in moved) > 0.0
+    # After the step the actor's mean moved towards x when delta > 0, away when < 0.
+    after = ac.actor_net(ac.norm(td["observation"])).detach()
+    closer = (after - x).pow(2).sum() < (loc.detach() - x).pow(2).sum()
+    assert bool(closer) == (delta.item() > 0)
+
+
+def test_critic_step_descends_half_delta_squared() -> None:
+    ac, td = prepared(reward=3.0)
+    _, target = ac.td_error(td)
+    net = copy.deepcopy(ac.critic_net)
+    loss = 0.5 * (net(ac.norm(td["observation"])) - target).pow(2).sum()
+    expected = adagrad_first_step(CFG.critic_lr, torch.autograd.grad(loss, list(net.parameters())))
+    before = params(ac.critic_net)
+    ac.critic_step(td, target)
+    for b, a, e in zip(before, params(ac.critic_net), expected, strict=True):
+        torch.testing.assert_close(a - b, e, rtol=1e-5, atol=1e-7)
+
+
+def test_learn_runs_all_four_and_counts_versions() -> None:
+    ac, td = prepared()
+    actor0, critic0 = params(ac.actor_net), params(ac.critic_net)
+    stats = ac.learn(td)
+    assert ac.version == 1 and ac.norm.count.item() == 4
+    assert all(math.isfinite(v) for v in (stats.supervised_loss, stats.critic_loss,
+                                          stats.delta, stats.value, stats.log_prob))
+    assert any((a != b).any() for a, b in zip(actor0, params(ac.actor_net), strict=True))
+    assert any((a != b).any() for a, b in zip(critic0, params(ac.critic_net), strict=True))
+
+
+def test_same_seed_same_networks() -> None:
+    a, b = SupervisedAC(CFG, seed=7), SupervisedAC(CFG, seed=7)
+    for x, y in zip(params(a.actor_net) + params(a.critic_net),
+                    params(b.actor_net) + params(b.critic_net), strict=True):
+        assert torch.equal(x, y)
