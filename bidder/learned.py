@@ -19,18 +19,20 @@ and learned from before the bid of t+1 is made.
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 import torch
-from tensordict import TensorDict
 
 from bidder.controller import ControllerOutput, MPCController
-from bidder.shield import Violations
-from gateway.messages import Bid, MarketState, Telemetry
+from bidder.shield import ShieldDecision, Violations
+from gateway.messages import Bid, MarketState, Telemetry, Transition
 from pricemaker.config import BatteryConfig, MPCConfig, SupervisedACConfig
 
-__all__ = ["RiskSchedule", "SupervisedACController", "observation", "penalty_aud"]
+__all__ = ["Policy", "RiskSchedule", "SupervisedACController", "TransitionSink", "observation",
+           "penalty_aud"]
 
 log = logging.getLogger(__name__)
 
@@ -89,12 +91,31 @@ class _Pending:
     supervisor_action: np.ndarray
     actor_action: np.ndarray
     interval_id: int
-    reward: float | None = None
+    epoch: str
+    k: float
+    policy_version: int
+    outcome: dict | None = None
+
+
+class Policy(Protocol):
+    """What acting needs: the actor's mean and the version of the weights."""
+
+    version: int
+
+    def actor_mean(self, observation: torch.Tensor) -> torch.Tensor: ...
+
+
+TransitionSink = Callable[[Transition], None]
 
 
 @dataclass
 class SupervisedACController:
-    """Supervisor (the MPC), actor, blend and an in-process learner."""
+    """Supervisor (the MPC), actor, blend; the transitions go to ``sink``.
+
+    By default the learner lives in this object (``pricemaker simulate``): the policy is
+    the learner and the sink is its :meth:`~trainer.supervised_ac.SupervisedAC.learn`.
+    The bidder service passes its own ``policy`` (weights from the trainer) and ``sink``
+    (publish, and in strict mode wait for the weights that include it)."""
 
     battery: BatteryConfig
     energy_hours: float
@@ -102,77 +123,98 @@ class SupervisedACController:
     config: SupervisedACConfig
     seed: int = 0
     agent_id: str = "battery"
+    policy: Policy | None = None
+    sink: TransitionSink | None = None
     name: str = "supervised_ac"
     failures: int = 0
     updates: list = field(default_factory=list)
-    """The :class:`trainer.supervised_ac.UpdateStats` of every learning step."""
+    """The :class:`trainer.supervised_ac.UpdateStats` of every in-process learning step."""
 
     def __post_init__(self) -> None:
-        from trainer.supervised_ac import SupervisedAC
-
         self.supervisor = MPCController(self.battery, self.energy_hours, self.mpc_config,
                                         agent_id=self.agent_id)
-        self.learner = SupervisedAC(self.config, seed=self.seed)
-        self.noise = torch.Generator().manual_seed(self.seed + 1)
+        self.learner = None
+        if self.policy is None:
+            from trainer.supervised_ac import SupervisedAC, transition_tensordict
+
+            self.learner = SupervisedAC(self.config, seed=self.seed)
+            self.policy = self.learner
+            if self.sink is None:
+                self.sink = lambda msg: self.updates.append(
+                    self.learner.learn(transition_tensordict(msg)))
         self.risk = RiskSchedule(self.config)
         self.power_scale_mw = self.config.power_scale_mw or max(self.battery.max_discharge_mw,
                                                                 self.battery.max_charge_mw)
-        self._t = 0
         self._pending: _Pending | None = None
 
     @property
     def scales(self) -> np.ndarray:
         return np.array([self.power_scale_mw, self.config.price_scale_aud_per_mwh])
 
-    def _learn_pending(self, next_obs: np.ndarray, *, terminal: bool = False) -> None:
-        p = self._pending
-        self._pending = None
-        if p is None or p.reward is None:
+    def _exploration(self, interval_id: int) -> np.ndarray:
+        # Seeded per interval: a restarted bidder draws the same noise for an interval.
+        g = torch.Generator().manual_seed(self.seed * 1_000_003 + interval_id + 1)
+        return self.config.exploration_sigma * torch.randn(2, generator=g,
+                                                           dtype=torch.float64).numpy()
+
+    def _emit_pending(self, next_obs: np.ndarray, *, terminal: bool = False) -> None:
+        p, self._pending = self._pending, None
+        if p is None or p.outcome is None or self.sink is None:
             return
-        f32 = torch.float32
-        td = TensorDict({
-            "observation": torch.as_tensor(p.observation, dtype=f32).reshape(1, -1),
-            "supervisor_action": torch.as_tensor(p.supervisor_action, dtype=f32).reshape(1, -1),
-            "actor_action": torch.as_tensor(p.actor_action, dtype=f32).reshape(1, -1),
-            "next": {
-                "observation": torch.as_tensor(next_obs, dtype=f32).reshape(1, -1),
-                "reward": torch.tensor([[p.reward]], dtype=f32),
-                "done": torch.tensor([[terminal]]),
-                "terminated": torch.tensor([[terminal]]),
-            },
-        }, batch_size=[1])
-        self.updates.append(self.learner.learn(td))
+        o = p.outcome
+        self.sink(Transition(
+            agent_id=self.agent_id, epoch=p.epoch, interval_id=p.interval_id,
+            observation=tuple(p.observation.tolist()),
+            supervisor_action=tuple(p.supervisor_action.tolist()),
+            actor_action=tuple(p.actor_action.tolist()),
+            applied_action=o["applied_action"], k=p.k, shield_fired=o["shield_fired"],
+            violations_before_shield=o["violations"], penalty_aud=o["penalty_aud"],
+            revenue_aud=o["revenue_aud"], reward=o["reward"],
+            next_observation=tuple(next_obs.tolist()), policy_version=p.policy_version,
+            terminal=terminal))
 
     def decide(self, state: MarketState, telemetry: Telemetry) -> ControllerOutput:
         obs = observation(state, telemetry)
-        self._learn_pending(obs)
+        self._emit_pending(obs)  # the last interval's transition: learn before acting
         sup, _ = self.supervisor.supervise(state, telemetry)
-        t, self._t = self._t, self._t + 1
+        assert self.policy is not None
+        version = self.policy.version
         if sup is None:
             self.failures += 1
-            return ControllerOutput(None, None, k=None, policy_version=self.learner.version)
+            return ControllerOutput(None, None, policy_version=version)
+        t = state.interval_id
         a_s = np.array([sup.power_mw, sup.price_aud_per_mwh]) / self.scales
-        loc = self.learner.actor_mean(torch.as_tensor(obs)).double().numpy()
-        eps = self.config.exploration_sigma * torch.randn(2, generator=self.noise,
-                                                          dtype=torch.float64).numpy()
-        x = loc + eps
+        loc = self.policy.actor_mean(torch.as_tensor(obs)).double().numpy()
+        x = loc + self._exploration(t)
         k = self.risk.at(t)
+        if getattr(self.policy, "has_weights", True) is False:
+            k = 0.0  # no valid weights yet: the supervisor alone
         power = k * x[0] * self.scales[0] + (1.0 - k) * sup.power_mw
         price = k * x[1] * self.scales[1] + (1.0 - k) * sup.price_aud_per_mwh
-        proposed = Bid(agent_id=self.agent_id, interval_id=state.interval_id,
+        proposed = Bid(agent_id=self.agent_id, interval_id=t,
                        price_aud_per_mwh=float(price), power_mw=float(power))
-        self._pending = _Pending(obs, a_s, x, state.interval_id)
+        self._pending = _Pending(obs, a_s, x, t, state.epoch, k, version)
         return ControllerOutput(proposed, sup, actor_bid_power_mw=float(x[0] * self.scales[0]),
-                                k=k, policy_version=self.learner.version)
+                                k=k, policy_version=version)
 
-    def observe(self, revenue_aud: float, violations: Violations,
+    def observe(self, revenue_aud: float, decision: ShieldDecision,
                 supervisor_counterfactual_aud: float = 0.0) -> None:
-        """The outcome of the last decision: its realised revenue and the violations of
-        the proposed bid before the shield."""
+        """The outcome of the last decision: its realised revenue and the shield's verdict
+        (the violations of the proposed bid before the shield)."""
         if self._pending is None:
             return
-        cost = penalty_aud(violations, self.config)
-        self._pending.reward = (revenue_aud - cost) * self.config.reward_scale
+        cost = penalty_aud(decision.proposed, self.config)
+        bid = decision.bid
+        applied = ((bid.power_mw / self.scales[0], bid.price_aud_per_mwh / self.scales[1])
+                   if bid is not None else (0.0, 0.0))
+        self._pending.outcome = {
+            "applied_action": tuple(float(v) for v in applied),
+            "shield_fired": decision.fired,
+            "violations": decision.proposed.kinds,
+            "penalty_aud": float(cost),
+            "revenue_aud": float(revenue_aud),
+            "reward": float((revenue_aud - cost) * self.config.reward_scale),
+        }
         self.risk.record(revenue_aud, supervisor_counterfactual_aud)
 
     def finish(self) -> None:

@@ -30,7 +30,10 @@ from gateway.messages import (
     MarketState,
     MarketStatus,
     MessageError,
+    PolicyWeights,
     Telemetry,
+    Transition,
+    TransitionAck,
     decode,
     encode,
 )
@@ -59,6 +62,15 @@ class BidderStats:
     bad_input: Counter[str] = field(default_factory=Counter)
     """Inputs this bidder could not use, by stream (undecodable, missing telemetry, late)."""
     finished: bool = False
+    transitions_sent: int = 0
+    transitions_resent: int = 0
+    transitions_acked: int = 0
+    weights_loaded: int = 0
+    weights_rejected: Counter[str] = field(default_factory=Counter)
+    """Weights payloads refused, by reason (the last good weights stay)."""
+    weights_timeouts: int = 0
+    """Strict mode: intervals where the weights including the last transition did not come
+    in time (the bid was made on the last good weights)."""
     decide_s: list[float] = field(default_factory=list)
     """Per bid: time from the state's arrival in this process to the bid's publication."""
 
@@ -68,7 +80,9 @@ class BidderService:
 
     def __init__(self, config: ScenarioConfig, controller: str = "mpc", *,
                  zenoh: ZenohConfig | None = None, stop: threading.Event | None = None,
-                 exit_on_finish: bool = False, telemetry_wait_s: float = 1.0):
+                 exit_on_finish: bool = False, telemetry_wait_s: float = 1.0,
+                 learning: str = "strict", weights_timeout_s: float = 30.0,
+                 resend_s: float = 5.0, outbox_drain_s: float = 60.0):
         self.config = config
         self.controller_name = controller
         svc = config.services
@@ -86,11 +100,31 @@ class BidderService:
         self._last_bid_interval = -1
         self._pending: MarketState | None = None
         self._pending_since = 0.0
+        self.learning = learning
+        self.weights_timeout_s = weights_timeout_s
+        self.resend_s = resend_s
+        self.outbox_drain_s = outbox_drain_s
+        self._revenue: dict[tuple[str, int], float] = {}
+        self._outbox: dict[tuple[str, int], tuple[bytes, float]] = {}
+        self._holder = None
+        if controller == "supervised_ac":
+            from trainer.weights import PolicyHolder
+
+            self._holder = PolicyHolder(config.supervised_ac, self.agent_id)
 
     def _new_core(self) -> BidderCore:
         from pricemaker.simulate import energy_hours, make_controller
 
-        ctrl = make_controller(self.controller_name, self.config)
+        if self._holder is not None:
+            from bidder.learned import SupervisedACController
+
+            cfg = self.config
+            ctrl = SupervisedACController(cfg.battery, energy_hours(cfg), cfg.mpc,
+                                          cfg.supervised_ac, seed=cfg.seed,
+                                          agent_id=self.agent_id, policy=self._holder,
+                                          sink=self._send_transition)
+        else:
+            ctrl = make_controller(self.controller_name, self.config)
         return BidderCore(ctrl, Shield(self.config.battery, energy_hours(self.config)),
                           self.agent_id)
 
@@ -126,9 +160,27 @@ class BidderService:
                     if self._pending is None or state.interval_id >= self._pending.interval_id:
                         self._pending = state  # a newer state supersedes an unanswered one
                         self._pending_since = arrived
+        elif stream == "policy":
+            w = self._decode(stream, payload, PolicyWeights)
+            if w is not None and self._holder is not None:
+                from trainer.weights import WeightsError
+
+                try:
+                    self._holder.load(w)
+                    self.stats.weights_loaded += 1
+                except WeightsError as exc:
+                    if exc.kind != "stale" or w.version < self._holder.version:
+                        self.stats.weights_rejected[exc.kind] += 1
+                        log.warning("weights version %d rejected (%s): %s", w.version,
+                                    exc.kind, exc)
+        elif stream == "ack":
+            a = self._decode(stream, payload, TransitionAck)
+            if a is not None and self._outbox.pop((a.epoch, a.interval_id), None) is not None:
+                self.stats.transitions_acked += 1
         elif stream == "dispatch":
             d = self._decode(stream, payload, Dispatch)
             if d is not None and d.epoch == self._epoch:
+                self._revenue[(d.epoch, d.interval_id)] = d.revenue_aud
                 if d.accepted:
                     self.stats.dispatch_accepted += 1
                 else:
@@ -171,6 +223,49 @@ class BidderService:
                 return
             self._handle(*item)
 
+    def _send_transition(self, msg: Transition) -> None:
+        """The sink of the learned controller: publish, keep until acknowledged, and in
+        strict mode wait for the weights that include it."""
+        payload = encode(msg)
+        self._transition_pub.put(payload)
+        self._outbox[(msg.epoch, msg.interval_id)] = (payload, time.monotonic())
+        self.stats.transitions_sent += 1
+        if self.learning != "strict" or self._holder is None:
+            return
+        want = msg.policy_version + 1
+        deadline = time.monotonic() + self.weights_timeout_s
+        while self._holder.version < want and not self.stop.is_set():
+            if time.monotonic() >= deadline:
+                self.stats.weights_timeouts += 1
+                log.warning("interval %d: no weights version %d after %.1f s: acting on %d",
+                            msg.interval_id + 1, want, self.weights_timeout_s,
+                            self._holder.version)
+                return
+            self._drain(0.01)
+            self._resend()
+
+    def _wait_first_weights(self, session) -> None:
+        assert self._holder is not None
+        deadline = time.monotonic() + self.weights_timeout_s
+        asked = time.monotonic()
+        while not self._holder.has_weights and not self.stop.is_set():
+            if time.monotonic() >= deadline:
+                log.warning("no weights from the trainer after %.1f s: starting on the "
+                            "supervisor alone", self.weights_timeout_s)
+                return
+            self._drain(0.05)
+            if time.monotonic() - asked > 0.5:
+                self._query(session, self.keys.policy(self.agent_id), "policy")
+                asked = time.monotonic()
+
+    def _resend(self) -> None:
+        now = time.monotonic()
+        for key, (payload, sent) in list(self._outbox.items()):
+            if now - sent >= self.resend_s:
+                self._transition_pub.put(payload)
+                self._outbox[key] = (payload, now)
+                self.stats.transitions_resent += 1
+
     def _query(self, session, key: str, stream: str) -> None:
         try:
             for reply in session.get(key, timeout=1.0):
@@ -178,6 +273,30 @@ class BidderService:
                     self._handle(stream, reply.ok.payload.to_bytes(), time.perf_counter())
         except Exception as exc:  # no emulator yet, or it went away: the stream resumes it
             log.info("query %s: %s", key, exc)
+
+    def _observe_last(self, state: MarketState) -> None:
+        """A learned controller: the outcome of the previous interval, before acting."""
+        core = self._core
+        ctrl = core.controller if core is not None else None
+        pending = getattr(ctrl, "_pending", None)
+        if pending is None or core.last_decision is None:
+            return
+        if pending.interval_id != state.interval_id - 1:
+            return
+        key = (state.epoch, pending.interval_id)
+        # Samples of different keys may arrive in another order than they were sent:
+        # wait a little for the dispatch, then ask the emulator for it.
+        deadline = time.monotonic() + self.telemetry_wait_s
+        while key not in self._revenue and time.monotonic() < deadline and not self.stop.is_set():
+            self._drain(0.005)
+        if key not in self._revenue:
+            self._query(self._session, self.keys.dispatch(self.agent_id), "dispatch")
+        if key in self._revenue:
+            ctrl.observe(self._revenue.pop(key), core.last_decision)
+        else:
+            self.stats.bad_input["missing_dispatch"] += 1
+            log.warning("interval %d: no dispatch for interval %d: no transition",
+                        state.interval_id, pending.interval_id)
 
     def _telemetry_for(self, session, state: MarketState) -> Telemetry | None:
         want = state.interval_id - 1
@@ -199,20 +318,41 @@ class BidderService:
     def run(self) -> BidderStats:
         k, agent = self.keys, self.agent_id
         with open_session(self.zenoh) as session:
+            self._session = session
             bid_pub = session.declare_publisher(k.bid(agent), **QOS["bid"].publisher_kwargs())
-            subs = [session.declare_subscriber(key, self._cb(stream)) for stream, key in (
-                ("state", k.state), ("telemetry", k.telemetry(agent)),
-                ("dispatch", k.dispatch(agent)), ("status", k.status), ("error", k.error(agent)))]
-            # Subscribed first, then announced: the emulator waits for this token.
+            streams = [("state", k.state), ("telemetry", k.telemetry(agent)),
+                       ("dispatch", k.dispatch(agent)), ("status", k.status),
+                       ("error", k.error(agent))]
+            if self._holder is not None:
+                streams += [("policy", k.policy(agent)), ("ack", k.transition_ack(agent))]
+                self._transition_pub = session.declare_publisher(
+                    k.transition(agent), **QOS["transition"].publisher_kwargs())
+            subs = [session.declare_subscriber(key, self._cb(stream)) for stream, key in streams]
+            if self._holder is not None:
+                self._query(session, k.policy(agent), "policy")
+                if self.learning == "strict":
+                    self._wait_first_weights(session)
+            # Subscribed (and in strict mode holding weights) first, then announced: the
+            # emulator waits for this token before its first interval.
             token = session.liveliness().declare_token(k.alive("bidder", agent))
             self._query(session, k.telemetry(agent), "telemetry")
             self._query(session, k.state, "state")
             log.info("bidder %s up (market %s)", agent, k.market_id)
+            finish_deadline: float | None = None
             while not self.stop.is_set():
                 if self.exit_on_finish and self.stats.finished:
-                    break
+                    # Transitions the trainer has not acknowledged yet are resent until it
+                    # has (or for outbox_drain_s): none is lost to the end of the run.
+                    if finish_deadline is None:
+                        finish_deadline = time.monotonic() + self.outbox_drain_s
+                    if not self._outbox or time.monotonic() > finish_deadline:
+                        if self._outbox:
+                            log.warning("%d transitions never acknowledged", len(self._outbox))
+                        break
                 if self._pending is None:
                     self._drain(0.1)
+                    if self._outbox:
+                        self._resend()
                     continue
                 state = self._pending
                 tel = self._telemetry_for(session, state)
@@ -228,6 +368,7 @@ class BidderService:
                     self.stats.bad_input["state_after_gate_closure"] += 1
                     continue
                 assert self._core is not None
+                self._observe_last(state)
                 bid = self._core.act(state, tel,
                                      sequence=state.interval_id * SEQUENCE_PER_INTERVAL)
                 bid_pub.put(encode(bid))

@@ -9,6 +9,7 @@
 | ``<p>/market/<m>/dispatch/<agent>``   | Dispatch      | emulator / feed  |
 | ``<p>/asset/<agent>/telemetry``       | Telemetry     | plant            |
 | ``<p>/agent/<agent>/transition``      | Transition    | bidder           |
+| ``<p>/agent/<agent>/transition_ack``  | TransitionAck | trainer          |
 | ``<p>/agent/<agent>/policy``          | PolicyWeights | trainer          |
 | ``<p>/agent/<agent>/metrics``         | metrics       | trainer          |
 | ``<p>/market/<m>/error/<agent>``      | ErrorReport   | emulator / feed  |
@@ -93,6 +94,9 @@ class Keys:
 
     def transition(self, agent_id: str) -> str:
         return f"{self.prefix}/agent/{validate_id('agent id', agent_id)}/transition"
+
+    def transition_ack(self, agent_id: str) -> str:
+        return f"{self.prefix}/agent/{validate_id('agent id', agent_id)}/transition_ack"
 
     def policy(self, agent_id: str) -> str:
         return f"{self.prefix}/agent/{validate_id('agent id', agent_id)}/policy"

@@ -30,7 +30,11 @@ __all__ = [
     "MarketState",
     "MarketStatus",
     "MessageError",
+    "PolicyWeights",
     "Telemetry",
+    "TrainingMetrics",
+    "Transition",
+    "TransitionAck",
     "decode",
     "encode",
 ]
@@ -172,6 +176,67 @@ class MarketStatus(_Message):
     next_interval_id: int
     intervals: int
     """Intervals in the run."""
+
+
+class Transition(_Message):
+    """One interval as the learner sees it (published by the bidder once the interval's
+    outcome and the next state are known). Actions are normalised [power, price]."""
+
+    agent_id: str
+    epoch: str
+    """The market epoch the interval belongs to."""
+    interval_id: int
+    observation: tuple[float, ...]
+    """The paper's state at the interval (raw: $/MWh, $/MWh, MWh, step, MW)."""
+    supervisor_action: tuple[float, ...]
+    actor_action: tuple[float, ...]
+    """The actor's own action: its mean plus the exploration."""
+    applied_action: tuple[float, ...]
+    """What went to the market after the shield ([0, 0] for no bid)."""
+    k: float
+    shield_fired: bool
+    violations_before_shield: tuple[str, ...]
+    penalty_aud: float
+    revenue_aud: float
+    """Realised: clearing price x dispatched MW x interval hours."""
+    reward: float
+    """(revenue - penalty) x reward scale: what the learner is given."""
+    next_observation: tuple[float, ...]
+    policy_version: int
+    """The version of the weights that acted (staleness is visible in async mode)."""
+    terminal: bool = False
+
+
+class TransitionAck(_Message):
+    """The trainer has a transition (learned from it, or already had it)."""
+
+    agent_id: str
+    epoch: str
+    interval_id: int
+    policy_version: int
+    """The trainer's version after taking it in."""
+
+
+class PolicyWeights(_Message):
+    """A policy: safetensors bytes (base64 in the JSON) and their SHA-256."""
+
+    agent_id: str
+    version: int
+    """Transitions learned from; the bidder only ever moves to a newer version."""
+    epoch: str
+    """The market epoch the learner last learned from ("" before any)."""
+    safetensors: bytes
+    sha256: str
+
+
+class TrainingMetrics(_Message):
+    agent_id: str
+    version: int
+    supervised_loss: float
+    critic_loss: float
+    delta: float
+    value: float
+    updates_per_s: float
 
 
 class ErrorReport(_Message):

@@ -142,6 +142,11 @@ QOS: dict[str, Qos] = {
     "market": Qos("DATA_HIGH", "BLOCK", express=True),
     # Bids are small and on the critical path: interactive priority, sent at once.
     "bid": Qos("INTERACTIVE_HIGH", "BLOCK", express=True),
+    # Learning streams: transitions are acknowledged (the bidder resends); weights are
+    # large and off the control path; metrics may drop.
+    "transition": Qos("DATA", "BLOCK"),
+    "weights": Qos("DATA_LOW", "BLOCK"),
+    "metrics": Qos("DATA_LOW", "DROP"),
     # Rejections are advisory: their count in the summary is what is authoritative.
     "error": Qos("DATA", "DROP"),
 }

@@ -271,7 +271,7 @@ class EmulatorService:
                     session.liveliness().declare_subscriber(k.alive_all("bidder"), self._on_alive,
                                                             history=True)]
             queryables = [session.declare_queryable(key, self._on_query)
-                          for key in (k.state, k.telemetry(agent), k.status)]
+                          for key in (k.state, k.telemetry(agent), k.status, k.dispatch(agent))]
             token = session.liveliness().declare_token(k.alive("emulator", k.market_id))
 
             def status(s: str) -> None:

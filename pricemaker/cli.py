@@ -117,8 +117,9 @@ def _bidder(args: argparse.Namespace) -> int:
 
     config = _service_config(args)
     stop = install_stop_handlers()
-    stats = BidderService(config, args.controller, stop=stop,
-                          exit_on_finish=args.exit_on_finish).run()
+    stats = BidderService(config, args.controller, stop=stop, exit_on_finish=args.exit_on_finish,
+                          learning=args.learning, weights_timeout_s=args.weights_timeout_s,
+                          resend_s=args.resend_s).run()
     import numpy as np
 
     ms = np.asarray(stats.decide_s) * 1e3
@@ -127,6 +128,29 @@ def _bidder(args: argparse.Namespace) -> int:
     print(f"bidder: {stats.bids_sent} bids sent over {len(stats.epochs)} epoch(s); "
           f"market rejections {dict(stats.market_errors)}; bad input {dict(stats.bad_input)}"
           f"{timing}")
+    if args.controller == "supervised_ac":
+        print(f"bidder: {stats.transitions_sent} transitions sent ({stats.transitions_acked} "
+              f"acknowledged, {stats.transitions_resent} resent); {stats.weights_loaded} weights "
+              f"loaded, rejected {dict(stats.weights_rejected)}, {stats.weights_timeouts} "
+              f"timeouts")
+    return stop.exit_code if stop.is_set() else 0
+
+
+def _trainer(args: argparse.Namespace) -> int:
+    from pricemaker.services import install_stop_handlers
+    from trainer.service import TrainerService
+
+    config = _service_config(args)
+    stop = install_stop_handlers()
+    stats = TrainerService(config, stop=stop, publish_every=args.publish_every,
+                           checkpoint=args.checkpoint,
+                           checkpoint_every=args.checkpoint_every).run()
+    import numpy as np
+
+    ms = np.asarray(stats.update_s) * 1e3
+    timing = f"; update p50 {np.median(ms):.2f} ms" if ms.size else ""
+    print(f"trainer: {stats.learned} transitions learned, {stats.duplicates} duplicates, "
+          f"rejected {dict(stats.rejected)}, resumed at {stats.resumed_version}{timing}")
     return stop.exit_code if stop.is_set() else 0
 
 
@@ -247,7 +271,22 @@ def _parser() -> argparse.ArgumentParser:
     _network_args(bid)
     bid.add_argument("--exit-on-finish", action="store_true",
                      help="exit once the market reports the run finished")
+    bid.add_argument("--learning", choices=("strict", "async"), default="strict",
+                     help="supervised_ac: strict waits, each interval, for the weights that "
+                          "include every earlier transition; async acts on the latest")
+    bid.add_argument("--weights-timeout-s", type=float, default=30.0)
+    bid.add_argument("--resend-s", type=float, default=5.0,
+                     help="resend a transition the trainer has not acknowledged after this long")
     bid.set_defaults(func=_bidder)
+
+    tr = sub.add_parser("trainer", help="the supervised_ac trainer service")
+    _network_args(tr)
+    tr.add_argument("--checkpoint", type=Path, default=None,
+                    help="checkpoint file (resumed from when it exists)")
+    tr.add_argument("--checkpoint-every", type=int, default=500)
+    tr.add_argument("--publish-every", type=int, default=1,
+                    help="publish the weights every N updates (strict mode needs 1)")
+    tr.set_defaults(func=_trainer)
 
     router = sub.add_parser("router", help="a Zenoh router (for runs across hosts)")
     router.add_argument("--listen", action="append")
@@ -259,7 +298,7 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-_SERVICE_COMMANDS = ("run", "emulator", "bidder", "router")
+_SERVICE_COMMANDS = ("run", "emulator", "bidder", "router", "trainer")
 
 
 def _single_threaded_numerics() -> None:

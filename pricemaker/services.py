@@ -87,33 +87,53 @@ def run_loop(config: Path, controllers: Sequence[str], out_dir: Path, *,
     outputs: dict[str, Path] = {}
     for name in controllers:
         out = out_dir / name
-        port = free_tcp_port()
-        endpoint = f"tcp/127.0.0.1:{port}"
+        endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
         common = ["--config", str(config), *extra_args]
         flags = ["-v"] if verbose else []
+        learns = name == "supervised_ac"
+        # Peers do not route for each other: the bidder connects to every other process.
+        connects = ["--connect", endpoint]
+        trainer = None
+        if learns:
+            # A new run learns from scratch: a checkpoint left by an earlier one is not resumed.
+            (out / "trainer.ckpt").unlink(missing_ok=True)
+            trainer_ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+            trainer = _Proc("trainer", subprocess.Popen(_cli(
+                *flags, "trainer", *common, "--listen", trainer_ep, "--connect", endpoint,
+                "--checkpoint", str(out / "trainer.ckpt"))))
+            connects += ["--connect", trainer_ep]
         emu = _Proc("emulator", subprocess.Popen(_cli(
             *flags, "emulator", *common, "--controller", name, "--out", str(out),
             "--listen", endpoint, *([] if figures else ["--no-figures"]))))
         bid = _Proc("bidder", subprocess.Popen(_cli(
-            *flags, "bidder", *common, "--controller", name, "--connect", endpoint,
-            "--exit-on-finish")))
-        procs = (emu, bid)
+            *flags, "bidder", *common, "--controller", name, *connects, "--exit-on-finish")))
+        procs = tuple(p for p in (emu, bid, trainer) if p is not None)
         try:
             while True:
                 rc_emu, rc_bid = emu.popen.poll(), bid.popen.poll()
                 if rc_emu is not None:
                     if rc_emu != 0:
-                        bid.stop()
+                        for p in procs[1:]:
+                            p.stop()
                         raise RunFailed(f"{name}: the emulator exited with code {rc_emu}")
                     try:  # the bidder ends by itself once it sees the run finished
                         bid.popen.wait(15.0)
                     except subprocess.TimeoutExpired:
                         bid.stop()
+                    if trainer is not None:
+                        trainer.stop()  # writes its last checkpoint
                     break
                 if rc_bid is not None and rc_bid != 0:
-                    emu.stop()
+                    for p in (emu, trainer):
+                        if p is not None:
+                            p.stop()
                     raise RunFailed(f"{name}: the bidder exited with code {rc_bid} "
                                     "before the run finished")
+                if trainer is not None and trainer.popen.poll() is not None:
+                    emu.stop()
+                    bid.stop()
+                    raise RunFailed(f"{name}: the trainer exited with code "
+                                    f"{trainer.popen.returncode} before the run finished")
                 # rc_bid == 0: the bidder saw the run finish; the emulator is writing.
                 time.sleep(poll_s)
         except KeyboardInterrupt:

@@ -88,14 +88,14 @@ def run_simulation(
         outcome = env.step_bid(offer)
         records.append(interval_record(outcome, bid, violation_after_shield=after.any))
         if learns:
-            observe(outcome.revenue_aud, core.last_decision.proposed, counterfactual)
+            observe(outcome.revenue_aud, core.last_decision, counterfactual)
     if hasattr(controller, "finish"):
         controller.finish()
     wall = time.perf_counter() - started
     extra: dict[str, object] = {"wall_time_s": wall}
     if isinstance(controller, MPCController):
         extra["mpc_failures"] = controller.failures
-    if getattr(controller, "updates", None) is not None and hasattr(controller, "learner"):
+    if getattr(controller, "learner", None) is not None:
         extra["mpc_failures"] = controller.failures
         extra["learner"] = {
             "updates": len(controller.updates),

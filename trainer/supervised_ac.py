@@ -42,7 +42,8 @@ from torch import nn
 
 from pricemaker.config import SupervisedACConfig
 
-__all__ = ["OBS_DIM", "ACT_DIM", "RunningNorm", "SupervisedAC", "UpdateStats"]
+__all__ = ["OBS_DIM", "ACT_DIM", "RunningNorm", "SupervisedAC", "UpdateStats", "actor_mean",
+           "actor_network", "transition_tensordict"]
 
 OBS_DIM = 5
 ACT_DIM = 2
@@ -76,6 +77,17 @@ class RunningNorm(nn.Module):
             std = torch.sqrt(self.m2 / (self.count - 1)).clamp_min(math.sqrt(self.eps))
         mean = self.mean if self.count >= 1 else torch.zeros_like(self.mean)
         return ((x.to(torch.float64) - mean) / std).to(torch.float32)
+
+
+@torch.no_grad()
+def actor_mean(norm: RunningNorm, net: nn.Module, observation: torch.Tensor) -> torch.Tensor:
+    """The actor's mean for one raw observation: one function for the learner and for the
+    bidder's copy of the policy, so that both compute it bit for bit alike."""
+    return net(norm(observation.reshape(1, OBS_DIM).float()))[0]
+
+
+def actor_network(config: SupervisedACConfig) -> nn.Sequential:
+    return _mlp(config.actor_hidden, ACT_DIM, config.activation)
 
 
 def _mlp(sizes: tuple[int, ...], out: int, activation: str) -> nn.Sequential:
@@ -112,6 +124,22 @@ class UpdateStats:
     log_prob: float
 
 
+def transition_tensordict(msg) -> TensorDict:
+    """A :class:`gateway.messages.Transition` as the learner's TensorDict (batch 1)."""
+    f32 = torch.float32
+    return TensorDict({
+        "observation": torch.tensor([msg.observation], dtype=f32),
+        "supervisor_action": torch.tensor([msg.supervisor_action], dtype=f32),
+        "actor_action": torch.tensor([msg.actor_action], dtype=f32),
+        "next": {
+            "observation": torch.tensor([msg.next_observation], dtype=f32),
+            "reward": torch.tensor([[msg.reward]], dtype=f32),
+            "done": torch.tensor([[msg.terminal]]),
+            "terminated": torch.tensor([[msg.terminal]]),
+        },
+    }, batch_size=[1])
+
+
 class SupervisedAC:
     """Networks, optimisers and the updates. Deterministic given ``seed``."""
 
@@ -124,7 +152,7 @@ class SupervisedAC:
         self.norm = RunningNorm(OBS_DIM)
         normalise = TensorDictModule(self.norm, in_keys=["observation"],
                                      out_keys=["observation_norm"])
-        self.actor_net = _mlp(config.actor_hidden, ACT_DIM, config.activation)
+        self.actor_net = actor_network(config)
         self.critic_net = _mlp(config.critic_hidden, 1, config.activation)
         head = TensorDictModule(_LocScale(self.actor_net, config.exploration_sigma),
                                 in_keys=["observation_norm"], out_keys=["loc", "scale"])
@@ -142,11 +170,9 @@ class SupervisedAC:
         """Number of transitions learned from: the policy version."""
 
     # ------------------------------------------------------------------ acting
-    @torch.no_grad()
     def actor_mean(self, observation: torch.Tensor) -> torch.Tensor:
         """a_A: the actor's mean action (normalised) for one raw observation."""
-        td = TensorDict({"observation": observation.reshape(1, OBS_DIM).float()}, [1])
-        return self.actor.module[0](td)["loc"][0]
+        return actor_mean(self.norm, self.actor_net, observation)
 
     @torch.no_grad()
     def value(self, observation: torch.Tensor) -> float:

@@ -139,3 +139,10 @@ def wait_market(session, timeout: float = 60.0):
         return None
 
     return wait_for(ask, timeout, "the emulator's status", poll=0.05)
+
+
+def simulate_csv_controller(config: Path, out: Path, controller: str) -> str:
+    from pricemaker.simulate import simulate
+
+    simulate(load_config(config), controller, out, figures=False)
+    return (out / "intervals.csv").read_text()

@@ -1,0 +1,159 @@
+"""The learned bidder across processes: emulator, bidder and trainer on loopback."""
+
+from __future__ import annotations
+
+import json
+import queue
+import re
+import threading
+
+import msgspec
+import torch
+from safetensors.torch import save as st_save
+
+from gateway.keys import Keys
+from gateway.messages import MarketState, PolicyWeights, decode, encode
+from gateway.session import ZenohConfig, open_session
+from pricemaker.config import SupervisedACConfig, load_config
+from pricemaker.services import free_tcp_port
+from tests.services.helpers import simulate_csv_controller, start, wait_for, write_config
+
+KEYS = Keys()
+
+
+def _config(tmp_path, end: str, **sac):
+    path = write_config(tmp_path, end=end)
+    raw = msgspec.yaml.decode(path.read_bytes())
+    raw["supervised_ac"] = {"k_hold_intervals": 50, **sac}
+    path.write_bytes(msgspec.yaml.encode(raw))
+    load_config(path)
+    return path
+
+
+def _ep() -> str:
+    return f"tcp/127.0.0.1:{free_tcp_port()}"
+
+
+def test_strict_mode_equals_the_in_process_learner(tmp_path) -> None:
+    """Three processes, strict mode: every bid is made on weights that include every
+    earlier transition, so the run equals `simulate --controller supervised_ac` bit for
+    bit (learning, blending from interval 50, exploration and all)."""
+    cfg = _config(tmp_path, "2018-06-06T00:00:00")  # 193 intervals
+    run = start("run", tmp_path, "run", "--config", str(cfg), "--controllers", "supervised_ac",
+                "--out", str(tmp_path / "run"), "--no-figures")
+    assert run.wait(300) == 0, run.output()
+    got = (tmp_path / "run" / "supervised_ac" / "intervals.csv").read_text()
+    assert got == simulate_csv_controller(cfg, tmp_path / "sim", "supervised_ac")
+    rows = got.splitlines()
+    assert rows[0].endswith("actor_bid_power_mw,k,policy_version")
+    assert rows[-1].split(",")[-1] == "192"  # the last bid acted on 192 learned transitions
+    summary = json.loads((tmp_path / "run" / "supervised_ac" / "summary.json").read_text())
+    assert summary["violations_after_shield"] == 0 and summary["controller"] == "supervised_ac"
+
+
+def test_bad_weights_are_rejected_by_a_running_bidder(tmp_path) -> None:
+    """A publisher on the weights key answers each state with NaN, wrong-shape,
+    bad-checksum, unreadable and stale payloads (versions far ahead, except the stale
+    one): the bidder refuses every one, and the run still equals the in-process one."""
+    cfg = _config(tmp_path, "2018-06-04T00:00:00")  # 97 intervals
+    emu_ep, trainer_ep, own = _ep(), _ep(), _ep()
+    emu = start("emulator", tmp_path, "emulator", "--config", str(cfg), "--out",
+                str(tmp_path / "out"), "--no-figures", "--listen", emu_ep,
+                "--controller", "supervised_ac")
+    trainer = start("trainer", tmp_path, "trainer", "--config", str(cfg), "--listen", trainer_ep,
+                    "--connect", emu_ep)
+    from trainer.supervised_ac import SupervisedAC
+    from trainer.weights import policy_tensors
+
+    sac = load_config(cfg).supervised_ac
+    good = policy_tensors(*(lambda a: (a.norm, a.actor_net))(SupervisedAC(sac, seed=5)))
+    with open_session(ZenohConfig(listen=(own,), connect=(emu_ep,))) as session:
+        states: queue.Queue = queue.Queue()
+        session.declare_subscriber(KEYS.state, lambda s: states.put(s.payload.to_bytes()))
+        pub = session.declare_publisher(KEYS.policy("battery"))
+        done = threading.Event()
+        sent = {"non_finite": 0, "shape": 0, "checksum": 0, "unreadable": 0, "stale": 0}
+
+        def payload(tensors, version, sha=None) -> bytes:
+            import hashlib
+
+            blob = tensors if isinstance(tensors, bytes) else st_save(tensors)
+            return encode(PolicyWeights(agent_id="battery", version=version, epoch="x",
+                                        safetensors=blob,
+                                        sha256=sha or hashlib.sha256(blob).hexdigest()))
+
+        def attack() -> None:
+            while not done.is_set():
+                try:
+                    st = decode(states.get(timeout=0.1), MarketState)
+                except queue.Empty:
+                    continue
+                if st.interval_id < 5:
+                    continue  # let the real weights arrive first
+                nan = {k: v.clone() for k, v in good.items()}
+                nan["actor.0.weight"][0, 0] = float("nan")
+                wrong = dict(good, **{"actor.0.weight": torch.zeros(2, 2)})
+                for kind, p in (("non_finite", payload(nan, 10**6)),
+                                ("shape", payload(wrong, 10**6)),
+                                ("checksum", payload(good, 10**6, sha="0" * 64)),
+                                ("unreadable", payload(b"\x80\x04pickle?", 10**6)),
+                                ("stale", payload(good, 1))):
+                    pub.put(p)
+                    sent[kind] += 1
+
+        worker = threading.Thread(target=attack, daemon=True)
+        worker.start()
+        bidder = start("bidder", tmp_path, "bidder", "--config", str(cfg), "--controller",
+                       "supervised_ac", "--connect", emu_ep, "--connect", trainer_ep,
+                       "--connect", own, "--exit-on-finish")
+        assert emu.wait(300) == 0, emu.output()
+        assert bidder.wait(60) == 0, bidder.output()
+        done.set()
+        worker.join(5)
+    trainer.stop()
+    out = bidder.output()
+    rejected = re.search(r"rejected (\{.*?\})", out.split("transitions sent")[-1]).group(1)
+    counts = eval(rejected)  # noqa: S307 - the bidder printed a dict of str -> int
+    for kind in ("non_finite", "shape", "checksum", "unreadable", "stale"):
+        assert counts.get(kind, 0) >= sent[kind] - 5, (kind, counts, sent)
+        assert sent[kind] > 50
+    assert (tmp_path / "out" / "intervals.csv").read_text() == \
+        simulate_csv_controller(cfg, tmp_path / "sim", "supervised_ac")
+
+
+def test_trainer_killed_and_restarted_in_async_mode(tmp_path) -> None:
+    """kill -9 the trainer mid-run (async): the bidder keeps bidding on its last good
+    weights and the emulator never waits; the restarted trainer resumes from its
+    checkpoint, and every transition is learned exactly once (the bidder resends what was
+    not acknowledged, the trainer drops what it already has)."""
+    cfg = _config(tmp_path, "2018-06-22T00:00:00")  # 961 intervals
+    emu_ep, trainer_ep = _ep(), _ep()
+    ckpt = tmp_path / "trainer.ckpt"
+    emu = start("emulator", tmp_path, "emulator", "--config", str(cfg), "--out",
+                str(tmp_path / "out"), "--no-figures", "--listen", emu_ep,
+                "--controller", "supervised_ac")
+    trainer_args = ("trainer", "--config", str(cfg), "--listen", trainer_ep, "--connect", emu_ep,
+                    "--checkpoint", str(ckpt), "--checkpoint-every", "50", "--publish-every", "10")
+    first = start("trainer1", tmp_path, *trainer_args)
+    bidder = start("bidder", tmp_path, "bidder", "--config", str(cfg), "--controller",
+                   "supervised_ac", "--learning", "async", "--connect", emu_ep, "--connect",
+                   trainer_ep, "--exit-on-finish", "--resend-s", "0.5")
+    wait_for(ckpt.exists, 60, "the first checkpoint")
+    first.kill9()
+    second = start("trainer2", tmp_path, *trainer_args)
+    assert emu.wait(300) == 0, emu.output()
+    assert bidder.wait(120) == 0, bidder.output()
+    second.stop()
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["service"]["intervals_without_bid"] == 0
+    assert summary["violations_after_shield"] == 0
+    sent = int(re.search(r"(\d+) transitions sent \((\d+) acknowledged", bidder.output()).group(1))
+    acked = int(re.search(r"(\d+) transitions sent \((\d+) acknowledged", bidder.output()).group(2))
+    assert sent == acked == 960  # every interval but the last has a transition
+    assert "resumed at" in second.output() and "resumed at None" not in second.output()
+    from trainer.checkpoint import load_checkpoint
+    from trainer.supervised_ac import SupervisedAC
+
+    learner = SupervisedAC(load_config(cfg).supervised_ac, seed=0)
+    learned = load_checkpoint(ckpt, learner)
+    assert learner.version == len(learned) == 960

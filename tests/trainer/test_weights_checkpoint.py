@@ -1,0 +1,109 @@
+"""Weights payloads are validated before use; checkpoints resume a learner exactly."""
+
+from __future__ import annotations
+
+import hashlib
+
+import msgspec
+import pytest
+import torch
+from safetensors.torch import save as st_save
+
+from gateway.messages import PolicyWeights, decode, encode
+from pricemaker.config import SupervisedACConfig
+from tests.trainer.test_supervised_ac import transition
+from trainer.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from trainer.supervised_ac import SupervisedAC
+from trainer.weights import PolicyHolder, WeightsError, encode_weights, policy_tensors
+
+CFG = SupervisedACConfig()
+OBS = torch.tensor([70.0, 60.0, 500.0, 3.0, 1300.0], dtype=torch.float64)
+
+
+def learner(version: int = 5) -> SupervisedAC:
+    ac = SupervisedAC(CFG, seed=1)
+    for _ in range(version):
+        ac.learn(transition(1.0))
+    return ac
+
+
+def signed(blob: bytes, version: int, agent: str = "battery") -> PolicyWeights:
+    return PolicyWeights(agent_id=agent, version=version, epoch="e", safetensors=blob,
+                         sha256=hashlib.sha256(blob).hexdigest())
+
+
+def test_good_weights_cross_the_wire_and_act_alike() -> None:
+    ac = learner()
+    msg = decode(encode(encode_weights(ac, "battery", "e")), PolicyWeights)
+    holder = PolicyHolder(CFG, "battery")
+    holder.load(msg)
+    assert holder.version == 5 and holder.has_weights
+    assert torch.equal(holder.actor_mean(OBS), ac.actor_mean(OBS))
+
+
+def _tampered(kind: str) -> PolicyWeights:
+    ac = learner()
+    tensors = policy_tensors(ac.norm, ac.actor_net)
+    if kind == "non_finite":
+        tensors["actor.0.weight"][0, 0] = float("nan")
+    elif kind == "shape":
+        tensors["actor.0.weight"] = torch.zeros(3, 3)
+    elif kind == "names":
+        tensors["actor.extra"] = torch.zeros(1)
+    elif kind == "dtype":
+        tensors["actor.0.bias"] = tensors["actor.0.bias"].double()
+    msg = signed(st_save(tensors), version=99)
+    if kind == "checksum":
+        msg = msgspec.structs.replace(msg, sha256="0" * 64)
+    if kind == "unreadable":
+        msg = signed(b"\x80\x04 definitely not safetensors (a pickle, say)", version=99)
+    if kind == "wrong_agent":
+        msg = msgspec.structs.replace(msg, agent_id="other")
+    return msg
+
+
+@pytest.mark.parametrize("kind, reason", [
+    ("non_finite", "non_finite"), ("shape", "shape"), ("names", "names"), ("dtype", "shape"),
+    ("checksum", "checksum"), ("unreadable", "unreadable"), ("wrong_agent", "wrong_agent"),
+])
+def test_bad_weights_are_refused_and_the_last_good_ones_stay(kind, reason) -> None:
+    holder = PolicyHolder(CFG, "battery")
+    holder.load(encode_weights(learner(), "battery", "e"))
+    before = holder.actor_mean(OBS).clone()
+    with pytest.raises(WeightsError) as exc:
+        holder.load(_tampered(kind))
+    assert exc.value.kind == reason
+    assert holder.version == 5 and torch.equal(holder.actor_mean(OBS), before)
+
+
+def test_stale_weights_are_refused() -> None:
+    holder = PolicyHolder(CFG, "battery")
+    holder.load(encode_weights(learner(5), "battery", "e"))
+    with pytest.raises(WeightsError) as exc:
+        holder.load(encode_weights(learner(3), "battery", "e"))
+    assert exc.value.kind == "stale" and holder.version == 5
+
+
+def test_a_resumed_learner_continues_exactly(tmp_path) -> None:
+    straight = learner(6)
+    first = learner(3)
+    save_checkpoint(tmp_path / "c.ckpt", first, {("e", 0), ("e", 1), ("e", 2)})
+    resumed = SupervisedAC(CFG, seed=99)  # other initial weights: all must come from the file
+    assert load_checkpoint(tmp_path / "c.ckpt", resumed) == {("e", 0), ("e", 1), ("e", 2)}
+    assert resumed.version == 3
+    for _ in range(3):
+        resumed.learn(transition(1.0))
+    for a, b in zip(list(straight.actor_net.parameters()) + list(straight.critic_net.parameters()),
+                    list(resumed.actor_net.parameters()) + list(resumed.critic_net.parameters()),
+                    strict=True):
+        assert torch.equal(a, b)
+
+
+def test_checkpoint_of_another_config_is_refused(tmp_path) -> None:
+    save_checkpoint(tmp_path / "c.ckpt", learner(1), set())
+    other = SupervisedAC(msgspec.structs.replace(CFG, critic_lr=0.5))
+    with pytest.raises(CheckpointError, match="another learner config"):
+        load_checkpoint(tmp_path / "c.ckpt", other)
+    (tmp_path / "bad.ckpt").write_bytes(b"garbage")
+    with pytest.raises(CheckpointError, match="unreadable"):
+        load_checkpoint(tmp_path / "bad.ckpt", other)

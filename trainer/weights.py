@@ -1,0 +1,92 @@
+"""Policy weights on the wire: safetensors bytes with a SHA-256, validated before use.
+
+A payload anyone on the network can publish must not be able to run code, so weights
+are never pickled: safetensors holds named tensors and nothing else. The bidder's
+:class:`PolicyHolder` accepts a payload only if its checksum matches, it parses, it has
+exactly the expected tensor names, shapes and dtypes, every value is finite, it is for
+this agent, and its version is newer than the one held. Anything else raises
+:class:`WeightsError` with the reason, and the last good weights stay.
+"""
+
+from __future__ import annotations
+
+import hashlib
+
+import torch
+from safetensors import SafetensorError
+from safetensors.torch import load as st_load
+from safetensors.torch import save as st_save
+
+from gateway.messages import PolicyWeights
+from pricemaker.config import SupervisedACConfig
+from trainer.supervised_ac import OBS_DIM, RunningNorm, SupervisedAC, actor_mean, actor_network
+
+__all__ = ["PolicyHolder", "WeightsError", "encode_weights", "policy_tensors"]
+
+
+class WeightsError(ValueError):
+    """A weights payload that was refused; ``kind`` names the reason."""
+
+    def __init__(self, kind: str, reason: str):
+        super().__init__(reason)
+        self.kind = kind
+
+
+def policy_tensors(norm: RunningNorm, actor_net: torch.nn.Module) -> dict[str, torch.Tensor]:
+    """What the bidder needs to act: the actor and the state normaliser."""
+    out = {f"actor.{k}": v.detach().clone().contiguous() for k, v in actor_net.state_dict().items()}
+    out.update({f"norm.{k}": v.detach().clone().contiguous() for k, v in norm.state_dict().items()})
+    return out
+
+
+def encode_weights(learner: SupervisedAC, agent_id: str, epoch: str) -> PolicyWeights:
+    blob = st_save(policy_tensors(learner.norm, learner.actor_net))
+    return PolicyWeights(agent_id=agent_id, version=learner.version, epoch=epoch,
+                         safetensors=blob, sha256=hashlib.sha256(blob).hexdigest())
+
+
+class PolicyHolder:
+    """The bidder's copy of the policy (no optimiser, no critic); version 0 = none yet."""
+
+    def __init__(self, config: SupervisedACConfig, agent_id: str):
+        self.config = config
+        self.agent_id = agent_id
+        self.norm = RunningNorm(OBS_DIM)
+        self.actor_net = actor_network(config)
+        self._spec = {k: (tuple(v.shape), v.dtype)
+                      for k, v in policy_tensors(self.norm, self.actor_net).items()}
+        self.version = 0
+        self.has_weights = False
+
+    def actor_mean(self, observation: torch.Tensor) -> torch.Tensor:
+        return actor_mean(self.norm, self.actor_net, observation)
+
+    def load(self, msg: PolicyWeights) -> None:
+        """Swap in ``msg``'s weights, or raise :class:`WeightsError` and keep the old."""
+        if msg.agent_id != self.agent_id:
+            raise WeightsError("wrong_agent", f"weights for {msg.agent_id!r}, "
+                                              f"this bidder is {self.agent_id!r}")
+        if self.has_weights and msg.version <= self.version:
+            raise WeightsError("stale", f"version {msg.version} is not newer than "
+                                        f"{self.version}")
+        if hashlib.sha256(msg.safetensors).hexdigest() != msg.sha256:
+            raise WeightsError("checksum", "the SHA-256 of the payload does not match")
+        try:
+            tensors = st_load(msg.safetensors)
+        except (SafetensorError, ValueError) as exc:
+            raise WeightsError("unreadable", f"not a safetensors payload: {exc}") from exc
+        if set(tensors) != set(self._spec):
+            missing, extra = set(self._spec) - set(tensors), set(tensors) - set(self._spec)
+            raise WeightsError("names", f"missing {sorted(missing)}, unexpected {sorted(extra)}")
+        for name, t in tensors.items():
+            shape, dtype = self._spec[name]
+            if tuple(t.shape) != shape or t.dtype != dtype:
+                raise WeightsError("shape", f"{name}: {tuple(t.shape)} {t.dtype}, "
+                                            f"expected {shape} {dtype}")
+            if not torch.isfinite(t).all():
+                raise WeightsError("non_finite", f"{name} holds NaN or infinity")
+        self.actor_net.load_state_dict({k[6:]: v for k, v in tensors.items()
+                                        if k.startswith("actor.")})
+        self.norm.load_state_dict({k[5:]: v for k, v in tensors.items() if k.startswith("norm.")})
+        self.version = msg.version
+        self.has_weights = True
