@@ -20,7 +20,7 @@ $(STAMP): pyproject.toml | $(BIN)/python
 	touch $(STAMP)
 
 run: $(STAMP)
-	$(BIN)/pricemaker run --config configs/paper.yaml --controllers mpc --out $(RUN_DIR)
+	$(BIN)/pricemaker run --config configs/paper.yaml --out $(RUN_DIR)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -n 2

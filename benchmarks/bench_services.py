@@ -6,8 +6,11 @@
    emulator from publishing MarketState to receiving the Bid.
 3. The full paper span checked against ``pricemaker simulate``: intervals.csv identical.
 
+4. The paper's span with the learned bidder (emulator, bidder and trainer, strict mode):
+   wall time, trainer updates per second, and each process's peak resident memory.
+
 Targets on the 2-core machine: >= 500 intervals per second; p99 state-to-bid <= 5 ms at
-horizon 48.
+horizon 48; the learned run <= 120 s; bidder <= 500 MB and trainer <= 1 GB resident.
 """
 
 from __future__ import annotations
@@ -85,6 +88,33 @@ def bench_loop(config: Path) -> None:
               f"{'yes, bit for bit' if same else 'NO'} ({s['intervals']} rows)")
 
 
+def bench_learning(config: Path) -> None:
+    """The paper's span with the learned bidder: emulator, bidder and trainer, strict."""
+    import re
+
+    with tempfile.TemporaryDirectory() as d:
+        out = Path(d)
+        t0 = time.perf_counter()
+        p = subprocess.run([sys.executable, "-m", "pricemaker.cli", "run", "--config", str(config),
+                            "--controllers", "supervised_ac", "--out", str(out / "run"),
+                            "--no-figures", "--no-report"], cwd=REPO, check=True,
+                           capture_output=True, text=True)
+        total = time.perf_counter() - t0
+        s = json.loads((out / "run" / "supervised_ac" / "summary.json").read_text())
+        text = p.stdout
+        rss = {m.group(1): float(m.group(2)) for m in re.finditer(
+            r"^(\w+): .*?peak RSS (\d+) MB", text, re.M)}
+        ups = re.search(r"(\d+) updates/s of learning", text)
+        upd = re.search(r"update p50 ([\d.]+) ms", text)
+        print(f"4. paper span, learned bidder, three processes, strict ({s['intervals']} intervals)")
+        print(f"   wall time : {total:.1f} s (loop {s['wall_time_s']:.1f} s)   (target <= 120 s)")
+        print(f"   trainer   : {ups.group(1) if ups else '?'} updates/s while learning "
+              f"(update p50 {upd.group(1) if upd else '?'} ms)")
+        print(f"   peak RSS  : bidder {rss.get('bidder', float('nan')):.0f} MB (target <= 500), "
+              f"trainer {rss.get('trainer', float('nan')):.0f} MB (target <= 1,000), "
+              f"emulator {rss.get('emulator', float('nan')):.0f} MB")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--quick", action="store_true", help="fewer pings")
@@ -92,6 +122,7 @@ def main() -> None:
     args = ap.parse_args()
     bench_rtt(500 if args.quick else 5000)
     bench_loop(args.config)
+    bench_learning(args.config)
 
 
 if __name__ == "__main__":

@@ -95,6 +95,12 @@ def _service_config(args: argparse.Namespace):
     return config
 
 
+def _peak_rss_mb() -> float:
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # KiB on Linux
+
+
 def _emulator(args: argparse.Namespace) -> int:
     from market_emulator.service import run_emulator
     from pricemaker.services import install_stop_handlers
@@ -107,7 +113,8 @@ def _emulator(args: argparse.Namespace) -> int:
     svc = s["service"]
     print(f"emulator: {s['intervals']} intervals, revenue {s['revenue_per_day_aud']:.2f} $/day, "
           f"{svc['bids_rejected_total']} bids rejected, {svc['intervals_without_bid']} "
-          f"intervals without a bid; outputs in {Path(args.out).resolve()}")
+          f"intervals without a bid; peak RSS {_peak_rss_mb():.0f} MB; outputs in "
+          f"{Path(args.out).resolve()}")
     return 0 if result.complete else (stop.exit_code or 1)
 
 
@@ -127,7 +134,7 @@ def _bidder(args: argparse.Namespace) -> int:
               f"{np.percentile(ms, 99):.3f} ms" if ms.size else "")
     print(f"bidder: {stats.bids_sent} bids sent over {len(stats.epochs)} epoch(s); "
           f"market rejections {dict(stats.market_errors)}; bad input {dict(stats.bad_input)}"
-          f"{timing}")
+          f"{timing}; peak RSS {_peak_rss_mb():.0f} MB")
     if args.controller == "supervised_ac":
         print(f"bidder: {stats.transitions_sent} transitions sent ({stats.transitions_acked} "
               f"acknowledged, {stats.transitions_resent} resent); {stats.weights_loaded} weights "
@@ -150,7 +157,9 @@ def _trainer(args: argparse.Namespace) -> int:
     ms = np.asarray(stats.update_s) * 1e3
     timing = f"; update p50 {np.median(ms):.2f} ms" if ms.size else ""
     print(f"trainer: {stats.learned} transitions learned, {stats.duplicates} duplicates, "
-          f"rejected {dict(stats.rejected)}, resumed at {stats.resumed_version}{timing}")
+          f"rejected {dict(stats.rejected)}, resumed at {stats.resumed_version}{timing}; "
+          f"{stats.learned / max(sum(stats.update_s), 1e-9):.0f} updates/s of learning; "
+          f"peak RSS {_peak_rss_mb():.0f} MB")
     return stop.exit_code if stop.is_set() else 0
 
 
@@ -189,6 +198,14 @@ def _run(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         print("pricemaker run: interrupted; services stopped", file=sys.stderr)
         return 130
+    if not args.no_report:
+        from pricemaker.report import write_report
+
+        comparison = write_report(load_config(args.config, **(
+            {"accounting": args.accounting} if args.accounting else {})), args.out,
+            list(args.controllers))
+        print(json.dumps(comparison, indent=2))
+        print(f"report in {(args.out / 'report.md').resolve()}")
     for name, out in outputs.items():
         s = json.loads((out / "summary.json").read_text())
         keys = ("intervals", "revenue_per_day_aud", "cleared_share", "generator_bid_share",
@@ -251,7 +268,9 @@ def _parser() -> argparse.ArgumentParser:
 
     run = sub.add_parser("run", help="the loop as separate processes: emulator and bidder")
     run.add_argument("--config", required=True, type=Path)
-    run.add_argument("--controllers", nargs="+", default=["mpc"], choices=CONTROLLERS)
+    run.add_argument("--controllers", nargs="+", default=list(CONTROLLERS), choices=CONTROLLERS)
+    run.add_argument("--no-report", action="store_true",
+                     help="skip comparison.json, report.md and the oracle")
     run.add_argument("--out", required=True, type=Path, help="output directory (one per controller)")
     run.add_argument("--accounting", choices=("corrected", "faithful"), default=None)
     run.add_argument("--no-figures", action="store_true")

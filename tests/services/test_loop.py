@@ -52,6 +52,13 @@ def test_run_command_equals_in_process_run(tmp_path) -> None:
     assert svc["bids_received"] == 289 and svc["bids_rejected_total"] == 0
     assert svc["intervals_without_bid"] == 0
     assert svc["state_to_bid_ms"]["n"] == 289
+    comparison = json.loads((tmp_path / "run" / "comparison.json").read_text())
+    oracle = comparison["oracle"]["revenue_per_day_aud"]
+    assert comparison["mpc"]["revenue_per_day_aud"] == summary["revenue_per_day_aud"]
+    assert comparison["mpc"]["ratio_to_mpc"] == 1.0
+    assert comparison["mpc"]["ratio_to_oracle"] == summary["revenue_per_day_aud"] / oracle < 1.0
+    assert "| revenue per day (AUD) |" in (tmp_path / "run" / "report.md").read_text()
+    assert (tmp_path / "run" / "figures" / "cumulative_revenue.png").stat().st_size > 1000
 
 
 def test_loop_through_a_router(tmp_path) -> None:

@@ -1,0 +1,142 @@
+"""The experiment's comparison: ``comparison.json``, ``report.md`` and the joint figures.
+
+Per controller, from its ``summary.json``: revenue per day (clearing price x dispatched
+MW x interval hours), cleared share, violations before and after the shield, generator
+bid share, the paper's Table II figure, and the ratios to the MPC and to the oracle (the
+perfect-foresight price-maker optimum, :mod:`market_emulator.oracle`).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import logging
+from pathlib import Path
+
+import numpy as np
+
+from market_emulator.oracle import solve_oracle
+from market_emulator.scenario import build_scenario
+from pricemaker.config import ScenarioConfig
+
+__all__ = ["PAPER_TABLE_II", "write_report"]
+
+log = logging.getLogger(__name__)
+
+PAPER_TABLE_II = {
+    "supervised_ac": {"paper_figure": 599.0, "cleared_share": 0.80,
+                      "violations_before_shield_share": 0.06, "generator_bid_share": 0.66},
+    "mpc": {"paper_figure": 175.0, "cleared_share": 0.15,
+            "violations_before_shield_share": 0.0, "generator_bid_share": 0.63},
+}
+"""The paper's Table II (its SAC is our ``supervised_ac``)."""
+
+_KEYS = ("revenue_per_day_aud", "cleared_share", "violations_before_shield_share",
+         "violations_after_shield", "generator_bid_share", "paper_figure")
+
+
+def _rows(path: Path) -> list[dict[str, str]]:
+    with path.open() as f:
+        return list(csv.DictReader(f))
+
+
+def write_report(config: ScenarioConfig, out_dir: Path, controllers: list[str], *,
+                 oracle_step_mwh: float = 1.25) -> dict[str, object]:
+    summaries = {c: json.loads((out_dir / c / "summary.json").read_text()) for c in controllers}
+    scenario = build_scenario(config)
+    oracle = solve_oracle(scenario, oracle_step_mwh)
+    mpc = summaries.get("mpc", {}).get("revenue_per_day_aud")
+    comparison: dict[str, object] = {}
+    for c, s in summaries.items():
+        entry = {k: s[k] for k in _KEYS}
+        entry["ratio_to_mpc"] = s["revenue_per_day_aud"] / mpc if mpc else None
+        entry["ratio_to_oracle"] = s["revenue_per_day_aud"] / oracle.revenue_per_day_aud
+        entry["seed"] = s["seed"]
+        comparison[c] = entry
+    comparison["oracle"] = {
+        "revenue_per_day_aud": oracle.revenue_per_day_aud,
+        "soe_step_mwh": oracle.soe_step_mwh,
+        "grid_change_when_halved": oracle.grid_change,
+        "accounting": config.accounting,
+    }
+    (out_dir / "comparison.json").write_text(json.dumps(comparison, indent=2) + "\n")
+    _figures(out_dir, controllers, oracle)
+    (out_dir / "report.md").write_text(_markdown(config, comparison, summaries))
+    return comparison
+
+
+def _figures(out_dir: Path, controllers: list[str], oracle) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig_dir = out_dir / "figures"
+    fig_dir.mkdir(parents=True, exist_ok=True)
+    fig, ax = plt.subplots(figsize=(9, 4))
+    for c in controllers:
+        rows = _rows(out_dir / c / "intervals.csv")
+        ax.plot(np.cumsum([float(r["revenue_aud"]) for r in rows]) / 1e3, label=c)
+    ax.set_xlabel("interval")
+    ax.set_ylabel("cumulative revenue (k AUD)")
+    ax.set_title(f"Cumulative revenue (oracle: {oracle.revenue_aud / 1e3:,.0f} k AUD)")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(fig_dir / "cumulative_revenue.png", dpi=110)
+    plt.close(fig)
+    if "supervised_ac" in controllers:
+        rows = _rows(out_dir / "supervised_ac" / "intervals.csv")
+        fig, ax = plt.subplots(figsize=(9, 3))
+        ax.plot([float(r["k"]) if r["k"] else np.nan for r in rows])
+        ax.set_xlabel("interval")
+        ax.set_ylabel("risk factor k")
+        ax.set_title("Risk factor")
+        fig.tight_layout()
+        fig.savefig(fig_dir / "risk_factor.png", dpi=110)
+        plt.close(fig)
+
+
+def _markdown(config: ScenarioConfig, comparison: dict, summaries: dict) -> str:
+    oracle = comparison["oracle"]
+    lines = [
+        f"# {config.name}: the learned bidder against the MPC",
+        "",
+        f"{summaries[next(iter(summaries))]['intervals']} intervals "
+        f"({summaries[next(iter(summaries))]['days']:.2f} days), accounting "
+        f"`{config.accounting}`, seed {config.seed}. Revenue is clearing price x dispatched "
+        "MW x interval hours; `paper_figure` is the paper's Table II accounting (2 x the mean "
+        "of clearing price x dispatched MW).",
+        "",
+        "| | paper SAC | paper MPC | " + " | ".join(f"ours: {c}" for c in summaries) +
+        " | oracle |",
+        "|---|---|---|" + "---|" * len(summaries) + "---|",
+    ]
+
+    def row(label: str, key: str, fmt: str, paper: bool = True) -> str:
+        cells = [label]
+        for c in ("supervised_ac", "mpc"):
+            v = PAPER_TABLE_II[c].get(key) if paper else None
+            cells.append(format(v, fmt) if v is not None else "–")
+        cells += [format(comparison[c][key], fmt) for c in summaries]
+        cells.append(format(oracle["revenue_per_day_aud"], fmt)
+                     if key == "revenue_per_day_aud" else "–")
+        return "| " + " | ".join(cells) + " |"
+
+    lines += [
+        row("revenue per day (AUD)", "revenue_per_day_aud", ",.0f", paper=False),
+        row("paper_figure ($/day in the paper)", "paper_figure", ",.0f"),
+        row("share of bid MW cleared", "cleared_share", ".0%"),
+        row("bids caught by the shield", "violations_before_shield_share", ".1%"),
+        row("violations after the shield", "violations_after_shield", "d", paper=False),
+        row("generator bids", "generator_bid_share", ".0%"),
+    ]
+    if "mpc" in comparison and "supervised_ac" in comparison:
+        sac = comparison["supervised_ac"]
+        lines += ["", f"The learned bidder earns {sac['ratio_to_mpc']:.2f} x the MPC's revenue "
+                  f"(the paper reports 3.4 x) and {sac['ratio_to_oracle']:.1%} of the oracle's "
+                  f"(perfect foresight, state-of-energy grid {oracle['soe_step_mwh']} MWh; "
+                  f"halving it changes the value by {oracle['grid_change_when_halved']:.2%})."]
+    lines += ["", "Figures: `figures/cumulative_revenue.png`, `figures/risk_factor.png`, and per "
+              "controller `<controller>/figures/` (two days, clearing-price, state-of-energy "
+              "and bid distributions).", ""]
+    return "\n".join(lines)
