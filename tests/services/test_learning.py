@@ -88,8 +88,8 @@ def test_bad_weights_are_rejected_by_a_running_bidder(tmp_path) -> None:
                     st = decode(states.get(timeout=0.1), MarketState)
                 except queue.Empty:
                     continue
-                if st.interval_id < 5:
-                    continue  # let the real weights arrive first
+                if not 5 <= st.interval_id <= 50:
+                    continue  # after the real weights arrive; well before the run ends
                 nan = {k: v.clone() for k, v in good.items()}
                 nan["actor.0.weight"][0, 0] = float("nan")
                 wrong = dict(good, **{"actor.0.weight": torch.zeros(2, 2)})
@@ -115,8 +115,7 @@ def test_bad_weights_are_rejected_by_a_running_bidder(tmp_path) -> None:
     rejected = re.search(r"rejected (\{.*?\})", out.split("transitions sent")[-1]).group(1)
     counts = eval(rejected)  # noqa: S307 - the bidder printed a dict of str -> int
     for kind in ("non_finite", "shape", "checksum", "unreadable", "stale"):
-        assert counts.get(kind, 0) >= sent[kind] - 5, (kind, counts, sent)
-        assert sent[kind] > 50
+        assert counts.get(kind, 0) == sent[kind] == 46, (kind, counts, sent)
     assert (tmp_path / "out" / "intervals.csv").read_text() == \
         simulate_csv_controller(cfg, tmp_path / "sim", "supervised_ac")
 

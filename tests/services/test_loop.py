@@ -232,15 +232,21 @@ def test_garbage_and_duplicates_have_no_effect(tmp_path) -> None:
     rejected = summary["service"]["bids_rejected"]
     # Samples sent after the last gate may reach the market after it has finished: they
     # are the only ones allowed to go uncounted.
-    for kind in ("decode", "agent_mismatch", "unknown_agent", "wrong_epoch", "future_interval"):
+    for kind in ("decode", "agent_mismatch", "unknown_agent", "wrong_epoch"):
         assert sent[kind] - last[kind] <= rejected.get(kind, 0) <= sent[kind], (kind, rejected)
-    # A duplicate arrives after its bid's (lockstep) gate has closed: it is rejected as
-    # after gate closure, or as for a past interval once the next gate has closed too.
+    # Which interval a bid is early or late for depends on how far the garbage publisher
+    # lags the market (under load, by several intervals): a bid for interval t + 3 can
+    # arrive when t + 3 is open (then its sequence number, 0, is stale) or closed. Their
+    # total is exact; a duplicate arrives after its bid's gate has closed.
+    timing = ("future_interval", "past_interval", "after_gate_closure", "stale_sequence",
+              "repeated_sequence")
+    late = sum(rejected.get(kind, 0) for kind in timing)
+    expected = sent["duplicate"] + sent["past_interval"] + sent["future_interval"]
+    assert expected - last["past_interval"] - last["future_interval"] - 1 <= late <= expected, \
+        rejected
     assert sent["duplicate"] == 145
-    late = rejected.get("after_gate_closure", 0) + rejected.get("past_interval", 0)
-    expected = sent["duplicate"] + sent["past_interval"]
-    assert expected - last["past_interval"] - 1 <= late <= expected, rejected
-    assert rejected.get("after_gate_closure", 0) > 0
+    assert rejected.get("after_gate_closure", 0) + rejected.get("repeated_sequence", 0) > 0
+    assert rejected.get("future_interval", 0) > 0
     assert summary["service"]["bids_rejected_total"] >= sum(sent.values()) - sum(last.values()) - 1
     assert (tmp_path / "out" / "intervals.csv").read_text() == \
         simulate_csv(cfg, tmp_path / "sim")
