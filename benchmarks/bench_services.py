@@ -66,7 +66,8 @@ def bench_loop(config: Path) -> None:
         out = Path(d)
         t0 = time.perf_counter()
         subprocess.run([sys.executable, "-m", "pricemaker.cli", "run", "--config", str(config),
-                        "--controllers", "mpc", "--out", str(out / "run"), "--no-figures"],
+                        "--controllers", "mpc", "--out", str(out / "run"), "--no-figures",
+                        "--no-report"],
                        cwd=REPO, check=True, stdout=subprocess.DEVNULL)
         total = time.perf_counter() - t0
         s = json.loads((out / "run" / "mpc" / "summary.json").read_text())

@@ -56,6 +56,14 @@ battery:
   discharge_efficiency: 1.0
   initial_soe_mwh: 0           # starts empty
 
+supervised_ac:
+  # The paper's architecture, k schedule (0 for 400 intervals, then +0.005 every 10 up to
+  # 0.5), gamma 0.98 and Adagrad; the two values below were tuned on the first month only
+  # (2018-06-02 .. 07-01, seeds 0-2), as the trainer issue asks: the paper's sigma = 1
+  # action unit (300 MW / $100) and the authors' supervised rate 5e-3 lost money there.
+  exploration_sigma: 0.1       # paper: 1
+  supervised_lr: 0.001         # beta_1; the authors' code: 5e-3
+
 mpc:
   horizon: 48                  # 24 h of 30-minute intervals
   forecast: no_battery_clearing_price

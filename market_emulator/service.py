@@ -53,8 +53,7 @@ from gateway.session import QOS, ZenohConfig, open_session
 from market_emulator.env import MarketEnv
 from market_emulator.scenario import Scenario, build_scenario
 from pricemaker.config import ScenarioConfig
-from pricemaker.outputs import IntervalRecord, interval_record, summarize, write_intervals_csv, \
-    write_summary
+from pricemaker.outputs import IntervalRecord, interval_record, summarize
 
 __all__ = ["EmulatorResult", "EmulatorService", "new_epoch"]
 
@@ -399,15 +398,9 @@ def run_emulator(config: ScenarioConfig, out_dir: str | Path | None, *,
     result = svc.run()
     result.summary["controller"] = controller
     if out_dir is not None:
-        out = Path(out_dir)
-        out.mkdir(parents=True, exist_ok=True)
-        write_intervals_csv(out / "intervals.csv", result.records)
-        write_summary(out / "summary.json", result.summary)
-        if figures:
-            from pricemaker.figures import write_figures
-            from pricemaker.simulate import SimulationResult
+        from pricemaker.simulate import SimulationResult, write_outputs
 
-            write_figures(out / "figures", SimulationResult(result.scenario, None, result.records,
-                                                            result.summary))
-        log.info("emulator wrote %s (pid %d)", out, os.getpid())
+        write_outputs(out_dir, SimulationResult(result.scenario, None, result.records,
+                                                result.summary), figures=figures)
+        log.info("emulator wrote %s (pid %d)", out_dir, os.getpid())
     return result

@@ -22,7 +22,8 @@ from pricemaker.config import ScenarioConfig
 from pricemaker.outputs import (IntervalRecord, interval_record, summarize, write_intervals_csv,
                                 write_summary)
 
-__all__ = ["CONTROLLERS", "SimulationResult", "energy_hours", "make_controller", "run_simulation", "simulate"]
+__all__ = ["CONTROLLERS", "SimulationResult", "energy_hours", "make_controller", "run_simulation", "simulate",
+           "write_outputs"]
 
 log = logging.getLogger(__name__)
 
@@ -125,13 +126,19 @@ def simulate(
     controller = make_controller(controller_name, scenario, record=record)
     result = run_simulation(scenario, controller, progress=progress)
     if out_dir is not None:
-        out = Path(out_dir)
-        out.mkdir(parents=True, exist_ok=True)
-        write_intervals_csv(out / "intervals.csv", result.records)
-        write_summary(out / "summary.json", result.summary)
-        if figures:
-            from pricemaker.figures import write_figures  # matplotlib only when asked
-
-            write_figures(out / "figures", result)
-        log.info("wrote %s", out)
+        write_outputs(out_dir, result, figures=figures)
     return result
+
+
+def write_outputs(out_dir: str | Path, result: SimulationResult, *, figures: bool) -> None:
+    """``intervals.csv``, ``summary.json`` and (when asked) ``figures/`` of one run: the
+    same for the in-process run and the emulator service."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    write_intervals_csv(out / "intervals.csv", result.records)
+    write_summary(out / "summary.json", result.summary)
+    if figures:
+        from pricemaker.figures import write_figures  # matplotlib only when asked
+
+        write_figures(out / "figures", result)
+    log.info("wrote %s", out)
