@@ -42,7 +42,9 @@ def _simulate(args: argparse.Namespace) -> int:
     from pricemaker.config import load_config
     from pricemaker.simulate import simulate
 
-    overrides = {"accounting": args.accounting} if args.accounting else {}
+    overrides: dict[str, object] = {"accounting": args.accounting} if args.accounting else {}
+    if args.seed is not None:
+        overrides["seed"] = args.seed
     config = load_config(args.config, **overrides)
     result = simulate(
         config, args.controller, args.out, figures=not args.no_figures,
@@ -62,6 +64,8 @@ def _simulate(args: argparse.Namespace) -> int:
 
 def _service_config(args: argparse.Namespace):
     """The scenario config with the command line's network and clock overrides applied."""
+    from datetime import datetime
+
     import msgspec
 
     from pricemaker.config import ConfigError, load_config
@@ -88,8 +92,11 @@ def _service_config(args: argparse.Namespace):
         z = msgspec.convert(msgspec.to_builtins(msgspec.structs.replace(z, **changes)),
                             type(z))
         svc = msgspec.structs.replace(svc, zenoh=z, clock=clock)
+        top: dict[str, object] = {"services": svc}
+        if getattr(args, "seed", None) is not None:
+            top["seed"] = args.seed
         config = msgspec.convert(msgspec.to_builtins(
-            msgspec.structs.replace(config, services=svc)), type(config))
+            msgspec.structs.replace(config, **top), builtin_types=(datetime,)), type(config))
     except msgspec.ValidationError as exc:
         raise ConfigError(f"{args.config}: {exc}") from exc
     return config
@@ -189,22 +196,45 @@ def _run(args: argparse.Namespace) -> int:
         value = getattr(args, flag)
         if value is not None:
             extra += [f"--{flag.replace('_', '-')}", str(value)]
-    try:
-        outputs = run_loop(args.config, args.controllers, args.out, extra_args=extra,
-                           verbose=args.verbose, figures=not args.no_figures)
-    except RunFailed as exc:
-        print(f"pricemaker run: {exc}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        print("pricemaker run: interrupted; services stopped", file=sys.stderr)
-        return 130
-    if not args.no_report:
-        from pricemaker.report import write_report
+    base = load_config(args.config, **({"accounting": args.accounting} if args.accounting
+                                       else {}))
+    first_seed = base.seed if args.seed is None else args.seed
+    seeds = list(range(first_seed, first_seed + args.seeds))
+    per_seed: dict[int, dict] = {}
+    oracle = None
+    outputs: dict = {}
+    for seed in seeds:
+        out_dir = args.out if len(seeds) == 1 else args.out / f"seed-{seed}"
+        try:
+            outputs = run_loop(args.config, args.controllers, out_dir,
+                               extra_args=[*extra, "--seed", str(seed)],
+                               verbose=args.verbose, figures=not args.no_figures)
+        except RunFailed as exc:
+            print(f"pricemaker run: {exc}", file=sys.stderr)
+            return 1
+        except KeyboardInterrupt:
+            print("pricemaker run: interrupted; services stopped", file=sys.stderr)
+            return 130
+        if not args.no_report:
+            import msgspec
 
-        comparison = write_report(load_config(args.config, **(
-            {"accounting": args.accounting} if args.accounting else {})), args.out,
-            list(args.controllers))
-        print(json.dumps(comparison, indent=2))
+            from market_emulator.oracle import solve_oracle
+            from market_emulator.scenario import build_scenario
+            from pricemaker.report import write_report
+
+            config = msgspec.structs.replace(base, seed=seed)
+            if oracle is None:
+                oracle = solve_oracle(build_scenario(config), 1.25)
+            per_seed[seed] = write_report(config, out_dir, list(args.controllers),
+                                          oracle=oracle)
+    if not args.no_report:
+        if len(seeds) > 1:
+            from pricemaker.report import write_seeds_report
+
+            comparison = write_seeds_report(base, args.out, per_seed)
+        else:
+            comparison = per_seed[seeds[0]]
+        print(json.dumps({k: v for k, v in comparison.items() if k != "per_seed"}, indent=2)[:4000])
         print(f"report in {(args.out / 'report.md').resolve()}")
     for name, out in outputs.items():
         s = json.loads((out / "summary.json").read_text())
@@ -229,6 +259,7 @@ def _network_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--user", default=None, help="Zenoh user (user-password authentication)")
     p.add_argument("--password", default=None)
     p.add_argument("--lease-ms", type=int, default=None)
+    p.add_argument("--seed", type=int, default=None, help="override the config's seed")
     _clock_args(p)
 
 
@@ -262,6 +293,7 @@ def _parser() -> argparse.ArgumentParser:
     sim.add_argument("--out", required=True, type=Path, help="output directory")
     sim.add_argument("--accounting", choices=("corrected", "faithful"), default=None,
                      help="override the config's accounting")
+    sim.add_argument("--seed", type=int, default=None, help="override the config's seed")
     sim.add_argument("--no-figures", action="store_true")
     sim.add_argument("--no-progress", action="store_true")
     sim.set_defaults(func=_simulate)
@@ -271,6 +303,11 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--controllers", nargs="+", default=list(CONTROLLERS), choices=CONTROLLERS)
     run.add_argument("--no-report", action="store_true",
                      help="skip comparison.json, report.md and the oracle")
+    run.add_argument("--seeds", type=int, default=1,
+                     help="run N seeds (seed, seed+1, ...) into DIR/seed-<n>/ and report "
+                          "mean and spread")
+    run.add_argument("--seed", type=int, default=None, help="the first seed (default: the "
+                                                            "config's)")
     run.add_argument("--out", required=True, type=Path, help="output directory (one per controller)")
     run.add_argument("--accounting", choices=("corrected", "faithful"), default=None)
     run.add_argument("--no-figures", action="store_true")

@@ -19,7 +19,7 @@ from market_emulator.oracle import solve_oracle
 from market_emulator.scenario import build_scenario
 from pricemaker.config import ScenarioConfig
 
-__all__ = ["PAPER_TABLE_II", "write_report"]
+__all__ = ["PAPER_TABLE_II", "write_report", "write_seeds_report"]
 
 log = logging.getLogger(__name__)
 
@@ -41,10 +41,13 @@ def _rows(path: Path) -> list[dict[str, str]]:
 
 
 def write_report(config: ScenarioConfig, out_dir: Path, controllers: list[str], *,
-                 oracle_step_mwh: float = 1.25) -> dict[str, object]:
+                 oracle_step_mwh: float = 1.25, oracle=None) -> dict[str, object]:
+    """``comparison.json``, ``report.md`` and ``figures/`` of one seed's run in
+    ``out_dir``; ``oracle`` (a :class:`~market_emulator.oracle.OracleResult`) is computed
+    when not given (it does not depend on the seed)."""
     summaries = {c: json.loads((out_dir / c / "summary.json").read_text()) for c in controllers}
-    scenario = build_scenario(config)
-    oracle = solve_oracle(scenario, oracle_step_mwh)
+    if oracle is None:
+        oracle = solve_oracle(build_scenario(config), oracle_step_mwh)
     mpc = summaries.get("mpc", {}).get("revenue_per_day_aud")
     comparison: dict[str, object] = {}
     for c, s in summaries.items():
@@ -140,3 +143,43 @@ def _markdown(config: ScenarioConfig, comparison: dict, summaries: dict) -> str:
               "controller `<controller>/figures/` (two days, clearing-price, state-of-energy "
               "and bid distributions).", ""]
     return "\n".join(lines)
+
+
+def write_seeds_report(config: ScenarioConfig, out_dir: Path,
+                       per_seed: dict[int, dict[str, object]]) -> dict[str, object]:
+    """Mean and spread over seeds of each controller's figures (``comparison.json`` and
+    ``report.md`` in ``out_dir``; each seed's own are in ``out_dir/seed-<n>/``)."""
+    seeds = sorted(per_seed)
+    first = per_seed[seeds[0]]
+    controllers = [c for c in first if c != "oracle"]
+    out: dict[str, object] = {"seeds": seeds, "oracle": first["oracle"]}
+    metrics = _KEYS + ("ratio_to_mpc", "ratio_to_oracle")
+    for c in controllers:
+        entry: dict[str, object] = {}
+        for m in metrics:
+            values = [per_seed[s][c][m] for s in seeds if per_seed[s][c][m] is not None]
+            if values:
+                a = np.asarray(values, dtype=float)
+                entry[m] = {"mean": float(a.mean()), "std": float(a.std(ddof=1)) if a.size > 1
+                            else 0.0, "min": float(a.min()), "max": float(a.max())}
+        entry["per_seed"] = {str(s): per_seed[s][c] for s in seeds}
+        out[c] = entry
+    (out_dir / "comparison.json").write_text(json.dumps(out, indent=2) + "\n")
+    lines = [f"# {config.name}: {len(seeds)} seeds ({', '.join(map(str, seeds))})", "",
+             "Mean ± standard deviation over seeds (min – max); each seed's report is in "
+             "`seed-<n>/report.md`.", "",
+             "| | " + " | ".join(controllers) + " |", "|---|" + "---|" * len(controllers)]
+    for m, fmt in (("revenue_per_day_aud", ",.0f"), ("ratio_to_mpc", ".2f"),
+                   ("ratio_to_oracle", ".1%"), ("cleared_share", ".0%"),
+                   ("violations_before_shield_share", ".1%"), ("violations_after_shield", ".0f"),
+                   ("generator_bid_share", ".0%"), ("paper_figure", ",.0f")):
+        cells = []
+        for c in controllers:
+            d = out[c].get(m)
+            cells.append("–" if d is None else f"{format(d['mean'], fmt)} ± "
+                         f"{format(d['std'], fmt)} ({format(d['min'], fmt)} – "
+                         f"{format(d['max'], fmt)})")
+        lines.append(f"| {m} | " + " | ".join(cells) + " |")
+    lines += ["", f"Oracle: {first['oracle']['revenue_per_day_aud']:,.0f} AUD/day.", ""]
+    (out_dir / "report.md").write_text("\n".join(lines))
+    return out
