@@ -105,6 +105,7 @@ class BidderService:
         self.resend_s = resend_s
         self.outbox_drain_s = outbox_drain_s
         self._revenue: dict[tuple[str, int], float] = {}
+        self._last_dispatch = -1
         self._outbox: dict[tuple[str, int], tuple[bytes, float]] = {}
         self._holder = None
         if controller == "supervised_ac":
@@ -179,8 +180,10 @@ class BidderService:
                 self.stats.transitions_acked += 1
         elif stream == "dispatch":
             d = self._decode(stream, payload, Dispatch)
-            if d is not None and d.epoch == self._epoch:
-                self._revenue[(d.epoch, d.interval_id)] = d.revenue_aud
+            if d is not None and d.epoch == self._epoch and d.interval_id > self._last_dispatch:
+                self._last_dispatch = d.interval_id  # (a queried one may repeat the last)
+                if self._holder is not None:  # a learner's reward needs the revenue
+                    self._revenue[(d.epoch, d.interval_id)] = d.revenue_aud
                 if d.accepted:
                     self.stats.dispatch_accepted += 1
                 else:
@@ -207,6 +210,8 @@ class BidderService:
         self._core = self._new_core()  # a fresh run, as the in-process one starts
         self._telemetry = None
         self._last_bid_interval = -1
+        self._last_dispatch = -1
+        self._revenue.clear()
         self._pending = None
         self.stats.finished = False
 

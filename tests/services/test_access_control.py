@@ -10,7 +10,7 @@ import pytest
 
 from gateway.keys import Keys
 from gateway.messages import Bid, MarketState, decode, encode
-from gateway.session import SessionError, ZenohConfig, open_session
+from gateway.session import QOS, SessionError, ZenohConfig, open_session
 from pricemaker.services import free_tcp_port
 from tests.conftest import REPO
 from tests.services.helpers import simulate_csv, start, wait_for, write_config
@@ -62,7 +62,7 @@ def test_only_the_agents_bidder_gets_a_bid_accepted(acl_router, tmp_path) -> Non
     with open_session(_client(acl_router, "viewer")) as session:
         states: queue.Queue = queue.Queue()
         session.declare_subscriber(KEYS.state, lambda s: states.put(s.payload.to_bytes()))
-        pub = session.declare_publisher(KEYS.bid("battery"))
+        pub = session.declare_publisher(KEYS.bid("battery"), **QOS["bid"].publisher_kwargs())
         done = threading.Event()
         forged = [0]
 
@@ -106,7 +106,7 @@ def test_without_acl_the_forged_bids_would_count(tmp_path) -> None:
         with open_session(ZenohConfig(mode="client", connect=(ep,))) as session:
             states: queue.Queue = queue.Queue()
             session.declare_subscriber(KEYS.state, lambda s: states.put(s.payload.to_bytes()))
-            pub = session.declare_publisher(KEYS.bid("battery"))
+            pub = session.declare_publisher(KEYS.bid("battery"), **QOS["bid"].publisher_kwargs())
             emu = start("emulator", tmp_path, "emulator", "--config", str(cfg), "--out",
                         str(tmp_path / "out"), "--no-figures", "--mode", "client",
                         "--connect", ep)

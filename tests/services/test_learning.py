@@ -13,7 +13,7 @@ from safetensors.torch import save as st_save
 
 from gateway.keys import Keys
 from gateway.messages import MarketState, PolicyWeights, decode, encode
-from gateway.session import ZenohConfig, open_session
+from gateway.session import QOS, ZenohConfig, open_session
 from pricemaker.config import SupervisedACConfig, load_config
 from pricemaker.services import free_tcp_port
 from tests.services.helpers import simulate_csv_controller, start, wait_for, write_config
@@ -70,7 +70,8 @@ def test_bad_weights_are_rejected_by_a_running_bidder(tmp_path) -> None:
     with open_session(ZenohConfig(listen=(own,), connect=(emu_ep,))) as session:
         states: queue.Queue = queue.Queue()
         session.declare_subscriber(KEYS.state, lambda s: states.put(s.payload.to_bytes()))
-        pub = session.declare_publisher(KEYS.policy("battery"))
+        # Blocking, like the trainer's: the default (drop) loses large samples under load.
+        pub = session.declare_publisher(KEYS.policy("battery"), **QOS["weights"].publisher_kwargs())
         done = threading.Event()
         sent = {"non_finite": 0, "shape": 0, "checksum": 0, "unreadable": 0, "stale": 0}
 

@@ -13,7 +13,7 @@ import pytest
 
 from gateway.keys import Keys
 from gateway.messages import Bid, Dispatch, MarketState, encode
-from gateway.session import ZenohConfig, open_session
+from gateway.session import QOS, ZenohConfig, open_session
 from pricemaker.services import free_tcp_port
 from tests.services.helpers import (
     Observer,
@@ -177,8 +177,8 @@ def test_garbage_and_duplicates_have_no_effect(tmp_path) -> None:
         session.declare_subscriber(KEYS.state, lambda s: work.put(("state", s.payload.to_bytes())))
         session.declare_subscriber(KEYS.bid("battery"),
                                    lambda s: work.put(("bid", s.payload.to_bytes())))
-        ours = session.declare_publisher(KEYS.bid("battery"))
-        intruder = session.declare_publisher(KEYS.bid("intruder"))
+        ours = session.declare_publisher(KEYS.bid("battery"), **QOS["bid"].publisher_kwargs())
+        intruder = session.declare_publisher(KEYS.bid("intruder"), **QOS["bid"].publisher_kwargs())
         sent: dict[str, int] = {}
         duplicated: set[bytes] = set()
         done = threading.Event()
@@ -267,7 +267,7 @@ def test_realtime_gate_keeps_the_last_valid_bid(tmp_path) -> None:
 
         states: queue.Queue = queue.Queue()
         session.declare_subscriber(KEYS.state, lambda s: states.put(s.payload.to_bytes()))
-        pub = session.declare_publisher(KEYS.bid("battery"))
+        pub = session.declare_publisher(KEYS.bid("battery"), **QOS["bid"].publisher_kwargs())
         token = session.liveliness().declare_token(KEYS.alive("bidder", "battery"))
         from gateway.messages import decode
 
