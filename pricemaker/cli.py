@@ -156,9 +156,10 @@ def _trainer(args: argparse.Namespace) -> int:
 
     config = _service_config(args)
     stop = install_stop_handlers()
+    agents = tuple(a for a in (args.agents or "").split(",") if a) or None
     stats = TrainerService(config, stop=stop, publish_every=args.publish_every,
-                           checkpoint=args.checkpoint,
-                           checkpoint_every=args.checkpoint_every).run()
+                           checkpoint=args.checkpoint, checkpoint_every=args.checkpoint_every,
+                           agents=agents, shared=args.policy == "shared").run()
     import numpy as np
 
     ms = np.asarray(stats.update_s) * 1e3
@@ -342,6 +343,10 @@ def _parser() -> argparse.ArgumentParser:
     tr.add_argument("--checkpoint-every", type=int, default=500)
     tr.add_argument("--publish-every", type=int, default=1,
                     help="publish the weights every N updates (strict mode needs 1)")
+    tr.add_argument("--agents", default=None,
+                    help="comma-separated agent ids to learn for (default: the config's)")
+    tr.add_argument("--policy", choices=("shared", "per_agent"), default="per_agent",
+                    help="with several agents: one policy for all, or one each")
     tr.set_defaults(func=_trainer)
 
     router = sub.add_parser("router", help="a Zenoh router (for runs across hosts)")

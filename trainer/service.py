@@ -55,89 +55,123 @@ class TrainerStats:
     update_s: list[float] = field(default_factory=list)
 
 
+@dataclass
+class _Policy:
+    """One learner and what belongs to it: the transitions it holds, those not yet in a
+    checkpoint (not yet acknowledged), its checkpoint file and the agents it serves."""
+
+    learner: SupervisedAC
+    agents: tuple[str, ...]
+    checkpoint: Path | None
+    learned: set[tuple[str, int]] = field(default_factory=set)
+    unacked: list[Transition] = field(default_factory=list)
+    epoch: str = ""
+    last_checkpoint: float = 0.0
+
+
 class TrainerService:
+    """One trainer for one or several agents (``agents``; default the scenario's): with
+    ``shared`` one policy learns from all of them and is published to each, otherwise each
+    agent has its own (checkpoints then get the agent id in their name)."""
+
     def __init__(self, config: ScenarioConfig, *, zenoh: ZenohConfig | None = None,
                  stop: threading.Event | None = None, publish_every: int = 1,
                  checkpoint: Path | None = None, checkpoint_every: int = 500,
-                 checkpoint_s: float = 1.0):
+                 checkpoint_s: float = 1.0, agents: tuple[str, ...] | None = None,
+                 shared: bool = False):
         self.config = config
         svc = config.services
         self.zenoh = zenoh or svc.zenoh
         self.keys = Keys(svc.prefix, svc.market_id)
-        self.agent_id = svc.agent_id
+        self.agents = tuple(agents or (svc.agent_id,))
+        self.shared = shared
         self.stop = stop or threading.Event()
         self.publish_every = max(1, publish_every)
         self.checkpoint = checkpoint
         self.checkpoint_every = checkpoint_every
         self.checkpoint_s = checkpoint_s
         self.stats = TrainerStats()
-        self._inbox: queue.Queue[bytes] = queue.Queue(100_000)
-        self._latest: bytes | None = None
+        self._inbox: queue.Queue[tuple[str, bytes]] = queue.Queue(100_000)
+        self._latest: dict[str, bytes] = {}
         self._lock = threading.Lock()
 
     def _on_query(self, query) -> None:
+        key = str(query.key_expr)
         with self._lock:
-            payload = self._latest
+            payload = self._latest.get(key)
         if payload is not None:
-            query.reply(str(query.key_expr), payload)
+            query.reply(key, payload)
+
+    def _policies(self) -> dict[str, _Policy]:
+        cfg = self.config
+        groups = [self.agents] if self.shared else [(a,) for a in self.agents]
+        by_agent: dict[str, _Policy] = {}
+        for group in groups:
+            path = self.checkpoint
+            if path is not None and len(groups) > 1:
+                path = path.with_name(f"{path.stem}-{group[0]}{path.suffix}")
+            pol = _Policy(SupervisedAC(cfg.supervised_ac, seed=cfg.seed), group, path)
+            if path is not None and path.exists():
+                try:
+                    pol.learned = load_checkpoint(path, pol.learner)
+                    self.stats.resumed_version = pol.learner.version
+                    log.info("resumed from %s at version %d", path, pol.learner.version)
+                except CheckpointError as exc:
+                    log.error("%s: starting afresh", exc)
+            for a in group:
+                by_agent[a] = pol
+        return by_agent
 
     def run(self) -> TrainerStats:
-        cfg = self.config
-        k, agent = self.keys, self.agent_id
-        learner = SupervisedAC(cfg.supervised_ac, seed=cfg.seed)
-        learned: set[tuple[str, int]] = set()
-        if self.checkpoint is not None and self.checkpoint.exists():
-            try:
-                learned = load_checkpoint(self.checkpoint, learner)
-                self.stats.resumed_version = learner.version
-                log.info("resumed from %s at version %d", self.checkpoint, learner.version)
-            except CheckpointError as exc:
-                log.error("%s: starting afresh", exc)
-        epoch = ""
+        k = self.keys
+        policies = self._policies()
         with open_session(self.zenoh) as session:
-            weights_pub = session.declare_publisher(
-                k.policy(agent), **QOS["weights"].publisher_kwargs())
-            ack_pub = session.declare_publisher(k.transition_ack(agent),
-                                                **QOS["market"].publisher_kwargs())
-            metrics_pub = session.declare_publisher(k.metrics(agent),
-                                                    **QOS["metrics"].publisher_kwargs())
-            sub = session.declare_subscriber(
-                k.transition(agent), lambda s: self._inbox.put(s.payload.to_bytes()))
-            queryable = session.declare_queryable(k.policy(agent), self._on_query)
+            pubs = {a: (session.declare_publisher(k.policy(a), **QOS["weights"].publisher_kwargs()),
+                        session.declare_publisher(k.transition_ack(a),
+                                                  **QOS["market"].publisher_kwargs()),
+                        session.declare_publisher(k.metrics(a),
+                                                  **QOS["metrics"].publisher_kwargs()))
+                    for a in self.agents}
+            subs = [session.declare_subscriber(
+                k.transition(a), lambda s, a=a: self._inbox.put((a, s.payload.to_bytes())))
+                for a in self.agents]
+            queryables = [session.declare_queryable(k.policy(a), self._on_query)
+                          for a in self.agents]
 
-            def publish() -> None:
-                payload = encode(encode_weights(learner, agent, epoch))
-                with self._lock:
-                    self._latest = payload
-                weights_pub.put(payload)
+            def publish(pol: _Policy) -> None:
+                for a in pol.agents:
+                    payload = encode(encode_weights(pol.learner, a, pol.epoch))
+                    with self._lock:
+                        self._latest[k.policy(a)] = payload
+                    pubs[a][0].put(payload)
 
-            unacked: list[Transition] = []
-
-            def ack(msgs: list[Transition]) -> None:
+            def ack(pol: _Policy, msgs: list[Transition]) -> None:
                 for m in msgs:
-                    ack_pub.put(encode(TransitionAck(agent_id=agent, epoch=m.epoch,
-                                                     interval_id=m.interval_id,
-                                                     policy_version=learner.version)))
+                    pubs[m.agent_id][1].put(encode(TransitionAck(
+                        agent_id=m.agent_id, epoch=m.epoch, interval_id=m.interval_id,
+                        policy_version=pol.learner.version)))
 
-            last_checkpoint = time.monotonic()
+            def checkpoint(pol: _Policy) -> None:
+                if pol.checkpoint is not None:
+                    save_checkpoint(pol.checkpoint, pol.learner, pol.learned)
+                ack(pol, pol.unacked)
+                pol.unacked.clear()
+                pol.last_checkpoint = time.monotonic()
 
-            def checkpoint() -> None:
-                nonlocal last_checkpoint
-                if self.checkpoint is not None:
-                    save_checkpoint(self.checkpoint, learner, learned)
-                ack(unacked)
-                unacked.clear()
-                last_checkpoint = time.monotonic()
-
-            publish()  # version 0 (or the resumed one): a bidder can act at once
-            token = session.liveliness().declare_token(k.alive("trainer", agent))
+            unique = list({id(p): p for p in policies.values()}.values())
+            for pol in unique:
+                pol.last_checkpoint = time.monotonic()
+                publish(pol)  # version 0 (or the resumed one): a bidder can act at once
+            tokens = [session.liveliness().declare_token(k.alive("trainer", a))
+                      for a in self.agents]
             started = time.perf_counter()
             while not self.stop.is_set():
                 try:
-                    payload = self._inbox.get(timeout=0.1)
+                    agent, payload = self._inbox.get(timeout=0.1)
                 except queue.Empty:
-                    if unacked and time.monotonic() - last_checkpoint >= self.checkpoint_s:
-                        checkpoint()
+                    for pol in unique:
+                        if pol.unacked and time.monotonic() - pol.last_checkpoint >= self.checkpoint_s:
+                            checkpoint(pol)
                     continue
                 try:
                     msg = decode(payload, Transition)
@@ -148,32 +182,41 @@ class TrainerService:
                 if msg.agent_id != agent:
                     self.stats.rejected["wrong_agent"] += 1
                     continue
-                key = (msg.epoch, msg.interval_id)
-                if key in learned:
+                pol = policies[agent]
+                # One policy can learn from several agents: their transitions are told
+                # apart by agent as well as by epoch and interval.
+                key = (msg.epoch if len(pol.agents) == 1 else f"{agent}/{msg.epoch}",
+                       msg.interval_id)
+                if key in pol.learned:
                     self.stats.duplicates += 1
-                    if all((m.epoch, m.interval_id) != key for m in unacked):
-                        ack([msg])  # already durable: the ack was lost
-                else:
-                    t0 = time.perf_counter()
-                    u = learner.learn(transition_tensordict(msg))
-                    self.stats.update_s.append(time.perf_counter() - t0)
-                    learned.add(key)
-                    epoch = msg.epoch
-                    self.stats.learned += 1
-                    if learner.version % self.publish_every == 0:
-                        publish()
-                    elapsed = time.perf_counter() - started
-                    metrics_pub.put(encode(TrainingMetrics(
-                        agent_id=agent, version=learner.version,
-                        supervised_loss=u.supervised_loss, critic_loss=u.critic_loss,
-                        delta=u.delta, value=u.value,
-                        updates_per_s=self.stats.learned / elapsed if elapsed > 0 else 0.0)))
-                    unacked.append(msg)
-                    if (self.checkpoint is None or learner.version % self.checkpoint_every == 0
-                            or time.monotonic() - last_checkpoint >= self.checkpoint_s):
-                        checkpoint()
-            checkpoint()
-            token.undeclare()
-            queryable.undeclare()
-            sub.undeclare()
+                    if all((m.agent_id, m.epoch, m.interval_id) !=
+                           (agent, msg.epoch, msg.interval_id) for m in pol.unacked):
+                        ack(pol, [msg])  # already durable: the ack was lost
+                    continue
+                t0 = time.perf_counter()
+                u = pol.learner.learn(transition_tensordict(msg))
+                self.stats.update_s.append(time.perf_counter() - t0)
+                pol.learned.add(key)
+                pol.epoch = msg.epoch
+                self.stats.learned += 1
+                if pol.learner.version % self.publish_every == 0:
+                    publish(pol)
+                elapsed = time.perf_counter() - started
+                pubs[agent][2].put(encode(TrainingMetrics(
+                    agent_id=agent, version=pol.learner.version,
+                    supervised_loss=u.supervised_loss, critic_loss=u.critic_loss,
+                    delta=u.delta, value=u.value,
+                    updates_per_s=self.stats.learned / elapsed if elapsed > 0 else 0.0)))
+                pol.unacked.append(msg)
+                if (pol.checkpoint is None or pol.learner.version % self.checkpoint_every == 0
+                        or time.monotonic() - pol.last_checkpoint >= self.checkpoint_s):
+                    checkpoint(pol)
+            for pol in unique:
+                checkpoint(pol)
+            for t in tokens:
+                t.undeclare()
+            for q in queryables:
+                q.undeclare()
+            for sub in subs:
+                sub.undeclare()
         return self.stats

@@ -8,6 +8,7 @@ import re
 import threading
 
 import msgspec
+import pytest
 import torch
 from safetensors.torch import save as st_save
 
@@ -22,6 +23,7 @@ KEYS = Keys()
 
 
 def _config(tmp_path, end: str, **sac):
+    tmp_path.mkdir(parents=True, exist_ok=True)
     path = write_config(tmp_path, end=end)
     raw = msgspec.yaml.decode(path.read_bytes())
     raw["supervised_ac"] = {"k_hold_intervals": 50, **sac}
@@ -157,3 +159,62 @@ def test_trainer_killed_and_restarted_in_async_mode(tmp_path) -> None:
     learner = SupervisedAC(load_config(cfg).supervised_ac, seed=0)
     learned = load_checkpoint(ckpt, learner)
     assert learner.version == len(learned) == 960
+
+
+@pytest.mark.parametrize("policy", ["shared", "per_agent"])
+def test_two_bidders_on_two_markets_stream_to_one_trainer(tmp_path, policy) -> None:
+    """Two emulators (markets m1 and m2, batteries b1 and b2), two bidders (async) and one
+    trainer: it learns every transition of both, and a shared policy carries what one
+    battery learned into the other's bids."""
+    import csv
+
+    trainer_ep = _ep()
+    configs, emus, bidders = [], [], []
+    for i in (1, 2):
+        path = _config(tmp_path / f"m{i}", "2018-06-04T00:00:00")  # 97 intervals each
+        raw = msgspec.yaml.decode(path.read_bytes())
+        raw["services"]["market_id"], raw["services"]["agent_id"] = f"m{i}", f"b{i}"
+        path.write_bytes(msgspec.yaml.encode(raw))
+        configs.append(path)
+    trainer = start("trainer", tmp_path, "trainer", "--config", str(configs[0]), "--listen",
+                    trainer_ep, "--agents", "b1,b2", "--policy", policy, "--checkpoint",
+                    str(tmp_path / "t.ckpt"))
+    for i, path in enumerate(configs, 1):
+        ep = _ep()
+        emus.append(start(f"emulator{i}", tmp_path, "emulator", "--config", str(path), "--out",
+                          str(tmp_path / f"out{i}"), "--no-figures", "--listen", ep,
+                          "--controller", "supervised_ac"))
+        bidders.append(start(f"bidder{i}", tmp_path, "bidder", "--config", str(path),
+                             "--controller", "supervised_ac", "--learning", "async",
+                             "--connect", ep, "--connect", trainer_ep, "--exit-on-finish",
+                             "--resend-s", "0.5"))
+    for e in emus:
+        assert e.wait(300) == 0, e.output()
+    for b in bidders:
+        assert b.wait(120) == 0, b.output()
+    trainer.stop()
+    sent = [int(re.search(r"(\d+) transitions sent \((\d+) acknowledged", b.output()).group(2))
+            for b in bidders]
+    assert sent == [96, 96]
+    assert "192 transitions learned" in trainer.output()
+    for i, b in enumerate(bidders, 1):
+        summary = json.loads((tmp_path / f"out{i}" / "summary.json").read_text())
+        assert summary["violations_after_shield"] == 0
+        assert summary["service"]["intervals_without_bid"] == 0
+        assert int(re.search(r"(\d+) weights loaded", b.output()).group(1)) > 1
+    from trainer.checkpoint import load_checkpoint
+    from trainer.supervised_ac import SupervisedAC
+
+    def restored(name: str) -> tuple[int, set]:
+        learner = SupervisedAC(load_config(configs[0]).supervised_ac)
+        learned = load_checkpoint(tmp_path / name, learner)
+        return learner.version, learned
+
+    if policy == "shared":  # one learner took in both batteries' transitions
+        version, learned = restored("t.ckpt")
+        assert version == len(learned) == 192
+        assert {e.split("/")[0] for e, _ in learned} == {"b1", "b2"}
+    else:
+        for name in ("t-b1.ckpt", "t-b2.ckpt"):
+            version, learned = restored(name)
+            assert version == len(learned) == 96
