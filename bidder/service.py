@@ -109,8 +109,15 @@ class BidderService:
         self._outbox: dict[tuple[str, int], tuple[bytes, float]] = {}
         self._holder = None
         if controller == "supervised_ac":
+            from pricemaker.config import ConfigError
             from trainer.weights import PolicyHolder
 
+            if config.supervised_ac.k_schedule == "adaptive":
+                # Its rule compares with the supervisor's counterfactual revenue, which
+                # only the in-process run can compute (the market would have to clear twice).
+                raise ConfigError("supervised_ac.k_schedule: adaptive works in "
+                                  "`pricemaker simulate` only; the bidder service needs "
+                                  "k_schedule: paper")
             self._holder = PolicyHolder(config.supervised_ac, self.agent_id)
 
     def _new_core(self) -> BidderCore:

@@ -230,6 +230,8 @@ class PolicyWeights(_Message):
 
 
 class TrainingMetrics(_Message):
+    """The trainer after one update (best effort: for the live view)."""
+
     agent_id: str
     version: int
     supervised_loss: float
@@ -237,6 +239,9 @@ class TrainingMetrics(_Message):
     delta: float
     value: float
     updates_per_s: float
+    k: float = 0.0
+    """The risk factor of the interval just learned from."""
+    reward: float = 0.0
 
 
 class ErrorReport(_Message):

@@ -218,3 +218,11 @@ def test_two_bidders_on_two_markets_stream_to_one_trainer(tmp_path, policy) -> N
         for name in ("t-b1.ckpt", "t-b2.ckpt"):
             version, learned = restored(name)
             assert version == len(learned) == 96
+
+
+def test_adaptive_k_is_refused_by_the_bidder_service(tmp_path) -> None:
+    cfg = _config(tmp_path, "2018-06-02T03:00:00", k_schedule="adaptive")
+    bidder = start("bidder", tmp_path, "bidder", "--config", str(cfg), "--controller",
+                   "supervised_ac", "--connect", _ep())
+    assert bidder.wait(60) == 2
+    assert "adaptive works in `pricemaker simulate` only" in bidder.output()
