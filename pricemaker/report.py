@@ -31,6 +31,14 @@ PAPER_TABLE_II = {
 }
 """The paper's Table II (its SAC is our ``supervised_ac``)."""
 
+_WHY = ("Why a ratio to the MPC can differ from the paper's 3.4 x: the authors' recorded "
+        "runs come from code whose reward paid a generator its own bid (pay-as-bid, in a "
+        "uniform-price market) and used the forecast price, whose policy-gradient step did "
+        "nothing, and whose battery offer replaced one of the 32 offers (`SCENARIO.md`). "
+        "Here the learner is paid the clearing price, learns from the realised one, and all "
+        "three of its updates are live. The learner's exploration and supervised rate were "
+        "tuned on the first month only (`configs/paper.yaml`).")
+
 _KEYS = ("revenue_per_day_aud", "cleared_share", "violations_before_shield_share",
          "violations_after_shield", "generator_bid_share", "paper_figure")
 
@@ -139,14 +147,7 @@ def _markdown(config: ScenarioConfig, comparison: dict, summaries: dict) -> str:
                   f"(the paper reports 3.4 x) and {sac['ratio_to_oracle']:.1%} of the oracle's "
                   f"(perfect foresight, state-of-energy grid {oracle['soe_step_mwh']} MWh; "
                   f"halving it changes the value by {oracle['grid_change_when_halved']:.2%})."]
-    lines += ["", "Why a ratio to the MPC can differ from the paper's 3.4 x: the authors' "
-              "recorded runs come from code whose reward paid a generator its own bid "
-              "(pay-as-bid, in a uniform-price market) and used the forecast price, whose "
-              "policy-gradient step did nothing, and whose battery offer replaced one of the "
-              "32 offers (`SCENARIO.md`). Here the learner is paid the clearing price, learns "
-              "from the realised one, and all three of its updates are live. The learner's "
-              "exploration and supervised rate were tuned on the first month only "
-              "(`configs/paper.yaml`)."]
+    lines += ["", _WHY]
     lines += ["", "Figures: `figures/cumulative_revenue.png`, `figures/risk_factor.png`, and per "
               "controller `<controller>/figures/` (two days, clearing-price, state-of-energy "
               "and bid distributions).", ""]
@@ -188,6 +189,6 @@ def write_seeds_report(config: ScenarioConfig, out_dir: Path,
                          f"{format(d['std'], fmt)} ({format(d['min'], fmt)} – "
                          f"{format(d['max'], fmt)})")
         lines.append(f"| {m} | " + " | ".join(cells) + " |")
-    lines += ["", f"Oracle: {first['oracle']['revenue_per_day_aud']:,.0f} AUD/day.", ""]
+    lines += ["", f"Oracle: {first['oracle']['revenue_per_day_aud']:,.0f} AUD/day.", "", _WHY, ""]
     (out_dir / "report.md").write_text("\n".join(lines))
     return out
