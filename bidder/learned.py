@@ -148,6 +148,11 @@ class SupervisedACController:
         self._pending: _Pending | None = None
 
     @property
+    def wants_counterfactual(self) -> bool:
+        """The adaptive risk rule compares with the supervisor's counterfactual revenue."""
+        return self.config.k_schedule == "adaptive"
+
+    @property
     def scales(self) -> np.ndarray:
         return np.array([self.power_scale_mw, self.config.price_scale_aud_per_mwh])
 

@@ -296,13 +296,8 @@ class BidderService:
         if pending.interval_id != state.interval_id - 1:
             return
         key = (state.epoch, pending.interval_id)
-        # Samples of different keys may arrive in another order than they were sent:
-        # wait a little for the dispatch, then ask the emulator for it.
-        deadline = time.monotonic() + self.telemetry_wait_s
-        while key not in self._revenue and time.monotonic() < deadline and not self.stop.is_set():
-            self._drain(0.005)
-        if key not in self._revenue:
-            self._query(self._session, self.keys.dispatch(self.agent_id), "dispatch")
+        self._await_sample(lambda: key in self._revenue, self.keys.dispatch(self.agent_id),
+                           "dispatch")
         if key in self._revenue:
             ctrl.observe(self._revenue.pop(key), core.last_decision)
         else:
@@ -310,21 +305,29 @@ class BidderService:
             log.warning("interval %d: no dispatch for interval %d: no transition",
                         state.interval_id, pending.interval_id)
 
-    def _telemetry_for(self, session, state: MarketState) -> Telemetry | None:
+    def _telemetry_for(self, state: MarketState) -> Telemetry | None:
         want = state.interval_id - 1
 
         def ok() -> bool:
             t = self._telemetry
             return t is not None and t.epoch == state.epoch and t.interval_id == want
 
+        if not self._await_sample(ok, self.keys.telemetry(self.agent_id), "telemetry",
+                                  superseded=lambda: self._pending is not state):
+            return None
+        return self._telemetry
+
+    def _await_sample(self, ok, key: str, stream: str, *, superseded=None) -> bool:
+        """Samples of different keys may arrive in another order than they were sent:
+        wait up to ``telemetry_wait_s`` for ``ok()``, then ask the key's queryable."""
         deadline = time.monotonic() + self.telemetry_wait_s
         while not ok() and time.monotonic() < deadline and not self.stop.is_set():
-            self._drain(0.01)
-            if self._pending is not state:
-                return None  # superseded while waiting
+            self._drain(0.005)
+            if superseded is not None and superseded():
+                return False
         if not ok():
-            self._query(session, self.keys.telemetry(self.agent_id), "telemetry")
-        return self._telemetry if ok() else None
+            self._query(self._session, key, stream)
+        return ok()
 
     # ------------------------------------------------------------ run
     def run(self) -> BidderStats:
@@ -367,7 +370,7 @@ class BidderService:
                         self._resend()
                     continue
                 state = self._pending
-                tel = self._telemetry_for(session, state)
+                tel = self._telemetry_for(state)
                 if self._pending is not state:
                     continue
                 self._pending = None

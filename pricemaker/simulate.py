@@ -75,6 +75,7 @@ def run_simulation(
     audit = Shield(cfg.battery, scenario.energy_hours)
     records: list[IntervalRecord] = []
     observe = getattr(controller, "observe", None)  # a learning controller's feedback
+    wants_counterfactual = getattr(controller, "wants_counterfactual", False)
     started = time.perf_counter()
     steps: Iterable[int] = range(scenario.n_intervals)
     for _ in (progress(steps) if progress else steps):
@@ -84,8 +85,11 @@ def run_simulation(
         offer = None if bid.abstain else bid
         after = audit.check(offer, state, telemetry)
         learns = observe is not None and core.last_decision is not None
+        # Only the adaptive risk rule uses the supervisor's counterfactual: clear twice
+        # only for it.
         counterfactual = (env.preview_revenue(core.last_output.supervisor)
-                          if learns and core.last_output is not None else 0.0)
+                          if learns and wants_counterfactual and core.last_output is not None
+                          else 0.0)
         outcome = env.step_bid(offer)
         records.append(interval_record(outcome, bid, violation_after_shield=after.any))
         if learns:
