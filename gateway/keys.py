@@ -7,6 +7,7 @@
 | ``<p>/market/<m>/bid/<agent>``        | Bid           | bidder           |
 | ``<p>/market/<m>/clearing``           | Clearing      | emulator / feed  |
 | ``<p>/market/<m>/dispatch/<agent>``   | Dispatch      | emulator / feed  |
+| ``<p>/market/<m>/merit_order``        | MeritOrder    | emulator         |
 | ``<p>/asset/<agent>/telemetry``       | Telemetry     | plant            |
 | ``<p>/agent/<agent>/transition``      | Transition    | bidder           |
 | ``<p>/agent/<agent>/transition_ack``  | TransitionAck | trainer          |
@@ -77,6 +78,10 @@ class Keys:
     @property
     def clearing(self) -> str:
         return f"{self._m}/clearing"
+
+    @property
+    def merit_order(self) -> str:
+        return f"{self._m}/merit_order"
 
     def dispatch(self, agent_id: str) -> str:
         return f"{self._m}/dispatch/{validate_id('agent id', agent_id)}"

@@ -29,6 +29,7 @@ __all__ = [
     "ErrorReport",
     "MarketState",
     "MarketStatus",
+    "MeritOrder",
     "MessageError",
     "PolicyWeights",
     "Telemetry",
@@ -133,6 +134,31 @@ class Clearing(_Message):
     dispatched_total_mw: float
     """Sum of all generation dispatched (the other players and the battery)."""
     unserved_mw: float
+    state_to_bid_ms: float | None = None
+    """From publishing the state to receiving the bid that was cleared, on the market's
+    clock (None: no valid bid, or a source that cannot tell)."""
+
+
+class MeritOrder(_Message):
+    """The interval's offer stack as cleared (best effort: for the live view).
+
+    Offers in the stack's order (the other players'); the battery's offer apart. A
+    source without the other players' offers (a real market feed) publishes none."""
+
+    market_id: str
+    epoch: str
+    interval_id: int
+    interval_end: str
+    offer_price_aud_per_mwh: tuple[float, ...]
+    offer_mw: tuple[float, ...]
+    offer_dispatched_mw: tuple[float, ...]
+    demand_mw: float
+    clearing_price_aud_per_mwh: float
+    battery_price_aud_per_mwh: float | None = None
+    """The battery's offer or bid price (None: it did not bid)."""
+    battery_power_mw: float = 0.0
+    """+ offer to generate, - bid to consume (0: no bid)."""
+    battery_dispatched_mw: float = 0.0
 
 
 class Dispatch(_Message):
@@ -242,6 +268,10 @@ class TrainingMetrics(_Message):
     k: float = 0.0
     """The risk factor of the interval just learned from."""
     reward: float = 0.0
+    actor_loss: float = 0.0
+    """The policy-gradient surrogate -delta ln pi(x | s), whose gradient is the actor step."""
+    interval_id: int | None = None
+    """The interval of the transition just learned from."""
 
 
 class ErrorReport(_Message):

@@ -147,6 +147,8 @@ QOS: dict[str, Qos] = {
     "transition": Qos("DATA", "BLOCK"),
     "weights": Qos("DATA_LOW", "BLOCK"),
     "metrics": Qos("DATA_LOW", "DROP"),
+    # What only the live view reads (the merit order): never worth blocking the market.
+    "view": Qos("DATA_LOW", "DROP"),
     # Rejections are advisory: their count in the summary is what is authoritative.
     "error": Qos("DATA", "DROP"),
 }

@@ -36,6 +36,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import msgspec
+import numpy as np
 
 from bidder.shield import Shield
 from gateway.keys import Keys
@@ -45,6 +46,7 @@ from gateway.messages import (
     Dispatch,
     ErrorReport,
     MarketStatus,
+    MeritOrder,
     MessageError,
     decode,
     encode,
@@ -266,6 +268,10 @@ class EmulatorService:
             pubs = {name: session.declare_publisher(key, **market) for name, key in (
                 ("state", k.state), ("status", k.status), ("clearing", k.clearing),
                 ("dispatch", k.dispatch(agent)), ("telemetry", k.telemetry(agent)))}
+            pubs["merit_order"] = session.declare_publisher(k.merit_order,
+                                                            **QOS["view"].publisher_kwargs())
+            offer_prices = tuple(np.asarray(scenario.offer_price_aud_per_mwh, float).tolist())
+            offer_mws = tuple(np.asarray(scenario.offer_mw, float).tolist())
             subs = [session.declare_subscriber(k.bids, self._on_bid),
                     session.liveliness().declare_subscriber(k.alive_all("bidder"), self._on_alive,
                                                             history=True)]
@@ -302,7 +308,10 @@ class EmulatorService:
                 self._published_at = self._now()
                 if records:
                     self.gate_to_state_s.append(self._published_at - gate_closed_at)
+                n_timed = len(self.state_to_bid_s)
                 bid = self._collect(session, t, deadline, lockstep)
+                bid_ms = (self.state_to_bid_s[-1] * 1e3
+                          if len(self.state_to_bid_s) > n_timed and bid is not None else None)
                 gate_closed_at = self._now()
                 if self.stop.is_set() and bid is None:
                     break  # stopped during the gate: this interval is not cleared
@@ -317,7 +326,17 @@ class EmulatorService:
                     interval_end=records[-1].interval_end,
                     clearing_price_aud_per_mwh=c.price_aud_per_mwh, demand_mw=outcome.demand_mw,
                     dispatched_total_mw=float(c.offer_dispatch_mw.sum()) + max(c.battery_dispatch_mw, 0.0),
-                    unserved_mw=c.unserved_mw))
+                    unserved_mw=c.unserved_mw, state_to_bid_ms=bid_ms))
+                battery = offer if outcome.bid is not None and offer is not None else None
+                self._publish(pubs["merit_order"], k.merit_order, MeritOrder(
+                    market_id=k.market_id, epoch=self.epoch, interval_id=t,
+                    interval_end=records[-1].interval_end,
+                    offer_price_aud_per_mwh=offer_prices, offer_mw=offer_mws,
+                    offer_dispatched_mw=tuple(c.offer_dispatch_mw.tolist()),
+                    demand_mw=outcome.demand_mw, clearing_price_aud_per_mwh=c.price_aud_per_mwh,
+                    battery_price_aud_per_mwh=battery.price_aud_per_mwh if battery else None,
+                    battery_power_mw=battery.power_mw if battery else 0.0,
+                    battery_dispatched_mw=c.battery_dispatch_mw))
                 reason = ("no bid" if bid is None else "abstained" if bid.abstain
                           else outcome.rejected or "")
                 self._publish(pubs["dispatch"], k.dispatch(agent), Dispatch(

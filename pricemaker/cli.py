@@ -5,6 +5,7 @@
     pricemaker run --config FILE --controllers mpc --out DIR      (emulator + bidder processes)
     pricemaker emulator --config FILE --out DIR [--listen EP] [--connect EP] [--mode M]
     pricemaker bidder --config FILE [--connect EP] [--mode M] [--exit-on-finish]
+    pricemaker view --config FILE [--rerun save FILE|spawn|connect URL|serve-web [PORT]]
     pricemaker router --listen EP [--zenoh-config FILE]
 """
 
@@ -171,6 +172,31 @@ def _trainer(args: argparse.Namespace) -> int:
     return stop.exit_code if stop.is_set() else 0
 
 
+def _view(args: argparse.Namespace) -> int:
+    from pricemaker.services import install_stop_handlers
+    from viewer.service import ViewService
+    from viewer.sink import RerunTarget, TargetError
+
+    config = _service_config(args)
+    try:
+        target = RerunTarget.parse(args.rerun, args.out / "recording.rrd")
+    except TargetError as exc:
+        print(f"pricemaker view: error: {exc}", file=sys.stderr)
+        return 2
+    stop = install_stop_handlers()
+    svc = ViewService(config, target, stop=stop, label=args.label,
+                      exit_on_finish=args.exit_on_finish, baseline=args.baseline,
+                      flush_s=args.flush_s, ready_file=args.ready_file)
+    if target.kind == "serve-web":
+        print("view: web viewer at http://127.0.0.1:"
+              f"{target.arg or 9090} (open it in a browser)", flush=True)
+    s = svc.run()
+    print(f"view {args.label}: {s.samples} samples, {s.rows_sent} rows in {s.flushes} flushes "
+          f"to {s.target}; missed {s.missed or 0}, rejected {s.rejected or 0}, "
+          f"Rerun errors {s.sink_errors}; peak RSS {_peak_rss_mb():.0f} MB")
+    return stop.exit_code if stop.is_set() else 0
+
+
 def _router(args: argparse.Namespace) -> int:
     from gateway.session import ZenohConfig, open_session
     from pricemaker.services import install_stop_handlers
@@ -199,6 +225,7 @@ def _run(args: argparse.Namespace) -> int:
             extra += [f"--{flag.replace('_', '-')}", str(value)]
     base = load_config(args.config, **({"accounting": args.accounting} if args.accounting
                                        else {}))
+    view_words, web = _run_view_target(args)
     first_seed = base.seed if args.seed is None else args.seed
     seeds = list(range(first_seed, first_seed + args.seeds))
     per_seed: dict[int, dict] = {}
@@ -209,7 +236,8 @@ def _run(args: argparse.Namespace) -> int:
         try:
             outputs = run_loop(args.config, args.controllers, out_dir,
                                extra_args=[*extra, "--seed", str(seed)],
-                               verbose=args.verbose, figures=not args.no_figures)
+                               verbose=args.verbose, figures=not args.no_figures,
+                               view=view_words)
         except RunFailed as exc:
             print(f"pricemaker run: {exc}", file=sys.stderr)
             return 1
@@ -237,6 +265,8 @@ def _run(args: argparse.Namespace) -> int:
             comparison = per_seed[seeds[0]]
         print(json.dumps({k: v for k, v in comparison.items() if k != "per_seed"}, indent=2)[:4000])
         print(f"report in {(args.out / 'report.md').resolve()}")
+    if web is not None:
+        _serve_until_stopped(web)
     for name, out in outputs.items():
         s = json.loads((out / "summary.json").read_text())
         keys = ("intervals", "revenue_per_day_aud", "cleared_share", "generator_bid_share",
@@ -245,6 +275,53 @@ def _run(args: argparse.Namespace) -> int:
                           "service": s["service"]}, indent=2))
         print(f"outputs in {out.resolve()}")
     return 0
+
+
+def _run_view_target(args: argparse.Namespace):
+    """The views' ``--rerun`` words for ``pricemaker run`` (None: no view), and a web
+    viewer process when one is served for the whole run.
+
+    One viewer for every loop of the run: ``spawn`` starts it here and each loop's view
+    connects to it; ``serve-web`` starts Rerun's web viewer here (it stays up after the
+    run until Ctrl-C, so the recording can still be looked at)."""
+    import subprocess
+
+    from viewer.sink import RerunTarget, TargetError
+
+    if args.no_view:
+        return None, None
+    try:
+        target = RerunTarget.parse(args.rerun, Path("recording.rrd"))
+    except TargetError as exc:
+        raise SystemExit(f"pricemaker run: error: {exc}") from exc
+    if not args.rerun and target.kind == "save":
+        return [], None  # each loop saves DIR/<controller>/recording.rrd
+    if target.kind == "spawn":
+        import rerun as rr
+
+        rr.spawn(connect=False, hide_welcome_screen=True)
+        return ["connect", "rerun+http://127.0.0.1:9876/proxy"], None
+    if target.kind == "serve-web":
+        from pricemaker.services import free_tcp_port
+
+        web_port = int(target.arg or 9090)
+        grpc_port = free_tcp_port()
+        proc = subprocess.Popen([str(Path(sys.executable).with_name("rerun")), "--serve-web",
+                                 "--port", str(grpc_port), "--web-viewer-port", str(web_port)])
+        url = f"rerun+http://127.0.0.1:{grpc_port}/proxy"
+        print(f"pricemaker run: web viewer at http://127.0.0.1:{web_port}/?url={url}",
+              flush=True)
+        return ["connect", url], proc
+    return target.words(), None
+
+
+def _serve_until_stopped(proc) -> None:
+    print("pricemaker run: done; the web viewer stays up until Ctrl-C", flush=True)
+    try:
+        proc.wait()
+    except KeyboardInterrupt:
+        proc.terminate()
+        proc.wait(10)
 
 
 def _network_args(p: argparse.ArgumentParser) -> None:
@@ -269,6 +346,13 @@ def _clock_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--gate-timeout-s", type=float, default=None)
     p.add_argument("--speed", type=float, default=None, help="real-time speed factor")
     p.add_argument("--start-timeout-s", type=float, default=None)
+
+
+def _rerun_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--rerun", nargs="+", metavar="HOW", default=None,
+                   help="where the live view goes: save FILE.rrd | spawn (a local viewer) | "
+                        "connect URL (a viewer elsewhere) | serve-web [PORT] (a web viewer); "
+                        "default: spawn with a display, else save DIR/recording.rrd")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -312,6 +396,8 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--out", required=True, type=Path, help="output directory (one per controller)")
     run.add_argument("--accounting", choices=("corrected", "faithful"), default=None)
     run.add_argument("--no-figures", action="store_true")
+    run.add_argument("--no-view", action="store_true", help="run without the live view")
+    _rerun_args(run)
     p_clock = run.add_argument_group("clock")
     p_clock.add_argument("--clock", choices=("lockstep", "realtime"), default=None)
     p_clock.add_argument("--gate-timeout-s", type=float, default=None)
@@ -349,6 +435,22 @@ def _parser() -> argparse.ArgumentParser:
                     help="with several agents: one policy for all, or one each")
     tr.set_defaults(func=_trainer)
 
+    view = sub.add_parser("view", help="the live view: the gateway keys into Rerun")
+    _network_args(view)
+    _rerun_args(view)
+    view.add_argument("--out", type=Path, default=Path("runs/view"),
+                      help="where the default recording goes (DIR/recording.rrd)")
+    view.add_argument("--label", default="running",
+                      help="the running controller's name in the view")
+    view.add_argument("--baseline", type=Path, default=None,
+                      help="an earlier run's intervals.csv: its cumulative revenue is shown too")
+    view.add_argument("--exit-on-finish", action="store_true",
+                      help="exit once the market reports the run finished")
+    view.add_argument("--flush-s", type=float, default=0.25,
+                      help="how often rows are sent to Rerun")
+    view.add_argument("--ready-file", type=Path, default=None, help=argparse.SUPPRESS)
+    view.set_defaults(func=_view)
+
     router = sub.add_parser("router", help="a Zenoh router (for runs across hosts)")
     router.add_argument("--listen", action="append")
     router.add_argument("--zenoh-config", type=Path, default=None,
@@ -359,7 +461,7 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-_SERVICE_COMMANDS = ("run", "emulator", "bidder", "router", "trainer")
+_SERVICE_COMMANDS = ("run", "emulator", "bidder", "router", "trainer", "view")
 
 
 def _single_threaded_numerics() -> None:

@@ -206,6 +206,7 @@ class TrainerService:
                     agent_id=agent, version=pol.learner.version,
                     supervised_loss=u.supervised_loss, critic_loss=u.critic_loss,
                     delta=u.delta, value=u.value, k=msg.k, reward=msg.reward,
+                    actor_loss=-u.delta * u.log_prob, interval_id=msg.interval_id,
                     updates_per_s=self.stats.learned / elapsed if elapsed > 0 else 0.0)))
                 pol.unacked.append(msg)
                 if (pol.checkpoint is None or pol.learner.version % self.checkpoint_every == 0

@@ -1,0 +1,362 @@
+"""What the live view shows, computed from gateway messages: the pure core of the view.
+
+:class:`ViewModel` takes the raw samples of the gateway keys (key, payload) and turns them
+into rows of time series, one entity per message field, buffered until the sink takes
+them (:meth:`ViewModel.take`). It never touches the network or Rerun, so it is tested
+without either.
+
+Entity paths mirror the Zenoh keys: the field ``clearing_price_aud_per_mwh`` of the
+message on ``pm/market/emulated/clearing`` is the entity
+``pm/market/emulated/clearing/clearing_price_aud_per_mwh``. Derived series live under the
+key they are derived from (``.../dispatch/<agent>/cumulative_revenue_aud/<label>``).
+Every row is placed on two timelines: the market interval (``interval``, a sequence) and
+market time (``market_time``: the interval's end, NEM time = UTC+10, as an instant).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import Counter, defaultdict
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from datetime import datetime, timedelta, timezone
+from typing import Literal
+
+import msgspec
+
+from gateway.keys import Keys
+from gateway.messages import (
+    Bid,
+    Clearing,
+    Dispatch,
+    ErrorReport,
+    MarketState,
+    MarketStatus,
+    MessageError,
+    MeritOrder,
+    Telemetry,
+    TrainingMetrics,
+    decode,
+)
+
+__all__ = ["Row", "SeriesKind", "Snapshot", "TextRow", "ViewModel", "market_time_ns"]
+
+log = logging.getLogger(__name__)
+
+SeriesKind = Literal["line", "points"]
+NEM_TZ = timezone(timedelta(hours=10))
+
+
+def market_time_ns(interval_end: str) -> int:
+    """An interval end (ISO 8601, NEM time when it has no offset) as Unix nanoseconds."""
+    dt = datetime.fromisoformat(interval_end)
+    if dt.tzinfo is None:
+        dt = dt.replace(tzinfo=NEM_TZ)
+    return int(dt.timestamp()) * 1_000_000_000 + dt.microsecond * 1000
+
+
+@dataclass
+class Row:
+    interval_id: int
+    value: float
+
+
+@dataclass(frozen=True)
+class TextRow:
+    path: str
+    interval_id: int
+    text: str
+    level: str = "INFO"
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """The latest merit order (logged once per flush: a bar chart per interval would cost
+    more than the whole rest of the view)."""
+
+    path: str
+    order: MeritOrder
+
+
+class _PolicyVersion(msgspec.Struct, frozen=True):
+    """Only what the view needs of a PolicyWeights: its version (the weights are skipped)."""
+
+    agent_id: str
+    version: int
+
+
+@dataclass
+class _Stream:
+    """Gap accounting for one per-interval stream."""
+
+    last: int | None = None
+
+
+@dataclass
+class ViewStats:
+    samples: int = 0
+    rejected: Counter = field(default_factory=Counter)
+    """Samples that could not be decoded, by key kind."""
+    missed: Counter = field(default_factory=Counter)
+    """Intervals missing from a per-interval stream (dropped before the view read them)."""
+    epochs: int = 0
+
+
+class ViewModel:
+    """The view's state: buffered rows, per-interval times, counters.
+
+    ``label`` names the running controller in the cumulative-revenue series."""
+
+    # Streams the market publishes once per interval: a hole in their interval ids is a
+    # sample the view lost.
+    _PER_INTERVAL = ("state", "clearing", "dispatch", "telemetry", "merit_order")
+
+    def __init__(self, keys: Keys, *, agent_id: str = "battery", label: str = "running") -> None:
+        self.keys = keys
+        self.agent_id = agent_id
+        self.label = label
+        self.stats = ViewStats()
+        self.epoch = ""
+        self.finished = False
+        self._rows: dict[str, list[Row]] = defaultdict(list)
+        self.kinds: dict[str, SeriesKind] = {}
+        self._text: list[TextRow] = []
+        self._snapshot: Snapshot | None = None
+        self._times: dict[int, int] = {}
+        self._t0: tuple[int, int] | None = None  # (interval, ns) of the first state seen
+        self._step_ns = 0
+        self.latest_interval = 0
+        self._streams: dict[str, _Stream] = defaultdict(_Stream)
+        self._revenue: dict[str, float] = defaultdict(float)
+        self._no_bid: Counter = Counter()
+        self._errors: Counter = Counter()
+        self._m = f"{keys.prefix}/market/{keys.market_id}"
+        self._health_at: int | None = None
+
+    # ------------------------------------------------------------------ input
+    def ingest(self, key: str, payload: bytes) -> None:
+        """One sample of a gateway key; an undecodable one is counted and skipped."""
+        self.stats.samples += 1
+        kind = self._kind(key)
+        try:
+            if kind == "state":
+                self._state(key, decode(payload, MarketState))
+            elif kind == "clearing":
+                self._clearing(key, decode(payload, Clearing))
+            elif kind == "merit_order":
+                self._merit(key, decode(payload, MeritOrder))
+            elif kind == "status":
+                self._status(key, decode(payload, MarketStatus))
+            elif kind == "bid":
+                self._bid(key, decode(payload, Bid))
+            elif kind == "dispatch":
+                self._dispatch(key, decode(payload, Dispatch))
+            elif kind == "telemetry":
+                self._telemetry(key, decode(payload, Telemetry))
+            elif kind == "metrics":
+                self._metrics(key, decode(payload, TrainingMetrics))
+            elif kind == "policy":
+                self._policy(key, payload)
+            elif kind == "error":
+                self._error(key, decode(payload, ErrorReport))
+            else:
+                self.stats.rejected["unknown_key"] += 1
+        except MessageError as exc:
+            self.stats.rejected[kind] += 1
+            log.debug("view: %s rejected: %s", key, exc)
+
+    def alive(self, key: str, up: bool) -> None:
+        """A liveliness token appeared (``up``) or went away."""
+        self._add(key, self.latest_interval, 1.0 if up else 0.0)
+        role = key.split("/")[-3] if key.count("/") >= 3 else key
+        self._text.append(TextRow(f"{self.keys.prefix}/alive", self.latest_interval,
+                                  f"{role} {'alive' if up else 'gone'}: {key}",
+                                  "INFO" if up else "WARN"))
+
+    def baseline(self, label: str, revenue_aud: Iterable[float]) -> None:
+        """An earlier run's per-interval revenue (e.g. the MPC's), as a cumulative series
+        beside the running controller's."""
+        total = 0.0
+        path = f"{self.keys.dispatch(self.agent_id)}/cumulative_revenue_aud/{label}"
+        for t, r in enumerate(revenue_aud):
+            total += float(r)
+            self._add(path, t, total)
+
+    # ------------------------------------------------------------------ output
+    def time_ns(self, interval_id: int) -> int | None:
+        """Market time of an interval (None before any state told the view the clock)."""
+        known = self._times.get(interval_id)
+        if known is not None:
+            return known
+        if self._t0 is None:
+            return None
+        t0, ns0 = self._t0
+        return ns0 + (interval_id - t0) * self._step_ns
+
+    def take(self) -> tuple[dict[str, list[Row]], list[TextRow], Snapshot | None]:
+        """Everything buffered since the last take (rows that cannot be timed yet stay)."""
+        if self._t0 is None:
+            text, self._text = self._text, []
+            return {}, text, None
+        self._add_health()
+        rows, self._rows = dict(self._rows), defaultdict(list)
+        text, self._text = self._text, []
+        snap, self._snapshot = self._snapshot, None
+        return rows, text, snap
+
+    # ------------------------------------------------------------------ handlers
+    def _kind(self, key: str) -> str:
+        p, m = self.keys.prefix, self._m
+        if key == self.keys.state:
+            return "state"
+        if key == self.keys.clearing:
+            return "clearing"
+        if key == self.keys.merit_order:
+            return "merit_order"
+        if key == self.keys.status:
+            return "status"
+        for name in ("bid", "dispatch", "error"):
+            if key.startswith(f"{m}/{name}/"):
+                return name
+        parts = key.split("/")
+        if key.startswith(f"{p}/asset/") and parts[-1] == "telemetry":
+            return "telemetry"
+        if key.startswith(f"{p}/agent/") and parts[-1] in ("metrics", "policy"):
+            return parts[-1]
+        return "unknown"
+
+    def _new_epoch(self, epoch: str) -> None:
+        if epoch == self.epoch or not epoch:
+            return
+        if self.epoch:
+            self._text.append(TextRow(f"{self._m}/status", self.latest_interval,
+                                      f"new market epoch {epoch} (was {self.epoch})", "WARN"))
+        self.epoch = epoch
+        self.stats.epochs += 1
+        self._streams.clear()
+        self._revenue.clear()
+        self._no_bid.clear()
+        self.finished = False
+
+    def _interval(self, key: str, kind: str, epoch: str, interval_id: int) -> None:
+        self._new_epoch(epoch)
+        if kind in self._PER_INTERVAL:
+            s = self._streams[key]
+            if s.last is not None and interval_id > s.last + 1:
+                self.stats.missed[kind] += interval_id - s.last - 1
+            if s.last is None or interval_id > s.last:
+                s.last = interval_id
+        self.latest_interval = max(self.latest_interval, interval_id)
+
+    def _add(self, path: str, interval_id: int, value: float | None,
+             kind: SeriesKind = "line") -> None:
+        if value is None:
+            return
+        self.kinds.setdefault(path, kind)
+        self._rows[path].append(Row(interval_id, float(value)))
+
+    def _state(self, key: str, s: MarketState) -> None:
+        self._interval(key, "state", s.epoch, s.interval_id)
+        ns = market_time_ns(s.interval_end)
+        self._times[s.interval_id] = ns
+        if self._t0 is None:
+            self._t0 = (s.interval_id, ns)
+        self._step_ns = int(round(s.interval_hours * 3600e9))
+        if s.price_forecast_aud_per_mwh:
+            self._add(f"{key}/price_forecast_aud_per_mwh", s.interval_id,
+                      s.price_forecast_aud_per_mwh[0])
+        if s.demand_forecast_mw:
+            self._add(f"{key}/demand_forecast_mw", s.interval_id, s.demand_forecast_mw[0])
+
+    def _clearing(self, key: str, c: Clearing) -> None:
+        self._interval(key, "clearing", c.epoch, c.interval_id)
+        self._times.setdefault(c.interval_id, market_time_ns(c.interval_end))
+        t = c.interval_id
+        self._add(f"{key}/clearing_price_aud_per_mwh", t, c.clearing_price_aud_per_mwh)
+        self._add(f"{key}/demand_mw", t, c.demand_mw)
+        self._add(f"{key}/unserved_mw", t, c.unserved_mw)
+        self._add(f"{key}/state_to_bid_ms", t, c.state_to_bid_ms)
+
+    def _merit(self, key: str, m: MeritOrder) -> None:
+        self._interval(key, "merit_order", m.epoch, m.interval_id)
+        self._snapshot = Snapshot(key, m)
+        # The stack is drawn as a snapshot; the battery's share of the cleared MW is a series.
+        self._add(f"{key}/battery_dispatched_mw", m.interval_id, m.battery_dispatched_mw)
+
+    def _status(self, key: str, s: MarketStatus) -> None:
+        self._new_epoch(s.epoch)
+        self._text.append(TextRow(key, self.latest_interval,
+                                  f"market {s.market_id} {s.status} (epoch {s.epoch}, next "
+                                  f"interval {s.next_interval_id} of {s.intervals})",
+                                  "ERROR" if s.status == "failed" else "INFO"))
+        if s.status in ("finished", "failed"):
+            self.finished = True
+
+    def _bid(self, key: str, b: Bid) -> None:
+        self._new_epoch(b.epoch)
+        t = b.interval_id
+        self.latest_interval = max(self.latest_interval, t)
+        if not b.abstain:
+            self._add(f"{key}/price_aud_per_mwh", t, b.price_aud_per_mwh)
+        self._add(f"{key}/power_mw", t, 0.0 if b.abstain else b.power_mw)
+        i = b.info
+        if i is None:
+            return
+        self._add(f"{key}/supervisor_bid_power_mw", t, i.supervisor_bid_power_mw)
+        self._add(f"{key}/actor_bid_power_mw", t, i.actor_bid_power_mw)
+        self._add(f"{key}/k", t, i.k)
+        self._add(f"{key}/policy_version", t, i.policy_version)
+        if i.shield_fired:
+            self._add(f"{key}/shield_fired", t, b.power_mw, "points")
+        if i.controller_failed:
+            self._add(f"{key}/controller_failed", t, b.power_mw, "points")
+
+    def _dispatch(self, key: str, d: Dispatch) -> None:
+        self._interval(key, "dispatch", d.epoch, d.interval_id)
+        t = d.interval_id
+        self._add(f"{key}/dispatched_power_mw", t, d.dispatched_power_mw)
+        self._add(f"{key}/revenue_aud", t, d.revenue_aud)
+        self._revenue[key] += d.revenue_aud
+        self._add(f"{key}/cumulative_revenue_aud/{self.label}", t, self._revenue[key])
+        if d.reason == "no bid":  # the gate closed without a valid bid from this agent
+            self._no_bid[key] += 1
+        self._add(f"{key}/intervals_without_bid", t, self._no_bid[key])
+
+    def _telemetry(self, key: str, m: Telemetry) -> None:
+        if m.interval_id < 0:  # before the first interval: the initial state
+            self._new_epoch(m.epoch)
+            return
+        self._interval(key, "telemetry", m.epoch, m.interval_id)
+        t = m.interval_id
+        self._add(f"{key}/soe_mwh", t, m.soe_mwh)
+        self._add(f"{key}/soe_min_mwh", t, m.soe_min_mwh)
+        self._add(f"{key}/soe_max_mwh", t, m.soe_max_mwh)
+
+    def _metrics(self, key: str, m: TrainingMetrics) -> None:
+        t = m.interval_id if m.interval_id is not None else self.latest_interval
+        for name in ("supervised_loss", "critic_loss", "actor_loss", "delta", "value", "k",
+                     "updates_per_s"):
+            self._add(f"{key}/{name}", t, getattr(m, name))
+        self._add(f"{key}/version", t, m.version)
+
+    def _policy(self, key: str, payload: bytes) -> None:
+        try:
+            p = msgspec.json.decode(payload, type=_PolicyVersion)
+        except (msgspec.DecodeError, msgspec.ValidationError) as exc:
+            raise MessageError(f"not a valid PolicyWeights: {exc}") from exc
+        self._add(f"{key}/version", self.latest_interval, p.version)
+
+    def _error(self, key: str, e: ErrorReport) -> None:
+        t = e.interval_id if e.interval_id is not None else self.latest_interval
+        self._errors[(key, e.kind)] += 1
+        self._add(f"{key}/{e.kind}", t, self._errors[(key, e.kind)])
+        self._text.append(TextRow(f"{key}/log", t, f"{e.kind}: {e.reason}", "WARN"))
+
+    def _add_health(self) -> None:
+        if self._health_at == self.latest_interval:
+            return
+        self._health_at = self.latest_interval
+        base = f"{self.keys.prefix}/view/{self.label}"
+        self._add(f"{base}/samples_missed", self.latest_interval, sum(self.stats.missed.values()))
+        self._add(f"{base}/samples_rejected", self.latest_interval,
+                  sum(self.stats.rejected.values()))

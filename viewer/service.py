@@ -1,0 +1,152 @@
+"""The live-view process (``pricemaker view``): gateway keys in, Rerun out.
+
+Inputs (subscriptions, read-only): ``state``, ``status``, ``clearing``, ``merit_order``,
+``bid/*``, ``dispatch/*``, ``error/*`` of the market; ``asset/*/telemetry``;
+``agent/*/metrics``, ``agent/*/policy``; liveliness ``alive/**``. Outputs: one Rerun
+recording (see :mod:`viewer.sink` for where it goes). Publishes nothing.
+
+Never in the way: every subscription is a Zenoh ring buffer, so Zenoh's receiving thread
+hands a sample over without ever waiting for Python; when the view falls behind, the
+oldest samples are overwritten (counted as ``missed`` from the holes in interval ids)
+and the publishers never feel it. Rows are written to Rerun in batches every
+``flush_s``; a Rerun error is counted, never raised.
+"""
+
+from __future__ import annotations
+
+import csv
+import logging
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from gateway.keys import Keys
+from gateway.session import ZenohConfig, open_session
+from pricemaker.config import ScenarioConfig
+from viewer.blueprint import blueprint
+from viewer.model import ViewModel
+from viewer.sink import RerunSink, RerunTarget
+
+__all__ = ["ViewService", "ViewSummary", "read_baseline"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class ViewSummary:
+    samples: int = 0
+    rows_sent: int = 0
+    flushes: int = 0
+    missed: dict[str, int] = field(default_factory=dict)
+    rejected: dict[str, int] = field(default_factory=dict)
+    sink_errors: int = 0
+    epochs: int = 0
+    target: str = ""
+    web_url: str | None = None
+
+
+def read_baseline(path: Path) -> list[float]:
+    """The per-interval revenue of an earlier run's ``intervals.csv``."""
+    with path.open(newline="") as f:
+        return [float(r["revenue_aud"]) for r in csv.DictReader(f)]
+
+
+class ViewService:
+    """Subscribe, model, write to Rerun until stopped (or the market finishes)."""
+
+    def __init__(self, config: ScenarioConfig, target: RerunTarget, *,
+                 zenoh: ZenohConfig | None = None, stop: threading.Event | None = None,
+                 label: str = "running", exit_on_finish: bool = False,
+                 baseline: Path | None = None, flush_s: float = 0.25,
+                 ring_capacity: int = 1 << 14, ready_file: Path | None = None,
+                 finish_grace_s: float = 1.0) -> None:
+        svc = config.services
+        self.keys = Keys(svc.prefix, svc.market_id)
+        self.agent_id = svc.agent_id
+        self.zenoh = zenoh or svc.zenoh
+        self.target = target
+        self.stop = stop or threading.Event()
+        self.label = label
+        self.exit_on_finish = exit_on_finish
+        self.baseline = baseline
+        self.flush_s = flush_s
+        self.ring_capacity = ring_capacity
+        self.ready_file = ready_file
+        self.finish_grace_s = finish_grace_s
+        self.summary = ViewSummary(target=" ".join(target.words()))
+
+    def _keys(self) -> list[str]:
+        k, p = self.keys, self.keys.prefix
+        m = f"{p}/market/{k.market_id}"
+        return [k.state, k.status, k.clearing, k.merit_order, k.bids, f"{m}/dispatch/*",
+                f"{m}/error/*", f"{p}/asset/*/telemetry", f"{p}/agent/*/metrics",
+                f"{p}/agent/*/policy"]
+
+    def run(self) -> ViewSummary:
+        import zenoh
+
+        model = ViewModel(self.keys, agent_id=self.agent_id, label=self.label)
+        if self.baseline is not None:
+            label = self.baseline.parent.name or "baseline"
+            try:
+                model.baseline(label, read_baseline(self.baseline))
+            except (OSError, KeyError, ValueError) as exc:
+                log.warning("view: baseline %s not shown: %s", self.baseline, exc)
+        ring = zenoh.handlers.RingChannel
+        with open_session(self.zenoh) as session:
+            # Subscribe first: the ring buffers hold what arrives while Rerun sets up (a
+            # viewer URL that does not answer takes Rerun seconds).
+            subs = [session.declare_subscriber(key, ring(self.ring_capacity))
+                    for key in self._keys()]
+            alive = session.liveliness().declare_subscriber(
+                f"{self.keys.prefix}/alive/**", ring(1024), history=True)
+            token = session.liveliness().declare_token(self.keys.alive("view", self.label))
+            if self.ready_file is not None:
+                self.ready_file.write_text("ready\n")
+            sink = RerunSink(self.target, recording_name=self.label,
+                             blueprint=blueprint(self.keys, self.agent_id, self.label))
+            self.summary.web_url = getattr(sink, "web_url", None)
+            log.info("view %s: subscribed to %d keys, writing to %s", self.label,
+                     len(subs), self.summary.target)
+            last_flush = time.monotonic()
+            finished_at: float | None = None
+            while not self.stop.is_set():
+                got = 0
+                for sub in subs:
+                    for _ in range(4096):  # bounded: one busy key cannot starve the rest
+                        s = sub.try_recv()
+                        if s is None:
+                            break
+                        model.ingest(str(s.key_expr), s.payload.to_bytes())
+                        got += 1
+                while (a := alive.try_recv()) is not None:
+                    model.alive(str(a.key_expr), a.kind == zenoh.SampleKind.PUT)
+                now = time.monotonic()
+                if now - last_flush >= self.flush_s:
+                    self._write(sink, model)
+                    last_flush = now
+                if self.exit_on_finish and model.finished:
+                    # Streams of lower priority (merit order, metrics) may trail the status.
+                    finished_at = finished_at or now
+                    if now - finished_at >= self.finish_grace_s and not got:
+                        break
+                if not got:
+                    self.stop.wait(0.01)
+            self._write(sink, model)
+            token.undeclare()
+            alive.undeclare()
+            for s in subs:
+                s.undeclare()
+        sink.close()
+        st = model.stats
+        self.summary.samples = st.samples
+        self.summary.missed = dict(st.missed)
+        self.summary.rejected = dict(st.rejected)
+        self.summary.epochs = st.epochs
+        self.summary.sink_errors = sink.errors
+        return self.summary
+
+    def _write(self, sink: RerunSink, model: ViewModel) -> None:
+        self.summary.rows_sent += sink.write(model)
+        self.summary.flushes += 1

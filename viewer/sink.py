@@ -1,0 +1,227 @@
+"""Rerun at the edge: where the recording goes, and batched writes of the model's rows.
+
+``rr.log`` costs ~0.2 ms per scalar here (a bar chart ~1 ms), more than a whole interval
+of the loop; rows are therefore sent as columns (``send_columns``) once per flush, and the
+merit order, a bar chart, is drawn for the latest interval of each flush only.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+
+from viewer.model import Row, Snapshot, TextRow, ViewModel
+
+__all__ = ["RerunSink", "RerunTarget", "TargetError", "default_target"]
+
+log = logging.getLogger(__name__)
+
+TargetKind = Literal["save", "spawn", "connect", "serve-web"]
+APP_ID = "pricemaker"
+
+_COLORS = {
+    "clearing_price_aud_per_mwh": (31, 119, 180), "price_aud_per_mwh": (255, 127, 14),
+    "price_forecast_aud_per_mwh": (150, 150, 150), "power_mw": (255, 127, 14),
+    "dispatched_power_mw": (44, 160, 44), "supervisor_bid_power_mw": (31, 119, 180),
+    "actor_bid_power_mw": (148, 103, 189), "shield_fired": (214, 39, 40),
+    "controller_failed": (0, 0, 0), "soe_mwh": (44, 160, 44), "soe_min_mwh": (214, 39, 40),
+    "soe_max_mwh": (214, 39, 40),
+}
+
+
+class TargetError(ValueError):
+    """A ``--rerun`` target that cannot be used (the text says why)."""
+
+
+@dataclass(frozen=True)
+class RerunTarget:
+    """Where the recording goes: a file, a viewer spawned here, a viewer elsewhere, or a
+    web viewer served from here."""
+
+    kind: TargetKind
+    arg: str | None = None
+    """The file (save), the viewer's URL (connect), or the web port (serve-web)."""
+
+    @classmethod
+    def parse(cls, words: list[str] | None, default_file: Path) -> RerunTarget:
+        if not words:
+            return default_target(default_file)
+        kind, rest = words[0], words[1:]
+        if kind not in ("save", "spawn", "connect", "serve-web"):
+            raise TargetError(f"--rerun {kind!r}: expected save FILE, spawn, connect URL or "
+                              "serve-web [PORT]")
+        if kind in ("save", "connect") and len(rest) != 1:
+            raise TargetError(f"--rerun {kind} takes one argument (a file or a URL)")
+        if kind == "spawn" and rest:
+            raise TargetError("--rerun spawn takes no argument")
+        if kind == "serve-web" and len(rest) > 1:
+            raise TargetError("--rerun serve-web takes at most a port")
+        return cls(kind, rest[0] if rest else None)  # type: ignore[arg-type]
+
+    def words(self) -> list[str]:
+        return [self.kind, *([self.arg] if self.arg else [])]
+
+
+def default_target(file: Path) -> RerunTarget:
+    """A local viewer when there is a display, else a recording in the run directory."""
+    if os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"):
+        return RerunTarget("spawn")
+    return RerunTarget("save", str(file))
+
+
+class RerunSink:
+    """One Rerun recording fed from a :class:`ViewModel`."""
+
+    def __init__(self, target: RerunTarget, *, recording_name: str, blueprint=None,
+                 web_port: int = 9090, grpc_port: int = 9876) -> None:
+        import rerun as rr
+
+        self.rr = rr
+        self.target = target
+        self.rec = rr.RecordingStream(APP_ID, recording_id=None)
+        self.rec.send_recording_name(recording_name)
+        self.url: str | None = None
+        if target.kind == "save":
+            path = Path(target.arg or "recording.rrd")
+            path.parent.mkdir(parents=True, exist_ok=True)
+            self.rec.save(path, default_blueprint=blueprint)
+        elif target.kind == "connect":
+            self.rec.connect_grpc(target.arg, default_blueprint=blueprint)
+            self.url = target.arg
+        elif target.kind == "spawn":
+            # A viewer that fails to start (no display, no binary) leaves the view logging
+            # into the void; the run is never affected.
+            self.rec.spawn(default_blueprint=blueprint, hide_welcome_screen=True)
+        else:  # serve-web: Rerun's gRPC server and its web viewer, in this process
+            port = int(target.arg) if target.arg else web_port
+            self.url = self.rec.serve_grpc(grpc_port=grpc_port, default_blueprint=blueprint,
+                                           server_memory_limit="512MiB")
+            rr.serve_web_viewer(web_port=port, open_browser=False, connect_to=self.url)
+            self.web_url = f"http://127.0.0.1:{port}/?url={self.url}"
+        self._styled: set[str] = set()
+        self.errors = 0
+
+    # ------------------------------------------------------------------ writes
+    def write(self, model: ViewModel) -> int:
+        """Send what the model has buffered; returns the rows sent. A Rerun error is
+        counted and the rows are dropped (the view never stops over it)."""
+        rows, text, snap = model.take()
+        sent = 0
+        for path, series in rows.items():
+            try:
+                self._style(path, model.kinds.get(path, "line"))
+                sent += self._columns(path, series, model)
+            except Exception:  # noqa: BLE001 - Rerun raises various; the view goes on
+                self.errors += 1
+                log.exception("view: cannot send %s", path)
+        try:
+            for row in text:
+                self._text(row, model)
+            if snap is not None:
+                self._merit(snap, model)
+        except Exception:  # noqa: BLE001
+            self.errors += 1
+            log.exception("view: cannot send text or merit order")
+        return sent
+
+    def flush(self, timeout_s: float) -> bool:
+        """Wait up to ``timeout_s`` for Rerun to send what it holds (False: it could not:
+        no viewer there, or a slow one; what it held is dropped with the recording)."""
+        try:
+            self.rec.flush(timeout_sec=timeout_s)
+            return True
+        except Exception as exc:  # noqa: BLE001 - Rerun's RuntimeError on timeout
+            self.errors += 1
+            log.warning("view: Rerun could not send everything in %.1f s (%s): no viewer, "
+                        "or a slow one", timeout_s, exc)
+            return False
+
+    def close(self, timeout_s: float = 2.0) -> None:
+        self.flush(timeout_s)
+        try:
+            self.rec.disconnect()
+        except Exception:  # noqa: BLE001
+            log.exception("view: disconnect failed")
+
+    # ------------------------------------------------------------------ helpers
+    def _indexes(self, ids: list[int], model: ViewModel):
+        rr = self.rr
+        ns = [model.time_ns(t) for t in ids]
+        cols = [rr.TimeColumn("interval", sequence=np.asarray(ids, dtype=np.int64))]
+        if all(v is not None for v in ns):
+            cols.append(rr.TimeColumn("market_time",
+                                      timestamp=np.asarray(ns, dtype="datetime64[ns]")))
+        return cols
+
+    def _columns(self, path: str, series: list[Row], model: ViewModel) -> int:
+        ids = [r.interval_id for r in series]
+        values = np.asarray([r.value for r in series], dtype=np.float64)
+        self.rec.send_columns(path, indexes=self._indexes(ids, model),
+                              columns=self.rr.Scalars.columns(scalars=values))
+        return len(series)
+
+    def _style(self, path: str, kind: str) -> None:
+        if path in self._styled:
+            return
+        self._styled.add(path)
+        rr, name = self.rr, path.rsplit("/", 1)[-1]
+        color = _COLORS.get(name)
+        if kind == "points":
+            self.rec.log(path, rr.SeriesPoints(markers="cross", marker_sizes=4.0, names=name,
+                                               colors=color or (214, 39, 40)), static=True)
+        else:
+            kwargs = {"colors": color} if color else {}
+            self.rec.log(path, rr.SeriesLines(names=name, widths=1.5, **kwargs), static=True)
+
+    def _at(self, interval_id: int, model: ViewModel) -> None:
+        self.rec.set_time("interval", sequence=interval_id)
+        ns = model.time_ns(interval_id)
+        if ns is not None:
+            self.rec.set_time("market_time", timestamp=np.datetime64(ns, "ns"))
+
+    def _text(self, row: TextRow, model: ViewModel) -> None:
+        self._at(row.interval_id, model)
+        self.rec.log(row.path, self.rr.TextLog(row.text, level=row.level))
+        self.rec.reset_time()
+
+    def _merit(self, snap: Snapshot, model: ViewModel) -> None:
+        """The stack sorted by price (bar width = MW), the battery's offer in orange, and
+        a red bar at demand as tall as the clearing price."""
+        rr, m = self.rr, snap.order
+        offers = [(p, q, False) for p, q in zip(m.offer_price_aud_per_mwh, m.offer_mw,
+                                                strict=True) if q > 0]
+        gen = m.battery_price_aud_per_mwh is not None and m.battery_power_mw > 0
+        if gen:
+            offers.append((float(m.battery_price_aud_per_mwh), m.battery_power_mw, True))
+        offers.sort(key=lambda o: o[0])
+        left = np.concatenate([[0.0], np.cumsum([q for _, q, _ in offers])[:-1]])
+        width = np.asarray([q for _, q, _ in offers])
+        price = np.asarray([p for p, _, _ in offers])
+        mine = np.asarray([b for _, _, b in offers], dtype=bool)
+        total = float(width.sum()) or 1.0
+        demand = m.demand_mw
+        self._at(m.interval_id, model)
+        self.rec.log(f"{snap.path}/offers", rr.BarChart(
+            price[~mine], abscissa=(left + width / 2)[~mine], widths=width[~mine],
+            color=(120, 144, 176)))
+        if gen:
+            self.rec.log(f"{snap.path}/battery", rr.BarChart(
+                price[mine], abscissa=(left + width / 2)[mine], widths=width[mine],
+                color=(255, 127, 14)))
+        elif m.battery_price_aud_per_mwh is not None and m.battery_power_mw < 0:
+            load = -m.battery_power_mw  # a charge bid sits on top of the native demand
+            self.rec.log(f"{snap.path}/battery", rr.BarChart(
+                np.asarray([m.battery_price_aud_per_mwh]), abscissa=np.asarray([demand + load / 2]),
+                widths=np.asarray([load]), color=(255, 127, 14)))
+            demand += load
+        else:
+            self.rec.log(f"{snap.path}/battery", rr.Clear(recursive=False))
+        self.rec.log(f"{snap.path}/demand", rr.BarChart(
+            np.asarray([m.clearing_price_aud_per_mwh]), abscissa=np.asarray([demand]),
+            widths=np.asarray([total * 0.004]), color=(214, 39, 40)))
+        self.rec.reset_time()
