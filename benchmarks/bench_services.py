@@ -3,7 +3,8 @@
 1. Zenoh loopback round trip between two processes (for scale).
 2. The paper's MPC run as two processes in lockstep (``pricemaker run``): intervals per
    second, and the state-to-bid latency across processes (p50, p99), measured by the
-   emulator from publishing MarketState to receiving the Bid.
+   emulator from publishing MarketState to receiving the Bid; without the live view and
+   with it (saving a recording), alternated, so the view's cost is seen.
 3. The full paper span checked against ``pricemaker simulate``: intervals.csv identical.
 
 4. The paper's span with the learned bidder (emulator, bidder and trainer, strict mode):
@@ -61,31 +62,57 @@ def bench_rtt(n: int) -> None:
           f"p50 {np.median(r):.3f} ms, p99 {np.percentile(r, 99):.3f} ms")
 
 
-def bench_loop(config: Path) -> None:
+def bench_loop(config: Path, repeats: int) -> None:
+    """The MPC run without and with the live view (saving a recording), alternated."""
+    import re
+
+    print("2. paper MPC run as two processes, lockstep: without / with the live view")
+    figures: dict[bool, list[tuple[float, float, float]]] = {False: [], True: []}
+    for i in range(repeats):
+        for view in (False, True):
+            with tempfile.TemporaryDirectory() as d:
+                out = Path(d)
+                t0 = time.perf_counter()
+                p = subprocess.run([
+                    sys.executable, "-m", "pricemaker.cli", "run", "--config", str(config),
+                    "--controllers", "mpc", "--out", str(out / "run"), "--no-figures",
+                    "--no-report", *(["--rerun", "save", str(out / "live.rrd")] if view
+                                     else ["--no-view"])],
+                    cwd=REPO, check=True, capture_output=True, text=True)
+                total = time.perf_counter() - t0
+                s = json.loads((out / "run" / "mpc" / "summary.json").read_text())
+                svc = s["service"]
+                lat = svc["state_to_bid_ms"]
+                figures[view].append((svc["intervals_per_s"], lat["p50"], lat["p99"]))
+                line = (f"   {'with' if view else 'without':7s} view, run {i + 1}: "
+                        f"{svc['intervals_per_s']:6.1f} intervals/s, state-to-bid p50 "
+                        f"{lat['p50']:.3f} ms p99 {lat['p99']:.3f} ms; wall {total:.1f} s")
+                if view:
+                    m = re.search(r"^view: (.*)$", p.stdout, re.M)
+                    size = (out / "live.rrd").stat().st_size / 1e6
+                    line += f"\n      view: {m.group(1) if m else '?'}; recording {size:.1f} MB"
+                print(line)
+    for view in (False, True):
+        a = np.asarray(figures[view])
+        print(f"   {'with' if view else 'without':7s} view, median of {repeats}: "
+              f"{np.median(a[:, 0]):6.1f} intervals/s (target >= 500), p99 state-to-bid "
+              f"{np.median(a[:, 2]):.3f} ms (target <= 5 ms)")
+
+def bench_same(config: Path) -> None:
     with tempfile.TemporaryDirectory() as d:
         out = Path(d)
-        t0 = time.perf_counter()
         subprocess.run([sys.executable, "-m", "pricemaker.cli", "run", "--config", str(config),
                         "--controllers", "mpc", "--out", str(out / "run"), "--no-figures",
-                        "--no-report"],
-                       cwd=REPO, check=True, stdout=subprocess.DEVNULL)
-        total = time.perf_counter() - t0
+                        "--no-report"], cwd=REPO, check=True, stdout=subprocess.DEVNULL)
         s = json.loads((out / "run" / "mpc" / "summary.json").read_text())
-        svc = s["service"]
-        lat = svc["state_to_bid_ms"]
-        print(f"2. paper MPC run as two processes, lockstep ({s['intervals']} intervals)")
-        print(f"   intervals per second : {svc['intervals_per_s']:8.1f}   (target >= 500)")
-        print(f"   state-to-bid latency : p50 {lat['p50']:.3f} ms, p99 {lat['p99']:.3f} ms, "
-              f"max {lat['max']:.2f} ms   (target p99 <= 5 ms)")
-        print(f"   wall time, start-up included : {total:.2f} s "
-              f"(loop {s['wall_time_s']:.2f} s)")
         subprocess.run([sys.executable, "-m", "pricemaker.cli", "simulate", "--config",
                         str(config), "--controller", "mpc", "--out", str(out / "sim"),
                         "--no-figures", "--no-progress"], cwd=REPO, check=True,
                        stdout=subprocess.DEVNULL)
         same = (out / "run" / "mpc" / "intervals.csv").read_bytes() == \
             (out / "sim" / "intervals.csv").read_bytes()
-        print(f"3. intervals.csv of the distributed run equals the in-process run's: "
+        print(f"3. intervals.csv of the distributed run (with its view) equals the "
+              f"in-process run's: "
               f"{'yes, bit for bit' if same else 'NO'} ({s['intervals']} rows)")
 
 
@@ -113,7 +140,8 @@ def bench_learning(config: Path) -> None:
               f"(update p50 {upd.group(1) if upd else '?'} ms)")
         print(f"   peak RSS  : bidder {rss.get('bidder', float('nan')):.0f} MB (target <= 500), "
               f"trainer {rss.get('trainer', float('nan')):.0f} MB (target <= 1,000), "
-              f"emulator {rss.get('emulator', float('nan')):.0f} MB")
+              f"emulator {rss.get('emulator', float('nan')):.0f} MB, "
+              f"view {rss.get('view', float('nan')):.0f} MB")
 
 
 def main() -> None:
@@ -122,7 +150,8 @@ def main() -> None:
     ap.add_argument("--config", type=Path, default=REPO / "configs" / "paper.yaml")
     args = ap.parse_args()
     bench_rtt(500 if args.quick else 5000)
-    bench_loop(args.config)
+    bench_loop(args.config, 2 if args.quick else 3)
+    bench_same(args.config)
     bench_learning(args.config)
 
 

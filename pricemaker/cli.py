@@ -191,7 +191,7 @@ def _view(args: argparse.Namespace) -> int:
         print("view: web viewer at http://127.0.0.1:"
               f"{target.arg or 9090} (open it in a browser)", flush=True)
     s = svc.run()
-    print(f"view {args.label}: {s.samples} samples, {s.rows_sent} rows in {s.flushes} flushes "
+    print(f"view: {args.label}, {s.samples} samples, {s.rows_sent} rows in {s.flushes} flushes "
           f"to {s.target}; missed {s.missed or 0}, rejected {s.rejected or 0}, "
           f"Rerun errors {s.sink_errors}; peak RSS {_peak_rss_mb():.0f} MB")
     return stop.exit_code if stop.is_set() else 0

@@ -161,7 +161,7 @@ class ViewModel:
                 self._error(key, decode(payload, ErrorReport))
             else:
                 self.stats.rejected["unknown_key"] += 1
-        except MessageError as exc:
+        except ValueError as exc:  # MessageError, or a field that does not parse (a time)
             self.stats.rejected[kind] += 1
             log.debug("view: %s rejected: %s", key, exc)
 
@@ -256,8 +256,8 @@ class ViewModel:
         self._rows[path].append(Row(interval_id, float(value)))
 
     def _state(self, key: str, s: MarketState) -> None:
-        self._interval(key, "state", s.epoch, s.interval_id)
         ns = market_time_ns(s.interval_end)
+        self._interval(key, "state", s.epoch, s.interval_id)
         self._times[s.interval_id] = ns
         if self._t0 is None:
             self._t0 = (s.interval_id, ns)
@@ -269,8 +269,9 @@ class ViewModel:
             self._add(f"{key}/demand_forecast_mw", s.interval_id, s.demand_forecast_mw[0])
 
     def _clearing(self, key: str, c: Clearing) -> None:
+        ns = market_time_ns(c.interval_end)  # first: a bad time rejects the whole message
         self._interval(key, "clearing", c.epoch, c.interval_id)
-        self._times.setdefault(c.interval_id, market_time_ns(c.interval_end))
+        self._times.setdefault(c.interval_id, ns)
         t = c.interval_id
         self._add(f"{key}/clearing_price_aud_per_mwh", t, c.clearing_price_aud_per_mwh)
         self._add(f"{key}/demand_mw", t, c.demand_mw)

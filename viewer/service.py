@@ -111,6 +111,7 @@ class ViewService:
                      len(subs), self.summary.target)
             last_flush = time.monotonic()
             finished_at: float | None = None
+            seen_epoch = False
             while not self.stop.is_set():
                 got = 0
                 for sub in subs:
@@ -120,6 +121,10 @@ class ViewService:
                             break
                         model.ingest(str(s.key_expr), s.payload.to_bytes())
                         got += 1
+                if model.latest_interval > 0 and not seen_epoch:
+                    seen_epoch = True
+                    log.info("view %s: the market is running (epoch %s, interval %d)",
+                             self.label, model.epoch, model.latest_interval)
                 while (a := alive.try_recv()) is not None:
                     model.alive(str(a.key_expr), a.kind == zenoh.SampleKind.PUT)
                 now = time.monotonic()

@@ -326,10 +326,12 @@ def test_run_stops_both_services_when_one_fails(tmp_path, sig) -> None:
                     out[int(d)] = cmd
         return out
 
-    kids = wait_for(lambda: (c := children()) and len(c) == 2 and c, 30, "two services")
+    # The emulator, the bidder and the live view.
+    kids = wait_for(lambda: (c := children()) and len(c) == 3 and c, 30, "three services")
+    assert sorted(next(w for w in (" view ", " emulator ", " bidder ") if w in cmd)
+                  for cmd in kids.values()) == [" bidder ", " emulator ", " view "]
     bidder = next(pid for pid, cmd in kids.items() if " bidder " in cmd)
-    wait_for(lambda: (tmp_path / "o").exists() or "bidder battery is alive" in run.output(), 30,
-             "the loop running")
+    wait_for(lambda: "bidder battery is alive" in run.output(), 30, "the loop running")
     time.sleep(0.5)
     os.kill(bidder, signal.SIGKILL if sig == "kill" else signal.SIGTERM)
     rc = run.wait(60)

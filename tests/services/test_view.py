@@ -1,0 +1,123 @@
+"""The live view with real processes: a recording that holds every entity, and a view
+that is never in the way (a viewer that is not there, a view killed mid-run)."""
+
+from __future__ import annotations
+
+import json
+import socket
+
+import numpy as np
+
+from pricemaker.services import free_tcp_port
+from tests.services.helpers import simulate_csv, start, wait_for, write_config
+from viewer.blueprint import view_contents
+from viewer.readback import read_recording
+from gateway.keys import Keys
+
+K = Keys()
+# Entities that have a row only when something happens (a shield event, a failure, a
+# rejection): the model tests cover them.
+EVENTS = ("shield_fired", "controller_failed", "error/**")
+# Learning entities exist only in the learned run.
+LEARNING = ("actor_bid_power_mw", "/k", "policy_version", "metrics/", "policy/")
+
+
+def _per_interval(label: str, learned: bool) -> list[str]:
+    out = []
+    for name, paths in view_contents(K, "battery", label).items():
+        for p in paths:
+            if p.endswith("/**") or "merit_order/" in p or any(e in p for e in EVENTS):
+                continue
+            if not learned and any(x in p for x in LEARNING):
+                continue
+            out.append(p)
+    return out
+
+
+def test_recording_holds_every_entity_once_per_interval(tmp_path) -> None:
+    cfg = write_config(tmp_path, end="2018-06-04T00:00:00")
+    out = tmp_path / "run"
+    run = start("run", tmp_path, "run", "--config", str(cfg), "--controllers", "mpc",
+                "supervised_ac", "--out", str(out), "--no-figures", "--no-report",
+                "--rerun", "save", str(tmp_path / "live.rrd"))
+    assert run.wait(240) == 0, run.output()[-3000:]
+    # The view changes nothing: the MPC loop still equals the in-process run.
+    assert (out / "mpc" / "intervals.csv").read_text() == simulate_csv(cfg, tmp_path / "sim")
+    for label in ("mpc", "supervised_ac"):
+        summary = json.loads((out / label / "summary.json").read_text())
+        n = summary["intervals"]
+        rec = read_recording(tmp_path / f"live-{label}.rrd")
+        assert rec.blueprints == 1 and {"interval", "market_time"} <= rec.timelines
+        learned = label == "supervised_ac"
+        for entity in _per_interval(label, learned):
+            if entity.endswith("/metrics/supervised_loss") or "/metrics/" in entity:
+                # One per transition learned: every interval whose next state was seen.
+                assert rec.rows[entity] >= n - 1, entity
+                continue
+            if entity.endswith("/policy/version"):
+                assert rec.rows[entity] >= n - 1, entity
+                continue
+            assert rec.rows.get(entity) == n, (entity, rec.rows.get(entity), n)
+            np.testing.assert_array_equal(rec.intervals[entity], np.arange(n), err_msg=entity)
+            assert len(rec.market_time[entity]) == n, entity
+        cum = f"{K.dispatch('battery')}/cumulative_revenue_aud/{label}"
+        assert rec.scalars[cum][-1] == summary["revenue_aud"]
+        for bars in ("offers", "demand"):
+            assert 1 <= rec.rows[f"{K.merit_order}/{bars}"] <= n
+        alive = {e for e in rec.rows if e.startswith("pm/alive/")}
+        assert {K.alive("emulator", "emulated"), K.alive("bidder", "battery")} <= alive
+        assert rec.scalars[f"pm/view/{label}/samples_missed"][-1] == 0
+        assert rec.scalars[f"pm/view/{label}/samples_rejected"][-1] == 0
+    rec = read_recording(tmp_path / "live-supervised_ac.rrd")
+    assert K.alive("trainer", "battery") in rec.rows
+    # The MPC baseline beside the learner, equal to the MPC run's own revenue.
+    mpc = json.loads((out / "mpc" / "summary.json").read_text())
+    assert rec.scalars[f"{K.dispatch('battery')}/cumulative_revenue_aud/mpc"][-1] == \
+        mpc["revenue_aud"]
+    versions = rec.scalars[f"{K.bid('battery')}/policy_version"]
+    assert np.all(np.diff(versions) >= 0) and versions[-1] > versions[0]
+
+
+def _closed_port() -> int:
+    port = free_tcp_port()
+    with socket.socket() as s:  # nothing listens there
+        assert s.connect_ex(("127.0.0.1", port)) != 0
+    return port
+
+
+def test_a_missing_viewer_never_stops_a_run(tmp_path) -> None:
+    cfg = write_config(tmp_path, end="2018-06-04T00:00:00")
+    url = f"rerun+http://127.0.0.1:{_closed_port()}/proxy"
+    run = start("run", tmp_path, "run", "--config", str(cfg), "--controllers", "mpc",
+                "--out", str(tmp_path / "run"), "--no-figures", "--no-report",
+                "--rerun", "connect", url)
+    assert run.wait(120) == 0, run.output()[-3000:]
+    assert (tmp_path / "run" / "mpc" / "intervals.csv").read_text() == \
+        simulate_csv(cfg, tmp_path / "sim")
+    assert "Rerun could not send everything" in run.output()
+
+
+def test_a_killed_view_never_stops_a_run(tmp_path) -> None:
+    # Real time at 1/30000 of a 30-minute interval: ~60 ms a gate, ~6 s for the run.
+    cfg = write_config(tmp_path, end="2018-06-04T00:00:00",
+                       clock={"mode": "realtime", "speed": 30000.0})
+    view_ep, emu_ep = (f"tcp/127.0.0.1:{free_tcp_port()}" for _ in range(2))
+    ready = tmp_path / "ready"
+    view = start("view", tmp_path, "view", "--config", str(cfg), "--listen", view_ep,
+                 "--rerun", "save", str(tmp_path / "v.rrd"), "--ready-file", str(ready))
+    wait_for(ready.exists, 60, "the view")
+    emu = start("emulator", tmp_path, "emulator", "--config", str(cfg), "--out",
+                str(tmp_path / "emu"), "--listen", emu_ep, "--connect", view_ep, "--no-figures")
+    bidder = start("bidder", tmp_path, "bidder", "--config", str(cfg), "--connect", emu_ep,
+                   "--connect", view_ep, "--exit-on-finish")
+    try:
+        wait_for(lambda: "the market is running" in view.output(), 60, "the view to see the market")
+        view.kill9()
+        assert emu.wait(120) == 0, emu.output()[-3000:]
+        assert bidder.wait(30) == 0, bidder.output()[-3000:]
+    finally:
+        for p in (view, emu, bidder):
+            p.stop()
+    summary = json.loads((tmp_path / "emu" / "summary.json").read_text())
+    assert summary["complete"] and summary["intervals"] == 97
+    assert summary["service"]["bids_received"] >= 90  # the bidder kept bidding throughout

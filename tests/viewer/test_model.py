@@ -1,0 +1,198 @@
+"""The view's model on hand-made messages: what becomes which series, counted losses."""
+
+from __future__ import annotations
+
+from datetime import datetime, timezone
+
+import pytest
+
+from gateway.keys import Keys
+from gateway.messages import (
+    Bid,
+    BidInfo,
+    Clearing,
+    Dispatch,
+    ErrorReport,
+    MarketState,
+    MarketStatus,
+    MeritOrder,
+    Telemetry,
+    TrainingMetrics,
+    encode,
+)
+from viewer.model import ViewModel, market_time_ns
+
+K = Keys()
+M = "pm/market/emulated"
+
+
+def state(t: int, epoch: str = "e1") -> bytes:
+    return encode(MarketState(market_id="emulated", interval_id=t, interval_end=end(t),
+                              interval_hours=0.5, step_of_day=t, steps_per_day=48,
+                              price_forecast_aud_per_mwh=(50.0 + t, 60.0),
+                              demand_forecast_mw=(1500.0 + t, 1400.0),
+                              last_clearing_price_aud_per_mwh=None, price_cap_aud_per_mwh=14200,
+                              price_floor_aud_per_mwh=-1000, epoch=epoch))
+
+
+def end(t: int) -> str:
+    return f"2018-06-02T{t // 2:02d}:{30 * (t % 2):02d}:00"
+
+
+def clearing(t: int, price: float, epoch: str = "e1", interval_end: str | None = None) -> bytes:
+    return encode(Clearing(market_id="emulated", epoch=epoch, interval_id=t,
+                           interval_end=interval_end or end(t),
+                           clearing_price_aud_per_mwh=price, demand_mw=1500.0 + t,
+                           dispatched_total_mw=1500.0, unserved_mw=0.0, state_to_bid_ms=1.5))
+
+
+def dispatch(t: int, revenue: float, epoch: str = "e1", reason: str = "") -> bytes:
+    return encode(Dispatch(market_id="emulated", epoch=epoch, agent_id="battery", interval_id=t,
+                           dispatched_power_mw=100.0, clearing_price_aud_per_mwh=80.0,
+                           revenue_aud=revenue, accepted=not reason, reason=reason))
+
+
+def model_with(*samples: tuple[str, bytes]) -> ViewModel:
+    m = ViewModel(K, label="mpc")
+    for key, payload in samples:
+        m.ingest(key, payload)
+    return m
+
+
+def values(rows, path):
+    return [(r.interval_id, r.value) for r in rows[path]]
+
+
+def test_market_time_is_nem_time_as_an_instant():
+    ns = market_time_ns("2018-06-02T00:00:00")  # NEM time is UTC+10, no daylight saving
+    assert ns == int(datetime(2018, 6, 1, 14, tzinfo=timezone.utc).timestamp()) * 10**9
+    assert market_time_ns("2018-06-02T00:00:00+00:00") - ns == 10 * 3600 * 10**9
+
+
+def test_each_field_becomes_the_entity_under_its_key():
+    m = model_with((K.state, state(0)), (K.clearing, clearing(0, 72.0)),
+                   (K.dispatch("battery"), dispatch(0, 3600.0)),
+                   (K.telemetry("battery"), encode(Telemetry(
+                       agent_id="battery", interval_id=0, soe_mwh=50.0, soe_min_mwh=0.0,
+                       soe_max_mwh=1029.0, max_discharge_mw=300, max_charge_mw=300, epoch="e1"))))
+    rows, _, _ = m.take()
+    assert values(rows, f"{M}/state/price_forecast_aud_per_mwh") == [(0, 50.0)]
+    assert values(rows, f"{M}/state/demand_forecast_mw") == [(0, 1500.0)]
+    assert values(rows, f"{M}/clearing/clearing_price_aud_per_mwh") == [(0, 72.0)]
+    assert values(rows, f"{M}/clearing/state_to_bid_ms") == [(0, 1.5)]
+    assert values(rows, f"{M}/dispatch/battery/cumulative_revenue_aud/mpc") == [(0, 3600.0)]
+    assert values(rows, "pm/asset/battery/telemetry/soe_mwh") == [(0, 50.0)]
+    assert values(rows, "pm/asset/battery/telemetry/soe_max_mwh") == [(0, 1029.0)]
+    # Taken once: the next take has only what came after.
+    m.ingest(K.clearing, clearing(1, 10.0))
+    rows, _, _ = m.take()
+    assert list(rows) == [f"{M}/clearing/{f}" for f in (
+        "clearing_price_aud_per_mwh", "demand_mw", "unserved_mw", "state_to_bid_ms")] + [
+        "pm/view/mpc/samples_missed", "pm/view/mpc/samples_rejected"]
+
+
+def test_rows_wait_for_the_market_clock_and_times_follow_the_state():
+    m = model_with((K.clearing, clearing(3, 72.0)))
+    assert m.take()[0] == {}  # no state yet: the rows cannot be put on market time
+    m.ingest(K.state, state(2))
+    rows, _, _ = m.take()
+    assert values(rows, f"{M}/clearing/clearing_price_aud_per_mwh") == [(3, 72.0)]
+    assert m.time_ns(2) == market_time_ns("2018-06-02T01:00:00")
+    assert m.time_ns(3) - m.time_ns(2) == 1800 * 10**9  # one 30-minute interval on
+
+
+def test_cumulative_revenue_and_gate_misses_and_a_new_epoch_restarts_them():
+    m = model_with((K.state, state(0)), (K.dispatch("battery"), dispatch(0, 100.0)),
+                   (K.dispatch("battery"), dispatch(1, -40.0, reason="no bid")),
+                   (K.dispatch("battery"), dispatch(2, 10.0)))
+    rows, _, _ = m.take()
+    d = f"{M}/dispatch/battery"
+    assert values(rows, f"{d}/cumulative_revenue_aud/mpc") == [(0, 100.0), (1, 60.0), (2, 70.0)]
+    assert values(rows, f"{d}/intervals_without_bid") == [(0, 0.0), (1, 1.0), (2, 1.0)]
+    m.ingest(K.dispatch("battery"), dispatch(0, 5.0, epoch="e2"))  # the emulator restarted
+    rows, text, _ = m.take()
+    assert values(rows, f"{d}/cumulative_revenue_aud/mpc") == [(0, 5.0)]
+    assert any("new market epoch e2" in t.text for t in text)
+    assert m.stats.epochs == 2
+
+
+def test_bids_learning_and_shield_events():
+    info = BidInfo(supervisor_bid_power_mw=-300.0, shield_fired=True,
+                   violations_before_shield=("soe_max",), actor_bid_power_mw=-350.0, k=0.25,
+                   policy_version=7)
+    m = model_with((K.state, state(4)), (K.bid("battery"), encode(Bid(
+        agent_id="battery", interval_id=4, price_aud_per_mwh=55.0, power_mw=-200.0,
+        epoch="e1", info=info))), (K.bid("battery"), encode(Bid(
+            agent_id="battery", interval_id=5, price_aud_per_mwh=0.0, power_mw=0.0, epoch="e1",
+            abstain=True))),
+        (K.metrics("battery"), encode(TrainingMetrics(
+            agent_id="battery", version=8, supervised_loss=0.5, critic_loss=2.0, delta=-1.0,
+            value=3.0, updates_per_s=100.0, k=0.25, actor_loss=0.7, interval_id=4))))
+    rows, _, _ = m.take()
+    b = f"{M}/bid/battery"
+    assert values(rows, f"{b}/price_aud_per_mwh") == [(4, 55.0)]  # an abstention has no price
+    assert values(rows, f"{b}/power_mw") == [(4, -200.0), (5, 0.0)]
+    assert values(rows, f"{b}/supervisor_bid_power_mw") == [(4, -300.0)]
+    assert values(rows, f"{b}/k") == [(4, 0.25)]
+    assert values(rows, f"{b}/policy_version") == [(4, 7.0)]
+    assert values(rows, f"{b}/shield_fired") == [(4, -200.0)]
+    assert m.kinds[f"{b}/shield_fired"] == "points"
+    assert values(rows, "pm/agent/battery/metrics/actor_loss") == [(4, 0.7)]
+    assert values(rows, "pm/agent/battery/metrics/version") == [(4, 8.0)]
+
+
+def test_lost_and_bad_samples_are_counted_not_shown():
+    m = model_with((K.state, state(0)), (K.state, state(1)), (K.state, state(4)),
+                   (K.clearing, b"{not json"), (K.clearing, b'{"market_id": 3}'),
+                   (K.clearing, clearing(4, 1.0, interval_end="yesterday")),
+                   ("pm/agent/battery/policy", b'{"agent_id": "battery"}'),
+                   ("pm/somewhere/else", b"{}"))
+    assert m.stats.missed == {"state": 2}  # intervals 2 and 3 never reached the view
+    assert m.stats.rejected == {"clearing": 3, "policy": 1, "unknown_key": 1}
+    rows, _, _ = m.take()
+    assert f"{M}/clearing/clearing_price_aud_per_mwh" not in rows
+    assert values(rows, "pm/view/mpc/samples_missed") == [(4, 2.0)]
+    assert values(rows, "pm/view/mpc/samples_rejected") == [(4, 5.0)]
+
+
+def test_errors_status_liveliness_policy_and_merit_order():
+    order = MeritOrder(market_id="emulated", epoch="e1", interval_id=0, interval_end="x",
+                       offer_price_aud_per_mwh=(10.0, 50.0), offer_mw=(1000.0, 800.0),
+                       offer_dispatched_mw=(1000.0, 500.0), demand_mw=1500.0,
+                       clearing_price_aud_per_mwh=50.0)
+    m = model_with(
+        (K.state, state(0)), (K.merit_order, encode(order)),
+        (K.error("battery"), encode(ErrorReport(source_key=K.bid("battery"),
+                                                kind="wrong_epoch", reason="old", interval_id=0))),
+        (K.error("battery"), encode(ErrorReport(source_key=K.bid("battery"),
+                                                kind="wrong_epoch", reason="old"))),
+        ("pm/agent/battery/policy", b'{"agent_id": "battery", "version": 12, "safetensors": "x"}'),
+        (K.status, encode(MarketStatus(market_id="emulated", epoch="e1", status="finished",
+                                       next_interval_id=1, intervals=1))))
+    m.alive(K.alive("bidder", "battery"), True)
+    m.alive(K.alive("bidder", "battery"), False)
+    rows, text, snap = m.take()
+    assert values(rows, f"{M}/error/battery/wrong_epoch") == [(0, 1.0), (0, 2.0)]
+    assert values(rows, "pm/agent/battery/policy/version") == [(0, 12.0)]
+    assert values(rows, K.alive("bidder", "battery")) == [(0, 1.0), (0, 0.0)]
+    assert snap is not None and snap.order == order and snap.path == K.merit_order
+    assert m.finished
+    assert [t.level for t in text if "wrong_epoch" in t.text] == ["WARN", "WARN"]
+    assert any("finished" in t.text for t in text)
+
+
+def test_baseline_is_a_cumulative_series_beside_the_running_one():
+    m = ViewModel(K, label="supervised_ac")
+    m.baseline("mpc", [1.0, 2.0, -0.5])
+    m.ingest(K.state, state(0))
+    rows, _, _ = m.take()
+    assert values(rows, f"{M}/dispatch/battery/cumulative_revenue_aud/mpc") == [
+        (0, 1.0), (1, 3.0), (2, 2.5)]
+
+
+@pytest.mark.parametrize("words", [["save"], ["spawn", "x"], ["connect"], ["show"]])
+def test_bad_rerun_targets_are_refused(words, tmp_path):
+    from viewer.sink import RerunTarget, TargetError
+
+    with pytest.raises(TargetError):
+        RerunTarget.parse(words, tmp_path / "r.rrd")

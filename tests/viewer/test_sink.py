@@ -1,0 +1,48 @@
+"""The Rerun sink writes a real recording; Rerun's own reader gets back what was sent."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from gateway.keys import Keys
+from gateway.messages import MeritOrder, encode
+from tests.viewer.test_model import clearing, dispatch, state
+from viewer.blueprint import blueprint
+from viewer.model import ViewModel, market_time_ns
+from viewer.readback import read_recording
+from viewer.sink import RerunSink, RerunTarget
+
+K = Keys()
+
+
+def test_a_saved_recording_reads_back_row_for_row(tmp_path):
+    path = tmp_path / "rec.rrd"
+    sink = RerunSink(RerunTarget("save", str(path)), recording_name="t",
+                     blueprint=blueprint(K, "battery", "mpc"))
+    m = ViewModel(K, label="mpc")
+    n = 30
+    for t in range(n):
+        m.ingest(K.state, state(t))
+        m.ingest(K.clearing, clearing(t, 10.0 * t))
+        m.ingest(K.dispatch("battery"), dispatch(t, 1.0))
+        if t % 10 == 9:  # three flushes, as the service does
+            m.ingest(K.merit_order, encode(MeritOrder(
+                market_id="emulated", epoch="e1", interval_id=t, interval_end="x",
+                offer_price_aud_per_mwh=(10.0, 50.0, 300.0), offer_mw=(1000.0, 800.0, 0.0),
+                offer_dispatched_mw=(1000.0, 500.0, 0.0), demand_mw=1500.0,
+                clearing_price_aud_per_mwh=50.0, battery_price_aud_per_mwh=40.0,
+                battery_power_mw=100.0, battery_dispatched_mw=100.0)))
+            sink.write(m)
+    sink.close()
+    rec = read_recording(path)
+    assert rec.blueprints == 1
+    assert {"interval", "market_time"} <= rec.timelines
+    price = "pm/market/emulated/clearing/clearing_price_aud_per_mwh"
+    assert rec.rows[price] == n
+    np.testing.assert_array_equal(rec.intervals[price], np.arange(n))
+    np.testing.assert_array_equal(rec.scalars[price], 10.0 * np.arange(n))
+    assert rec.market_time[price][0] == market_time_ns("2018-06-02T00:00:00")
+    cum = "pm/market/emulated/dispatch/battery/cumulative_revenue_aud/mpc"
+    np.testing.assert_array_equal(rec.scalars[cum], np.arange(1.0, n + 1))
+    for bars in ("offers", "battery", "demand"):  # one merit order per flush
+        assert rec.rows[f"pm/market/emulated/merit_order/{bars}"] == 3
