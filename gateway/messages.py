@@ -79,6 +79,10 @@ class MarketState(_Message):
     gate_closure_unix_s: float | None = None
     """Wall-clock deadline for bids (Unix seconds; None in lockstep, where the gate
     closes when every live bidder has bid, or at the gate-closure timeout)."""
+    forecast_source: str = ""
+    """Where the price forecast comes from: ``no_battery_price`` (the emulator: perfect
+    foresight of the price without the battery, as in the paper), ``seasonal_naive`` or
+    ``persistence`` (the feed adapter, from the stream itself)."""
 
 
 class BidInfo(_Message):

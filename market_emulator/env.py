@@ -113,6 +113,7 @@ class MarketEnv(gym.Env):
             last_clearing_price_aud_per_mwh=self._last_price,
             price_cap_aud_per_mwh=float(s.cap_aud_per_mwh[t]),
             price_floor_aud_per_mwh=float(s.floor_aud_per_mwh[t]),
+            forecast_source="no_battery_price",
         )
 
     def telemetry(self) -> Telemetry:

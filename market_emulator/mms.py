@@ -33,6 +33,7 @@ __all__ = [
     "RowProblem",
     "read_report",
     "read_reports",
+    "reports_from_bytes",
 ]
 
 
@@ -208,6 +209,21 @@ def read_reports(path: str | Path, *, strict: bool = False) -> Iterator[MmsRepor
             raise MmsFormatError(f"{path}: unreadable zip ({exc})") from exc
     else:
         yield _parse_lines(_decode(path.read_bytes()), path.name, strict)
+
+
+def reports_from_bytes(name: str, data: bytes, *, strict: bool = False) -> list[MmsReport]:
+    """The reports in a downloaded file (a zip of CSVs, or one CSV), by its name."""
+    if name.lower().endswith(".zip"):
+        try:
+            with zipfile.ZipFile(io.BytesIO(data)) as archive:
+                members = [m for m in archive.namelist() if m.lower().endswith(".csv")]
+                if not members:
+                    raise MmsFormatError(f"{name}: zip holds no .csv report")
+                return [_parse_lines(_decode(archive.read(m)), f"{name}:{m}", strict)
+                        for m in members]
+        except (zipfile.BadZipFile, zlib.error, EOFError) as exc:
+            raise MmsFormatError(f"{name}: unreadable zip ({exc})") from exc
+    return [_parse_lines(_decode(data), name, strict)]
 
 
 def read_report(path: str | Path, *, strict: bool = False) -> MmsReport:

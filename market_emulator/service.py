@@ -186,15 +186,17 @@ class EmulatorService:
             return bid
         return None
 
-    def _collect(self, session, t: int, deadline: float, lockstep: bool) -> Bid | None:
-        """Bids for interval ``t`` until the gate closes at ``deadline`` (monotonic)."""
+    def _collect(self, session, t: int, deadline: float, lockstep: bool,
+                 until: Callable[[], bool] | None = None) -> Bid | None:
+        """Bids for interval ``t`` until the gate closes at ``deadline`` (monotonic), or
+        as soon as ``until()`` is true (the feed: the interval's report has arrived)."""
         chosen: Bid | None = None
         while not self.stop.is_set():
             remaining = deadline - self._now()
-            if remaining <= 0:
+            if remaining <= 0 or (until is not None and until()):
                 break
             try:
-                item = self._inbox.get(timeout=min(remaining, 0.1))
+                item = self._inbox.get(timeout=min(remaining, 0.1 if until is None else 0.02))
             except queue.Empty:
                 continue
             if isinstance(item, _Alive):

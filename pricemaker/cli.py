@@ -5,6 +5,7 @@
     pricemaker run --config FILE --controllers mpc --out DIR      (emulator + bidder processes)
     pricemaker emulator --config FILE --out DIR [--listen EP] [--connect EP] [--mode M]
     pricemaker bidder --config FILE [--connect EP] [--mode M] [--exit-on-finish]
+    pricemaker feed --config FILE --source URL|DIR --out DIR     (the real market, shadow)
     pricemaker view --config FILE [--rerun save FILE|spawn|connect URL|serve-web [PORT]]
     pricemaker router --listen EP [--zenoh-config FILE]
 """
@@ -183,6 +184,10 @@ def _view(args: argparse.Namespace) -> int:
     except TargetError as exc:
         print(f"pricemaker view: error: {exc}", file=sys.stderr)
         return 2
+    if args.nice:
+        # On a machine with as many cores as the loop has processes, the view yields: the
+        # loop's intervals per second are what matter; the view catches up from its buffers.
+        os.nice(args.nice)
     stop = install_stop_handlers()
     svc = ViewService(config, target, stop=stop, label=args.label,
                       exit_on_finish=args.exit_on_finish, baseline=args.baseline,
@@ -194,6 +199,46 @@ def _view(args: argparse.Namespace) -> int:
     print(f"view: {args.label}, {s.samples} samples, {s.rows_sent} rows in {s.flushes} flushes "
           f"to {s.target}; missed {s.missed or 0}, rejected {s.rejected or 0}, "
           f"Rerun errors {s.sink_errors}; peak RSS {_peak_rss_mb():.0f} MB")
+    return stop.exit_code if stop.is_set() else 0
+
+
+def _feed(args: argparse.Namespace) -> int:
+    from datetime import datetime, timedelta
+
+    from market_emulator.feed_service import STATE_FILE, FeedService
+    from market_emulator.nemweb import DirectorySource, NemwebClient
+    from pricemaker.services import install_stop_handlers
+
+    config = _service_config(args)
+    f = config.feed
+    live = args.source.startswith(("http://", "https://"))
+    if live:
+        min_stamp = None
+        state = args.out / STATE_FILE
+        if state.exists():  # a restart: only reports from about where it stopped
+            import json
+
+            last = datetime.fromisoformat(json.loads(state.read_text())["last_end"])
+            min_stamp = (last - timedelta(days=1)).strftime("%Y%m%d%H%M")
+        source = NemwebClient(base_url=args.source, prefix=args.report or f.report,
+                              timeout_s=f.timeout_s, attempts=f.attempts, backoff_s=f.backoff_s,
+                              seed=config.seed, backfill=args.backfill, min_stamp=min_stamp)
+    else:
+        directory = Path(args.source)
+        if not directory.is_dir():
+            print(f"pricemaker feed: error: {directory} is neither a URL nor a directory",
+                  file=sys.stderr)
+            return 2
+        source = DirectorySource(directory)
+    stop = install_stop_handlers()
+    svc = FeedService(config, source, args.out, live=live, region=args.region, stop=stop,
+                      max_intervals=args.max_intervals, poll_s=args.poll_s)
+    s = svc.run()
+    print(f"feed {svc.region}: {s.intervals} intervals settled in SHADOW (+{s.observed_only} "
+          f"observed only), shadow revenue {s.shadow_revenue_aud:.2f} $; {s.files_read} "
+          f"files, {len(s.files_rejected)} rejected, rows rejected {dict(s.rows_rejected)}, "
+          f"{s.duplicates} duplicates, {s.late} late, {len(s.gaps)} gaps; outputs in "
+          f"{args.out.resolve()}")
     return stop.exit_code if stop.is_set() else 0
 
 
@@ -446,10 +491,31 @@ def _parser() -> argparse.ArgumentParser:
                       help="an earlier run's intervals.csv: its cumulative revenue is shown too")
     view.add_argument("--exit-on-finish", action="store_true",
                       help="exit once the market reports the run finished")
-    view.add_argument("--flush-s", type=float, default=0.25,
+    view.add_argument("--flush-s", type=float, default=1.0,
                       help="how often rows are sent to Rerun")
     view.add_argument("--ready-file", type=Path, default=None, help=argparse.SUPPRESS)
+    view.add_argument("--nice", type=int, default=10,
+                      help="lower the view's CPU priority by this much (0: not at all)")
     view.set_defaults(func=_view)
+
+    feed = sub.add_parser("feed", help="the real market (AEMO NEMWEB) on the market's keys, "
+                                       "bids settled in shadow")
+    _network_args(feed)
+    feed.add_argument("--source", required=True,
+                      help="a NEMWEB base URL (live, e.g. https://nemweb.com.au) or a directory "
+                           "of archived reports (replay)")
+    feed.add_argument("--out", required=True, type=Path,
+                      help="intervals.csv, summary.json and the restart state")
+    feed.add_argument("--region", default=None, help="NEM region (default: the config's)")
+    feed.add_argument("--report", choices=("PUBLIC_DISPATCHIS_", "PUBLIC_PRICES_"),
+                      default=None, help="live: which report to follow (default: the config's)")
+    feed.add_argument("--backfill", type=int, default=12,
+                      help="live, first start: take only the newest N listed reports")
+    feed.add_argument("--max-intervals", type=int, default=None,
+                      help="stop after settling N intervals")
+    feed.add_argument("--poll-s", type=float, default=None,
+                      help="live: seconds between listing polls (default: the config's)")
+    feed.set_defaults(func=_feed)
 
     router = sub.add_parser("router", help="a Zenoh router (for runs across hosts)")
     router.add_argument("--listen", action="append")
@@ -461,7 +527,7 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-_SERVICE_COMMANDS = ("run", "emulator", "bidder", "router", "trainer", "view")
+_SERVICE_COMMANDS = ("run", "emulator", "bidder", "router", "trainer", "view", "feed")
 
 
 def _single_threaded_numerics() -> None:

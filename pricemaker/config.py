@@ -196,6 +196,34 @@ class ClockConfig(_Section):
     (0: start at once); after it the run starts anyway and records no bids."""
 
 
+class FeedConfig(_Section):
+    """The real-market feed adapter (``pricemaker feed``): where the reports come from,
+    how robustly they are fetched, and how the bidder's offers are settled in shadow."""
+
+    base_url: str = "https://nemweb.com.au"
+    """NEMWEB's address (live source); a test points it at a loopback server."""
+    report: Literal["PUBLIC_DISPATCHIS_", "PUBLIC_PRICES_"] = "PUBLIC_DISPATCHIS_"
+    """Which report to follow live: DISPATCHIS (one 5-minute interval per file) or the
+    daily PUBLIC_PRICES (5-minute DREGION and 30-minute TREGION)."""
+    poll_s: PositiveFloat = 15.0
+    """Live: how often the listing is polled when nothing new came."""
+    timeout_s: PositiveFloat = 10.0
+    """One HTTP request's timeout (a stalled server counts as a failed attempt)."""
+    attempts: Annotated[int, Meta(ge=1)] = 5
+    """Tries per file (and per listing) before giving it up, with exponential backoff."""
+    backoff_s: PositiveFloat = 0.5
+    """First retry delay; doubles each retry (with jitter), up to 30 s."""
+    max_fill_intervals: Annotated[int, Meta(ge=0)] = 0
+    """A gap of at most this many intervals is filled by carrying the last price forward
+    (marked estimated); a longer gap is reported and skipped. 0: never invent a price."""
+    impact_aud_per_mwh_per_mw: NonNegativeFloat = 0.0
+    """Shadow settlement's estimated price impact: each MW sold lowers (bought raises) the
+    settlement price by this much. 0: price-taker at the published price."""
+    live_gate_s: PositiveFloat = 600.0
+    """Live: longest wait for the next interval's report after its state is published
+    (the gate stays open for bids until that report arrives)."""
+
+
 class ServicesConfig(_Section):
     """The distributed run: names on the network, how to reach it, and the clock."""
 
@@ -235,6 +263,8 @@ class ScenarioConfig(_Section):
     """The learned controller (``--controller supervised_ac``)."""
     services: ServicesConfig = ServicesConfig()
     """The services' names, network and clock (only the distributed run reads it)."""
+    feed: FeedConfig = FeedConfig()
+    """The real-market feed adapter (only ``pricemaker feed`` reads it)."""
 
 
 def load_config(path: str | Path, **overrides: object) -> ScenarioConfig:

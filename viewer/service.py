@@ -58,7 +58,7 @@ class ViewService:
     def __init__(self, config: ScenarioConfig, target: RerunTarget, *,
                  zenoh: ZenohConfig | None = None, stop: threading.Event | None = None,
                  label: str = "running", exit_on_finish: bool = False,
-                 baseline: Path | None = None, flush_s: float = 0.25,
+                 baseline: Path | None = None, flush_s: float = 1.0,
                  ring_capacity: int = 1 << 14, ready_file: Path | None = None,
                  finish_grace_s: float = 1.0) -> None:
         svc = config.services

@@ -1,0 +1,281 @@
+"""The real market feed's pure core: AEMO reports in, an ordered interval stream out,
+a forecast from the stream, and the shadow settlement of a bid.
+
+- :func:`intervals_of_report` reads one MMS report (DISPATCHIS, or the daily
+  PUBLIC_PRICES) into region prices and demand: every ``I`` row is read, the newest
+  version of each table is used, columns are selected by name, intervention rows are
+  left out (``INTERVENTION`` = 0 is the market price), and a row that does not parse is
+  rejected with its reason while the rest are kept.
+- :class:`IntervalSequencer` orders what the reports give: duplicates (a table in two
+  versions, a file downloaded twice) are dropped and counted, a late interval (older than
+  the last one published) is dropped and counted, and a gap is reported; it is filled by
+  carrying the last price forward only up to ``max_fill_intervals`` (0 by default: never).
+- :class:`SeasonalNaive` forecasts price and demand from the stream itself: the value at
+  the same step one day earlier, else the last value seen (``persistence``).
+- :func:`shadow_settle`: AEMO takes no bids from us, so a bid is settled as a price-taker
+  at the published price (optionally with an estimated linear price impact).
+
+Times are NEM time (UTC+10), naive ``datetime`` of the interval's end (SETTLEMENTDATE).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from datetime import datetime, timedelta
+
+from market_emulator.mms import MmsReport, MmsTable
+
+__all__ = [
+    "FeedInterval",
+    "IntervalSequencer",
+    "RowRejection",
+    "SeasonalNaive",
+    "ShadowResult",
+    "intervals_of_report",
+    "parse_mms_time",
+    "shadow_settle",
+]
+
+
+@dataclass(frozen=True)
+class FeedInterval:
+    """One region's published result for one interval."""
+
+    interval_end: datetime
+    region: str
+    price_aud_per_mwh: float
+    demand_mw: float
+    resolution_min: int
+    source: str
+    """The report it came from."""
+    estimated: bool = False
+    """Not published: carried forward across a gap (see ``max_fill_intervals``)."""
+
+
+@dataclass(frozen=True)
+class RowRejection:
+    source: str
+    line: int | None
+    reason: str
+
+
+def parse_mms_time(value: str) -> datetime:
+    """``2018/06/02 04:30:00`` (AEMO's form, quoted or not) as a naive NEM-time datetime."""
+    return datetime.strptime(value.strip().strip('"'), "%Y/%m/%d %H:%M:%S")
+
+
+# (table key, resolution) -> the table holding demand when it is not the price table.
+_PRICE_TABLES: dict[int, tuple[tuple[str, str | None], ...]] = {
+    5: (("DREGION", None), ("DISPATCH.PRICE", "DISPATCH.REGIONSUM")),
+    30: (("TREGION", None), ("TRADING.PRICE", "TRADING.REGIONSUM")),
+}
+
+
+def _rows(table: MmsTable, region: str, value: str, source: str,
+          rejected: list[RowRejection]) -> dict[datetime, float]:
+    """``value`` of ``region``'s rows by interval end (intervention rows left out)."""
+    try:
+        cols = [table.columns.index(c) for c in ("SETTLEMENTDATE", "REGIONID", value)]
+    except ValueError:
+        rejected.append(RowRejection(source, table.first_line,
+                                     f"{table.key} v{table.version} lacks SETTLEMENTDATE, "
+                                     f"REGIONID or {value}"))
+        return {}
+    iv = table.columns.index("INTERVENTION") if "INTERVENTION" in table.columns else None
+    out: dict[datetime, float] = {}
+    for n, row in enumerate(table.rows):
+        if row[cols[1]].strip() != region:
+            continue
+        if iv is not None and row[iv].strip() != "0":
+            continue  # an intervention run's price is not the market price
+        line = table.first_line + n + 1  # approximate: tables are contiguous in a report
+        try:
+            end = parse_mms_time(row[cols[0]])
+            v = float(row[cols[2]])
+            if not math.isfinite(v):
+                raise ValueError(f"{value} {row[cols[2]]!r} is not finite")
+        except ValueError as exc:
+            rejected.append(RowRejection(source, line, f"{table.key}: {exc}"))
+            continue
+        out.setdefault(end, v)
+    return out
+
+
+def intervals_of_report(report: MmsReport, region: str, resolution_min: int
+                        ) -> tuple[list[FeedInterval], list[RowRejection]]:
+    """The region's intervals at ``resolution_min`` in one report, and what was rejected."""
+    rejected = [RowRejection(p.source, p.line, p.reason) for p in report.problems]
+    out: list[FeedInterval] = []
+    have = {t.key for t in report.tables}
+    for price_key, demand_key in _PRICE_TABLES[resolution_min]:
+        if price_key not in have:
+            continue
+        price = _rows(report.table(price_key), region, "RRP", report.source, rejected)
+        if demand_key is None:
+            demand = _rows(report.table(price_key), region, "TOTALDEMAND", report.source,
+                           rejected)
+        elif demand_key in have:
+            demand = _rows(report.table(demand_key), region, "TOTALDEMAND", report.source,
+                           rejected)
+        else:
+            demand = {}
+        for end, p in sorted(price.items()):
+            d = demand.get(end)
+            if d is None:
+                rejected.append(RowRejection(report.source, None,
+                                             f"{price_key} {end}: no demand for {region}"))
+                continue
+            out.append(FeedInterval(end, region, p, d, resolution_min, report.source))
+    return out, rejected
+
+
+@dataclass
+class SequencerStats:
+    duplicates: int = 0
+    late: int = 0
+    gaps: list[tuple[str, str, int]] = field(default_factory=list)
+    """(after, next published, intervals missing) for each gap."""
+    filled: int = 0
+    wrong_resolution: int = 0
+
+
+class IntervalSequencer:
+    """Orders intervals for publication; every oddity of the feed is counted."""
+
+    def __init__(self, resolution_min: int, *, max_fill_intervals: int = 0,
+                 last_published: datetime | None = None) -> None:
+        self.step = timedelta(minutes=resolution_min)
+        self.resolution_min = resolution_min
+        self.max_fill = max_fill_intervals
+        self.last: datetime | None = last_published
+        self._last_interval: FeedInterval | None = None
+        self._pending: dict[datetime, FeedInterval] = {}
+        self._missing: set[datetime] = set()
+        self.stats = SequencerStats()
+
+    def push(self, items: Iterable[FeedInterval]) -> None:
+        for it in items:
+            if it.resolution_min != self.resolution_min:
+                self.stats.wrong_resolution += 1
+            elif self.last is not None and it.interval_end <= self.last:
+                # Behind the stream: an interval of a gap arriving now is late (it is not
+                # published: the bidder has moved on); anything else was published already.
+                if it.interval_end in self._missing:
+                    self._missing.discard(it.interval_end)
+                    self.stats.late += 1
+                else:
+                    self.stats.duplicates += 1
+            elif it.interval_end in self._pending:
+                self.stats.duplicates += 1
+            else:
+                self._pending[it.interval_end] = it
+
+    def pop(self) -> list[FeedInterval]:
+        """The intervals to publish now, in order; a gap to the next pending interval is
+        reported (and filled with the last price when it is short enough)."""
+        out: list[FeedInterval] = []
+        while self._pending:
+            end = min(self._pending)
+            if self.last is not None and end > self.last + self.step:
+                missing = int((end - self.last) / self.step) - 1
+                prev = self._last_interval
+                fill = missing <= self.max_fill and prev is not None
+                if not fill:
+                    self._missing.update(self.last + k * self.step for k in range(1, missing + 1))
+                if fill:
+                    for k in range(1, missing + 1):
+                        filled = FeedInterval(self.last + k * self.step, prev.region,
+                                              prev.price_aud_per_mwh, prev.demand_mw,
+                                              self.resolution_min, "carried forward",
+                                              estimated=True)
+                        out.append(filled)
+                        self.stats.filled += 1
+                self.stats.gaps.append((self.last.isoformat(), end.isoformat(), missing))
+            it = self._pending.pop(end)
+            out.append(it)
+            self.last = end
+            self._last_interval = it
+        return out
+
+
+class SeasonalNaive:
+    """Forecast of interval ``t + h``: its value one day earlier, else the last seen."""
+
+    def __init__(self, steps_per_day: int) -> None:
+        self.steps_per_day = steps_per_day
+        self._price: dict[int, float] = {}
+        self._demand: dict[int, float] = {}
+        self._last: tuple[float, float] | None = None
+
+    def observe(self, t: int, price: float, demand: float) -> None:
+        self._price[t] = price
+        self._demand[t] = demand
+        self._last = (price, demand)
+        for old in [k for k in self._price if k < t - 2 * self.steps_per_day]:
+            del self._price[old], self._demand[old]
+
+    @property
+    def ready(self) -> bool:
+        return self._last is not None
+
+    def forecast(self, t: int, horizon: int) -> tuple[tuple[float, ...], tuple[float, ...], str]:
+        """Prices and demand for ``t .. t + horizon - 1`` (from what is known before ``t``),
+        and which method gave them: ``seasonal_naive``, ``persistence`` (no day of history
+        yet), or ``seasonal_naive+persistence`` (some steps of each)."""
+        if self._last is None:
+            raise ValueError("no interval observed yet: nothing to forecast from")
+        prices, demand, naive = [], [], 0
+        for h in range(horizon):
+            src = t + h - self.steps_per_day
+            while src >= t:  # a horizon longer than a day: go back another day
+                src -= self.steps_per_day
+            if src in self._price:
+                naive += 1
+                prices.append(self._price[src])
+                demand.append(self._demand[src])
+            else:
+                prices.append(self._last[0])
+                demand.append(self._last[1])
+        how = ("seasonal_naive" if naive == horizon else "persistence" if naive == 0
+               else "seasonal_naive+persistence")
+        return tuple(prices), tuple(demand), how
+
+
+@dataclass(frozen=True)
+class ShadowResult:
+    dispatched_power_mw: float
+    """+ generated, - consumed (0: not dispatched)."""
+    settlement_price_aud_per_mwh: float
+    revenue_aud: float
+    """settlement price x dispatched MW x interval hours (shadow: AEMO paid nothing)."""
+    reason: str = ""
+
+
+def shadow_settle(price_aud_per_mwh: float, bid_price_aud_per_mwh: float | None,
+                  bid_power_mw: float, interval_hours: float, *,
+                  impact_aud_per_mwh_per_mw: float = 0.0,
+                  floor_aud_per_mwh: float = -1000.0,
+                  cap_aud_per_mwh: float = 15000.0) -> ShadowResult:
+    """Settle one bid against a published price.
+
+    Price-taker (the default): an offer to generate at or below the price is dispatched
+    in full, a bid to charge at or above the price is dispatched in full, and either is
+    paid the published price. With ``impact_aud_per_mwh_per_mw`` > 0, the price the
+    battery would have caused is estimated as ``price - impact x dispatched MW`` (selling
+    lowers it, buying raises it), within the floor and cap, and the dispatched battery is
+    settled at that price (the dispatch decision stays the one at the published price)."""
+    if bid_price_aud_per_mwh is None:
+        return ShadowResult(0.0, price_aud_per_mwh, 0.0, "no bid")
+    if bid_power_mw == 0.0:
+        return ShadowResult(0.0, price_aud_per_mwh, 0.0, "0 MW offered")
+    if bid_power_mw > 0:
+        cleared = bid_price_aud_per_mwh <= price_aud_per_mwh
+    else:
+        cleared = price_aud_per_mwh <= bid_price_aud_per_mwh
+    if not cleared:
+        return ShadowResult(0.0, price_aud_per_mwh, 0.0, "not cleared at the published price")
+    settle = price_aud_per_mwh - impact_aud_per_mwh_per_mw * bid_power_mw
+    settle = min(max(settle, floor_aud_per_mwh), cap_aud_per_mwh)
+    return ShadowResult(bid_power_mw, settle, settle * bid_power_mw * interval_hours)

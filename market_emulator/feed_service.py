@@ -1,0 +1,493 @@
+"""The feed adapter (``pricemaker feed``): the real market, on the emulator's keys.
+
+To the bidder this is the emulator: the same MarketState, Telemetry, Clearing, Dispatch
+and MarketStatus on the same keys, the same bid rule and rejections (it reuses
+:class:`~market_emulator.service.EmulatorService`'s gate). What differs is where prices
+come from, and that AEMO accepts no bids from us:
+
+- prices and demand are AEMO's, read from reports (:mod:`market_emulator.nemweb`: a
+  NEMWEB directory polled live, or a directory of archived reports replayed);
+- the forecast in MarketState is made from the stream itself (seasonal naive, else
+  persistence; ``forecast_source`` says which); the first interval is observed only;
+- the bid is settled in shadow (:func:`~market_emulator.feed.shadow_settle`) and a
+  shadow plant follows the shadow dispatch and publishes Telemetry.
+
+Pacing. Replay from a directory: the services clock (lockstep: as fast as the bidder
+answers; real time: interval length / speed). Live: the state of the next interval is
+published as soon as the last report is in, and its gate stays open until that
+interval's own report arrives (a report already in hand, when catching up, is gated
+like lockstep).
+
+Restart: ``feed-state.json`` in the output directory holds the last settled interval,
+the interval-id origin and the plant's state of energy, written after every interval; a
+restarted adapter resumes from it and never publishes an interval twice (it also
+appends to ``intervals.csv``).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import logging
+import os
+import queue
+import threading
+import time
+from collections import Counter, deque
+from dataclasses import dataclass, field
+from datetime import datetime, timedelta
+from pathlib import Path
+
+import numpy as np
+
+from bidder.shield import Shield
+from gateway.messages import (
+    Bid,
+    Clearing,
+    Dispatch,
+    ErrorReport,
+    MarketState,
+    MarketStatus,
+    Telemetry,
+    encode,
+)
+from gateway.session import QOS, ZenohConfig, open_session
+from market_emulator.feed import (
+    FeedInterval,
+    IntervalSequencer,
+    SeasonalNaive,
+    intervals_of_report,
+    shadow_settle,
+)
+from market_emulator.mms import MmsFormatError, reports_from_bytes
+from market_emulator.nemweb import FetchError, ReportSource
+from market_emulator.plant import BatteryPlant
+from market_emulator.price_limits import nem_price_limits
+from market_emulator.service import EmulatorService
+from pricemaker.config import ScenarioConfig
+
+__all__ = ["FeedService", "FeedSummary", "STATE_FILE"]
+
+log = logging.getLogger(__name__)
+
+STATE_FILE = "feed-state.json"
+_END = object()
+COLUMNS = ("interval_id", "interval_end", "price_aud_per_mwh", "demand_mw", "estimated",
+           "forecast_source", "bid_price_aud_per_mwh", "bid_power_mw",
+           "shadow_dispatched_power_mw", "shadow_settlement_price_aud_per_mwh",
+           "shadow_revenue_aud", "soe_mwh", "shield_fired", "reason", "source")
+
+
+@dataclass
+class FeedSummary:
+    intervals: int = 0
+    observed_only: int = 0
+    shadow_revenue_aud: float = 0.0
+    cleared: int = 0
+    bids: int = 0
+    gaps: list = field(default_factory=list)
+    duplicates: int = 0
+    late: int = 0
+    filled: int = 0
+    rows_rejected: Counter = field(default_factory=Counter)
+    files_read: int = 0
+    files_rejected: dict = field(default_factory=dict)
+    resumed_from: str | None = None
+
+
+class FeedService(EmulatorService):
+    """Reports in, gateway messages out, bids settled in shadow."""
+
+    def __init__(self, config: ScenarioConfig, source: ReportSource, out_dir: Path, *,
+                 live: bool, region: str | None = None, zenoh: ZenohConfig | None = None,
+                 stop: threading.Event | None = None, max_intervals: int | None = None,
+                 poll_s: float | None = None) -> None:
+        super().__init__(config, zenoh=zenoh, stop=stop)
+        self.source = source
+        self.out_dir = Path(out_dir)
+        self.live = live
+        self.region = region or config.data.region
+        self.resolution_min = config.data.resolution_min
+        self.hours = self.resolution_min / 60.0
+        self.step = timedelta(minutes=self.resolution_min)
+        self.steps_per_day = 24 * 60 // self.resolution_min
+        self.max_intervals = max_intervals
+        self.poll_s = poll_s if poll_s is not None else config.feed.poll_s
+        self.feed_cfg = config.feed
+        self.summary = FeedSummary()
+        self._incoming: queue.Queue = queue.Queue(maxsize=64)
+        self._source_errors: Counter = Counter()
+        self._price_limits = nem_price_limits()
+
+    # ------------------------------------------------------------ the source thread
+    def _read_source(self) -> None:
+        """Fetch and parse reports, hand their intervals to the loop (bounded queue:
+        reading never runs far ahead of publishing)."""
+        try:
+            while not self.stop.is_set():
+                try:
+                    files = self.source.poll()
+                except FetchError as exc:
+                    log.warning("feed source: %s", exc)
+                    self._source_errors["source"] += 1
+                    files = []
+                for name, data in files:
+                    self._put(self._parse(name, data))
+                if not files:
+                    if not self.live:
+                        break  # a directory has given everything it has
+                    self.stop.wait(self.poll_s)
+        finally:
+            self._put(_END)
+
+    def _put(self, item) -> None:
+        while not self.stop.is_set():
+            try:
+                self._incoming.put(item, timeout=0.2)
+                return
+            except queue.Full:
+                continue
+
+    def _parse(self, name: str, data: bytes) -> tuple[str, list[FeedInterval], list]:
+        try:
+            reports = reports_from_bytes(name, data)
+        except MmsFormatError as exc:
+            return name, [], [("file", str(exc))]
+        items: list[FeedInterval] = []
+        rejected: list = []
+        for r in reports:
+            got, bad = intervals_of_report(r, self.region, self.resolution_min)
+            items += got
+            rejected += [("row", f"{b.source} line {b.line}: {b.reason}") for b in bad]
+        return name, items, rejected
+
+    # ------------------------------------------------------------ state file
+    def _load_state(self) -> dict | None:
+        path = self.out_dir / STATE_FILE
+        if not path.exists():
+            return None
+        try:
+            return json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise RuntimeError(f"{path}: unreadable feed state ({exc}); move it away to "
+                               "start afresh") from exc
+
+    def _save_state(self, state: dict) -> None:
+        path = self.out_dir / STATE_FILE
+        tmp = path.with_suffix(".tmp")
+        tmp.write_text(json.dumps(state))
+        os.replace(tmp, path)
+
+    # ------------------------------------------------------------ run
+    def run(self) -> FeedSummary:  # noqa: C901 - the loop reads best in one piece
+        cfg, k, agent = self.config, self.keys, self.agent_id
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        state = self._load_state()
+        plant = BatteryPlant.from_config(cfg.battery, self.hours)
+        first_end: datetime | None = None
+        last: datetime | None = None
+        revenue = 0.0
+        if state is not None:
+            first_end = datetime.fromisoformat(state["first_end"])
+            last = datetime.fromisoformat(state["last_end"])
+            plant.soe_mwh = float(state["soe_mwh"])
+            revenue = float(state["shadow_revenue_aud"])
+            self.summary.resumed_from = state["last_end"]
+            log.info("feed: resuming after %s (state of energy %.3f MWh)", last, plant.soe_mwh)
+        seq = IntervalSequencer(self.resolution_min,
+                                max_fill_intervals=self.feed_cfg.max_fill_intervals,
+                                last_published=last)
+        fc = SeasonalNaive(self.steps_per_day)
+        audit = Shield(cfg.battery, self.hours)
+        ready: deque[FeedInterval] = deque()
+        ended = False
+        csv_path = self.out_dir / "intervals.csv"
+        new_csv = not csv_path.exists() or state is None
+        csv_file = csv_path.open("w" if new_csv else "a", newline="")
+        writer = csv.DictWriter(csv_file, fieldnames=COLUMNS)
+        if new_csv:
+            writer.writeheader()
+        reader = threading.Thread(target=self._read_source, name="feed-source", daemon=True)
+        reader.start()
+        lockstep = self.clock_cfg.mode == "lockstep"
+        window_s = self.hours * 3600.0 / self.clock_cfg.speed
+        started = time.perf_counter()
+
+        def take(block_s: float) -> None:
+            """Move what the source has read into ``ready`` (waiting up to ``block_s``)."""
+            nonlocal ended
+            deadline = time.monotonic() + block_s
+            while True:
+                try:
+                    item = self._incoming.get(timeout=max(0.0, deadline - time.monotonic()))
+                except queue.Empty:
+                    return
+                if item is _END:
+                    ended = True
+                    ready.extend(seq.pop())
+                    return
+                name, items, rejected = item
+                self.summary.files_read += 1
+                for kind, reason in rejected:
+                    self.summary.rows_rejected[kind] += 1
+                    if kind == "file":
+                        self.summary.files_rejected[name] = reason
+                    log.warning("feed: rejected %s: %s", kind, reason)
+                seq.push(items)
+                ready.extend(seq.pop())
+                if block_s == 0 or ready:
+                    return
+
+        def interval_id(end: datetime) -> int:
+            return round((end - first_end) / self.step)  # type: ignore[operator]
+
+        with open_session(self.zenoh) as session:
+            market = QOS["market"].publisher_kwargs()
+            pubs = {name: session.declare_publisher(key, **market) for name, key in (
+                ("state", k.state), ("status", k.status), ("clearing", k.clearing),
+                ("dispatch", k.dispatch(agent)), ("telemetry", k.telemetry(agent)))}
+            subs = [session.declare_subscriber(k.bids, self._on_bid),
+                    session.liveliness().declare_subscriber(k.alive_all("bidder"), self._on_alive,
+                                                            history=True)]
+            queryables = [session.declare_queryable(key, self._on_query)
+                          for key in (k.state, k.telemetry(agent), k.status, k.dispatch(agent))]
+            token = session.liveliness().declare_token(k.alive("emulator", k.market_id))
+            next_t = 0
+
+            def status(s: str) -> None:
+                self._publish(pubs["status"], k.status, MarketStatus(
+                    market_id=k.market_id, epoch=self.epoch, status=s,
+                    next_interval_id=next_t, intervals=self.summary.intervals))
+
+            def telemetry(t_applied: int) -> Telemetry:
+                b = cfg.battery
+                return Telemetry(agent_id=agent, interval_id=t_applied, soe_mwh=plant.soe_mwh,
+                                 soe_min_mwh=b.soe_min_mwh, soe_max_mwh=b.energy_capacity_mwh,
+                                 max_discharge_mw=b.max_discharge_mw,
+                                 max_charge_mw=b.max_charge_mw, epoch=self.epoch)
+
+            status("waiting")
+            if self.clock_cfg.start_timeout_s > 0:
+                self._wait_for_bidder(self.clock_cfg.start_timeout_s)
+            status("running")
+            t0 = self._now()
+            published = 0
+            while not self.stop.is_set():
+                if self.max_intervals is not None and self.summary.intervals >= self.max_intervals:
+                    break
+                if not ready:
+                    if ended:
+                        break
+                    take(0.5)
+                    continue
+                if first_end is None:
+                    first_end = ready[0].interval_end
+                if not fc.ready:
+                    # The first interval: nothing to forecast from yet; observed only.
+                    it = ready.popleft()
+                    t = interval_id(it.interval_end)
+                    fc.observe(t, it.price_aud_per_mwh, it.demand_mw)
+                    self.summary.observed_only += 1
+                    if state is None or it.interval_end > last:  # type: ignore[operator]
+                        self._clearing(pubs, it, t, None)
+                        last = it.interval_end
+                    next_t = t + 1
+                    continue
+                t = next_t
+                end = first_end + (t + 0) * self.step  # this interval's end
+                prices, demand, how = fc.forecast(t, cfg.mpc.horizon)
+                floor, cap = self._limits(end)
+                st = MarketState(
+                    market_id=k.market_id, interval_id=t, interval_end=end.isoformat(),
+                    interval_hours=self.hours, step_of_day=self._step_of_day(end),
+                    steps_per_day=self.steps_per_day,
+                    price_forecast_aud_per_mwh=prices, demand_forecast_mw=demand,
+                    last_clearing_price_aud_per_mwh=fc._last[0] if fc._last else None,
+                    price_cap_aud_per_mwh=cap, price_floor_aud_per_mwh=floor,
+                    epoch=self.epoch, forecast_source=how,
+                    gate_closure_unix_s=None if lockstep or self.live else
+                    self._wall() + max(0.0, t0 + (published + 1) * window_s - self._now()))
+                tel = telemetry(t - 1)
+                self._publish(pubs["telemetry"], k.telemetry(agent), tel)
+                self._publish(pubs["state"], k.state, st)
+                self._published_at = self._now()
+                n_timed = len(self.state_to_bid_s)
+                have = bool(ready) and ready[0].interval_end <= end
+                if self.live and not have:
+                    # At the live edge: bids are taken until the interval's report arrives.
+                    def arrived() -> bool:
+                        take(0.0)
+                        return bool(ready) and ready[0].interval_end >= end or ended
+                    bid = self._collect(session, t, self._now() + self.feed_cfg.live_gate_s,
+                                        False, until=arrived)
+                elif lockstep or self.live:
+                    bid = self._collect(session, t, self._now() + self.clock_cfg.gate_timeout_s,
+                                        True)
+                else:
+                    bid = self._collect(session, t, t0 + (published + 1) * window_s, False)
+                published += 1
+                if not ready:
+                    take(0.0 if self.live else 5.0)
+                bid_ms = (self.state_to_bid_s[-1] * 1e3
+                          if len(self.state_to_bid_s) > n_timed and bid is not None else None)
+                if not ready or ready[0].interval_end > end:
+                    # No report for this interval (a gap, or the feed ended): nothing settles.
+                    reason = "no price for this interval: missing from the feed"
+                    self._publish(pubs["dispatch"], k.dispatch(agent), Dispatch(
+                        market_id=k.market_id, epoch=self.epoch, agent_id=agent,
+                        interval_id=t, dispatched_power_mw=0.0, clearing_price_aud_per_mwh=0.0,
+                        revenue_aud=0.0, accepted=False, reason=reason))
+                    self._error(session, "gap", f"interval {t} ({end}) {reason}", t)
+                    if ready:
+                        next_t = interval_id(ready[0].interval_end)
+                    elif ended:
+                        break
+                    continue
+                it = ready.popleft()
+                offer = None if bid is None or bid.abstain else bid
+                self.summary.bids += offer is not None
+                after = audit.check(offer, st, tel)
+                res, rejected = self._settle(plant, it, offer)
+                revenue += res.revenue_aud
+                self.summary.cleared += res.dispatched_power_mw != 0.0
+                self.summary.intervals += 1
+                fc.observe(t, it.price_aud_per_mwh, it.demand_mw)
+                self._clearing(pubs, it, t, bid_ms)
+                reason = "no bid" if bid is None else "abstained" if bid.abstain else \
+                    rejected or res.reason
+                self._publish(pubs["dispatch"], k.dispatch(agent), Dispatch(
+                    market_id=k.market_id, epoch=self.epoch, agent_id=agent, interval_id=t,
+                    dispatched_power_mw=res.dispatched_power_mw,
+                    clearing_price_aud_per_mwh=res.settlement_price_aud_per_mwh,
+                    revenue_aud=res.revenue_aud, accepted=res.dispatched_power_mw != 0.0,
+                    reason="" if res.dispatched_power_mw != 0.0 else reason))
+                writer.writerow({
+                    "interval_id": t, "interval_end": it.interval_end.isoformat(),
+                    "price_aud_per_mwh": it.price_aud_per_mwh, "demand_mw": it.demand_mw,
+                    "estimated": int(it.estimated), "forecast_source": how,
+                    "bid_price_aud_per_mwh": offer.price_aud_per_mwh if offer else "",
+                    "bid_power_mw": offer.power_mw if offer else 0.0,
+                    "shadow_dispatched_power_mw": res.dispatched_power_mw,
+                    "shadow_settlement_price_aud_per_mwh": res.settlement_price_aud_per_mwh,
+                    "shadow_revenue_aud": res.revenue_aud, "soe_mwh": plant.soe_mwh,
+                    "shield_fired": int(bool(bid and bid.info and bid.info.shield_fired)),
+                    "reason": reason if res.dispatched_power_mw == 0.0 else "",
+                    "source": it.source})
+                csv_file.flush()
+                if after.any:
+                    log.warning("interval %d: the bid broke a limit after the shield", t)
+                last = it.interval_end
+                next_t = t + 1
+                self._save_state({"first_end": first_end.isoformat(), "last_end": last.isoformat(),
+                                  "soe_mwh": plant.soe_mwh, "shadow_revenue_aud": revenue,
+                                  "epoch": self.epoch})
+                if not lockstep and not self.live:
+                    pause = t0 + published * window_s - self._now()
+                    if pause > 0:
+                        self.stop.wait(pause)
+            self._publish(pubs["telemetry"], k.telemetry(agent), telemetry(next_t - 1))
+            status("finished" if not self.stop.is_set() else "failed")
+            self._drain_late(session, next_t)
+            token.undeclare()
+            for q in queryables:
+                q.undeclare()
+            for s in subs:
+                s.undeclare()
+        self.stop.set()  # the source thread ends with us
+        csv_file.close()
+        wall = time.perf_counter() - started
+        st_ = seq.stats
+        self.summary.gaps, self.summary.duplicates = st_.gaps, st_.duplicates
+        self.summary.late, self.summary.filled = st_.late, st_.filled
+        self.summary.shadow_revenue_aud = revenue
+        self._write_summary(wall, revenue)
+        return self.summary
+
+    # ------------------------------------------------------------ helpers
+    def _limits(self, end: datetime) -> tuple[float, float]:
+        """(floor, cap) in force for the interval ending ``end``."""
+        start = np.datetime64(end - self.step, "m")
+        return (float(self._price_limits.floor_for(start)),
+                float(self._price_limits.cap_for(start)))
+
+    def _step_of_day(self, end: datetime) -> int:
+        """0 for the interval ending at 00:00 + one interval (as the emulator counts)."""
+        start = end - self.step
+        return (start.hour * 60 + start.minute) // self.resolution_min
+
+    def _clearing(self, pubs, it: FeedInterval, t: int, bid_ms: float | None) -> None:
+        k = self.keys
+        self._publish(pubs["clearing"], k.clearing, Clearing(
+            market_id=k.market_id, epoch=self.epoch, interval_id=t,
+            interval_end=it.interval_end.isoformat(),
+            clearing_price_aud_per_mwh=it.price_aud_per_mwh, demand_mw=it.demand_mw,
+            dispatched_total_mw=it.demand_mw, unserved_mw=0.0, state_to_bid_ms=bid_ms))
+
+    def _settle(self, plant: BatteryPlant, it: FeedInterval, offer: Bid | None):
+        floor, cap = self._limits(it.interval_end)
+        if offer is not None:
+            problem = plant.check(offer.power_mw)
+            if problem is None and not floor <= offer.price_aud_per_mwh <= cap:
+                problem = f"bid price {offer.price_aud_per_mwh} outside [{floor}, {cap}]"
+            if problem is not None:
+                return shadow_settle(it.price_aud_per_mwh, None, 0.0, self.hours), problem
+        res = shadow_settle(it.price_aud_per_mwh, offer.price_aud_per_mwh if offer else None,
+                            offer.power_mw if offer else 0.0, self.hours,
+                            impact_aud_per_mwh_per_mw=self.feed_cfg.impact_aud_per_mwh_per_mw,
+                            floor_aud_per_mwh=floor, cap_aud_per_mwh=cap)
+        plant.apply(res.dispatched_power_mw)
+        return res, None
+
+    def _error(self, session, kind: str, reason: str, t: int | None) -> None:
+        session.put(self.keys.error("_feed"), encode(ErrorReport(
+            source_key=f"feed:{self.region}", kind=kind, reason=reason, interval_id=t,
+            epoch=self.epoch)), **QOS["error"].publisher_kwargs())
+
+    def _write_summary(self, wall_s: float, revenue: float) -> None:
+        s = self.summary
+        days = s.intervals * self.hours / 24.0
+        out = {
+            "source": "AEMO (real market feed)",
+            "region": self.region,
+            "resolution_min": self.resolution_min,
+            "live": self.live,
+            "accounting": "SHADOW settlement: AEMO accepted no bid; each bid is settled as a "
+                          "price-taker at the published RRP" + (
+                              f" with an estimated impact of "
+                              f"{self.feed_cfg.impact_aud_per_mwh_per_mw} $/MWh per MW"
+                              if self.feed_cfg.impact_aud_per_mwh_per_mw else "")
+                          + "; revenue = settlement price x dispatched MW x interval hours",
+            "intervals": s.intervals,
+            "observed_only_intervals": s.observed_only,
+            "shadow_revenue_aud": revenue,
+            "shadow_revenue_per_day_aud": revenue / days if days > 0 else 0.0,
+            "shadow_cleared_share": s.cleared / s.intervals if s.intervals else 0.0,
+            "bids": s.bids,
+            "feed": {
+                "files_read": s.files_read,
+                "files_rejected": s.files_rejected,
+                "rows_rejected": dict(s.rows_rejected),
+                "duplicates": s.duplicates,
+                "late": s.late,
+                "gaps": [{"after": a, "next": b, "missing_intervals": n} for a, b, n in s.gaps],
+                "filled_intervals": s.filled,
+                "source_errors": self._source_stats(),
+                "resumed_from": s.resumed_from,
+            },
+            "service": {
+                "epoch": self.epoch,
+                "bids_received": self.bids_received,
+                "bids_rejected": dict(sorted(self.rejected.items())),
+            },
+            "wall_time_s": wall_s,
+        }
+        (self.out_dir / "summary.json").write_text(json.dumps(out, indent=2) + "\n")
+
+    def _source_stats(self) -> dict:
+        src = self.source
+        out: dict[str, object] = dict(self._source_errors)
+        for name in ("errors", "retries", "failed"):
+            v = getattr(src, name, None)
+            if v is not None:
+                out[name] = dict(v) if isinstance(v, dict | Counter) else v
+        return out

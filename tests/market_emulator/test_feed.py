@@ -1,0 +1,154 @@
+"""The feed's pure core on real AEMO reports and hand-made streams."""
+
+from __future__ import annotations
+
+from datetime import datetime, timedelta
+from pathlib import Path
+
+import pytest
+
+from market_emulator.feed import (
+    FeedInterval,
+    IntervalSequencer,
+    SeasonalNaive,
+    intervals_of_report,
+    shadow_settle,
+)
+from market_emulator.mms import read_report, reports_from_bytes
+
+REPORTS = Path(__file__).resolve().parents[1] / "data" / "aemo_reports"
+DAY1 = REPORTS / "PUBLIC_PRICES_201806010000_20180602040532.zip"
+DISPATCHIS = REPORTS / "PUBLIC_DISPATCHIS_202512270005_0000000495867501.CSV"
+
+
+def test_dispatchis_gives_the_region_price_and_demand():
+    items, rejected = intervals_of_report(read_report(DISPATCHIS), "SA1", 5)
+    assert rejected == []
+    assert len(items) == 1
+    it = items[0]
+    assert it.interval_end == datetime(2025, 12, 27, 0, 5)
+    # The report's own rows (DISPATCH,PRICE v5 and DISPATCH,REGIONSUM v9) for SA1.
+    text = DISPATCHIS.read_text()
+    price_row = next(r for r in text.splitlines() if r.startswith("D,DISPATCH,PRICE,5,")
+                     and ",SA1," in r).split(",")
+    demand_row = next(r for r in text.splitlines() if r.startswith("D,DISPATCH,REGIONSUM,9,")
+                      and ",SA1," in r).split(",")
+    assert it.price_aud_per_mwh == float(price_row[9])  # RRP
+    assert it.demand_mw == float(demand_row[9])  # TOTALDEMAND
+    assert read_report(DISPATCHIS).footer_line_count == 985
+
+
+def test_public_prices_day_at_both_resolutions_without_intervention_rows():
+    report = read_report(DAY1)
+    five, rejected5 = intervals_of_report(report, "SA1", 5)
+    thirty, rejected30 = intervals_of_report(report, "SA1", 30)
+    assert rejected5 == rejected30 == []
+    assert len(five) == 288 and len(thirty) == 48  # one market day, 04:05 .. 04:00
+    assert five[0].interval_end == datetime(2018, 6, 1, 4, 5)
+    assert thirty[-1].interval_end == datetime(2018, 6, 2, 4, 0)
+    ends = [i.interval_end for i in five]
+    assert ends == sorted(set(ends))  # one row per interval: no duplicates, no intervention
+    # Against the table itself: the newest DREGION version, INTERVENTION 0 rows for SA1.
+    t = report.table("DREGION")
+    rows = [r for r in t.rows if r[t.columns.index("REGIONID")] == "SA1"
+            and r[t.columns.index("INTERVENTION")] == "0"]
+    assert [i.price_aud_per_mwh for i in five] == [float(r[t.columns.index("RRP")]) for r in rows]
+
+
+def test_a_malformed_row_is_rejected_and_the_rest_kept():
+    text = DISPATCHIS.read_text()
+    bad = text.replace(",SA1,20251226241,0,", ",SA1,20251226241,0,not-a-price-", 1)
+    assert bad != text
+    items, rejected = intervals_of_report(reports_from_bytes("x.CSV", bad.encode())[0],
+                                          "SA1", 5)
+    assert items == [] and len(rejected) >= 1
+    assert any("RRP" in r.reason or "float" in r.reason for r in rejected)
+    # Another region of the same report is unaffected.
+    items, _ = intervals_of_report(reports_from_bytes("x.CSV", bad.encode())[0], "NSW1", 5)
+    assert len(items) == 1
+
+
+def test_a_truncated_report_says_so():
+    data = DISPATCHIS.read_bytes()
+    report = reports_from_bytes("cut.CSV", data[: len(data) // 2])[0]
+    assert any("footer" in p.reason for p in report.problems)
+    _, rejected = intervals_of_report(report, "SA1", 5)
+    assert any("footer" in r.reason for r in rejected)
+
+
+def _it(minute: int, price: float = 50.0) -> FeedInterval:
+    return FeedInterval(datetime(2018, 6, 1) + timedelta(minutes=30 * minute), "SA1", price,
+                        1000.0, 30, "test")
+
+
+def test_sequencer_orders_drops_duplicates_counts_late_and_reports_gaps():
+    seq = IntervalSequencer(30)
+    seq.push([_it(2), _it(1), _it(1)])
+    assert [i.interval_end.minute for i in seq.pop()] == [30, 0]  # 00:30 then 01:00
+    seq.push([_it(5)])  # 3 and 4 are missing
+    out = seq.pop()
+    assert [i.interval_end for i in out] == [_it(5).interval_end]
+    assert seq.stats.gaps == [(_it(2).interval_end.isoformat(), _it(5).interval_end.isoformat(),
+                               2)]
+    seq.push([_it(3), _it(5), _it(2)])  # late, duplicate, duplicate
+    assert seq.pop() == []
+    assert (seq.stats.late, seq.stats.duplicates) == (1, 3)
+
+
+def test_sequencer_fills_short_gaps_only_up_to_the_limit():
+    seq = IntervalSequencer(30, max_fill_intervals=1)
+    seq.push([_it(1, 10.0), _it(3, 30.0), _it(6, 60.0)])
+    out = seq.pop()
+    assert [(i.interval_end, i.price_aud_per_mwh, i.estimated) for i in out] == [
+        (_it(1).interval_end, 10.0, False), (_it(2).interval_end, 10.0, True),
+        (_it(3).interval_end, 30.0, False), (_it(6).interval_end, 60.0, False)]
+    assert seq.stats.filled == 1 and len(seq.stats.gaps) == 2  # the 2-interval gap: not filled
+
+
+def test_sequencer_resumes_after_the_last_published_interval():
+    seq = IntervalSequencer(30, last_published=_it(3).interval_end)
+    seq.push([_it(i) for i in range(1, 6)])
+    assert [i.interval_end for i in seq.pop()] == [_it(4).interval_end, _it(5).interval_end]
+    assert seq.stats.duplicates == 3
+
+
+def test_seasonal_naive_uses_yesterday_else_the_last_value():
+    fc = SeasonalNaive(steps_per_day=4)
+    with pytest.raises(ValueError):
+        fc.forecast(0, 2)
+    for t, p in enumerate([10.0, 20.0, 30.0]):
+        fc.observe(t, p, 100.0 + t)
+    prices, demand, how = fc.forecast(3, 3)  # 3 has no yesterday; 4 and 5 have 0 and 1
+    assert how == "seasonal_naive+persistence" and prices == (30.0, 10.0, 20.0)
+    fresh = SeasonalNaive(steps_per_day=4)
+    fresh.observe(0, 7.0, 1.0)
+    assert fresh.forecast(1, 2) == ((7.0, 7.0), (1.0, 1.0), "persistence")
+    fc.observe(3, 40.0, 103.0)
+    prices, demand, how = fc.forecast(4, 4)  # a full day behind it
+    assert how == "seasonal_naive"
+    assert prices == (10.0, 20.0, 30.0, 40.0) and demand == (100.0, 101.0, 102.0, 103.0)
+
+
+@pytest.mark.parametrize("price, bid_price, mw, dispatched, revenue", [
+    (80.0, 70.0, 100.0, 100.0, 80.0 * 100 * 0.5),     # offer below the price: sold
+    (80.0, 80.0, 100.0, 100.0, 80.0 * 100 * 0.5),     # at the price: sold
+    (80.0, 90.0, 100.0, 0.0, 0.0),                    # above it: not dispatched
+    (-20.0, 10.0, -50.0, -50.0, -20.0 * -50 * 0.5),   # charge bid above a negative price
+    (30.0, 10.0, -50.0, 0.0, 0.0),                    # price above the charge bid
+])
+def test_price_taker_shadow_settlement(price, bid_price, mw, dispatched, revenue):
+    r = shadow_settle(price, bid_price, mw, 0.5)
+    assert r.dispatched_power_mw == dispatched
+    assert r.revenue_aud == pytest.approx(revenue, abs=0)
+    assert r.settlement_price_aud_per_mwh == price
+
+
+def test_estimated_price_impact_moves_the_settlement_price_against_the_battery():
+    sell = shadow_settle(100.0, 50.0, 200.0, 0.5, impact_aud_per_mwh_per_mw=0.1)
+    assert sell.settlement_price_aud_per_mwh == 100.0 - 0.1 * 200
+    assert sell.revenue_aud == 80.0 * 200 * 0.5
+    buy = shadow_settle(20.0, 50.0, -100.0, 0.5, impact_aud_per_mwh_per_mw=0.1)
+    assert buy.settlement_price_aud_per_mwh == 30.0
+    floor = shadow_settle(-990.0, -1000.0, 300.0, 0.5, impact_aud_per_mwh_per_mw=1.0)
+    assert floor.settlement_price_aud_per_mwh == -1000.0
+    assert shadow_settle(50.0, None, 0.0, 0.5).reason == "no bid"
