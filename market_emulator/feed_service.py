@@ -253,6 +253,9 @@ class FeedService(EmulatorService):
                           for key in (k.state, k.telemetry(agent), k.status, k.dispatch(agent))]
             token = session.liveliness().declare_token(k.alive("emulator", k.market_id))
             next_t = 0
+            if state is not None:
+                next_t = interval_id(last) + 1  # type: ignore[arg-type]
+                self._warm(fc, csv_path)
 
             def status(s: str) -> None:
                 self._publish(pubs["status"], k.status, MarketStatus(
@@ -288,9 +291,8 @@ class FeedService(EmulatorService):
                     t = interval_id(it.interval_end)
                     fc.observe(t, it.price_aud_per_mwh, it.demand_mw)
                     self.summary.observed_only += 1
-                    if state is None or it.interval_end > last:  # type: ignore[operator]
-                        self._clearing(pubs, it, t, None)
-                        last = it.interval_end
+                    self._clearing(pubs, it, t, None)
+                    last = it.interval_end
                     next_t = t + 1
                     continue
                 t = next_t
@@ -404,6 +406,15 @@ class FeedService(EmulatorService):
         return self.summary
 
     # ------------------------------------------------------------ helpers
+    def _warm(self, fc: SeasonalNaive, csv_path: Path) -> None:
+        """A resumed forecaster: the last day of what this adapter already settled."""
+        if not csv_path.exists():
+            return  # nothing to warm from: the first interval is observed only again
+        with csv_path.open(newline="") as f:
+            rows = list(csv.DictReader(f))[-self.steps_per_day:]
+        for r in rows:
+            fc.observe(int(r["interval_id"]), float(r["price_aud_per_mwh"]), float(r["demand_mw"]))
+
     def _limits(self, end: datetime) -> tuple[float, float]:
         """(floor, cap) in force for the interval ending ``end``."""
         start = np.datetime64(end - self.step, "m")

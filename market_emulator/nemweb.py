@@ -185,7 +185,9 @@ class NemwebClient:
         if self.min_stamp is not None:
             names = [n for n in names if _stamp(n) >= self.min_stamp]
         if not self._polled and self.backfill is not None:
-            names = names[-self.backfill:] if self.backfill else []
+            keep = names[-self.backfill:] if self.backfill else []
+            self.done.update(n for n in names if n not in keep)  # skipped for good
+            names = keep
         self._polled = True
         out = []
         for name in names:

@@ -1,0 +1,202 @@
+"""The feed adapter with real processes: the bidder, unchanged, against real AEMO reports
+replayed from a directory and served by a real HTTP server on loopback in NEMWEB's
+layout (that fails, stalls and truncates), a restart, and DISPATCHIS."""
+
+from __future__ import annotations
+
+import csv
+import json
+import time
+from pathlib import Path
+
+import msgspec
+import pytest
+
+from gateway.keys import Keys
+from gateway.messages import Clearing, MarketState
+from gateway.session import ZenohConfig, open_session
+from market_emulator.feed import intervals_of_report
+from market_emulator.mms import read_report
+from pricemaker.services import free_tcp_port
+from tests.market_emulator.nemweb_server import NemwebServer
+from tests.market_emulator.test_nemweb import DAYS, DIS, PP, REPORTS, dispatchis_zip
+from tests.services.helpers import Observer, drain, start, wait_for, write_config
+
+K = Keys()
+PER_DAY = 48  # the paper's 30-minute intervals (TREGION)
+
+
+def feed_config(tmp_path: Path, *, clock: dict | None = None, feed: dict | None = None,
+                resolution_min: int = 30) -> Path:
+    path = write_config(tmp_path, clock=clock, resolution_min=resolution_min)
+    cfg = msgspec.yaml.decode(path.read_bytes())
+    cfg["feed"] = {"timeout_s": 0.5, "attempts": 4, "backoff_s": 0.05, **(feed or {})}
+    path.write_bytes(msgspec.yaml.encode(cfg))
+    return path
+
+
+def rows(out: Path) -> list[dict[str, str]]:
+    p = out / "intervals.csv"
+    if not p.exists():
+        return []
+    with p.open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def real_prices(names: list[str]) -> dict[str, float]:
+    out = {}
+    for n in names:
+        items, _ = intervals_of_report(read_report(REPORTS / n), "SA1", 30)
+        out.update({i.interval_end.isoformat(): i.price_aud_per_mwh for i in items})
+    return out
+
+
+def check_accounting(out: Path, names: list[str]) -> list[dict[str, str]]:
+    """Every row: the published price, the price-taker rule, revenue = price x MW x h."""
+    table = rows(out)
+    prices = real_prices(names)
+    for r in table:
+        price = float(r["price_aud_per_mwh"])
+        assert price == prices[r["interval_end"]]
+        mw = float(r["shadow_dispatched_power_mw"])
+        if mw > 0:
+            assert float(r["bid_price_aud_per_mwh"]) <= price
+        elif mw < 0:
+            assert price <= float(r["bid_price_aud_per_mwh"])
+        assert float(r["shadow_revenue_aud"]) == float(
+            r["shadow_settlement_price_aud_per_mwh"]) * mw * 0.5
+        assert -1e-6 <= float(r["soe_mwh"]) <= 1029.0 + 1e-6
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["shadow_revenue_aud"] == pytest.approx(
+        sum(float(r["shadow_revenue_aud"]) for r in table), rel=1e-12)
+    assert "SHADOW" in summary["accounting"]
+    return table
+
+
+def test_replay_a_directory_with_the_bidder_unchanged(tmp_path) -> None:
+    src = tmp_path / "reports"
+    src.mkdir()
+    for n in DAYS:
+        (src / n).write_bytes((REPORTS / n).read_bytes())
+    cfg = feed_config(tmp_path)
+    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    out = tmp_path / "feed"
+    with open_session(ZenohConfig(connect=(ep,))) as session:
+        obs = Observer(session)
+        states = obs.watch(K.state, MarketState)
+        feed = start("feed", tmp_path, "feed", "--config", str(cfg), "--source", str(src),
+                     "--out", str(out), "--listen", ep)
+        bidder = start("bidder", tmp_path, "bidder", "--config", str(cfg), "--connect", ep,
+                       "--exit-on-finish")
+        try:
+            assert feed.wait(180) == 0, feed.output()[-3000:]
+            assert bidder.wait(30) == 0, bidder.output()[-3000:]
+        finally:
+            feed.stop()
+            bidder.stop()
+        seen = drain(states)
+    table = check_accounting(out, DAYS)
+    n = PER_DAY * len(DAYS) - 1  # the first interval is observed only: no history to forecast
+    assert [int(r["interval_id"]) for r in table] == list(range(1, n + 1))
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["intervals"] == n and summary["bids"] == n  # the bidder bid every interval
+    assert summary["service"]["bids_rejected"] == {}
+    assert summary["feed"]["duplicates"] == 0 and summary["feed"]["gaps"] == []
+    assert sum(float(r["shadow_dispatched_power_mw"]) != 0 for r in table) > 10
+    how = [s.forecast_source for s in seen]
+    # A day of history only covers the horizon fully from the second day on.
+    assert how[0] == "seasonal_naive+persistence" and how[-1] == "seasonal_naive"
+    assert len(seen[0].price_forecast_aud_per_mwh) == 48
+
+
+def test_live_against_a_nemweb_server_that_fails_stalls_and_truncates(tmp_path) -> None:
+    cfg = feed_config(tmp_path, feed={"report": "PUBLIC_PRICES_"})
+    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    out = tmp_path / "feed"
+    with NemwebServer() as server:
+        server.publish(PP, DAYS[0], (REPORTS / DAYS[0]).read_bytes())
+        f = server.faults
+        f.fail[DAYS[1]], f.stall[DAYS[1]], f.stall_s = 2, 1, 1.5
+        f.truncate[DAYS[2]], f.short_zip[DAYS[2]] = 1, 1
+        f.listing_fail = 1
+        n = PER_DAY * len(DAYS) - 1
+        feed = start("feed", tmp_path, "feed", "--config", str(cfg), "--source", server.url,
+                     "--out", str(out), "--listen", ep, "--backfill", "10", "--poll-s", "0.2",
+                     "--max-intervals", str(n))
+        bidder = start("bidder", tmp_path, "bidder", "--config", str(cfg), "--connect", ep,
+                       "--exit-on-finish")
+        try:
+            # Each day's report is published only once the previous day has been bid on.
+            for day in DAYS[1:]:
+                wait_for(lambda: len(rows(out)) >= PER_DAY - 1, 120, "the first day settled")
+                time.sleep(0.5)  # the adapter now waits at the live edge for the next report
+                server.publish(PP, day, (REPORTS / day).read_bytes())
+            assert feed.wait(180) == 0, feed.output()[-3000:]
+            assert bidder.wait(30) == 0, bidder.output()[-3000:]
+        finally:
+            feed.stop()
+            bidder.stop()
+    table = check_accounting(out, DAYS)
+    assert [int(r["interval_id"]) for r in table] == list(range(1, n + 1))
+    errors = json.loads((out / "summary.json").read_text())["feed"]["source_errors"]["errors"]
+    assert errors == {"http_503": 3, "timeout": 1, "truncated": 1, "bad_zip": 1}
+    assert sum(1 for r in server.requests if r.endswith(DAYS[0])) == 1  # downloaded once
+
+
+def test_a_restarted_adapter_never_publishes_an_interval_twice(tmp_path) -> None:
+    src = tmp_path / "reports"
+    src.mkdir()
+    for n in DAYS[:2]:
+        (src / n).write_bytes((REPORTS / n).read_bytes())
+    # Real time at 1/30000 of a 30-minute interval: ~60 ms a gate, ~6 s for the two days.
+    cfg = feed_config(tmp_path, clock={"mode": "realtime", "speed": 30000.0})
+    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    out = tmp_path / "feed"
+    with open_session(ZenohConfig(connect=(ep,))) as session:
+        obs = Observer(session)
+        clearings = obs.watch(K.clearing, Clearing)
+        bidder = start("bidder", tmp_path, "bidder", "--config", str(cfg), "--connect", ep,
+                       "--exit-on-finish")
+        first = start("feed1", tmp_path, "feed", "--config", str(cfg), "--source", str(src),
+                      "--out", str(out), "--listen", ep)
+        try:
+            wait_for(lambda: len(rows(out)) >= 30, 120, "30 intervals settled")
+            first.kill9()
+            done_before = len(rows(out))
+            second = start("feed2", tmp_path, "feed", "--config", str(cfg), "--source",
+                           str(src), "--out", str(out), "--listen", ep)
+            assert second.wait(180) == 0, second.output()[-3000:]
+            assert bidder.wait(30) == 0, bidder.output()[-3000:]
+        finally:
+            for p in (bidder, first):
+                p.stop()
+        seen = [c.interval_end for c in drain(clearings)]
+    table = rows(out)
+    ends = [r["interval_end"] for r in table]
+    assert len(ends) == len(set(ends)) == 2 * PER_DAY - 1  # every interval once, none lost
+    assert [int(r["interval_id"]) for r in table] == list(range(1, 2 * PER_DAY))
+    assert len(seen) == len(set(seen))  # no Clearing published twice either
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["feed"]["resumed_from"] == ends[done_before - 1]
+    check_accounting(out, DAYS[:2])
+
+
+def test_dispatchis_from_nemweb_reaches_the_market_keys(tmp_path) -> None:
+    cfg = feed_config(tmp_path, resolution_min=5, clock={"start_timeout_s": 0})  # no bidder
+    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    name, data = dispatchis_zip()
+    expected, _ = intervals_of_report(read_report(
+        REPORTS / "PUBLIC_DISPATCHIS_202512270005_0000000495867501.CSV"), "SA1", 5)
+    with NemwebServer() as server, open_session(ZenohConfig(connect=(ep,))) as session:
+        server.publish(DIS, name, data)
+        obs = Observer(session)
+        clearings = obs.watch(K.clearing, Clearing)
+        feed = start("feed", tmp_path, "feed", "--config", str(cfg), "--source", server.url,
+                     "--out", str(tmp_path / "feed"), "--listen", ep, "--poll-s", "0.2")
+        try:
+            got = wait_for(lambda: drain(clearings), 60, "the interval's clearing")
+        finally:
+            feed.stop()
+    c = got[0]
+    assert (c.interval_end, c.clearing_price_aud_per_mwh, c.demand_mw) == (
+        "2025-12-27T00:05:00", expected[0].price_aud_per_mwh, expected[0].demand_mw)
