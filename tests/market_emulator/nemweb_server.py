@@ -122,3 +122,55 @@ class NemwebServer:
     def __exit__(self, *exc) -> None:
         self.httpd.shutdown()
         self.httpd.server_close()
+
+
+def main() -> None:
+    """Serve a directory of real reports in NEMWEB's layout on loopback, releasing one
+    more file every ``--every`` seconds (a stand-in for NEMWEB when there is no internet):
+
+        python -m tests.market_emulator.nemweb_server --reports DIR --port 8080 --every 20
+    """
+    import argparse
+    import io
+    import zipfile
+    from pathlib import Path
+
+    from market_emulator.nemweb import DIRECTORIES
+
+    ap = argparse.ArgumentParser(description=main.__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--reports", required=True, type=Path)
+    ap.add_argument("--port", type=int, default=8080)
+    ap.add_argument("--every", type=float, default=0.0,
+                    help="seconds between releasing files (0: all at once)")
+    args = ap.parse_args()
+    files = []
+    for p in sorted(args.reports.iterdir()):
+        prefix = next((k for k in DIRECTORIES if p.name.upper().startswith(k)), None)
+        if prefix is None:
+            continue
+        data = p.read_bytes()
+        name = p.name
+        if p.suffix.upper() == ".CSV":  # NEMWEB serves reports zipped
+            buf = io.BytesIO()
+            with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as z:
+                z.writestr(p.name, data)
+            data, name = buf.getvalue(), p.with_suffix(".zip").name
+        files.append((DIRECTORIES[prefix], name, data))
+    server = NemwebServer()
+    server.httpd.server_close()
+    server.httpd = ThreadingHTTPServer(("127.0.0.1", args.port), server.httpd.RequestHandlerClass)
+    server.url = f"http://127.0.0.1:{args.port}"
+    server._thread = threading.Thread(target=server.httpd.serve_forever, daemon=True)
+    with server:
+        print(f"NEMWEB stand-in at {server.url} ({len(files)} reports)", flush=True)
+        for directory, name, data in files:
+            server.publish(directory, name, data)
+            print(f"published {directory}{name}", flush=True)
+            time.sleep(args.every)
+        while True:
+            time.sleep(3600)
+
+
+if __name__ == "__main__":
+    main()

@@ -20,7 +20,14 @@ from market_emulator.mms import read_report
 from pricemaker.services import free_tcp_port
 from tests.market_emulator.nemweb_server import NemwebServer
 from tests.market_emulator.test_nemweb import DAYS, DIS, PP, REPORTS, dispatchis_zip
-from tests.services.helpers import Observer, drain, start, wait_for, write_config
+from tests.services.helpers import (
+    Observer,
+    drain,
+    start,
+    wait_for,
+    wait_market,
+    write_config,
+)
 
 K = Keys()
 PER_DAY = 48  # the paper's 30-minute intervals (TREGION)
@@ -103,10 +110,11 @@ def test_replay_a_directory_with_the_bidder_unchanged(tmp_path) -> None:
     assert summary["service"]["bids_rejected"] == {}
     assert summary["feed"]["duplicates"] == 0 and summary["feed"]["gaps"] == []
     assert sum(float(r["shadow_dispatched_power_mw"]) != 0 for r in table) > 10
-    how = [s.forecast_source for s in seen]
-    # A day of history only covers the horizon fully from the second day on.
+    # A day of history covers the whole horizon only from the second day on.
+    how = [r["forecast_source"] for r in table]
     assert how[0] == "seasonal_naive+persistence" and how[-1] == "seasonal_naive"
-    assert len(seen[0].price_forecast_aud_per_mwh) == 48
+    assert seen and {s.forecast_source for s in seen} <= set(how)
+    assert all(len(s.price_forecast_aud_per_mwh) == 48 for s in seen)
 
 
 def test_live_against_a_nemweb_server_that_fails_stalls_and_truncates(tmp_path) -> None:
@@ -188,12 +196,13 @@ def test_dispatchis_from_nemweb_reaches_the_market_keys(tmp_path) -> None:
     expected, _ = intervals_of_report(read_report(
         REPORTS / "PUBLIC_DISPATCHIS_202512270005_0000000495867501.CSV"), "SA1", 5)
     with NemwebServer() as server, open_session(ZenohConfig(connect=(ep,))) as session:
-        server.publish(DIS, name, data)
         obs = Observer(session)
         clearings = obs.watch(K.clearing, Clearing)
         feed = start("feed", tmp_path, "feed", "--config", str(cfg), "--source", server.url,
                      "--out", str(tmp_path / "feed"), "--listen", ep, "--poll-s", "0.2")
         try:
+            wait_market(session)  # connected: now AEMO "publishes" the report
+            server.publish(DIS, name, data)
             got = wait_for(lambda: drain(clearings), 60, "the interval's clearing")
         finally:
             feed.stop()
