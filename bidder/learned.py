@@ -126,13 +126,17 @@ class SupervisedACController:
     policy: Policy | None = None
     sink: TransitionSink | None = None
     name: str = "supervised_ac"
+    supervisor: object | None = None
+    """The supervisor (anything with ``supervise(state, telemetry) -> (bid, plan)``);
+    None: the paper's price-taker MPC."""
     failures: int = 0
     updates: list = field(default_factory=list)
     """The :class:`trainer.supervised_ac.UpdateStats` of every in-process learning step."""
 
     def __post_init__(self) -> None:
-        self.supervisor = MPCController(self.battery, self.energy_hours, self.mpc_config,
-                                        agent_id=self.agent_id)
+        if self.supervisor is None:
+            self.supervisor = MPCController(self.battery, self.energy_hours, self.mpc_config,
+                                            agent_id=self.agent_id)
         self.learner = None
         if self.policy is None:
             from trainer.supervised_ac import SupervisedAC, transition_tensordict

@@ -36,6 +36,7 @@ them, is switched off.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from dataclasses import dataclass, field
@@ -178,14 +179,17 @@ class PriceTakerMPC:
 
     # ------------------------------------------------------------------ solve
     def _solve(self, form: _Form, mode: Mode, cost: np.ndarray, s0: float,
-               start: tuple[np.ndarray, np.ndarray] | None) -> tuple[np.ndarray, int]:
+               start: tuple[np.ndarray, np.ndarray] | None,
+               H: np.ndarray | None = None) -> tuple[np.ndarray, int]:
         prob = form.problems.get(mode)
         lo, hi = self._bounds(form, s0, mode)
         if prob is None:
             prob = _Problem(self._new_qp(form))
             form.problems[mode] = prob
-            prob.qp.init(form.H, cost, None, None, form.C, lo, hi)
+            prob.qp.init(form.H if H is None else H, cost, None, None, form.C, lo, hi)
             prob.qp.solve()
+        elif H is not None:
+            prob.qp.update(H=H, g=cost, l=lo, u=hi)
         else:
             prob.qp.update(g=cost, l=lo, u=hi)
             if start is None:
@@ -219,8 +223,14 @@ class PriceTakerMPC:
         blocks = v.reshape(-1, h)
         return np.concatenate([blocks[:, 1:], blocks[:, -1:]], axis=1).ravel()
 
-    def plan(self, price_forecast_aud_per_mwh: np.ndarray, soe_mwh: float) -> MPCPlan:
-        """Plan from ``soe_mwh`` over the forecast (its length is the horizon used)."""
+    def plan(self, price_forecast_aud_per_mwh: np.ndarray, soe_mwh: float,
+             slope_aud_per_mwh_per_mw: np.ndarray | None = None) -> MPCPlan:
+        """Plan from ``soe_mwh`` over the forecast (its length is the horizon used).
+
+        ``slope_aud_per_mwh_per_mw`` (price-maker, :mod:`bidder.price_maker`): the price
+        of step t is taken to fall by s_t $/MWh per MW the battery sells (rise per MW it
+        buys), so the revenue of step t is (lambda_t - s_t q_t) q_t h, concave in the net
+        power q_t: a quadratic term on the diagonal. Without it: the price-taker."""
         lam = np.asarray(price_forecast_aud_per_mwh, dtype=float)
         b = self.battery
         if lam.ndim != 1 or lam.size == 0 or not np.all(np.isfinite(lam)):
@@ -234,24 +244,44 @@ class PriceTakerMPC:
         scale = float(np.max(np.abs(lam))) or 1.0
         lam_s = lam / scale
         cost = -lam_s if form.net else np.concatenate([-lam_s, lam_s])
+        H = None
+        slope = None
+        if slope_aud_per_mwh_per_mw is not None:
+            slope = np.asarray(slope_aud_per_mwh_per_mw, dtype=float)
+            if slope.shape != lam.shape or not np.all(np.isfinite(slope)) or np.any(slope < 0):
+                raise MPCError("the price slope must be finite, >= 0, one per forecast step")
+            # s q^2 h in the scaled variables (q = x p_scale, objective / (scale p_scale h)).
+            quad = 2.0 * slope * self.p_scale / scale
+            if not form.net:  # s (g - l)^2 <= s (g^2 + l^2) for g, l >= 0: a concave bound
+                quad = np.concatenate([quad, quad])
+            H = form.H + np.diag(quad)
 
         h = form.horizon
+
+        def value(v: np.ndarray) -> float:  # the scaled objective (minimised)
+            return float(cost @ v + (0.5 * v @ (H - form.H) @ v if H is not None else 0.0))
+
         if self.modes == "both":
             x, iters, solves, start = None, 0, 0, None
         else:
-            x, iters = self._solve(form, "relaxed", cost, s0, None)
+            x, iters = self._solve(form, "relaxed", cost, s0, None, H)
             solves = 1
             start = (x, form.problems["relaxed"].z)
         if x is None or (not form.net and min(x[0], x[h]) > _SNAP):
             # Relaxed first step both charges and discharges: fix each mode, keep the better.
             candidates = []
             for mode in ("discharge", "charge"):
-                xm, it = self._solve(form, mode, cost, s0, start)
+                xm, it = self._solve(form, mode, cost, s0, start, H)
                 iters += it
                 solves += 1
                 candidates.append(xm)
-            x = min(candidates, key=lambda v: float(cost @ v))
-        return self._to_plan(form, x, lam, soe_mwh, solves, iters)
+            x = min(candidates, key=value)
+        plan = self._to_plan(form, x, lam, soe_mwh, solves, iters)
+        if slope is not None:
+            q = plan.discharge_mw - plan.charge_mw
+            plan = dataclasses.replace(plan, objective_aud=float(
+                np.sum((lam - slope * q) * q) * self.energy_hours))
+        return plan
 
     # ------------------------------------------------------------------ output
     def _to_plan(self, form: _Form, x: np.ndarray, lam: np.ndarray, soe_mwh: float,

@@ -108,7 +108,9 @@ class BidderService:
         self._last_dispatch = -1
         self._outbox: dict[tuple[str, int], tuple[bytes, float]] = {}
         self._holder = None
-        if controller == "supervised_ac":
+        from pricemaker.simulate import LEARNED_CONTROLLERS
+
+        if controller in LEARNED_CONTROLLERS:
             from pricemaker.config import ConfigError
             from trainer.weights import PolicyHolder
 
@@ -121,7 +123,7 @@ class BidderService:
             self._holder = PolicyHolder(config.supervised_ac, self.agent_id)
 
     def _new_core(self) -> BidderCore:
-        from pricemaker.simulate import energy_hours, make_controller
+        from pricemaker.simulate import energy_hours, make_controller, supervisor_for
 
         if self._holder is not None:
             from bidder.learned import SupervisedACController
@@ -130,7 +132,9 @@ class BidderService:
             ctrl = SupervisedACController(cfg.battery, energy_hours(cfg), cfg.mpc,
                                           cfg.supervised_ac, seed=cfg.seed,
                                           agent_id=self.agent_id, policy=self._holder,
-                                          sink=self._send_transition)
+                                          sink=self._send_transition,
+                                          name=self.controller_name,
+                                          supervisor=supervisor_for(self.controller_name, cfg))
         else:
             ctrl = make_controller(self.controller_name, self.config)
         return BidderCore(ctrl, Shield(self.config.battery, energy_hours(self.config)),

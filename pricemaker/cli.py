@@ -144,7 +144,9 @@ def _bidder(args: argparse.Namespace) -> int:
     print(f"bidder: {stats.bids_sent} bids sent over {len(stats.epochs)} epoch(s); "
           f"market rejections {dict(stats.market_errors)}; bad input {dict(stats.bad_input)}"
           f"{timing}; peak RSS {_peak_rss_mb():.0f} MB")
-    if args.controller == "supervised_ac":
+    from pricemaker.simulate import LEARNED_CONTROLLERS
+
+    if args.controller in LEARNED_CONTROLLERS:
         print(f"bidder: {stats.transitions_sent} transitions sent ({stats.transitions_acked} "
               f"acknowledged, {stats.transitions_resent} resent); {stats.weights_loaded} weights "
               f"loaded, rejected {dict(stats.weights_rejected)}, {stats.weights_timeouts} "
@@ -401,7 +403,7 @@ def _rerun_args(p: argparse.ArgumentParser) -> None:
 
 
 def _parser() -> argparse.ArgumentParser:
-    from pricemaker.simulate import CONTROLLERS
+    from pricemaker.simulate import CONTROLLERS, PAPER_CONTROLLERS
 
     p = argparse.ArgumentParser(prog="pricemaker", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -430,7 +432,8 @@ def _parser() -> argparse.ArgumentParser:
 
     run = sub.add_parser("run", help="the loop as separate processes: emulator and bidder")
     run.add_argument("--config", required=True, type=Path)
-    run.add_argument("--controllers", nargs="+", default=list(CONTROLLERS), choices=CONTROLLERS)
+    run.add_argument("--controllers", nargs="+", default=list(PAPER_CONTROLLERS),
+                     choices=CONTROLLERS, help="default: the paper's, mpc and supervised_ac")
     run.add_argument("--no-report", action="store_true",
                      help="skip comparison.json, report.md and the oracle")
     run.add_argument("--seeds", type=int, default=1,

@@ -95,10 +95,14 @@ def _figures(out_dir: Path, controllers: list[str], oracle) -> None:
     fig.tight_layout()
     fig.savefig(fig_dir / "cumulative_revenue.png", dpi=110)
     plt.close(fig)
-    if "supervised_ac" in controllers:
-        rows = _rows(out_dir / "supervised_ac" / "intervals.csv")
+    learned = [c for c in controllers if c.startswith("supervised_ac")]
+    if learned:
         fig, ax = plt.subplots(figsize=(9, 3))
-        ax.plot([float(r["k"]) if r["k"] else np.nan for r in rows])
+        for c in learned:
+            rows = _rows(out_dir / c / "intervals.csv")
+            ax.plot([float(r["k"]) if r["k"] else np.nan for r in rows], label=c)
+        if len(learned) > 1:
+            ax.legend()
         ax.set_xlabel("interval")
         ax.set_ylabel("risk factor k")
         ax.set_title("Risk factor")
@@ -147,6 +151,22 @@ def _markdown(config: ScenarioConfig, comparison: dict, summaries: dict) -> str:
                   f"(the paper reports 3.4 x) and {sac['ratio_to_oracle']:.1%} of the oracle's "
                   f"(perfect foresight, state-of-energy grid {oracle['soe_step_mwh']} MWh; "
                   f"halving it changes the value by {oracle['grid_change_when_halved']:.2%})."]
+    pm = [c for c in ("mpc_pm_known", "mpc_pm_learned") if c in comparison]
+    for c in pm:
+        e = comparison[c]
+        lines += ["", f"The price-maker-aware MPC `{c}` ("
+                  + ("the emulator's stack known: an upper bound" if c.endswith("known") else
+                     "its price response learned online from its own dispatch and prices")
+                  + f") earns {e['revenue_per_day_aud']:,.0f} AUD/day: "
+                  + (f"{e['ratio_to_mpc']:.2f} x the price-taker MPC, " if e["ratio_to_mpc"]
+                     else "") + f"{e['ratio_to_oracle']:.1%} of the oracle."]
+    for learner in ("supervised_ac", "supervised_ac_pm"):
+        if learner in comparison and pm:
+            best = max(pm, key=lambda c: comparison[c]["revenue_per_day_aud"])
+            r = comparison[learner]["revenue_per_day_aud"] / comparison[best]["revenue_per_day_aud"]
+            lines += ["", f"`{learner}` earns {r:.2f} x `{best}`: the learner "
+                      + ("still beats" if r > 1 else "does not beat")
+                      + " a supervisor that knows its own price impact."]
     lines += ["", _WHY]
     lines += ["", "Figures: `figures/cumulative_revenue.png`, `figures/risk_factor.png`, and per "
               "controller `<controller>/figures/` (two days, clearing-price, state-of-energy "

@@ -121,7 +121,9 @@ def run_loop(config: Path, controllers: Sequence[str], out_dir: Path, *,
         endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
         common = ["--config", str(config), *extra_args]
         flags = ["-v"] if verbose else []
-        learns = name == "supervised_ac"
+        from pricemaker.simulate import LEARNED_CONTROLLERS
+
+        learns = name in LEARNED_CONTROLLERS
         viewer, view_ep = None, None
         if view is not None:
             baseline = out_dir / "mpc" / "intervals.csv" if name != "mpc" and \

@@ -22,12 +22,20 @@ from pricemaker.config import ScenarioConfig
 from pricemaker.outputs import (IntervalRecord, interval_record, summarize, write_intervals_csv,
                                 write_summary)
 
-__all__ = ["CONTROLLERS", "SimulationResult", "energy_hours", "make_controller", "run_simulation", "simulate",
+__all__ = ["CONTROLLERS", "LEARNED_CONTROLLERS", "PAPER_CONTROLLERS", "SimulationResult", "energy_hours", "make_controller", "run_simulation", "simulate",
            "write_outputs"]
 
 log = logging.getLogger(__name__)
 
-CONTROLLERS = ("mpc", "supervised_ac")
+CONTROLLERS = ("mpc", "supervised_ac", "mpc_pm_known", "mpc_pm_learned", "supervised_ac_pm")
+"""``mpc``: the paper's price-taker MPC. ``supervised_ac``: the paper's learner.
+``mpc_pm_known`` / ``mpc_pm_learned``: the price-maker-aware MPC with the emulator's
+stack known, or its price response learned online (:mod:`bidder.price_maker`).
+``supervised_ac_pm``: the paper's learner supervised by ``mpc_pm_learned``."""
+LEARNED_CONTROLLERS = ("supervised_ac", "supervised_ac_pm")
+"""The controllers with a learner (a trainer in the distributed run)."""
+PAPER_CONTROLLERS = ("mpc", "supervised_ac")
+"""What ``pricemaker run`` runs by default: the paper's experiment."""
 
 
 def energy_hours(config: ScenarioConfig) -> float:
@@ -36,17 +44,39 @@ def energy_hours(config: ScenarioConfig) -> float:
     return 1.0 if config.accounting == "faithful" else config.data.resolution_min / 60.0
 
 
+def supervisor_for(name: str, cfg: ScenarioConfig):
+    """The supervisor of a learned controller (None: the paper's price-taker MPC)."""
+    return make_controller("mpc_pm_learned", cfg) if name == "supervised_ac_pm" else None
+
+
 def make_controller(name: str, scenario: Scenario | ScenarioConfig, *,
                     record: bool = False) -> Controller:
     cfg = scenario.config if isinstance(scenario, Scenario) else scenario
     if name == "mpc":
         return MPCController(cfg.battery, energy_hours(cfg), cfg.mpc,
                              agent_id=cfg.services.agent_id, record=record)
-    if name == "supervised_ac":
+    if name in LEARNED_CONTROLLERS:
         from bidder.learned import SupervisedACController
 
         return SupervisedACController(cfg.battery, energy_hours(cfg), cfg.mpc, cfg.supervised_ac,
-                                      seed=cfg.seed, agent_id=cfg.services.agent_id)
+                                      seed=cfg.seed, agent_id=cfg.services.agent_id, name=name,
+                                      supervisor=supervisor_for(name, cfg))
+    if name in ("mpc_pm_known", "mpc_pm_learned"):
+        import numpy as np
+
+        from bidder.price_maker import KnownCurve, LearnedCurve, PriceMakerMPCController
+
+        if name == "mpc_pm_known":
+            offers = cfg.market.offers
+            response = KnownCurve(np.array([o.price_aud_per_mwh for o in offers], float),
+                                  np.array([o.power_mw for o in offers], float),
+                                  window_mw=max(cfg.battery.max_discharge_mw,
+                                                cfg.battery.max_charge_mw))
+        else:
+            response = LearnedCurve()
+        return PriceMakerMPCController(cfg.battery, energy_hours(cfg), cfg.mpc,
+                                       agent_id=cfg.services.agent_id, record=record,
+                                       response=response, name=name)
     raise ValueError(f"unknown controller {name!r} (known: {', '.join(CONTROLLERS)})")
 
 
