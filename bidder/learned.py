@@ -130,6 +130,9 @@ class SupervisedACController:
     """The supervisor (anything with ``supervise(state, telemetry) -> (bid, plan)``);
     None: the paper's price-taker MPC."""
     failures: int = 0
+    frozen_k: float | None = None
+    """Set by :meth:`freeze`: no exploration, no learning, this risk factor throughout."""
+    _last_k: float = 0.0
     updates: list = field(default_factory=list)
     """The :class:`trainer.supervised_ac.UpdateStats` of every in-process learning step."""
 
@@ -194,8 +197,12 @@ class SupervisedACController:
         t = state.interval_id
         a_s = np.array([sup.power_mw, sup.price_aud_per_mwh]) / self.scales
         loc = self.policy.actor_mean(torch.as_tensor(obs)).double().numpy()
-        x = loc + self._exploration(t)
-        k = self.risk.at(t)
+        if self.frozen_k is not None:  # held-out evaluation: the policy as trained
+            x, k = loc, self.frozen_k
+        else:
+            x = loc + self._exploration(t)
+            k = self.risk.at(t)
+            self._last_k = k
         if getattr(self.policy, "has_weights", True) is False:
             k = 0.0  # no valid weights yet: the supervisor alone
         power = k * x[0] * self.scales[0] + (1.0 - k) * sup.power_mw
@@ -225,6 +232,16 @@ class SupervisedACController:
             "reward": float((revenue_aud - cost) * self.config.reward_scale),
         }
         self.risk.record(revenue_aud, supervisor_counterfactual_aud)
+
+    def freeze(self) -> None:
+        """Stop learning (held-out evaluation): the actor's mean, no exploration, no
+        updates, and the risk factor the training ended with."""
+        self.finish()
+        self.frozen_k = self._last_k
+        self.sink = None
+        freeze_supervisor = getattr(self.supervisor, "freeze", None)
+        if freeze_supervisor is not None:  # a learned price response stays as learned
+            freeze_supervisor()
 
     def finish(self) -> None:
         """End of the run: the last transition has no next state and is not learned."""

@@ -151,8 +151,15 @@ class PriceMakerMPCController(MPCController):
     _last: tuple[float, float, float] | None = None
     """(forecast price, soe before, planned MW) of the previous interval."""
 
+    frozen: bool = False
+    """Set by :meth:`freeze`: the price response stays as learned."""
+
+    def freeze(self) -> None:
+        """Stop learning the price response (held-out evaluation)."""
+        self.frozen = True
+
     def _learn(self, state: MarketState, telemetry: Telemetry) -> None:
-        if self._last is None or state.last_clearing_price_aud_per_mwh is None:
+        if self.frozen or self._last is None or state.last_clearing_price_aud_per_mwh is None:
             return
         forecast, soe_before, _ = self._last
         b, h = self.battery, self.energy_hours

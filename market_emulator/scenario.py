@@ -21,7 +21,7 @@ from market_emulator.dataset import DatasetError, PriceDataset, load_dataset
 from market_emulator.price_limits import PriceLimits, nem_price_limits
 from pricemaker.config import ScenarioConfig
 
-__all__ = ["Scenario", "build_scenario"]
+__all__ = ["Scenario", "build_scenario", "other_offers"]
 
 
 @dataclass(frozen=True)
@@ -61,6 +61,19 @@ class Scenario:
         return slice(t, min(t + self.config.mpc.horizon, len(self.interval_end)))
 
 
+def other_offers(config: ScenarioConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The other players' stack (prices $/MWh, MW): the fixed offers, or the region's
+    fleet (:mod:`market_emulator.fleet`)."""
+    m = config.market
+    if m.other_players == "fleet":
+        from market_emulator.fleet import fleet_stack
+
+        stack = fleet_stack(m.fleet, config.data.region)  # type: ignore[arg-type]
+        return stack.offer_price_aud_per_mwh, stack.offer_mw
+    return (np.array([o.price_aud_per_mwh for o in m.offers], dtype=float),
+            np.array([o.power_mw for o in m.offers], dtype=float))
+
+
 def build_scenario(config: ScenarioConfig, dataset: PriceDataset | None = None,
                    limits: PriceLimits | None = None) -> Scenario:
     """Join ``config`` with its data; raise :class:`DatasetError` if the span is not covered."""
@@ -79,8 +92,7 @@ def build_scenario(config: ScenarioConfig, dataset: PriceDataset | None = None,
     starts = ends - resolution
     cap = limits.cap_for(starts).astype(float)
     floor = limits.floor_for(starts).astype(float)
-    offer_price = np.array([o.price_aud_per_mwh for o in config.market.offers], dtype=float)
-    offer_mw = np.array([o.power_mw for o in config.market.offers], dtype=float)
+    offer_price, offer_mw = other_offers(config)
     demand = series.demand_mw[first:stop]
     base = merit_order(offer_price, offer_mw, demand, cap, floor)
     interval_hours = d.resolution_min / 60.0

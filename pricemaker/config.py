@@ -75,19 +75,55 @@ class DataConfig(_Section):
             raise ValueError("data.start and data.end are NEM time: give them without a zone")
 
 
+class FleetRule(_Section):
+    """How the units of one fuel and technology offer: a share of their registered
+    capacity, in price bands."""
+
+    fuel: str
+    """Matched (case-insensitive substring) against the unit's "Fuel Source - Descriptor"."""
+    bands: tuple[tuple[Annotated[float, Meta(gt=0, le=1)], float], ...]
+    """(share of the offered MW, price $/MWh) pairs; the shares sum to 1."""
+    technology: str = ""
+    """Matched against "Technology Type - Descriptor" ("" matches any)."""
+    availability: Annotated[float, Meta(gt=0, le=1)] = 1.0
+    """The share of registered capacity offered (wind and solar: their average output)."""
+
+    def __post_init__(self) -> None:
+        total = sum(share for share, _ in self.bands)
+        if not self.bands or abs(total - 1.0) > 1e-6:
+            raise ValueError(f"fleet rule {self.fuel!r}: band shares sum to {total}, not 1")
+
+
+class FleetConfig(_Section):
+    """The other players built from the real 2018-era fleet of the scenario's region."""
+
+    rules: tuple[FleetRule, ...]
+    """First matching rule wins; a unit no rule matches is left out and reported."""
+    file: str | None = None
+    """The generator list (AEMO's "Generators and Scheduled Loads" columns); None: the one
+    shipped in the package (``market_emulator/data/generators_2018.csv``)."""
+
+
 class MarketConfig(_Section):
     """The other players and the clearing rules."""
 
-    offers: tuple[Offer, ...]
-    """The other players' offers; the battery's generation offer joins this stack."""
+    offers: tuple[Offer, ...] = ()
+    """The other players' offers (``other_players: fixed``); the battery's generation
+    offer joins this stack."""
+    other_players: Literal["fixed", "fleet"] = "fixed"
+    """``fixed``: ``offers`` (the paper's 32). ``fleet``: built from the region's real
+    generators with ``fleet``'s price bands (:mod:`market_emulator.fleet`)."""
+    fleet: FleetConfig | None = None
     battery_load_rule: Literal["add_to_demand", "demand_bid"] = "add_to_demand"
     """How a charging bid enters the market: ``add_to_demand`` (the paper: its MW are added
     to the demand, always served) or ``demand_bid`` (a price-responsive bid: served only
     where the clearing price is at or below its price)."""
 
     def __post_init__(self) -> None:
-        if not self.offers:
+        if self.other_players == "fixed" and not self.offers:
             raise ValueError("market.offers is empty: the market needs at least one offer")
+        if self.other_players == "fleet" and self.fleet is None:
+            raise ValueError("market.other_players is fleet but market.fleet is missing")
 
 
 class BatteryConfig(_Section):

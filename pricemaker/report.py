@@ -70,6 +70,11 @@ def write_report(config: ScenarioConfig, out_dir: Path, controllers: list[str], 
         "grid_change_when_halved": oracle.grid_change,
         "accounting": config.accounting,
     }
+    from pricemaker.players import against_history
+
+    comparison["other_players_against_history"] = {
+        "stack": config.market.other_players, "region": config.data.region,
+        **against_history(config)}
     (out_dir / "comparison.json").write_text(json.dumps(comparison, indent=2) + "\n")
     _figures(out_dir, controllers, oracle)
     (out_dir / "report.md").write_text(_markdown(config, comparison, summaries))
@@ -167,6 +172,14 @@ def _markdown(config: ScenarioConfig, comparison: dict, summaries: dict) -> str:
             lines += ["", f"`{learner}` earns {r:.2f} x `{best}`: the learner "
                       + ("still beats" if r > 1 else "does not beat")
                       + " a supervisor that knows its own price impact."]
+    h = comparison.get("other_players_against_history")
+    if h:
+        lines += ["", f"The other players (`{h['stack']}` stack) against history, "
+                  f"{h['region']}: the no-battery price is {h['median_abs_error_aud_per_mwh']:.1f} "
+                  f"$/MWh from AEMO's real RRP at the median, correlation "
+                  f"{h['correlation']:.2f}, {h['share_within_10_aud_per_mwh']:.0%} of intervals "
+                  f"within $10/MWh (medians {h['model_median_aud_per_mwh']:.1f} and "
+                  f"{h['real_median_aud_per_mwh']:.1f}; all regions: `pricemaker players`)."]
     lines += ["", _WHY]
     lines += ["", "Figures: `figures/cumulative_revenue.png`, `figures/risk_factor.png`, and per "
               "controller `<controller>/figures/` (two days, clearing-price, state-of-energy "
@@ -180,8 +193,10 @@ def write_seeds_report(config: ScenarioConfig, out_dir: Path,
     ``report.md`` in ``out_dir``; each seed's own are in ``out_dir/seed-<n>/``)."""
     seeds = sorted(per_seed)
     first = per_seed[seeds[0]]
-    controllers = [c for c in first if c != "oracle"]
-    out: dict[str, object] = {"seeds": seeds, "oracle": first["oracle"]}
+    controllers = [c for c in first if c not in ("oracle", "other_players_against_history")]
+    out: dict[str, object] = {"seeds": seeds, "oracle": first["oracle"],
+                              "other_players_against_history":
+                                  first.get("other_players_against_history")}
     metrics = _KEYS + ("ratio_to_mpc", "ratio_to_oracle")
     for c in controllers:
         entry: dict[str, object] = {}

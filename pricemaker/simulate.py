@@ -67,9 +67,11 @@ def make_controller(name: str, scenario: Scenario | ScenarioConfig, *,
         from bidder.price_maker import KnownCurve, LearnedCurve, PriceMakerMPCController
 
         if name == "mpc_pm_known":
-            offers = cfg.market.offers
-            response = KnownCurve(np.array([o.price_aud_per_mwh for o in offers], float),
-                                  np.array([o.power_mw for o in offers], float),
+            from market_emulator.scenario import other_offers
+
+            price, mw = ((scenario.offer_price_aud_per_mwh, scenario.offer_mw)
+                         if isinstance(scenario, Scenario) else other_offers(cfg))
+            response = KnownCurve(np.asarray(price, float), np.asarray(mw, float),
                                   window_mw=max(cfg.battery.max_discharge_mw,
                                                 cfg.battery.max_charge_mw))
         else:

@@ -1,0 +1,167 @@
+"""Held-out evaluation (``pricemaker heldout``): learn on the first months, freeze, and
+evaluate on months the controller never saw.
+
+For each learned controller and seed, in one process: run the training span (the
+config's start to ``split``) learning as usual; freeze (the learner: its actor's mean,
+no exploration, no updates, the risk factor it ended with; the learned price response:
+as learned); run the test span (after ``split`` to the config's end) with a fresh plant.
+The non-learning controllers run on both spans for reference, and the perfect-foresight
+oracle gives each span's ceiling. Runs go to a pool of spawned processes (one per core).
+
+Writes ``heldout.json`` and ``heldout.md``: per controller and span, revenue per day
+(mean, standard deviation, min, max over seeds; a deterministic controller has spread
+0), its share of the oracle, and the gap (test minus train).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from datetime import datetime, timedelta
+from multiprocessing import get_context
+from pathlib import Path
+
+import msgspec
+import numpy as np
+
+from pricemaker.config import ScenarioConfig
+
+__all__ = ["heldout", "split_config"]
+
+log = logging.getLogger(__name__)
+
+LEARNING = ("supervised_ac", "supervised_ac_pm", "mpc_pm_learned")
+REFERENCE = ("mpc", "mpc_pm_known")
+
+
+def split_config(config: ScenarioConfig, split: datetime) -> tuple[ScenarioConfig, ScenarioConfig]:
+    """The training span (start .. split) and the test span (the interval after split .. end)."""
+    if not config.data.start < split < config.data.end:
+        raise ValueError(f"split {split} must fall inside {config.data.start} .. {config.data.end}")
+    step = timedelta(minutes=config.data.resolution_min)
+    data = config.data
+    train = msgspec.structs.replace(config, data=msgspec.structs.replace(data, end=split))
+    test = msgspec.structs.replace(config, data=msgspec.structs.replace(data, start=split + step))
+    return train, test
+
+
+@dataclass(frozen=True)
+class _Job:
+    config: ScenarioConfig
+    controller: str
+    seed: int
+    split: datetime
+
+
+def _run(job: _Job) -> dict:
+    """One controller and seed: train, freeze, test (in a fresh process)."""
+    from market_emulator.scenario import build_scenario
+    from pricemaker.simulate import make_controller, run_simulation
+
+    cfg = msgspec.structs.replace(job.config, seed=job.seed)
+    train_cfg, test_cfg = split_config(cfg, job.split)
+    ctrl = make_controller(job.controller, train_cfg)
+    train = run_simulation(build_scenario(train_cfg), ctrl).summary
+    if hasattr(ctrl, "freeze"):
+        ctrl.freeze()
+    else:  # a reference controller: nothing to freeze, a fresh one for the test span
+        ctrl = make_controller(job.controller, test_cfg)
+    test = run_simulation(build_scenario(test_cfg), ctrl).summary
+    keep = ("revenue_per_day_aud", "cleared_share", "violations_before_shield_share",
+            "violations_after_shield", "days", "intervals")
+    return {"controller": job.controller, "seed": job.seed,
+            "train": {k: train[k] for k in keep}, "test": {k: test[k] for k in keep}}
+
+
+def _stats(values: list[float]) -> dict[str, float]:
+    a = np.asarray(values, dtype=float)
+    return {"mean": float(a.mean()), "std": float(a.std(ddof=1)) if a.size > 1 else 0.0,
+            "min": float(a.min()), "max": float(a.max()), "n": int(a.size)}
+
+
+def heldout(config: ScenarioConfig, split: datetime, out_dir: Path, *,
+            controllers: tuple[str, ...] = LEARNING + REFERENCE, seeds: int = 3,
+            workers: int | None = None) -> dict:
+    from market_emulator.oracle import solve_oracle
+    from market_emulator.scenario import build_scenario
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    train_cfg, test_cfg = split_config(config, split)
+    jobs = [_Job(config, c, config.seed + s, split) for c in controllers
+            for s in range(seeds if c in LEARNING else 1)]
+    workers = workers or min(len(jobs), os.cpu_count() or 1)
+    # spawn: no torch or solver state crosses a fork.
+    with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
+        results = list(pool.map(_run, jobs))
+    oracle = {span: solve_oracle(build_scenario(c), 1.25).revenue_per_day_aud
+              for span, c in (("train", train_cfg), ("test", test_cfg))}
+    out: dict[str, object] = {
+        "split": split.isoformat(),
+        "train_span": [str(train_cfg.data.start), str(train_cfg.data.end)],
+        "test_span": [str(test_cfg.data.start), str(test_cfg.data.end)],
+        "oracle_revenue_per_day_aud": oracle,
+        "accounting": config.accounting,
+        "controllers": {},
+    }
+    for c in controllers:
+        mine = [r for r in results if r["controller"] == c]
+        entry: dict[str, object] = {"learns": c in LEARNING, "seeds": [r["seed"] for r in mine]}
+        for span in ("train", "test"):
+            rev = [r[span]["revenue_per_day_aud"] for r in mine]
+            entry[span] = {
+                "revenue_per_day_aud": _stats(rev),
+                "ratio_to_oracle": _stats([v / oracle[span] for v in rev]),
+                "cleared_share": _stats([r[span]["cleared_share"] for r in mine]),
+                "violations_after_shield": int(sum(r[span]["violations_after_shield"]
+                                                   for r in mine)),
+            }
+        entry["gap_revenue_per_day_aud"] = _stats(
+            [r["test"]["revenue_per_day_aud"] - r["train"]["revenue_per_day_aud"] for r in mine])
+        entry["gap_ratio_to_oracle"] = _stats(
+            [r["test"]["revenue_per_day_aud"] / oracle["test"]
+             - r["train"]["revenue_per_day_aud"] / oracle["train"] for r in mine])
+        entry["runs"] = mine
+        out["controllers"][c] = entry  # type: ignore[index]
+    (out_dir / "heldout.json").write_text(json.dumps(out, indent=2) + "\n")
+    (out_dir / "heldout.md").write_text(_markdown(out))
+    return out
+
+
+def _markdown(out: dict) -> str:
+    def cell(d: dict, fmt: str) -> str:
+        s = format(d["mean"], fmt)
+        if d["n"] == 1 or d["std"] <= 1e-9 * max(abs(d["mean"]), 1.0):
+            return s  # one run, or a deterministic controller: no spread
+        return f"{s} ± {format(d['std'], fmt.replace('+', ''))}"
+
+    o = out["oracle_revenue_per_day_aud"]
+    lines = [
+        "# Held-out evaluation",
+        "",
+        f"Trained on {out['train_span'][0]} .. {out['train_span'][1]}, frozen, evaluated on "
+        f"{out['test_span'][0]} .. {out['test_span'][1]} (accounting `{out['accounting']}`). "
+        "Revenue per day (AUD), mean ± standard deviation over seeds for the learned "
+        "controllers (a single value: one run, or no spread); the oracle is perfect "
+        f"foresight on each span ({o['train']:,.0f} and {o['test']:,.0f} AUD/day).",
+        "",
+        "| controller | learns | seeds | train $/day | train / oracle | test $/day | "
+        "test / oracle | gap $/day (test − train) | gap in oracle share |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for c, e in out["controllers"].items():
+        lines.append(
+            f"| {c} | {'yes' if e['learns'] else 'no'} | {len(e['seeds'])} | "
+            f"{cell(e['train']['revenue_per_day_aud'], ',.0f')} | "
+            f"{cell(e['train']['ratio_to_oracle'], '.1%')} | "
+            f"{cell(e['test']['revenue_per_day_aud'], ',.0f')} | "
+            f"{cell(e['test']['ratio_to_oracle'], '.1%')} | "
+            f"{cell(e['gap_revenue_per_day_aud'], ',.0f')} | "
+            f"{cell(e['gap_ratio_to_oracle'], '+.1%')} |")
+    lines += ["", "The months differ (prices in August–October are not June–July's), so the "
+              "fair comparison is each controller's share of the oracle on the same span, "
+              "and the learned controllers against the reference ones on the test months.",
+              ""]
+    return "\n".join(lines)

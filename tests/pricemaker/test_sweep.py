@@ -1,0 +1,44 @@
+"""The market-power sweep on a short span: the grid, its figures and what they mean."""
+
+from __future__ import annotations
+
+import csv
+from datetime import datetime
+
+import msgspec
+import pytest
+
+from pricemaker.sweep import sized, sweep
+
+
+def short(paper_config):
+    data = msgspec.structs.replace(paper_config.data, start=datetime(2018, 6, 2),
+                                   end=datetime(2018, 6, 6))
+    return msgspec.structs.replace(paper_config, data=data)
+
+
+def test_sized_battery_keeps_everything_else(paper_config):
+    cfg = sized(paper_config, "VIC1", 100.0, 2.0)
+    assert (cfg.battery.max_discharge_mw, cfg.battery.max_charge_mw,
+            cfg.battery.energy_capacity_mwh) == (100.0, 100.0, 200.0)
+    assert cfg.data.region == "VIC1" and cfg.market == paper_config.market
+
+
+def test_sweep_grid_csv_and_plots(paper_config, tmp_path):
+    rows = sweep(short(paper_config), tmp_path, regions=("SA1",), powers_mw=(50.0, 300.0),
+                 durations_h=(2.0,), controllers=("mpc", "mpc_pm_known"), workers=2)
+    saved = list(csv.DictReader((tmp_path / "sweep.csv").open()))
+    assert len(saved) == len(rows) == 2 * 3  # two sizes x (two controllers + the oracle)
+    assert (tmp_path / "sweep-SA1.png").stat().st_size > 10_000
+    for power in (50.0, 300.0):
+        at = {r["controller"]: r for r in rows if r["power_mw"] == power}
+        oracle = at["oracle"]["revenue_per_day_aud"]
+        for c in ("mpc", "mpc_pm_known"):
+            assert at[c]["ratio_to_oracle"] == pytest.approx(at[c]["revenue_per_day_aud"] / oracle)
+            assert at[c]["revenue_per_day_aud"] <= oracle * 1.01  # the oracle is the ceiling
+            assert 0.0 <= at[c]["cleared_share"] <= 1.0
+            assert at[c]["violations_after_shield"] == 0
+    big = {r["controller"]: r for r in rows if r["power_mw"] == 300.0}
+    small = {r["controller"]: r for r in rows if r["power_mw"] == 50.0}
+    # A bigger battery moves the price more when the price-taker dispatches it.
+    assert big["mpc"]["price_impact_aud_per_mwh"] > small["mpc"]["price_impact_aud_per_mwh"]
