@@ -8,6 +8,9 @@
     pricemaker feed --config FILE --source URL|DIR --out DIR     (the real market, shadow)
     pricemaker view --config FILE [--rerun save FILE|spawn|connect URL|serve-web [PORT]]
     pricemaker router --listen EP [--zenoh-config FILE]
+    pricemaker sweep --config FILE --out DIR [--regions ..] [--power-mw ..] [--duration-h ..]
+    pricemaker heldout --config FILE --out DIR [--split 2018-08-01T00:00:00] [--seeds 3]
+    pricemaker players --out DIR [--config FILE] [--fleet-config FILE]
 """
 
 from __future__ import annotations

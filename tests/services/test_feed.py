@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 import msgspec
+import numpy as np
 import pytest
 
 from gateway.keys import Keys
@@ -28,6 +29,7 @@ from tests.services.helpers import (
     wait_market,
     write_config,
 )
+from viewer.readback import read_recording
 
 K = Keys()
 PER_DAY = 48  # the paper's 30-minute intervals (TREGION)
@@ -86,21 +88,28 @@ def test_replay_a_directory_with_the_bidder_unchanged(tmp_path) -> None:
     for n in DAYS:
         (src / n).write_bytes((REPORTS / n).read_bytes())
     cfg = feed_config(tmp_path)
-    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    ep, view_ep = (f"tcp/127.0.0.1:{free_tcp_port()}" for _ in range(2))
     out = tmp_path / "feed"
+    ready = tmp_path / "view-ready"
+    # The live view watches the feed as it would the emulator.
+    view = start("view", tmp_path, "view", "--config", str(cfg), "--listen", view_ep,
+                 "--rerun", "save", str(tmp_path / "feed.rrd"), "--ready-file", str(ready),
+                 "--exit-on-finish")
+    wait_for(ready.exists, 60, "the view")
     with open_session(ZenohConfig(connect=(ep,))) as session:
         obs = Observer(session)
         states = obs.watch(K.state, MarketState)
         feed = start("feed", tmp_path, "feed", "--config", str(cfg), "--source", str(src),
-                     "--out", str(out), "--listen", ep)
+                     "--out", str(out), "--listen", ep, "--connect", view_ep)
         bidder = start("bidder", tmp_path, "bidder", "--config", str(cfg), "--connect", ep,
-                       "--exit-on-finish")
+                       "--connect", view_ep, "--exit-on-finish")
         try:
             assert feed.wait(180) == 0, feed.output()[-3000:]
             assert bidder.wait(30) == 0, bidder.output()[-3000:]
+            assert view.wait(60) == 0, view.output()[-3000:]
         finally:
-            feed.stop()
-            bidder.stop()
+            for p in (feed, bidder, view):
+                p.stop()
         seen = drain(states)
     table = check_accounting(out, DAYS)
     n = PER_DAY * len(DAYS) - 1  # the first interval is observed only: no history to forecast
@@ -115,6 +124,13 @@ def test_replay_a_directory_with_the_bidder_unchanged(tmp_path) -> None:
     assert how[0] == "seasonal_naive+persistence" and how[-1] == "seasonal_naive"
     assert seen and {s.forecast_source for s in seen} <= set(how)
     assert all(len(s.price_forecast_aud_per_mwh) == 48 for s in seen)
+    rec = read_recording(tmp_path / "feed.rrd")
+    # Every interval's real price (the observed first one too) and every bid.
+    np.testing.assert_array_equal(rec.intervals[f"{K.clearing}/clearing_price_aud_per_mwh"],
+                                  np.arange(n + 1))
+    assert rec.rows[f"{K.bid('battery')}/power_mw"] == n
+    assert rec.scalars[f"{K.dispatch('battery')}/cumulative_revenue_aud/running"][-1] == \
+        pytest.approx(summary["shadow_revenue_aud"], rel=1e-9)
 
 
 def test_live_against_a_nemweb_server_that_fails_stalls_and_truncates(tmp_path) -> None:

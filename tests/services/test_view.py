@@ -8,11 +8,11 @@ import socket
 
 import numpy as np
 
+from gateway.keys import Keys
 from pricemaker.services import free_tcp_port
 from tests.services.helpers import simulate_csv, start, wait_for, write_config
 from viewer.blueprint import view_contents
 from viewer.readback import read_recording
-from gateway.keys import Keys
 
 K = Keys()
 # Entities that have a row only when something happens (a shield event, a failure, a
@@ -24,7 +24,7 @@ LEARNING = ("actor_bid_power_mw", "/k", "policy_version", "metrics/", "policy/")
 
 def _per_interval(label: str, learned: bool) -> list[str]:
     out = []
-    for name, paths in view_contents(K, "battery", label).items():
+    for paths in view_contents(K, "battery", label).values():
         for p in paths:
             if p.endswith("/**") or "merit_order/" in p or any(e in p for e in EVENTS):
                 continue
@@ -50,11 +50,8 @@ def test_recording_holds_every_entity_once_per_interval(tmp_path) -> None:
         assert rec.blueprints == 1 and {"interval", "market_time"} <= rec.timelines
         learned = label == "supervised_ac"
         for entity in _per_interval(label, learned):
-            if entity.endswith("/metrics/supervised_loss") or "/metrics/" in entity:
+            if "/metrics/" in entity or entity.endswith("/policy/version"):
                 # One per transition learned: every interval whose next state was seen.
-                assert rec.rows[entity] >= n - 1, entity
-                continue
-            if entity.endswith("/policy/version"):
                 assert rec.rows[entity] >= n - 1, entity
                 continue
             assert rec.rows.get(entity) == n, (entity, rec.rows.get(entity), n)
