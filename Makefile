@@ -34,7 +34,7 @@ bench: $(STAMP)
 
 # Beyond the paper (README): every controller over 3 seeds with the report, the held-out
 # months, the market-power sweep (paper stack, SA1; fleet stack, four regions) and the
-# other players against history. About 40 minutes on 2 cores.
+# other players against history. About 30 minutes on 2 cores.
 beyond: $(STAMP)
 	$(BIN)/pricemaker run --config configs/paper.yaml --no-view --seeds 3 --out runs/beyond \
 		--controllers mpc supervised_ac mpc_pm_known mpc_pm_learned supervised_ac_pm

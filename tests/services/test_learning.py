@@ -36,21 +36,33 @@ def _ep() -> str:
     return f"tcp/127.0.0.1:{free_tcp_port()}"
 
 
-def test_strict_mode_equals_the_in_process_learner(tmp_path) -> None:
+@pytest.mark.parametrize("controller", ["supervised_ac", "supervised_ac_pm"])
+def test_strict_mode_equals_the_in_process_learner(tmp_path, controller) -> None:
     """Three processes, strict mode: every bid is made on weights that include every
     earlier transition, so the run equals `simulate --controller supervised_ac` bit for
-    bit (learning, blending from interval 50, exploration and all)."""
+    bit (learning, blending from interval 50, exploration and all); the same with the
+    price-maker supervisor, whose price response the bidder learns as it goes."""
     cfg = _config(tmp_path, "2018-06-06T00:00:00")  # 193 intervals
-    run = start("run", tmp_path, "run", "--config", str(cfg), "--controllers", "supervised_ac",
-                "--out", str(tmp_path / "run"), "--no-figures")
+    run = start("run", tmp_path, "run", "--config", str(cfg), "--controllers", controller,
+                "--out", str(tmp_path / "run"), "--no-figures", "--no-report", "--no-view")
     assert run.wait(300) == 0, run.output()
-    got = (tmp_path / "run" / "supervised_ac" / "intervals.csv").read_text()
-    assert got == simulate_csv_controller(cfg, tmp_path / "sim", "supervised_ac")
+    got = (tmp_path / "run" / controller / "intervals.csv").read_text()
+    assert got == simulate_csv_controller(cfg, tmp_path / "sim", controller)
     rows = got.splitlines()
     assert rows[0].endswith("actor_bid_power_mw,k,policy_version")
     assert rows[-1].split(",")[-1] == "192"  # the last bid acted on 192 learned transitions
-    summary = json.loads((tmp_path / "run" / "supervised_ac" / "summary.json").read_text())
-    assert summary["violations_after_shield"] == 0 and summary["controller"] == "supervised_ac"
+    summary = json.loads((tmp_path / "run" / controller / "summary.json").read_text())
+    assert summary["violations_after_shield"] == 0 and summary["controller"] == controller
+
+
+@pytest.mark.parametrize("controller", ["mpc_pm_known", "mpc_pm_learned"])
+def test_price_maker_mpc_over_zenoh_equals_the_in_process_run(tmp_path, controller) -> None:
+    cfg = _config(tmp_path, "2018-06-04T00:00:00")  # 97 intervals
+    run = start("run", tmp_path, "run", "--config", str(cfg), "--controllers", controller,
+                "--out", str(tmp_path / "run"), "--no-figures", "--no-report", "--no-view")
+    assert run.wait(300) == 0, run.output()
+    got = (tmp_path / "run" / controller / "intervals.csv").read_text()
+    assert got == simulate_csv_controller(cfg, tmp_path / "sim", controller)
 
 
 def test_bad_weights_are_rejected_by_a_running_bidder(tmp_path) -> None:
