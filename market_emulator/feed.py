@@ -220,6 +220,11 @@ class SeasonalNaive:
     def ready(self) -> bool:
         return self._last is not None
 
+    @property
+    def last_price_aud_per_mwh(self) -> float | None:
+        """The last price observed (the MarketState's last clearing price)."""
+        return self._last[0] if self._last is not None else None
+
     def forecast(self, t: int, horizon: int) -> tuple[tuple[float, ...], tuple[float, ...], str]:
         """Prices and demand for ``t .. t + horizon - 1`` (from what is known before ``t``),
         and which method gave them: ``seasonal_naive``, ``persistence`` (no day of history

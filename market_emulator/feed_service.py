@@ -260,6 +260,7 @@ class FeedService(EmulatorService):
             def status(s: str) -> None:
                 self._publish(pubs["status"], k.status, MarketStatus(
                     market_id=k.market_id, epoch=self.epoch, status=s,
+                    # A feed has no known end: the intervals settled so far.
                     next_interval_id=next_t, intervals=self.summary.intervals))
 
             def telemetry(t_applied: int) -> Telemetry:
@@ -296,7 +297,7 @@ class FeedService(EmulatorService):
                     next_t = t + 1
                     continue
                 t = next_t
-                end = first_end + (t + 0) * self.step  # this interval's end
+                end = first_end + t * self.step  # this interval's end
                 prices, demand, how = fc.forecast(t, cfg.mpc.horizon)
                 floor, cap = self._limits(end)
                 st = MarketState(
@@ -304,7 +305,7 @@ class FeedService(EmulatorService):
                     interval_hours=self.hours, step_of_day=self._step_of_day(end),
                     steps_per_day=self.steps_per_day,
                     price_forecast_aud_per_mwh=prices, demand_forecast_mw=demand,
-                    last_clearing_price_aud_per_mwh=fc._last[0] if fc._last else None,
+                    last_clearing_price_aud_per_mwh=fc.last_price_aud_per_mwh,
                     price_cap_aud_per_mwh=cap, price_floor_aud_per_mwh=floor,
                     epoch=self.epoch, forecast_source=how,
                     gate_closure_unix_s=None if lockstep or self.live else

@@ -225,3 +225,30 @@ def test_dispatchis_from_nemweb_reaches_the_market_keys(tmp_path) -> None:
     c = got[0]
     assert (c.interval_end, c.clearing_price_aud_per_mwh, c.demand_mw) == (
         "2025-12-27T00:05:00", expected[0].price_aud_per_mwh, expected[0].demand_mw)
+
+
+def test_a_missing_day_is_a_reported_gap_never_filled(tmp_path) -> None:
+    src = tmp_path / "reports"
+    src.mkdir()
+    for n in (DAYS[0], DAYS[2]):  # the middle day never arrives
+        (src / n).write_bytes((REPORTS / n).read_bytes())
+    cfg = feed_config(tmp_path)
+    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    out = tmp_path / "feed"
+    feed = start("feed", tmp_path, "feed", "--config", str(cfg), "--source", str(src),
+                 "--out", str(out), "--listen", ep)
+    bidder = start("bidder", tmp_path, "bidder", "--config", str(cfg), "--connect", ep,
+                   "--exit-on-finish")
+    try:
+        assert feed.wait(180) == 0, feed.output()[-3000:]
+        assert bidder.wait(30) == 0, bidder.output()[-3000:]
+    finally:
+        feed.stop()
+        bidder.stop()
+    table = check_accounting(out, [DAYS[0], DAYS[2]])  # every price is a real one
+    ids = [int(r["interval_id"]) for r in table]
+    assert ids == list(range(1, PER_DAY)) + list(range(2 * PER_DAY, 3 * PER_DAY))
+    summary = json.loads((out / "summary.json").read_text())
+    gaps = summary["feed"]["gaps"]
+    assert len(gaps) == 1 and gaps[0]["missing_intervals"] == PER_DAY
+    assert summary["feed"]["filled_intervals"] == 0
