@@ -224,6 +224,17 @@ def write_seeds_report(config: ScenarioConfig, out_dir: Path,
                          f"{format(d['std'], fmt)} ({format(d['min'], fmt)} – "
                          f"{format(d['max'], fmt)})")
         lines.append(f"| {m} | " + " | ".join(cells) + " |")
-    lines += ["", f"Oracle: {first['oracle']['revenue_per_day_aud']:,.0f} AUD/day.", "", _WHY, ""]
+    lines += ["", f"Oracle: {first['oracle']['revenue_per_day_aud']:,.0f} AUD/day."]
+    mean = {c: out[c]["revenue_per_day_aud"]["mean"] for c in controllers  # type: ignore[index]
+            if "revenue_per_day_aud" in out[c]}  # type: ignore[operator]
+    pm = [c for c in ("mpc_pm_known", "mpc_pm_learned") if c in mean]
+    for learner in ("supervised_ac", "supervised_ac_pm"):
+        if learner in mean and pm:
+            best = max(pm, key=mean.__getitem__)
+            r = mean[learner] / mean[best]
+            lines += ["", f"`{learner}` earns {r:.2f} x `{best}` (means over seeds): the "
+                      "learner " + ("still beats" if r > 1 else "does not beat")
+                      + " a supervisor that knows its own price impact."]
+    lines += ["", _WHY, ""]
     (out_dir / "report.md").write_text("\n".join(lines))
     return out
