@@ -34,7 +34,7 @@ bench: $(STAMP)
 
 # Beyond the paper (README): every controller over 3 seeds with the report, the held-out
 # months, the market-power sweep (paper stack, SA1; fleet stack, four regions) and the
-# other players against history. About 35 minutes on 2 cores.
+# other players against history. About 40 minutes on 2 cores.
 beyond: $(STAMP)
 	$(BIN)/pricemaker run --config configs/paper.yaml --no-view --seeds 3 --out runs/beyond \
 		--controllers mpc supervised_ac mpc_pm_known mpc_pm_learned supervised_ac_pm
@@ -45,6 +45,9 @@ beyond: $(STAMP)
 		--controllers supervised_ac supervised_ac_pm mpc_pm_learned
 	$(BIN)/pricemaker sweep --config configs/fleet.yaml --out runs/sweep-fleet \
 		--regions SA1 VIC1 NSW1 QLD1 --power-mw 100 300 600 --duration-h 3.43
+	$(BIN)/pricemaker sweep --config configs/fleet.yaml --out runs/sweep-fleet-learners \
+		--regions SA1 VIC1 NSW1 QLD1 --power-mw 300 --duration-h 3.43 \
+		--controllers supervised_ac supervised_ac_pm mpc_pm_learned
 	$(BIN)/pricemaker players --out runs/players
 
 # Rebuild the shipped dataset from the raw AEMO reports (needs ../shared/data/aemo).
