@@ -206,6 +206,18 @@ class PriceTakerMPC:
             res = prob.qp.results
             iters += int(res.info.iter)
             if res.info.status != proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED:
+                # Last resort, seen at battery sizes other than the paper's: proxsuite's
+                # more conservative proximal settings, with more iterations.
+                st = prob.qp.settings
+                keep = (st.default_rho, st.default_mu_in, st.max_iter)
+                st.default_rho, st.default_mu_in, st.max_iter = 1e-3, 1e-1, 50_000
+                st.initial_guess = proxsuite.proxqp.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS
+                prob.qp.solve()
+                st.default_rho, st.default_mu_in, st.max_iter = keep
+                st.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START
+                res = prob.qp.results
+                iters += int(res.info.iter)
+            if res.info.status != proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED:
                 prob.x = prob.z = None
                 form.problems.pop(mode, None)
                 raise MPCError(f"proxsuite did not solve the {mode} QP: {res.info.status}")
