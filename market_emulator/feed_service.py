@@ -242,16 +242,7 @@ class FeedService(EmulatorService):
             return round((end - first_end) / self.step)  # type: ignore[operator]
 
         with open_session(self.zenoh) as session:
-            market = QOS["market"].publisher_kwargs()
-            pubs = {name: session.declare_publisher(key, **market) for name, key in (
-                ("state", k.state), ("status", k.status), ("clearing", k.clearing),
-                ("dispatch", k.dispatch(agent)), ("telemetry", k.telemetry(agent)))}
-            subs = [session.declare_subscriber(k.bids, self._on_bid),
-                    session.liveliness().declare_subscriber(k.alive_all("bidder"), self._on_alive,
-                                                            history=True)]
-            queryables = [session.declare_queryable(key, self._on_query)
-                          for key in (k.state, k.telemetry(agent), k.status, k.dispatch(agent))]
-            token = session.liveliness().declare_token(k.alive("emulator", k.market_id))
+            pubs, declared = self._join(session)
             next_t = 0
             if state is not None:
                 next_t = interval_id(last) + 1  # type: ignore[arg-type]
@@ -391,11 +382,7 @@ class FeedService(EmulatorService):
             self._publish(pubs["telemetry"], k.telemetry(agent), telemetry(next_t - 1))
             status("finished" if not self.stop.is_set() else "failed")
             self._drain_late(session, next_t)
-            token.undeclare()
-            for q in queryables:
-                q.undeclare()
-            for s in subs:
-                s.undeclare()
+            self._leave(declared)
         self.stop.set()  # the source thread ends with us
         csv_file.close()
         wall = time.perf_counter() - started

@@ -190,6 +190,21 @@ def _decode(data: bytes) -> str:
         return data.decode("latin-1")
 
 
+def _zip_reports(archive: str | Path | io.BytesIO, name: str, label: str,
+                 strict: bool) -> Iterator[MmsReport]:
+    """Each CSV member of a zip (a file or bytes); ``name`` names the sources, ``label``
+    the zip in errors."""
+    try:
+        with zipfile.ZipFile(archive) as z:
+            members = [m for m in z.namelist() if m.lower().endswith(".csv")]
+            if not members:
+                raise MmsFormatError(f"{label}: zip holds no .csv report")
+            for member in members:
+                yield _parse_lines(_decode(z.read(member)), f"{name}:{member}", strict)
+    except (zipfile.BadZipFile, zlib.error, EOFError, OSError) as exc:
+        raise MmsFormatError(f"{label}: unreadable zip ({exc})") from exc
+
+
 def read_reports(path: str | Path, *, strict: bool = False) -> Iterator[MmsReport]:
     """Yield one :class:`MmsReport` per CSV in ``path`` (a ``.zip`` or a ``.csv`` file).
 
@@ -197,16 +212,7 @@ def read_reports(path: str | Path, *, strict: bool = False) -> Iterator[MmsRepor
     """
     path = Path(path)
     if path.suffix.lower() == ".zip":
-        try:
-            with zipfile.ZipFile(path) as archive:
-                members = [m for m in archive.namelist() if m.lower().endswith(".csv")]
-                if not members:
-                    raise MmsFormatError(f"{path}: zip holds no .csv report")
-                for member in members:
-                    data = archive.read(member)
-                    yield _parse_lines(_decode(data), f"{path.name}:{member}", strict)
-        except (zipfile.BadZipFile, zlib.error, EOFError, OSError) as exc:
-            raise MmsFormatError(f"{path}: unreadable zip ({exc})") from exc
+        yield from _zip_reports(path, path.name, str(path), strict)
     else:
         yield _parse_lines(_decode(path.read_bytes()), path.name, strict)
 
@@ -214,15 +220,7 @@ def read_reports(path: str | Path, *, strict: bool = False) -> Iterator[MmsRepor
 def reports_from_bytes(name: str, data: bytes, *, strict: bool = False) -> list[MmsReport]:
     """The reports in a downloaded file (a zip of CSVs, or one CSV), by its name."""
     if name.lower().endswith(".zip"):
-        try:
-            with zipfile.ZipFile(io.BytesIO(data)) as archive:
-                members = [m for m in archive.namelist() if m.lower().endswith(".csv")]
-                if not members:
-                    raise MmsFormatError(f"{name}: zip holds no .csv report")
-                return [_parse_lines(_decode(archive.read(m)), f"{name}:{m}", strict)
-                        for m in members]
-        except (zipfile.BadZipFile, zlib.error, EOFError) as exc:
-            raise MmsFormatError(f"{name}: unreadable zip ({exc})") from exc
+        return list(_zip_reports(io.BytesIO(data), name, name, strict))
     return [_parse_lines(_decode(data), name, strict)]
 
 

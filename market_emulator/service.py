@@ -245,6 +245,28 @@ class EmulatorService:
         return False
 
     # ------------------------------------------------------------ run
+    def _join(self, session) -> tuple[dict[str, object], list]:
+        """The market's side of a session: a publisher per market key, the bid and
+        bidder-liveliness subscriptions, the queryables and the liveliness token (give
+        the list to :meth:`_leave`)."""
+        k, agent = self.keys, self.agent_id
+        market = QOS["market"].publisher_kwargs()
+        pubs = {name: session.declare_publisher(key, **market) for name, key in (
+            ("state", k.state), ("status", k.status), ("clearing", k.clearing),
+            ("dispatch", k.dispatch(agent)), ("telemetry", k.telemetry(agent)))}
+        subs = [session.declare_subscriber(k.bids, self._on_bid),
+                session.liveliness().declare_subscriber(k.alive_all("bidder"), self._on_alive,
+                                                        history=True)]
+        queryables = [session.declare_queryable(key, self._on_query)
+                      for key in (k.state, k.telemetry(agent), k.status, k.dispatch(agent))]
+        token = session.liveliness().declare_token(k.alive("emulator", k.market_id))
+        return pubs, [token, *queryables, *subs]
+
+    @staticmethod
+    def _leave(declared: list) -> None:
+        for d in declared:
+            d.undeclare()
+
     def _publish(self, pub, key: str, message) -> None:
         payload = encode(message)
         with self._latest_lock:
@@ -266,20 +288,11 @@ class EmulatorService:
         log.info("emulator %s: epoch %s, %d intervals, %s clock", k.market_id, self.epoch,
                  scenario.n_intervals, self.clock_cfg.mode)
         with open_session(self.zenoh) as session:
-            market = QOS["market"].publisher_kwargs()
-            pubs = {name: session.declare_publisher(key, **market) for name, key in (
-                ("state", k.state), ("status", k.status), ("clearing", k.clearing),
-                ("dispatch", k.dispatch(agent)), ("telemetry", k.telemetry(agent)))}
+            pubs, declared = self._join(session)
             pubs["merit_order"] = session.declare_publisher(k.merit_order,
                                                             **QOS["view"].publisher_kwargs())
             offer_prices = tuple(np.asarray(scenario.offer_price_aud_per_mwh, float).tolist())
             offer_mws = tuple(np.asarray(scenario.offer_mw, float).tolist())
-            subs = [session.declare_subscriber(k.bids, self._on_bid),
-                    session.liveliness().declare_subscriber(k.alive_all("bidder"), self._on_alive,
-                                                            history=True)]
-            queryables = [session.declare_queryable(key, self._on_query)
-                          for key in (k.state, k.telemetry(agent), k.status, k.dispatch(agent))]
-            token = session.liveliness().declare_token(k.alive("emulator", k.market_id))
 
             def status(s: str) -> None:
                 self._publish(pubs["status"], k.status, MarketStatus(
@@ -357,11 +370,7 @@ class EmulatorService:
             status("finished" if complete else "failed")
             # Bids that arrived after the last gate are counted too.
             self._drain_late(session, env.interval_id)
-            token.undeclare()
-            for q in queryables:
-                q.undeclare()
-            for s in subs:
-                s.undeclare()
+            self._leave(declared)
         wall = time.perf_counter() - started
         extra: dict[str, object] = {
             "wall_time_s": wall,

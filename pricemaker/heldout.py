@@ -25,9 +25,9 @@ from multiprocessing import get_context
 from pathlib import Path
 
 import msgspec
-import numpy as np
 
 from pricemaker.config import ScenarioConfig
+from pricemaker.report import spread
 
 __all__ = ["heldout", "split_config"]
 
@@ -76,12 +76,6 @@ def _run(job: _Job) -> dict:
             "train": {k: train[k] for k in keep}, "test": {k: test[k] for k in keep}}
 
 
-def _stats(values: list[float]) -> dict[str, float]:
-    a = np.asarray(values, dtype=float)
-    return {"mean": float(a.mean()), "std": float(a.std(ddof=1)) if a.size > 1 else 0.0,
-            "min": float(a.min()), "max": float(a.max()), "n": int(a.size)}
-
-
 def heldout(config: ScenarioConfig, split: datetime, out_dir: Path, *,
             controllers: tuple[str, ...] = LEARNING + REFERENCE, seeds: int = 3,
             workers: int | None = None) -> dict:
@@ -112,15 +106,15 @@ def heldout(config: ScenarioConfig, split: datetime, out_dir: Path, *,
         for span in ("train", "test"):
             rev = [r[span]["revenue_per_day_aud"] for r in mine]
             entry[span] = {
-                "revenue_per_day_aud": _stats(rev),
-                "ratio_to_oracle": _stats([v / oracle[span] for v in rev]),
-                "cleared_share": _stats([r[span]["cleared_share"] for r in mine]),
+                "revenue_per_day_aud": spread(rev),
+                "ratio_to_oracle": spread([v / oracle[span] for v in rev]),
+                "cleared_share": spread([r[span]["cleared_share"] for r in mine]),
                 "violations_after_shield": int(sum(r[span]["violations_after_shield"]
                                                    for r in mine)),
             }
-        entry["gap_revenue_per_day_aud"] = _stats(
+        entry["gap_revenue_per_day_aud"] = spread(
             [r["test"]["revenue_per_day_aud"] - r["train"]["revenue_per_day_aud"] for r in mine])
-        entry["gap_ratio_to_oracle"] = _stats(
+        entry["gap_ratio_to_oracle"] = spread(
             [r["test"]["revenue_per_day_aud"] / oracle["test"]
              - r["train"]["revenue_per_day_aud"] / oracle["train"] for r in mine])
         entry["runs"] = mine

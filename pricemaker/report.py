@@ -187,6 +187,13 @@ def _markdown(config: ScenarioConfig, comparison: dict, summaries: dict) -> str:
     return "\n".join(lines)
 
 
+def spread(values: list[float]) -> dict[str, float]:
+    """Mean, sample standard deviation (0 for one value), min, max and count over seeds."""
+    a = np.asarray(values, dtype=float)
+    return {"mean": float(a.mean()), "std": float(a.std(ddof=1)) if a.size > 1 else 0.0,
+            "min": float(a.min()), "max": float(a.max()), "n": int(a.size)}
+
+
 def write_seeds_report(config: ScenarioConfig, out_dir: Path,
                        per_seed: dict[int, dict[str, object]]) -> dict[str, object]:
     """Mean and spread over seeds of each controller's figures (``comparison.json`` and
@@ -203,9 +210,7 @@ def write_seeds_report(config: ScenarioConfig, out_dir: Path,
         for m in metrics:
             values = [per_seed[s][c][m] for s in seeds if per_seed[s][c][m] is not None]
             if values:
-                a = np.asarray(values, dtype=float)
-                entry[m] = {"mean": float(a.mean()), "std": float(a.std(ddof=1)) if a.size > 1
-                            else 0.0, "min": float(a.min()), "max": float(a.max())}
+                entry[m] = spread(values)
         entry["per_seed"] = {str(s): per_seed[s][c] for s in seeds}
         out[c] = entry
     (out_dir / "comparison.json").write_text(json.dumps(out, indent=2) + "\n")
