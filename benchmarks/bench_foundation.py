@@ -28,11 +28,11 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from bidder.mpc import PriceTakerMPC  # noqa: E402
+from foundation.battery import soe_after  # noqa: E402
+from foundation.config import load_config  # noqa: E402
 from market_emulator.clearing import clear  # noqa: E402
 from market_emulator.scenario import build_scenario  # noqa: E402
-from pricemaker.battery import soe_after  # noqa: E402
-from pricemaker.config import load_config  # noqa: E402
-from pricemaker.simulate import make_controller, run_simulation, simulate  # noqa: E402
+from pricemaker.simulate import controller_for, run_simulation, simulate  # noqa: E402
 from tests.market_emulator.test_clearing_nempy import nempy_clear  # noqa: E402
 from tests.reference.milp_mpc import solve_milp  # noqa: E402
 
@@ -134,7 +134,7 @@ def main() -> None:
     print("3. paper MPC run (5,809 intervals)")
     scenario = build_scenario(paper)
     t0 = time.perf_counter()
-    r = run_simulation(scenario, make_controller("mpc", scenario))
+    r = run_simulation(scenario, controller_for("mpc", scenario))
     loop = time.perf_counter() - t0
     with tempfile.TemporaryDirectory() as d:
         t0 = time.perf_counter()

@@ -31,8 +31,12 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from gateway.session import QOS, ZenohConfig, open_session  # noqa: E402
-from pricemaker.services import free_tcp_port  # noqa: E402
+from gateway.session import (  # noqa: E402
+    QOS,
+    ZenohConfig,
+    free_tcp_port,  # noqa: E402
+    open_session,
+)
 
 
 def bench_rtt(n: int) -> None:

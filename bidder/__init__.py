@@ -1,2 +1,2 @@
-"""The bidder: price-taker MPC supervisor, shield (and, later, policy, blend, reward and
-the bidder service)."""
+"""The bidder (floor 4): MPC supervisors (price-taker and price-maker), the shield, the
+learned controllers (blend, reward), the controller registry, the bidder core and service."""

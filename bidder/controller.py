@@ -14,8 +14,8 @@ from typing import Protocol
 import numpy as np
 
 from bidder.mpc import MPCError, MPCPlan, PriceTakerMPC
+from foundation.config import BatteryConfig, MPCConfig
 from gateway.messages import Bid, MarketState, Telemetry
-from pricemaker.config import BatteryConfig, MPCConfig
 
 __all__ = ["Controller", "ControllerOutput", "MPCController", "MPCProblem"]
 

@@ -28,8 +28,8 @@ import torch
 
 from bidder.controller import ControllerOutput, MPCController
 from bidder.shield import ShieldDecision, Violations
+from foundation.config import BatteryConfig, MPCConfig, SupervisedACConfig
 from gateway.messages import Bid, MarketState, Telemetry, Transition
-from pricemaker.config import BatteryConfig, MPCConfig, SupervisedACConfig
 
 __all__ = ["Policy", "RiskSchedule", "SupervisedACController", "TransitionSink", "observation",
            "penalty_aud"]

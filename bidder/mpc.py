@@ -43,10 +43,10 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
-from bidder._proxsuite import proxsuite
 
-from pricemaker.battery import SOE_TOLERANCE_MWH
-from pricemaker.config import BatteryConfig, MPCConfig
+from bidder._proxsuite import proxsuite
+from foundation.battery import SOE_TOLERANCE_MWH
+from foundation.config import BatteryConfig, MPCConfig
 
 __all__ = ["MPCError", "MPCPlan", "PriceTakerMPC"]
 

@@ -22,7 +22,9 @@ from collections import Counter
 from dataclasses import dataclass, field
 
 from bidder.agent import BidderCore
+from bidder.registry import LEARNED_CONTROLLERS, make_controller
 from bidder.shield import Shield
+from foundation.config import ConfigError, ScenarioConfig
 from gateway.keys import Keys
 from gateway.messages import (
     Dispatch,
@@ -38,7 +40,6 @@ from gateway.messages import (
     encode,
 )
 from gateway.session import QOS, ZenohConfig, open_session
-from pricemaker.config import ScenarioConfig
 
 __all__ = ["BidderService", "BidderStats", "SEQUENCE_PER_INTERVAL"]
 
@@ -108,10 +109,7 @@ class BidderService:
         self._last_dispatch = -1
         self._outbox: dict[tuple[str, int], tuple[bytes, float]] = {}
         self._holder = None
-        from pricemaker.simulate import LEARNED_CONTROLLERS
-
         if controller in LEARNED_CONTROLLERS:
-            from pricemaker.config import ConfigError
             from trainer.weights import PolicyHolder
 
             if config.supervised_ac.k_schedule == "adaptive":
@@ -123,21 +121,10 @@ class BidderService:
             self._holder = PolicyHolder(config.supervised_ac, self.agent_id)
 
     def _new_core(self) -> BidderCore:
-        from pricemaker.simulate import energy_hours, make_controller, supervisor_for
-
-        if self._holder is not None:
-            from bidder.learned import SupervisedACController
-
-            cfg = self.config
-            ctrl = SupervisedACController(cfg.battery, energy_hours(cfg), cfg.mpc,
-                                          cfg.supervised_ac, seed=cfg.seed,
-                                          agent_id=self.agent_id, policy=self._holder,
-                                          sink=self._send_transition,
-                                          name=self.controller_name,
-                                          supervisor=supervisor_for(self.controller_name, cfg))
-        else:
-            ctrl = make_controller(self.controller_name, self.config)
-        return BidderCore(ctrl, Shield(self.config.battery, energy_hours(self.config)),
+        learner = ({"policy": self._holder, "sink": self._send_transition}
+                   if self._holder is not None else {})
+        ctrl = make_controller(self.controller_name, self.config, **learner)
+        return BidderCore(ctrl, Shield(self.config.battery, self.config.energy_hours),
                           self.agent_id)
 
     # ------------------------------------------------------------ callbacks: queue only

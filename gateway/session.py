@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import logging
+import socket
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Literal
@@ -20,7 +21,8 @@ from typing import Annotated, Literal
 import msgspec
 from msgspec import Meta
 
-__all__ = ["QOS", "Qos", "SessionError", "ZenohConfig", "open_session", "zenoh_config"]
+__all__ = ["QOS", "Qos", "SessionError", "ZenohConfig", "free_tcp_port", "open_session",
+           "zenoh_config"]
 
 log = logging.getLogger(__name__)
 
@@ -152,3 +154,10 @@ QOS: dict[str, Qos] = {
     # Rejections are advisory: their count in the summary is what is authoritative.
     "error": Qos("DATA", "DROP"),
 }
+
+
+def free_tcp_port() -> int:
+    """A TCP port on loopback that nothing listens on now (for a local endpoint)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])

@@ -1,2 +1,3 @@
-"""The market side: AEMO data, other players' offers, uniform-price clearing, the battery
-plant, the in-process environment (and, later, the emulator service and feed adapter)."""
+"""The market side (floor 3): AEMO data, other players' offers, uniform-price clearing,
+the battery plant, the in-process environment, the perfect-foresight oracle, the emulator
+service and the real-feed adapter."""

@@ -40,7 +40,8 @@ from pathlib import Path
 
 import numpy as np
 
-from bidder.shield import Shield
+from foundation.config import ScenarioConfig
+from foundation.feasibility import check_bid
 from gateway.messages import (
     Bid,
     Clearing,
@@ -64,7 +65,6 @@ from market_emulator.nemweb import FetchError, ReportSource
 from market_emulator.plant import BatteryPlant
 from market_emulator.price_limits import nem_price_limits
 from market_emulator.service import EmulatorService
-from pricemaker.config import ScenarioConfig
 
 __all__ = ["FeedService", "FeedSummary", "STATE_FILE"]
 
@@ -198,7 +198,6 @@ class FeedService(EmulatorService):
                                 max_fill_intervals=self.feed_cfg.max_fill_intervals,
                                 last_published=last)
         fc = SeasonalNaive(self.steps_per_day)
-        audit = Shield(cfg.battery, self.hours)
         ready: deque[FeedInterval] = deque()
         ended = False
         csv_path = self.out_dir / "intervals.csv"
@@ -340,7 +339,7 @@ class FeedService(EmulatorService):
                 it = ready.popleft()
                 offer = None if bid is None or bid.abstain else bid
                 self.summary.bids += offer is not None
-                after = audit.check(offer, st, tel)
+                after = check_bid(cfg.battery, self.hours, offer, st, tel)
                 res, rejected = self._settle(plant, it, offer)
                 revenue += res.revenue_aud
                 self.summary.cleared += res.dispatched_power_mw != 0.0

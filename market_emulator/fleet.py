@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pricemaker.config import FleetConfig, FleetRule
+from foundation.config import FleetConfig, FleetRule
 
 __all__ = ["FleetError", "FleetStack", "fleet_stack", "shipped_fleet_path"]
 

@@ -1,6 +1,6 @@
 """The battery plant: the one place the state of energy changes.
 
-The energy model is :mod:`pricemaker.battery` (shared with the MPC and the shield).
+The energy model is :mod:`foundation.battery` (shared with the MPC and the shield).
 
 A dispatch beyond the power limits or one that would leave the energy limits is an
 :class:`InfeasibleDispatchError`: never a silent clip. Round-off up to
@@ -13,8 +13,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from pricemaker.battery import POWER_TOLERANCE_MW, SOE_TOLERANCE_MWH, soe_after
-from pricemaker.config import BatteryConfig
+from foundation.battery import POWER_TOLERANCE_MW, SOE_TOLERANCE_MWH, soe_after
+from foundation.config import BatteryConfig
 
 __all__ = ["BatteryPlant", "InfeasibleDispatchError"]
 

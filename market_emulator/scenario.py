@@ -16,10 +16,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from foundation.config import ScenarioConfig
 from market_emulator.clearing import merit_order
 from market_emulator.dataset import DatasetError, PriceDataset, load_dataset
 from market_emulator.price_limits import PriceLimits, nem_price_limits
-from pricemaker.config import ScenarioConfig
 
 __all__ = ["Scenario", "build_scenario", "other_offers"]
 

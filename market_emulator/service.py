@@ -9,7 +9,7 @@ Outputs: ``state``, ``status``, ``clearing``, ``dispatch/<agent>`` (market keys)
 Each interval: publish the plant's Telemetry (state of energy after the last interval),
 then MarketState; collect bids until gate closure; clear; publish Clearing and Dispatch;
 record the row. The rows and the summary are those of ``pricemaker simulate`` (the same
-:func:`pricemaker.outputs.interval_record`), plus the service's counts.
+:func:`foundation.records.interval_record`), plus the service's counts.
 
 Bid rule (stated once): a bid counts if it decodes, its agent id is the key's and the
 scenario's battery, it answers the current epoch and the interval whose gate is open,
@@ -25,7 +25,6 @@ cleared as no bid and its Dispatch says why.
 from __future__ import annotations
 
 import logging
-import os
 import queue
 import threading
 import time
@@ -33,12 +32,13 @@ import uuid
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 
 import msgspec
 import numpy as np
 
-from bidder.shield import Shield
+from foundation.config import ScenarioConfig
+from foundation.feasibility import check_bid
+from foundation.records import IntervalRecord, interval_record, summarize
 from gateway.keys import Keys
 from gateway.messages import (
     Bid,
@@ -54,8 +54,6 @@ from gateway.messages import (
 from gateway.session import QOS, ZenohConfig, open_session
 from market_emulator.env import MarketEnv
 from market_emulator.scenario import Scenario, build_scenario
-from pricemaker.config import ScenarioConfig
-from pricemaker.outputs import IntervalRecord, interval_record, summarize
 
 __all__ = ["EmulatorResult", "EmulatorService", "new_epoch"]
 
@@ -278,7 +276,6 @@ class EmulatorService:
         scenario = build_scenario(cfg)
         env = MarketEnv(scenario, market_id=self.keys.market_id, agent_id=self.agent_id)
         env.reset(seed=cfg.seed)
-        audit = Shield(cfg.battery, scenario.energy_hours)
         k, agent = self.keys, self.agent_id
         lockstep = self.clock_cfg.mode == "lockstep"
         window_s = scenario.interval_hours * 3600.0 / self.clock_cfg.speed
@@ -307,6 +304,7 @@ class EmulatorService:
                                 self.clock_cfg.start_timeout_s)
             status("running")
             t0 = self._now()
+            gate_closed_at = t0
             self._published_at = t0
             while not env.done and not self.stop.is_set():
                 t = env.interval_id
@@ -332,7 +330,7 @@ class EmulatorService:
                     break  # stopped during the gate: this interval is not cleared
                 offer = None if bid is None or bid.abstain else bid
                 no_bid += bid is None
-                after = audit.check(offer, state, telemetry)
+                after = check_bid(cfg.battery, scenario.energy_hours, offer, state, telemetry)
                 outcome = env.step_bid(offer)
                 records.append(interval_record(outcome, bid, violation_after_shield=after.any))
                 c = outcome.clearing
@@ -418,19 +416,3 @@ def _percentiles(values_s: list[float]) -> dict[str, float]:
     ms = np.asarray(values_s) * 1e3
     return {"p50": float(np.percentile(ms, 50)), "p99": float(np.percentile(ms, 99)),
             "max": float(ms.max()), "n": int(ms.size)}
-
-
-def run_emulator(config: ScenarioConfig, out_dir: str | Path | None, *,
-                 zenoh: ZenohConfig | None = None, stop: threading.Event | None = None,
-                 figures: bool = False, controller: str = "mpc") -> EmulatorResult:
-    """Run the service and write ``intervals.csv`` and ``summary.json`` (and figures)."""
-    svc = EmulatorService(config, zenoh=zenoh, stop=stop)
-    result = svc.run()
-    result.summary["controller"] = controller
-    if out_dir is not None:
-        from pricemaker.simulate import SimulationResult, write_outputs
-
-        write_outputs(out_dir, SimulationResult(result.scenario, None, result.records,
-                                                result.summary), figures=figures)
-        log.info("emulator wrote %s (pid %d)", out_dir, os.getpid())
-    return result

@@ -1,7 +1,6 @@
-"""pricemaker: a price-maker battery bidding into an electricity market.
-
-Sign convention, used everywhere: power_mw > 0 generates (discharges the battery),
-power_mw < 0 consumes (charges it). Money is AUD, energy MWh, power MW, prices $/MWh.
+"""pricemaker, the application (the top floor): the command line, the in-process run,
+the orchestration of ``pricemaker run``, the report, the sweep, the held-out evaluation
+and the other players' validation. It imports the services' packages; none imports it.
 """
 
 __version__ = "0.1.0"

@@ -9,8 +9,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import matplotlib
 
@@ -18,21 +18,20 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-if TYPE_CHECKING:
-    from pricemaker.simulate import SimulationResult
+from foundation.records import IntervalRecord  # noqa: E402
 
 __all__ = ["write_figures"]
 
 
-def _two_days(path: Path, result: SimulationResult) -> None:
-    s = result.scenario
-    n = min(2 * s.steps_per_day, len(result.records))
-    recs = result.records[:n]
-    x = np.arange(n) * s.interval_hours
+def _two_days(path: Path, records: Sequence[IntervalRecord], controller: str, title: str,
+              interval_hours: float, steps_per_day: int) -> None:
+    n = min(2 * steps_per_day, len(records))
+    recs = records[:n]
+    x = np.arange(n) * interval_hours
     dispatched = np.array([r.dispatched_power_mw for r in recs])
     bid = np.array([r.bid_power_mw for r in recs])
     fig, ax = plt.subplots(figsize=(11, 4.5))
-    width = s.interval_hours * 0.9
+    width = interval_hours * 0.9
     ax.bar(x, np.where(dispatched > 0, dispatched, 0), width, color="tab:orange",
            label="cleared generation (MW)")
     ax.bar(x, np.where(dispatched < 0, dispatched, 0), width, color="tab:blue",
@@ -49,8 +48,7 @@ def _two_days(path: Path, result: SimulationResult) -> None:
     h1, l1 = ax.get_legend_handles_labels()
     h2, l2 = ax2.get_legend_handles_labels()
     ax.legend(h1 + h2, l1 + l2, loc="upper left", fontsize=8, ncol=2)
-    ax.set_title(f"{result.summary['controller']} over two days ({s.config.name}, "
-                 f"{s.config.accounting})")
+    ax.set_title(f"{controller} over two days ({title})")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -70,13 +68,15 @@ def _hist(path: Path, series: dict[str, np.ndarray], xlabel: str, title: str,
     plt.close(fig)
 
 
-def write_figures(out_dir: Path, result: SimulationResult) -> list[Path]:
+def write_figures(out_dir: Path, records: Sequence[IntervalRecord], *, controller: str,
+                  title: str, interval_hours: float, steps_per_day: int) -> list[Path]:
+    """The four figures of one run's ``records`` into ``out_dir`` (created)."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    recs = result.records
-    name = result.summary["controller"]
+    recs = records
+    name = controller
     paths = [out_dir / f for f in ("two_days.png", "clearing_price_distribution.png",
                                    "soe_distribution.png", "bid_distribution.png")]
-    _two_days(paths[0], result)
+    _two_days(paths[0], recs, controller, title, interval_hours, steps_per_day)
     price = np.array([r.clearing_price_aud_per_mwh for r in recs])
     forecast = np.array([r.forecast_price_aud_per_mwh for r in recs])
     bins = np.linspace(min(price.min(), forecast.min()), max(price.max(), forecast.max()), 60)

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import msgspec
 
-from pricemaker.config import ScenarioConfig
+from foundation.config import ScenarioConfig
 from pricemaker.report import spread
 
 __all__ = ["heldout", "split_config"]
@@ -58,8 +58,9 @@ class _Job:
 
 def _run(job: _Job) -> dict:
     """One controller and seed: train, freeze, test (in a fresh process)."""
+    from bidder.registry import make_controller
     from market_emulator.scenario import build_scenario
-    from pricemaker.simulate import make_controller, run_simulation
+    from pricemaker.simulate import run_simulation
 
     cfg = msgspec.structs.replace(job.config, seed=job.seed)
     train_cfg, test_cfg = split_config(cfg, job.split)

@@ -16,7 +16,7 @@ from pathlib import Path
 import msgspec
 import numpy as np
 
-from pricemaker.config import ScenarioConfig
+from foundation.config import ScenarioConfig
 
 __all__ = ["REGIONS", "against_history", "players_report"]
 

@@ -15,11 +15,12 @@ from pathlib import Path
 
 import numpy as np
 
+from foundation.config import ScenarioConfig
 from market_emulator.oracle import solve_oracle
 from market_emulator.scenario import build_scenario
-from pricemaker.config import ScenarioConfig
 
-__all__ = ["PAPER_TABLE_II", "write_report", "write_seeds_report"]
+__all__ = ["PAPER_TABLE_II", "comparison_table", "spread", "summary_table", "text_table",
+           "write_report", "write_seeds_report"]
 
 log = logging.getLogger(__name__)
 
@@ -243,3 +244,80 @@ def write_seeds_report(config: ScenarioConfig, out_dir: Path,
     lines += ["", _WHY, ""]
     (out_dir / "report.md").write_text("\n".join(lines))
     return out
+
+
+def text_table(headers: list[str], rows: list[list[str]]) -> str:
+    """Columns aligned for a terminal: the first left, the others right."""
+    widths = [max(len(h), *(len(r[i]) for r in rows)) if rows else len(h)
+              for i, h in enumerate(headers)]
+
+    def line(cells: list[str]) -> str:
+        return "  ".join(c.ljust(w) if i == 0 else c.rjust(w)
+                         for i, (c, w) in enumerate(zip(cells, widths, strict=True)))
+
+    return "\n".join([line(headers), line(["-" * w for w in widths]), *map(line, rows)])
+
+
+def _mean(v: object) -> float | None:
+    """A figure of one seed, or the mean of a spread over seeds."""
+    if isinstance(v, dict):
+        return float(v["mean"])
+    return None if v is None else float(v)
+
+
+def _cell(v: object, fmt: str) -> str:
+    if v is None:
+        return "–"
+    if isinstance(v, dict):
+        if v.get("n", 1) > 1:
+            return f"{format(v['mean'], fmt)} ± {format(v['std'], fmt)}"
+        v = v["mean"]
+    return format(v, fmt)
+
+
+def comparison_table(comparison: dict) -> str:
+    """The run's comparison for the terminal: one row per controller and the oracle."""
+    from bidder.registry import INFO
+
+    names = [c for c in comparison if c not in ("oracle", "other_players_against_history",
+                                                "seeds")]
+    rows = []
+    for c in names:
+        e = comparison[c]
+        sup = INFO[c].supervisor if c in INFO else ""
+        ratio = None
+        if sup and sup in comparison:
+            mine, theirs = _mean(e["revenue_per_day_aud"]), _mean(
+                comparison[sup]["revenue_per_day_aud"])
+            ratio = mine / theirs if theirs else None
+        rows.append([c, _cell(e["revenue_per_day_aud"], ",.0f"),
+                     _cell(e.get("ratio_to_oracle"), ".1%"),
+                     f"{ratio:.2f} x {sup}" if ratio is not None else "–",
+                     _cell(e["cleared_share"], ".0%"),
+                     _cell(e["violations_before_shield_share"], ".1%"),
+                     _cell(e["violations_after_shield"], ".0f")])
+    o = comparison["oracle"]
+    rows.append(["oracle (perfect foresight)", f"{o['revenue_per_day_aud']:,.0f}", "100.0%",
+                 "–", "–", "–", "–"])
+    seeds = comparison.get("seeds")
+    title = (f"Comparison over seeds {', '.join(map(str, seeds))} (mean ± std)" if seeds
+             else "Comparison")
+    return title + "\n\n" + text_table(
+        ["controller", "$/day", "of oracle", "x supervisor", "cleared",
+         "caught by shield", "after shield"], rows)
+
+
+def summary_table(s: dict) -> str:
+    """One run's summary for the terminal."""
+    rows = [["revenue per day (price x MW x h)", f"{s['revenue_per_day_aud']:,.2f} $"],
+            ["intervals (days)", f"{s['intervals']} ({s['days']:.2f})"],
+            ["share of bid MW cleared", f"{s['cleared_share']:.1%}"],
+            ["generator bids (of bids)", f"{s['generator_bid_share']:.1%}"],
+            ["bids caught by the shield", f"{s['violations_before_shield_share']:.2%}"],
+            ["violations after the shield", f"{s['violations_after_shield']}"],
+            ["paper_figure (paper's accounting)", f"{s['paper_figure']:,.1f}"],
+            ["authors_code_revenue_per_day", f"{s['authors_code_revenue_per_day']:,.1f}"]]
+    if "wall_time_s" in s:
+        rows.append(["wall time", f"{s['wall_time_s']:.1f} s"])
+    return (f"{s['scenario']} / {s['controller']} ({s['accounting']} accounting, seed "
+            f"{s['seed']})\n\n" + text_table(["", "value"], rows))

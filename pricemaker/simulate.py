@@ -15,77 +15,30 @@ from pathlib import Path
 
 from bidder.agent import BidderCore
 from bidder.controller import Controller, MPCController
+from bidder.registry import make_controller
 from bidder.shield import Shield
+from foundation.config import ScenarioConfig
+from foundation.feasibility import check_bid
+from foundation.records import IntervalRecord, interval_record, summarize, write_records
 from market_emulator.env import MarketEnv
 from market_emulator.scenario import Scenario, build_scenario
-from pricemaker.config import ScenarioConfig
-from pricemaker.outputs import (IntervalRecord, interval_record, summarize, write_intervals_csv,
-                                write_summary)
 
-__all__ = ["CONTROLLERS", "LEARNED_CONTROLLERS", "PAPER_CONTROLLERS", "SimulationResult", "energy_hours", "make_controller", "run_simulation", "simulate",
-           "write_outputs"]
+__all__ = ["SimulationResult", "controller_for", "run_simulation", "simulate", "write_outputs"]
 
 log = logging.getLogger(__name__)
 
-CONTROLLERS = ("mpc", "supervised_ac", "mpc_pm_known", "mpc_pm_learned", "supervised_ac_pm")
-"""``mpc``: the paper's price-taker MPC. ``supervised_ac``: the paper's learner.
-``mpc_pm_known`` / ``mpc_pm_learned``: the price-maker-aware MPC with the emulator's
-stack known, or its price response learned online (:mod:`bidder.price_maker`).
-``supervised_ac_pm``: the paper's learner supervised by ``mpc_pm_learned``."""
-LEARNED_CONTROLLERS = ("supervised_ac", "supervised_ac_pm")
-"""The controllers with a learner (a trainer in the distributed run)."""
-PAPER_CONTROLLERS = ("mpc", "supervised_ac")
-"""What ``pricemaker run`` runs by default: the paper's experiment."""
-
-
-def energy_hours(config: ScenarioConfig) -> float:
-    """Hours of energy one interval's MW move (the interval length; 1 h under the
-    ``faithful`` accounting), from the config alone: a bidder needs no market data."""
-    return 1.0 if config.accounting == "faithful" else config.data.resolution_min / 60.0
-
-
-def supervisor_for(name: str, cfg: ScenarioConfig):
-    """The supervisor of a learned controller (None: the paper's price-taker MPC)."""
-    return make_controller("mpc_pm_learned", cfg) if name == "supervised_ac_pm" else None
-
-
-def make_controller(name: str, scenario: Scenario | ScenarioConfig, *,
-                    record: bool = False) -> Controller:
-    cfg = scenario.config if isinstance(scenario, Scenario) else scenario
-    if name == "mpc":
-        return MPCController(cfg.battery, energy_hours(cfg), cfg.mpc,
-                             agent_id=cfg.services.agent_id, record=record)
-    if name in LEARNED_CONTROLLERS:
-        from bidder.learned import SupervisedACController
-
-        return SupervisedACController(cfg.battery, energy_hours(cfg), cfg.mpc, cfg.supervised_ac,
-                                      seed=cfg.seed, agent_id=cfg.services.agent_id, name=name,
-                                      supervisor=supervisor_for(name, cfg))
-    if name in ("mpc_pm_known", "mpc_pm_learned"):
-        import numpy as np
-
-        from bidder.price_maker import KnownCurve, LearnedCurve, PriceMakerMPCController
-
-        if name == "mpc_pm_known":
-            from market_emulator.scenario import other_offers
-
-            price, mw = ((scenario.offer_price_aud_per_mwh, scenario.offer_mw)
-                         if isinstance(scenario, Scenario) else other_offers(cfg))
-            response = KnownCurve(np.asarray(price, float), np.asarray(mw, float),
-                                  window_mw=max(cfg.battery.max_discharge_mw,
-                                                cfg.battery.max_charge_mw))
-        else:
-            response = LearnedCurve()
-        return PriceMakerMPCController(cfg.battery, energy_hours(cfg), cfg.mpc,
-                                       agent_id=cfg.services.agent_id, record=record,
-                                       response=response, name=name)
-    raise ValueError(f"unknown controller {name!r} (known: {', '.join(CONTROLLERS)})")
+def controller_for(name: str, scenario: Scenario, *, record: bool = False) -> Controller:
+    """The controller ``name`` for a built scenario (a known-stack controller is given the
+    scenario's own stack)."""
+    return make_controller(name, scenario.config, record=record,
+                           stack=(scenario.offer_price_aud_per_mwh, scenario.offer_mw))
 
 
 @dataclass
 class SimulationResult:
     scenario: Scenario
-    controller: Controller
+    controller: Controller | None
+    """None for a run read back from the emulator service."""
     records: list[IntervalRecord]
     summary: dict[str, object]
 
@@ -104,7 +57,6 @@ def run_simulation(
     core = BidderCore(controller, shield, env.agent_id)
     # The market's own check of the applied bid, independent of the bidder's shield: a
     # shield bug cannot hide here.
-    audit = Shield(cfg.battery, scenario.energy_hours)
     records: list[IntervalRecord] = []
     observe = getattr(controller, "observe", None)  # a learning controller's feedback
     wants_counterfactual = getattr(controller, "wants_counterfactual", False)
@@ -115,7 +67,7 @@ def run_simulation(
         telemetry = env.telemetry()
         bid = core.act(state, telemetry)
         offer = None if bid.abstain else bid
-        after = audit.check(offer, state, telemetry)
+        after = check_bid(cfg.battery, scenario.energy_hours, offer, state, telemetry)
         learns = observe is not None and core.last_decision is not None
         # Only the adaptive risk rule uses the supervisor's counterfactual: clear twice
         # only for it.
@@ -159,7 +111,7 @@ def simulate(
 ) -> SimulationResult:
     """Build the scenario, run it, and write ``intervals.csv``, ``summary.json`` and figures."""
     scenario = build_scenario(config)
-    controller = make_controller(controller_name, scenario, record=record)
+    controller = controller_for(controller_name, scenario, record=record)
     result = run_simulation(scenario, controller, progress=progress)
     if out_dir is not None:
         write_outputs(out_dir, result, figures=figures)
@@ -170,11 +122,12 @@ def write_outputs(out_dir: str | Path, result: SimulationResult, *, figures: boo
     """``intervals.csv``, ``summary.json`` and (when asked) ``figures/`` of one run: the
     same for the in-process run and the emulator service."""
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    write_intervals_csv(out / "intervals.csv", result.records)
-    write_summary(out / "summary.json", result.summary)
+    write_records(out, result.records, result.summary)
     if figures:
         from pricemaker.figures import write_figures  # matplotlib only when asked
 
-        write_figures(out / "figures", result)
+        s = result.scenario
+        write_figures(out / "figures", result.records, controller=str(result.summary["controller"]),
+                      title=f"{s.config.name}, {s.config.accounting}",
+                      interval_hours=s.interval_hours, steps_per_day=s.steps_per_day)
     log.info("wrote %s", out)

@@ -26,9 +26,9 @@ from pathlib import Path
 import msgspec
 import numpy as np
 
-from pricemaker.config import ScenarioConfig
+from foundation.config import ScenarioConfig
 
-__all__ = ["COLUMNS", "sweep", "sized"]
+__all__ = ["COLUMNS", "sized", "sweep", "sweep_table"]
 
 log = logging.getLogger(__name__)
 
@@ -63,7 +63,7 @@ class _Point:
 def _run_point(p: _Point) -> list[dict]:
     from market_emulator.oracle import solve_oracle
     from market_emulator.scenario import build_scenario
-    from pricemaker.simulate import make_controller, run_simulation
+    from pricemaker.simulate import controller_for, run_simulation
 
     cfg = sized(p.config, p.region, p.power_mw, p.duration_h)
     scenario = build_scenario(cfg)
@@ -75,7 +75,7 @@ def _run_point(p: _Point) -> list[dict]:
     common = {"region": p.region, "power_mw": p.power_mw, "duration_h": p.duration_h,
               "energy_mwh": p.power_mw * p.duration_h, "no_battery_unserved_share": unserved}
     for c in p.controllers:
-        result = run_simulation(scenario, make_controller(c, scenario))
+        result = run_simulation(scenario, controller_for(c, scenario))
         s = result.summary
         moved = [(r.clearing_price_aud_per_mwh, b) for r, b in zip(result.records, base)
                  if r.dispatched_power_mw != 0.0]
@@ -140,3 +140,16 @@ def _plot(path: Path, region: str, rows: list[dict], durations_h: tuple[float, .
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def sweep_table(rows: list[dict]) -> str:
+    """The sweep for the terminal: one row per grid point and controller."""
+    from pricemaker.report import text_table
+
+    body = [[r["region"], f"{r['power_mw']:g}", f"{r['duration_h']:g}", r["controller"],
+             f"{r['revenue_per_day_aud']:,.0f}",
+             f"{r['ratio_to_oracle']:.1%}" if r["ratio_to_oracle"] is not None else "–",
+             f"{r['cleared_share']:.0%}" if r["cleared_share"] is not None else "–",
+             f"{r['mpc_failures']}"] for r in rows]
+    return text_table(["region", "MW", "hours", "controller", "$/day", "of oracle", "cleared",
+                       "failed plans"], body)

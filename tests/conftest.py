@@ -32,7 +32,7 @@ def aemo_dir() -> Path:
 
 @pytest.fixture(scope="session")
 def paper_config():
-    from pricemaker.config import load_config
+    from foundation.config import load_config
 
     return load_config(PAPER_CONFIG)
 

@@ -26,6 +26,7 @@ from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from foundation.config import ScenarioConfig
 from gateway.keys import Keys
 from gateway.messages import (
     MessageError,
@@ -36,7 +37,6 @@ from gateway.messages import (
     encode,
 )
 from gateway.session import QOS, ZenohConfig, open_session
-from pricemaker.config import ScenarioConfig
 from trainer.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from trainer.supervised_ac import SupervisedAC, transition_tensordict
 from trainer.weights import encode_weights

@@ -40,7 +40,7 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
 
-from pricemaker.config import SupervisedACConfig
+from foundation.config import SupervisedACConfig
 
 __all__ = ["OBS_DIM", "ACT_DIM", "RunningNorm", "SupervisedAC", "UpdateStats", "actor_mean",
            "actor_network", "transition_tensordict"]

@@ -17,9 +17,15 @@ from safetensors import SafetensorError
 from safetensors.torch import load as st_load
 from safetensors.torch import save as st_save
 
+from foundation.config import SupervisedACConfig
 from gateway.messages import PolicyWeights
-from pricemaker.config import SupervisedACConfig
-from trainer.supervised_ac import OBS_DIM, RunningNorm, SupervisedAC, actor_mean, actor_network
+from trainer.supervised_ac import (
+    OBS_DIM,
+    RunningNorm,
+    SupervisedAC,
+    actor_mean,
+    actor_network,
+)
 
 __all__ = ["PolicyHolder", "WeightsError", "encode_weights", "policy_tensors"]
 

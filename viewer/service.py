@@ -21,9 +21,9 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from foundation.config import ScenarioConfig
 from gateway.keys import Keys
 from gateway.session import ZenohConfig, open_session
-from pricemaker.config import ScenarioConfig
 from viewer.blueprint import blueprint
 from viewer.model import ViewModel
 from viewer.sink import RerunSink, RerunTarget

@@ -8,8 +8,8 @@ from dataclasses import dataclass
 from bidder.agent import BidderCore
 from bidder.controller import ControllerOutput
 from bidder.shield import Shield
+from foundation.config import BatteryConfig
 from gateway.messages import Bid, MarketState, Telemetry
-from pricemaker.config import BatteryConfig
 
 BATTERY = BatteryConfig(energy_capacity_mwh=100, max_discharge_mw=50, max_charge_mw=50,
                         initial_soe_mwh=50)

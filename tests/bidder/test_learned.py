@@ -11,7 +11,7 @@ import pytest
 
 from bidder.learned import RiskSchedule, penalty_aud
 from bidder.shield import Violations
-from pricemaker.config import SupervisedACConfig
+from foundation.config import SupervisedACConfig
 
 
 def test_paper_risk_schedule() -> None:
@@ -44,15 +44,15 @@ def test_penalty_weights_each_violation() -> None:
 
 @pytest.fixture(scope="module")
 def short_run(paper_config):
-    from pricemaker.simulate import make_controller, run_simulation
     from market_emulator.scenario import build_scenario
+    from pricemaker.simulate import controller_for, run_simulation
 
     cfg = msgspec.structs.replace(
         paper_config, data=msgspec.structs.replace(paper_config.data, end=datetime(2018, 6, 14)),
         supervised_ac=msgspec.structs.replace(paper_config.supervised_ac, k_hold_intervals=100))
     scenario = build_scenario(cfg)
-    controller = make_controller("supervised_ac", scenario)
-    mpc = run_simulation(scenario, make_controller("mpc", scenario))
+    controller = controller_for("supervised_ac", scenario)
+    mpc = run_simulation(scenario, controller_for("mpc", scenario))
     return run_simulation(scenario, controller), controller, mpc
 
 
@@ -86,7 +86,11 @@ def test_learned_run_is_safe_and_learns(short_run) -> None:
 
 
 def test_csv_has_the_learner_columns(short_run, tmp_path) -> None:
-    from pricemaker.outputs import INTERVAL_COLUMNS, LEARNER_COLUMNS, write_intervals_csv
+    from foundation.records import (
+        INTERVAL_COLUMNS,
+        LEARNER_COLUMNS,
+        write_intervals_csv,
+    )
 
     result, _, mpc = short_run
     write_intervals_csv(tmp_path / "a.csv", result.records)

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from bidder.mpc import MPCError, PriceTakerMPC
+from foundation.battery import soe_after
+from foundation.config import BatteryConfig, MPCConfig
 from market_emulator.dataset import load_dataset
-from pricemaker.battery import soe_after
-from pricemaker.config import BatteryConfig, MPCConfig
 from tests.reference.milp_mpc import solve_milp
 
 REL_GAP = 1e-3  # the issue's bound: within 0.1 % of the MILP
@@ -100,17 +100,18 @@ def test_plans_depend_on_their_inputs_alone(paper_config):
     builds they drift apart within a few dozen intervals: bidder/_proxsuite.py)."""
     from bidder._proxsuite import BUILD
     from market_emulator.scenario import build_scenario
-    from pricemaker.simulate import make_controller, run_simulation
+    from pricemaker.simulate import controller_for, run_simulation
 
     assert BUILD == "proxsuite_pywrap"
-    import msgspec
     from datetime import datetime
+
+    import msgspec
 
     cfg = msgspec.structs.replace(paper_config, data=msgspec.structs.replace(
         paper_config.data, end=datetime(2018, 6, 9)))
     scenario = build_scenario(cfg)
-    first = run_simulation(scenario, make_controller("mpc", scenario, record=True)).records
+    first = run_simulation(scenario, controller_for("mpc", scenario, record=True)).records
     clutter = [np.random.default_rng(i).random(97 + i) for i in range(300)]  # move the heap
-    second = run_simulation(scenario, make_controller("mpc", scenario)).records
+    second = run_simulation(scenario, controller_for("mpc", scenario)).records
     del clutter
     assert first == second

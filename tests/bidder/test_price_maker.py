@@ -7,10 +7,15 @@ import numpy as np
 import pytest
 
 from bidder.mpc import PriceTakerMPC
-from bidder.price_maker import KnownCurve, LearnedCurve, PriceMakerMPCController, merit_price
+from bidder.price_maker import (
+    KnownCurve,
+    LearnedCurve,
+    PriceMakerMPCController,
+    merit_price,
+)
+from foundation.config import BatteryConfig, MPCConfig
 from gateway.messages import MarketState, Telemetry
 from market_emulator.clearing import clear
-from pricemaker.config import BatteryConfig, MPCConfig
 
 BATTERY = BatteryConfig(energy_capacity_mwh=1029.0, max_discharge_mw=300.0, max_charge_mw=300.0)
 H = 0.5  # 30-minute intervals

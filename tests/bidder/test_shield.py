@@ -9,8 +9,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from bidder.shield import Shield
+from foundation.config import BatteryConfig
 from gateway.messages import Bid, MarketState, Telemetry
-from pricemaker.config import BatteryConfig
 
 BATTERY = BatteryConfig(energy_capacity_mwh=1029, max_discharge_mw=300, max_charge_mw=250,
                         soe_min_mwh=10, initial_soe_mwh=10, charge_efficiency=0.95,

@@ -5,8 +5,14 @@ import queue
 
 import pytest
 
-from gateway.session import QOS, SessionError, ZenohConfig, open_session, zenoh_config
-from pricemaker.services import free_tcp_port
+from gateway.session import (
+    QOS,
+    SessionError,
+    ZenohConfig,
+    free_tcp_port,
+    open_session,
+    zenoh_config,
+)
 
 
 def _json(zc, key: str):

@@ -8,8 +8,8 @@ from pathlib import Path
 import msgspec
 import pytest
 
+from foundation.config import ConfigError, FleetConfig, FleetRule, load_config
 from market_emulator.fleet import FleetError, fleet_stack, shipped_fleet_path
-from pricemaker.config import ConfigError, FleetConfig, FleetRule, load_config
 
 REPO = Path(__file__).resolve().parents[2]
 

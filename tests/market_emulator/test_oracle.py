@@ -55,12 +55,12 @@ def test_equals_brute_force_over_every_path(tiny) -> None:
 
 
 def test_bounds_the_mpc_and_converges(paper_config) -> None:
-    from pricemaker.simulate import make_controller, run_simulation
+    from pricemaker.simulate import controller_for, run_simulation
 
     cfg = msgspec.structs.replace(
         paper_config, data=msgspec.structs.replace(paper_config.data, end=datetime(2018, 6, 9)))
     scenario = build_scenario(cfg)
     oracle = solve_oracle(scenario, soe_step_mwh=1.25)
-    mpc = run_simulation(scenario, make_controller("mpc", scenario))
+    mpc = run_simulation(scenario, controller_for("mpc", scenario))
     assert oracle.revenue_aud > mpc.summary["revenue_aud"]
     assert oracle.grid_change < 0.005

@@ -2,8 +2,8 @@ from __future__ import annotations
 
 import pytest
 
+from foundation.config import BatteryConfig
 from market_emulator.plant import BatteryPlant, InfeasibleDispatchError
-from pricemaker.config import BatteryConfig
 
 SPEC = BatteryConfig(energy_capacity_mwh=100, max_discharge_mw=50, max_charge_mw=40,
                      charge_efficiency=0.9, discharge_efficiency=0.8, initial_soe_mwh=50)

@@ -9,9 +9,10 @@ from datetime import datetime
 import msgspec
 import pytest
 
+from bidder.registry import make_controller
 from market_emulator.scenario import build_scenario
 from pricemaker.heldout import heldout, split_config
-from pricemaker.simulate import make_controller, run_simulation
+from pricemaker.simulate import run_simulation
 
 
 def short(paper_config):

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from pricemaker.outputs import INTERVAL_COLUMNS
+from foundation.records import INTERVAL_COLUMNS
 from tests.conftest import PAPER_CONFIG, REPO
 
 
@@ -121,9 +121,12 @@ def test_cli_simulate_writes_the_outputs(tmp_path):
     proc = pricemaker("simulate", "--config", str(short_config(tmp_path)), "--controller", "mpc",
                       "--out", str(out), "--no-progress")
     assert proc.returncode == 0, proc.stderr
-    printed = json.loads(proc.stdout[:proc.stdout.rindex("}") + 1])
     summary = json.loads((out / "summary.json").read_text())
-    assert printed["revenue_aud"] == summary["revenue_aud"] and summary["intervals"] == 97
+    # The terminal shows the summary as a table; its figures are the file's.
+    line = next(x for x in proc.stdout.splitlines() if x.startswith("revenue per day"))
+    assert line.split()[-2] == f"{summary['revenue_per_day_aud']:,.2f}"
+    assert f"{summary['intervals']} ({summary['days']:.2f})" in proc.stdout
+    assert summary["intervals"] == 97
     assert len(read_rows(out / "intervals.csv")) == 97
     assert len(list((out / "figures").glob("*.png"))) == 4
 

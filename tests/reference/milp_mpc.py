@@ -12,7 +12,7 @@ import highspy
 import numpy as np
 import scipy.sparse as sp
 
-from pricemaker.config import BatteryConfig
+from foundation.config import BatteryConfig
 
 
 @dataclass(frozen=True)

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import msgspec
 
-from pricemaker.config import ScenarioConfig, load_config
+from foundation.config import ScenarioConfig, load_config
 from tests.conftest import PAPER_CONFIG, REPO
 
 START = "2018-06-02T00:00:00"

@@ -10,8 +10,7 @@ import pytest
 
 from gateway.keys import Keys
 from gateway.messages import Bid, MarketState, decode, encode
-from gateway.session import QOS, SessionError, ZenohConfig, open_session
-from pricemaker.services import free_tcp_port
+from gateway.session import QOS, SessionError, ZenohConfig, free_tcp_port, open_session
 from tests.conftest import REPO
 from tests.services.helpers import simulate_csv, start, wait_for, write_config
 

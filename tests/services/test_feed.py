@@ -15,10 +15,9 @@ import pytest
 
 from gateway.keys import Keys
 from gateway.messages import Clearing, MarketState
-from gateway.session import ZenohConfig, open_session
+from gateway.session import ZenohConfig, free_tcp_port, open_session
 from market_emulator.feed import intervals_of_report
 from market_emulator.mms import read_report
-from pricemaker.services import free_tcp_port
 from tests.market_emulator.nemweb_server import NemwebServer
 from tests.market_emulator.test_nemweb import DAYS, DIS, PP, REPORTS, dispatchis_zip
 from tests.services.helpers import (

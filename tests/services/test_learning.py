@@ -12,12 +12,16 @@ import pytest
 import torch
 from safetensors.torch import save as st_save
 
+from foundation.config import load_config
 from gateway.keys import Keys
 from gateway.messages import MarketState, PolicyWeights, decode, encode
-from gateway.session import QOS, ZenohConfig, open_session
-from pricemaker.config import SupervisedACConfig, load_config
-from pricemaker.services import free_tcp_port
-from tests.services.helpers import simulate_csv_controller, start, wait_for, write_config
+from gateway.session import QOS, ZenohConfig, free_tcp_port, open_session
+from tests.services.helpers import (
+    simulate_csv_controller,
+    start,
+    wait_for,
+    write_config,
+)
 
 KEYS = Keys()
 
@@ -178,7 +182,6 @@ def test_two_bidders_on_two_markets_stream_to_one_trainer(tmp_path, policy) -> N
     """Two emulators (markets m1 and m2, batteries b1 and b2), two bidders (async) and one
     trainer: it learns every transition of both, and a shared policy carries what one
     battery learned into the other's bids."""
-    import csv
 
     trainer_ep = _ep()
     configs, emus, bidders = [], [], []

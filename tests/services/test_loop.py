@@ -8,13 +8,11 @@ import math
 import threading
 import time
 
-import msgspec
 import pytest
 
 from gateway.keys import Keys
 from gateway.messages import Bid, Dispatch, MarketState, encode
-from gateway.session import QOS, ZenohConfig, open_session
-from pricemaker.services import free_tcp_port
+from gateway.session import QOS, ZenohConfig, free_tcp_port, open_session
 from tests.services.helpers import (
     Observer,
     drain,

@@ -9,7 +9,7 @@ import socket
 import numpy as np
 
 from gateway.keys import Keys
-from pricemaker.services import free_tcp_port
+from gateway.session import free_tcp_port
 from tests.services.helpers import simulate_csv, start, wait_for, write_config
 from viewer.blueprint import view_contents
 from viewer.readback import read_recording

@@ -14,7 +14,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from pricemaker.config import SupervisedACConfig
+from foundation.config import SupervisedACConfig
 from trainer.supervised_ac import SupervisedAC
 
 CFG = SupervisedACConfig(supervised_lr=0.01, policy_gradient_lr=0.02, critic_lr=0.03,

@@ -9,8 +9,8 @@ import pytest
 import torch
 from safetensors.torch import save as st_save
 
+from foundation.config import SupervisedACConfig
 from gateway.messages import PolicyWeights, decode, encode
-from pricemaker.config import SupervisedACConfig
 from tests.trainer.test_supervised_ac import transition
 from trainer.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from trainer.supervised_ac import SupervisedAC

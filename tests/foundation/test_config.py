@@ -4,7 +4,7 @@ from pathlib import Path
 
 import pytest
 
-from pricemaker.config import ConfigError, load_config
+from foundation.config import ConfigError, load_config
 from tests.conftest import PAPER_CONFIG
 
 

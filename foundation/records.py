@@ -21,18 +21,14 @@ from collections import Counter
 from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
-
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import numpy as np
 
 from gateway.messages import Bid, BidInfo
 
-if TYPE_CHECKING:
-    from market_emulator.env import IntervalOutcome
-
-__all__ = ["INTERVAL_COLUMNS", "LEARNER_COLUMNS", "IntervalRecord", "interval_record", "package_versions",
-           "summarize", "write_intervals_csv", "write_summary"]
+__all__ = ["INTERVAL_COLUMNS", "LEARNER_COLUMNS", "IntervalRecord", "Outcome", "interval_record",
+           "package_versions", "summarize", "write_intervals_csv", "write_records", "write_summary"]
 
 INTERVAL_COLUMNS = (
     "interval_end",
@@ -86,7 +82,26 @@ class IntervalRecord:
     policy_version: int | None = None
 
 
-def interval_record(outcome: IntervalOutcome, bid: Bid | None, *,
+class Cleared(Protocol):
+    price_aud_per_mwh: float
+    battery_dispatch_mw: float
+    unserved_mw: float
+
+
+class Outcome(Protocol):
+    """What a market reports of one interval (the emulator's
+    :class:`~market_emulator.env.IntervalOutcome` is one)."""
+
+    interval_end: np.datetime64
+    demand_mw: float
+    forecast_price_aud_per_mwh: float
+    rejected: str | None
+    clearing: Cleared
+    soe_mwh: float
+    revenue_aud: float
+
+
+def interval_record(outcome: Outcome, bid: Bid | None, *,
                     violation_after_shield: bool) -> IntervalRecord:
     """The row of one interval: the market's outcome and the bid the bidder sent (with
     its :class:`~gateway.messages.BidInfo`); the same function for both runs."""
@@ -205,3 +220,10 @@ def summarize(records: list[IntervalRecord], *, scenario: str, controller: str,
 
 def write_summary(path: Path, summary: dict[str, object]) -> None:
     path.write_text(json.dumps(summary, indent=2) + "\n")
+
+
+def write_records(out_dir: Path, records: list[IntervalRecord], summary: dict[str, object]) -> None:
+    """``intervals.csv`` and ``summary.json`` of one run, in ``out_dir`` (created)."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    write_intervals_csv(out_dir / "intervals.csv", records)
+    write_summary(out_dir / "summary.json", summary)

@@ -1,26 +1,27 @@
-"""Process entry points of the services, and ``pricemaker run``: the loop as OS processes.
+"""``pricemaker run``'s loop as OS processes: for each controller, the emulator, the
+bidder, the trainer (learned controllers) and the live view.
 
-Each service runs in its own process, opens its Zenoh session there, and stops cleanly on
-SIGINT or SIGTERM (the emulator then writes what it has cleared, marked incomplete).
-``run_loop`` starts the emulator and the bidder as separate processes (a fresh
-interpreter each: no Zenoh state crosses a ``fork``), waits for them, and stops both on
-Ctrl-C or when either fails.
+Each service runs in its own process (:mod:`pricemaker.processes`: a fresh interpreter,
+its own process group, dead with its parent), opens its Zenoh session there, and stops
+cleanly on SIGINT or SIGTERM (the emulator then writes what it has cleared, marked
+incomplete). :func:`run_loop` waits for them, and stops them all on Ctrl-C, SIGTERM or
+when one fails.
 """
 
 from __future__ import annotations
 
 import logging
-import signal
-import socket
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
 from pathlib import Path
 
-__all__ = ["RunFailed", "free_tcp_port", "install_stop_handlers", "run_loop"]
+from bidder.registry import LEARNED_CONTROLLERS
+from gateway.session import free_tcp_port
+from pricemaker.processes import Child, start
+
+__all__ = ["RunFailed", "run_loop"]
 
 log = logging.getLogger(__name__)
 
@@ -29,59 +30,12 @@ class RunFailed(RuntimeError):
     """A service of the loop failed; the text says which and how."""
 
 
-class StopEvent(threading.Event):
-    """Set by SIGINT or SIGTERM; remembers which (exit with ``128 + signum``)."""
-
-    signum: int | None = None
-
-    @property
-    def exit_code(self) -> int:
-        return 128 + self.signum if self.signum else 0
-
-
-def install_stop_handlers() -> StopEvent:
-    """SIGINT and SIGTERM set the returned event (the service finishes its step and stops)."""
-    stop = StopEvent()
-
-    def handler(signum, frame) -> None:  # noqa: ARG001
-        log.info("signal %d: stopping", signum)
-        stop.signum = signum
-        stop.set()
-
-    signal.signal(signal.SIGINT, handler)
-    signal.signal(signal.SIGTERM, handler)
-    return stop
-
-
-def free_tcp_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-@dataclass
-class _Proc:
-    name: str
-    popen: subprocess.Popen
-
-    def stop(self, grace_s: float = 10.0) -> int:
-        if self.popen.poll() is None:
-            self.popen.send_signal(signal.SIGTERM)
-            try:
-                self.popen.wait(grace_s)
-            except subprocess.TimeoutExpired:
-                log.warning("%s did not stop in %.0f s: killed", self.name, grace_s)
-                self.popen.kill()
-                self.popen.wait()
-        return int(self.popen.returncode)
-
-
 def _cli(*args: str) -> list[str]:
     return [sys.executable, "-m", "pricemaker.cli", *args]
 
 
 def _start_view(name: str, out: Path, common: list[str], flags: list[str],
-                view: Sequence[str], baseline: Path | None) -> tuple[_Proc | None, str | None]:
+                view: Sequence[str], baseline: Path | None) -> tuple[Child | None, str | None]:
     """The live view of one loop, listening; ``(None, None)`` when it does not come up
     (the run goes on without it)."""
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
@@ -89,16 +43,16 @@ def _start_view(name: str, out: Path, common: list[str], flags: list[str],
     out.mkdir(parents=True, exist_ok=True)
     ready.unlink(missing_ok=True)
     words = list(view) or ["save", str(out / "recording.rrd")]
-    proc = _Proc("view", subprocess.Popen(_cli(
+    proc = start("view", _cli(
         *flags, "view", *common, "--listen", endpoint, "--label", name, "--exit-on-finish",
         "--ready-file", str(ready), "--rerun", *words,
-        *(["--baseline", str(baseline)] if baseline else []))))
+        *(["--baseline", str(baseline)] if baseline else [])))
     # Only the start waits for the view (so that it sees the first interval), and not long.
     deadline = time.monotonic() + 20.0
     while not ready.exists():
-        if proc.popen.poll() is not None or time.monotonic() > deadline:
+        if proc.poll() is not None or time.monotonic() > deadline:
             log.warning("%s: the live view did not start (exit %s): running without it",
-                        name, proc.popen.poll())
+                        name, proc.poll())
             proc.stop(2.0)
             return None, None
         time.sleep(0.02)
@@ -121,8 +75,6 @@ def run_loop(config: Path, controllers: Sequence[str], out_dir: Path, *,
         endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
         common = ["--config", str(config), *extra_args]
         flags = ["-v"] if verbose else []
-        from pricemaker.simulate import LEARNED_CONTROLLERS
-
         learns = name in LEARNED_CONTROLLERS
         viewer, view_ep = None, None
         if view is not None:
@@ -142,26 +94,26 @@ def run_loop(config: Path, controllers: Sequence[str], out_dir: Path, *,
             # A new run learns from scratch: a checkpoint left by an earlier one is not resumed.
             (out / "trainer.ckpt").unlink(missing_ok=True)
             trainer_ep = f"tcp/127.0.0.1:{free_tcp_port()}"
-            trainer = _Proc("trainer", subprocess.Popen(_cli(
+            trainer = start("trainer", _cli(
                 *flags, "trainer", *common, "--listen", trainer_ep, "--connect", endpoint,
-                *to_view, "--checkpoint", str(out / "trainer.ckpt"))))
+                *to_view, "--checkpoint", str(out / "trainer.ckpt")))
             connects += ["--connect", trainer_ep]
-        emu = _Proc("emulator", subprocess.Popen(_cli(
+        emu = start("emulator", _cli(
             *flags, "emulator", *common, "--controller", name, "--out", str(out),
-            "--listen", endpoint, *to_view, *([] if figures else ["--no-figures"]))))
-        bid = _Proc("bidder", subprocess.Popen(_cli(
-            *flags, "bidder", *common, "--controller", name, *connects, "--exit-on-finish")))
+            "--listen", endpoint, *to_view, *([] if figures else ["--no-figures"])))
+        bid = start("bidder", _cli(
+            *flags, "bidder", *common, "--controller", name, *connects, "--exit-on-finish"))
         procs = tuple(p for p in (emu, bid, trainer) if p is not None)
         try:
             while True:
-                rc_emu, rc_bid = emu.popen.poll(), bid.popen.poll()
+                rc_emu, rc_bid = emu.poll(), bid.poll()
                 if rc_emu is not None:
                     if rc_emu != 0:
                         for p in procs[1:]:
                             p.stop()
                         raise RunFailed(f"{name}: the emulator exited with code {rc_emu}")
                     try:  # the bidder ends by itself once it sees the run finished
-                        bid.popen.wait(15.0)
+                        bid.wait(15.0)
                     except subprocess.TimeoutExpired:
                         bid.stop()
                     if trainer is not None:
@@ -173,7 +125,7 @@ def run_loop(config: Path, controllers: Sequence[str], out_dir: Path, *,
                             p.stop()
                     raise RunFailed(f"{name}: the bidder exited with code {rc_bid} "
                                     "before the run finished")
-                if trainer is not None and trainer.popen.poll() is not None:
+                if trainer is not None and trainer.poll() is not None:
                     emu.stop()
                     bid.stop()
                     raise RunFailed(f"{name}: the trainer exited with code "
@@ -186,7 +138,7 @@ def run_loop(config: Path, controllers: Sequence[str], out_dir: Path, *,
             raise
         if viewer is not None:
             try:  # it ends by itself once it has seen the run finish
-                viewer.popen.wait(15.0)
+                viewer.wait(15.0)
             except subprocess.TimeoutExpired:
                 viewer.stop()
             if viewer.popen.returncode != 0:
@@ -194,3 +146,28 @@ def run_loop(config: Path, controllers: Sequence[str], out_dir: Path, *,
                             name, viewer.popen.returncode)
         outputs[name] = out
     return outputs
+
+
+def rerun_binary() -> Path:
+    """The Rerun viewer binary that rerun-sdk's wheel ships (its ``rerun`` script is a
+    Python wrapper that would leave the binary running if only the wrapper were stopped)."""
+    import rerun_cli
+
+    return Path(rerun_cli.__file__).with_name("rerun")
+
+
+def start_viewer(kind: str, web_port: int = 9090) -> tuple[Child, str, str | None]:
+    """A Rerun viewer for every loop of a run: ``spawn`` (a native window, its gRPC server
+    on a free port) or ``serve-web`` (the web viewer on ``web_port``, gRPC on a free
+    port). Returns the child (stop it: :meth:`Child.stop`), the URL the views connect
+    to, and the address a browser opens (serve-web)."""
+    grpc_port = free_tcp_port()
+    url = f"rerun+http://127.0.0.1:{grpc_port}/proxy"
+    if kind == "spawn":
+        child = start("viewer", [str(rerun_binary()), "--port", str(grpc_port),
+                                 "--hide-welcome-screen", "--expect-data-soon"])
+        return child, url, None
+    child = start("viewer", [str(rerun_binary()), "--serve-web", "--port", str(grpc_port),
+                             "--web-viewer-port", str(web_port),
+                             "--server-memory-limit", "1GB"])
+    return child, url, f"http://127.0.0.1:{web_port}/?url={url}"

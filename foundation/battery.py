@@ -14,7 +14,7 @@ two agree.
 
 from __future__ import annotations
 
-from pricemaker.config import BatteryConfig
+from foundation.config import BatteryConfig
 
 __all__ = ["POWER_TOLERANCE_MW", "SOE_TOLERANCE_MWH", "soe_after"]
 

@@ -302,6 +302,18 @@ class ScenarioConfig(_Section):
     feed: FeedConfig = FeedConfig()
     """The real-market feed adapter (only ``pricemaker feed`` reads it)."""
 
+    @property
+    def interval_hours(self) -> float:
+        """Length of one interval, hours."""
+        return self.data.resolution_min / 60.0
+
+    @property
+    def energy_hours(self) -> float:
+        """Hours of energy one interval's MW move: the interval length, or 1 h under the
+        ``faithful`` accounting (the authors' code). From the config alone: a bidder
+        needs no market data."""
+        return 1.0 if self.accounting == "faithful" else self.interval_hours
+
 
 def load_config(path: str | Path, **overrides: object) -> ScenarioConfig:
     """Read, decode and validate a scenario YAML; ``overrides`` replace top-level fields."""

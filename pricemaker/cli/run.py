@@ -1,0 +1,103 @@
+"""``pricemaker run``: the experiment as separate processes over Zenoh (emulator, bidder,
+trainer and live view per controller), then the oracle and the report; it ends with the
+comparison as a table."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from bidder.registry import CONTROLLERS, PAPER_CONTROLLERS
+from pricemaker.cli.common import add_clock_args, add_rerun_args
+
+
+def register(sub) -> None:
+    run = sub.add_parser("run", help="the loop as separate processes: emulator and bidder")
+    run.add_argument("--config", required=True, type=Path)
+    run.add_argument("--controllers", nargs="+", default=list(PAPER_CONTROLLERS),
+                     choices=CONTROLLERS, help="default: the paper's, mpc and supervised_ac")
+    run.add_argument("--no-report", action="store_true",
+                     help="skip comparison.json, report.md and the oracle")
+    run.add_argument("--seeds", type=int, default=1,
+                     help="run N seeds (seed, seed+1, ...) into DIR/seed-<n>/ and report "
+                          "mean and spread")
+    run.add_argument("--seed", type=int, default=None,
+                     help="the first seed (default: the config's)")
+    run.add_argument("--out", required=True, type=Path,
+                     help="output directory (one per controller)")
+    run.add_argument("--accounting", choices=("corrected", "faithful"), default=None)
+    run.add_argument("--no-figures", action="store_true")
+    run.add_argument("--no-view", action="store_true", help="run without the live view")
+    add_rerun_args(run)
+    add_clock_args(run.add_argument_group("clock"))
+    run.set_defaults(func=run_command)
+
+
+def run_command(args: argparse.Namespace) -> int:
+    from foundation.config import load_config
+    from pricemaker.experiment import Experiment, run_experiment
+    from pricemaker.launch import RunFailed
+    from pricemaker.processes import Terminated, terminate_on_sigterm
+    from pricemaker.report import comparison_table
+    from viewer.sink import RerunTarget, TargetError
+
+    load_config(args.config)  # fail here, with the reason, before any process starts
+    terminate_on_sigterm()  # SIGTERM unwinds like Ctrl-C: every child is stopped
+    service_args: list[str] = []
+    if args.accounting:
+        service_args += ["--accounting", args.accounting]
+    for flag in ("clock", "gate_timeout_s", "speed"):
+        value = getattr(args, flag)
+        if value is not None:
+            service_args += [f"--{flag.replace('_', '-')}", str(value)]
+    viewer = None
+    view: tuple[str, ...] | None = None
+    try:
+        if not args.no_view:
+            try:
+                target = RerunTarget.parse(args.rerun, Path("recording.rrd"))
+            except TargetError as exc:
+                print(f"pricemaker run: error: {exc}", file=sys.stderr)
+                return 2
+            view = () if (not args.rerun and target.kind == "save") else tuple(target.words())
+            if target.kind in ("spawn", "serve-web"):
+                # One viewer for every loop of the run, stopped with the run.
+                from pricemaker.launch import start_viewer
+
+                viewer, url, web = start_viewer(target.kind, int(target.arg or 9090))
+                view = ("connect", url)
+                if web:
+                    print(f"pricemaker run: web viewer at {web}", flush=True)
+        exp = Experiment(config=args.config, controllers=tuple(args.controllers), out=args.out,
+                         seeds=args.seeds, first_seed=args.seed,
+                         service_args=tuple(service_args), accounting=args.accounting,
+                         report=not args.no_report, figures=not args.no_figures,
+                         verbose=args.verbose, view=view)
+        try:
+            result = run_experiment(exp)
+        except RunFailed as exc:
+            print(f"pricemaker run: {exc}", file=sys.stderr)
+            return 1
+        if result.comparison is not None:
+            print(comparison_table(result.comparison))
+            print(f"report: {result.report.resolve()}; figures: "
+                  f"{(args.out / 'figures').resolve()}")
+        for name, out in result.outputs.items():
+            print(f"{name}: {out.resolve()} (intervals.csv, summary.json, figures/"
+                  f"{', recording.rrd' if (out / 'recording.rrd').exists() else ''})")
+        if viewer is not None:
+            print("pricemaker run: done; the viewer stays up until it is closed or Ctrl-C",
+                  flush=True)
+            viewer.wait()
+        return 0
+    except Terminated:
+        print("pricemaker run: terminated; services stopped", file=sys.stderr)
+        return 143
+    except KeyboardInterrupt:
+        if viewer is None or viewer.poll() is None:
+            print("pricemaker run: interrupted; services stopped", file=sys.stderr)
+        return 130
+    finally:
+        if viewer is not None:
+            viewer.stop(5.0)

@@ -1,0 +1,240 @@
+"""The service subcommands, one process each: ``emulator``, ``bidder``, ``trainer``,
+``view``, ``feed`` and ``router``. Each parses its flags, builds the service from the
+scenario config and runs it until it finishes or SIGINT / SIGTERM stops it."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+from pricemaker.cli.common import (
+    add_network_args,
+    add_rerun_args,
+    peak_rss_mb,
+    service_config,
+)
+from pricemaker.processes import install_stop_handlers
+
+
+def register(sub) -> None:
+    emu = sub.add_parser("emulator", help="the market emulator service")
+    add_network_args(emu)
+    emu.add_argument("--out", required=True, type=Path)
+    emu.add_argument("--no-figures", action="store_true")
+    emu.set_defaults(func=emulator_command)
+
+    bid = sub.add_parser("bidder", help="the bidder service")
+    add_network_args(bid)
+    bid.add_argument("--exit-on-finish", action="store_true",
+                     help="exit once the market reports the run finished")
+    bid.add_argument("--learning", choices=("strict", "async"), default="strict",
+                     help="supervised_ac: strict waits, each interval, for the weights that "
+                          "include every earlier transition; async acts on the latest")
+    bid.add_argument("--weights-timeout-s", type=float, default=30.0)
+    bid.add_argument("--resend-s", type=float, default=5.0,
+                     help="resend a transition the trainer has not acknowledged after this long")
+    bid.set_defaults(func=bidder_command)
+
+    tr = sub.add_parser("trainer", help="the supervised_ac trainer service")
+    add_network_args(tr)
+    tr.add_argument("--checkpoint", type=Path, default=None,
+                    help="checkpoint file (resumed from when it exists)")
+    tr.add_argument("--checkpoint-every", type=int, default=500)
+    tr.add_argument("--publish-every", type=int, default=1,
+                    help="publish the weights every N updates (strict mode needs 1)")
+    tr.add_argument("--agents", default=None,
+                    help="comma-separated agent ids to learn for (default: the config's)")
+    tr.add_argument("--policy", choices=("shared", "per_agent"), default="per_agent",
+                    help="with several agents: one policy for all, or one each")
+    tr.set_defaults(func=trainer_command)
+
+    view = sub.add_parser("view", help="the live view: the gateway keys into Rerun")
+    add_network_args(view)
+    add_rerun_args(view)
+    view.add_argument("--out", type=Path, default=Path("runs/view"),
+                      help="where the default recording goes (DIR/recording.rrd)")
+    view.add_argument("--label", default="running",
+                      help="the running controller's name in the view")
+    view.add_argument("--baseline", type=Path, default=None,
+                      help="an earlier run's intervals.csv: its cumulative revenue is shown too")
+    view.add_argument("--exit-on-finish", action="store_true",
+                      help="exit once the market reports the run finished")
+    view.add_argument("--flush-s", type=float, default=1.0,
+                      help="how often rows are sent to Rerun")
+    view.add_argument("--ready-file", type=Path, default=None, help=argparse.SUPPRESS)
+    view.add_argument("--nice", type=int, default=10,
+                      help="lower the view's CPU priority by this much (0: not at all)")
+    view.set_defaults(func=view_command)
+
+    feed = sub.add_parser("feed", help="the real market (AEMO NEMWEB) on the market's keys, "
+                                       "bids settled in shadow")
+    add_network_args(feed)
+    feed.add_argument("--source", required=True,
+                      help="a NEMWEB base URL (live, e.g. https://nemweb.com.au) or a directory "
+                           "of archived reports (replay)")
+    feed.add_argument("--out", required=True, type=Path,
+                      help="intervals.csv, summary.json and the restart state")
+    feed.add_argument("--region", default=None, help="NEM region (default: the config's)")
+    feed.add_argument("--report", choices=("PUBLIC_DISPATCHIS_", "PUBLIC_PRICES_"),
+                      default=None, help="live: which report to follow (default: the config's)")
+    feed.add_argument("--backfill", type=int, default=12,
+                      help="live, first start: take only the newest N listed reports")
+    feed.add_argument("--max-intervals", type=int, default=None,
+                      help="stop after settling N intervals")
+    feed.add_argument("--poll-s", type=float, default=None,
+                      help="live: seconds between listing polls (default: the config's)")
+    feed.set_defaults(func=feed_command)
+
+    router = sub.add_parser("router", help="a Zenoh router (for runs across hosts)")
+    router.add_argument("--listen", action="append")
+    router.add_argument("--zenoh-config", type=Path, default=None,
+                        help="Zenoh JSON5 file, e.g. configs/zenoh/router-acl.json5")
+    router.add_argument("--credentials", type=Path, default=None,
+                        help="user:password file for user-password authentication")
+    router.set_defaults(func=router_command)
+
+
+def emulator_command(args: argparse.Namespace) -> int:
+    from market_emulator.service import EmulatorService
+    from pricemaker.simulate import SimulationResult, write_outputs
+
+    config = service_config(args)
+    stop = install_stop_handlers()
+    result = EmulatorService(config, stop=stop).run()
+    result.summary["controller"] = args.controller
+    # Also when stopped: what was cleared is written, marked incomplete.
+    write_outputs(args.out, SimulationResult(result.scenario, None, result.records,
+                                             result.summary), figures=not args.no_figures)
+    s = result.summary
+    svc = s["service"]
+    print(f"emulator: {s['intervals']} intervals, revenue {s['revenue_per_day_aud']:.2f} $/day, "
+          f"{svc['bids_rejected_total']} bids rejected, {svc['intervals_without_bid']} "
+          f"intervals without a bid; peak RSS {peak_rss_mb():.0f} MB; outputs in "
+          f"{Path(args.out).resolve()} (pid {os.getpid()})")
+    return 0 if result.complete else (stop.exit_code or 1)
+
+
+def bidder_command(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from bidder.registry import LEARNED_CONTROLLERS
+    from bidder.service import BidderService
+
+    config = service_config(args)
+    stop = install_stop_handlers()
+    stats = BidderService(config, args.controller, stop=stop, exit_on_finish=args.exit_on_finish,
+                          learning=args.learning, weights_timeout_s=args.weights_timeout_s,
+                          resend_s=args.resend_s).run()
+    ms = np.asarray(stats.decide_s) * 1e3
+    timing = (f"; state in to bid out p50 {np.median(ms):.3f} ms, p99 "
+              f"{np.percentile(ms, 99):.3f} ms" if ms.size else "")
+    print(f"bidder: {stats.bids_sent} bids sent over {len(stats.epochs)} epoch(s); "
+          f"market rejections {dict(stats.market_errors)}; bad input {dict(stats.bad_input)}"
+          f"{timing}; peak RSS {peak_rss_mb():.0f} MB")
+    if args.controller in LEARNED_CONTROLLERS:
+        print(f"bidder: {stats.transitions_sent} transitions sent ({stats.transitions_acked} "
+              f"acknowledged, {stats.transitions_resent} resent); {stats.weights_loaded} weights "
+              f"loaded, rejected {dict(stats.weights_rejected)}, {stats.weights_timeouts} "
+              f"timeouts")
+    return stop.exit_code if stop.is_set() else 0
+
+
+def trainer_command(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from trainer.service import TrainerService
+
+    config = service_config(args)
+    stop = install_stop_handlers()
+    agents = tuple(a for a in (args.agents or "").split(",") if a) or None
+    stats = TrainerService(config, stop=stop, publish_every=args.publish_every,
+                           checkpoint=args.checkpoint, checkpoint_every=args.checkpoint_every,
+                           agents=agents, shared=args.policy == "shared").run()
+    ms = np.asarray(stats.update_s) * 1e3
+    timing = f"; update p50 {np.median(ms):.2f} ms" if ms.size else ""
+    print(f"trainer: {stats.learned} transitions learned, {stats.duplicates} duplicates, "
+          f"rejected {dict(stats.rejected)}, resumed at {stats.resumed_version}{timing}; "
+          f"{stats.learned / max(sum(stats.update_s), 1e-9):.0f} updates/s of learning; "
+          f"peak RSS {peak_rss_mb():.0f} MB")
+    return stop.exit_code if stop.is_set() else 0
+
+
+def view_command(args: argparse.Namespace) -> int:
+    from viewer.service import ViewService
+    from viewer.sink import RerunTarget, TargetError
+
+    config = service_config(args)
+    try:
+        target = RerunTarget.parse(args.rerun, args.out / "recording.rrd")
+    except TargetError as exc:
+        print(f"pricemaker view: error: {exc}", file=sys.stderr)
+        return 2
+    if args.nice:
+        # On a machine with as many cores as the loop has processes, the view yields: the
+        # loop's intervals per second are what matter; the view catches up from its buffers.
+        os.nice(args.nice)
+    stop = install_stop_handlers()
+    svc = ViewService(config, target, stop=stop, label=args.label,
+                      exit_on_finish=args.exit_on_finish, baseline=args.baseline,
+                      flush_s=args.flush_s, ready_file=args.ready_file)
+    if target.kind == "serve-web":
+        print("view: web viewer at http://127.0.0.1:"
+              f"{target.arg or 9090} (open it in a browser)", flush=True)
+    s = svc.run()
+    print(f"view: {args.label}, {s.samples} samples, {s.rows_sent} rows in {s.flushes} flushes "
+          f"to {s.target}; missed {s.missed or 0}, rejected {s.rejected or 0}, "
+          f"Rerun errors {s.sink_errors}; peak RSS {peak_rss_mb():.0f} MB")
+    return stop.exit_code if stop.is_set() else 0
+
+
+def feed_command(args: argparse.Namespace) -> int:
+    import json
+    from datetime import datetime, timedelta
+
+    from market_emulator.feed_service import STATE_FILE, FeedService
+    from market_emulator.nemweb import DirectorySource, NemwebClient
+
+    config = service_config(args)
+    f = config.feed
+    live = args.source.startswith(("http://", "https://"))
+    if live:
+        min_stamp = None
+        state = args.out / STATE_FILE
+        if state.exists():  # a restart: only reports from about where it stopped
+            last = datetime.fromisoformat(json.loads(state.read_text())["last_end"])
+            min_stamp = (last - timedelta(days=1)).strftime("%Y%m%d%H%M")
+        source = NemwebClient(base_url=args.source, prefix=args.report or f.report,
+                              timeout_s=f.timeout_s, attempts=f.attempts, backoff_s=f.backoff_s,
+                              seed=config.seed, backfill=args.backfill, min_stamp=min_stamp)
+    else:
+        directory = Path(args.source)
+        if not directory.is_dir():
+            print(f"pricemaker feed: error: {directory} is neither a URL nor a directory",
+                  file=sys.stderr)
+            return 2
+        source = DirectorySource(directory)
+    stop = install_stop_handlers()
+    svc = FeedService(config, source, args.out, live=live, region=args.region, stop=stop,
+                      max_intervals=args.max_intervals, poll_s=args.poll_s)
+    s = svc.run()
+    print(f"feed {svc.region}: {s.intervals} intervals settled in SHADOW (+{s.observed_only} "
+          f"observed only), shadow revenue {s.shadow_revenue_aud:.2f} $; {s.files_read} "
+          f"files, {len(s.files_rejected)} rejected, rows rejected {dict(s.rows_rejected)}, "
+          f"{s.duplicates} duplicates, {s.late} late, {len(s.gaps)} gaps; outputs in "
+          f"{args.out.resolve()}")
+    return stop.exit_code if stop.is_set() else 0
+
+
+def router_command(args: argparse.Namespace) -> int:
+    from gateway.session import ZenohConfig, open_session
+
+    cfg = ZenohConfig(mode="router", listen=tuple(args.listen or ()),
+                      config_file=str(args.zenoh_config) if args.zenoh_config else None,
+                      credentials_file=str(args.credentials.resolve()) if args.credentials else None)
+    stop = install_stop_handlers()
+    with open_session(cfg):
+        print(f"router listening on {', '.join(args.listen or ['(config file)'])}", flush=True)
+        stop.wait()
+    return 0

@@ -1,0 +1,83 @@
+"""The studies beyond one run: ``sweep`` (battery sizes x regions), ``heldout`` (learn,
+freeze, evaluate on months not seen) and ``players`` (the other players against AEMO's
+prices). Each ends with its table on the terminal and says where its files are."""
+
+from __future__ import annotations
+
+import argparse
+from datetime import datetime
+from pathlib import Path
+
+from bidder.registry import CONTROLLERS
+
+REGIONS = ("NSW1", "QLD1", "SA1", "TAS1", "VIC1")
+
+
+def register(sub) -> None:
+    from pricemaker.heldout import LEARNING, REFERENCE
+
+    ho = sub.add_parser("heldout", help="learn on the first months, freeze, evaluate on the rest")
+    ho.add_argument("--config", required=True, type=Path)
+    ho.add_argument("--split", type=datetime.fromisoformat,
+                    default=datetime(2018, 8, 1), help="end of the training span (NEM time)")
+    ho.add_argument("--controllers", nargs="+", default=list(LEARNING + REFERENCE),
+                    choices=CONTROLLERS)
+    ho.add_argument("--seeds", type=int, default=3, help="seeds per learned controller")
+    ho.add_argument("--workers", type=int, default=None, help="processes (default: cores)")
+    ho.add_argument("--out", required=True, type=Path)
+    ho.set_defaults(func=heldout_command)
+
+    sw = sub.add_parser("sweep", help="market-power sweep: battery sizes x regions")
+    sw.add_argument("--config", required=True, type=Path)
+    sw.add_argument("--regions", nargs="+", default=["SA1"], choices=REGIONS)
+    sw.add_argument("--power-mw", nargs="+", type=float, default=[50, 100, 300, 600])
+    sw.add_argument("--duration-h", nargs="+", type=float, default=[1.0, 3.43],
+                    help="hours of energy at full power (the paper's battery: 3.43)")
+    sw.add_argument("--controllers", nargs="+", choices=CONTROLLERS,
+                    default=["mpc", "mpc_pm_known", "mpc_pm_learned"])
+    sw.add_argument("--workers", type=int, default=None, help="processes (default: cores)")
+    sw.add_argument("--out", required=True, type=Path)
+    sw.set_defaults(func=sweep_command)
+
+    pl = sub.add_parser("players", help="the other players' prices against AEMO's real RRP")
+    pl.add_argument("--config", type=Path, default=Path("configs/paper.yaml"),
+                    help="the fixed-offer scenario (its span is used)")
+    pl.add_argument("--fleet-config", type=Path, default=Path("configs/fleet.yaml"))
+    pl.add_argument("--regions", nargs="+", default=list(REGIONS))
+    pl.add_argument("--out", required=True, type=Path)
+    pl.set_defaults(func=players_command)
+
+
+def heldout_command(args: argparse.Namespace) -> int:
+    from foundation.config import load_config
+    from pricemaker.heldout import heldout
+
+    config = load_config(args.config)
+    out = heldout(config, args.split, args.out, controllers=tuple(args.controllers),
+                  seeds=args.seeds, workers=args.workers)
+    print((args.out / "heldout.md").read_text())
+    print(f"heldout.json and heldout.md in {args.out.resolve()}")
+    return 0 if out else 1
+
+
+def sweep_command(args: argparse.Namespace) -> int:
+    from foundation.config import load_config
+    from pricemaker.sweep import sweep, sweep_table
+
+    config = load_config(args.config)
+    rows = sweep(config, args.out, regions=tuple(args.regions), powers_mw=tuple(args.power_mw),
+                 durations_h=tuple(args.duration_h), controllers=tuple(args.controllers),
+                 workers=args.workers)
+    print(sweep_table(rows))
+    print(f"sweep.csv and sweep-<region>.png in {args.out.resolve()}")
+    return 0
+
+
+def players_command(args: argparse.Namespace) -> int:
+    from foundation.config import load_config
+    from pricemaker.players import players_report
+
+    players_report(load_config(args.config), load_config(args.fleet_config), args.out,
+                   tuple(args.regions))
+    print((args.out / "players.md").read_text())
+    return 0
