@@ -7,7 +7,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 RUN_DIR ?= runs/paper
 
-.PHONY: run test test-slow bench beyond data clean
+.PHONY: run test test-browser test-slow bench beyond data clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -24,6 +24,16 @@ run: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -n 2
+
+# The live view in a real browser: Debian's chromium (installed with apt-get where it is
+# missing) driven by Playwright from PyPI (no browser download); screenshots in runs/browser/.
+test-browser: $(STAMP)
+	@command -v chromium >/dev/null || { \
+		SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
+		$$SUDO apt-get install -y -qq chromium >/dev/null 2>&1 || \
+		{ $$SUDO apt-get update -qq && $$SUDO apt-get install -y -qq chromium; }; }
+	$(BIN)/pip install --quiet -e '.[test,browser]'
+	$(BIN)/python -m pytest -m browser tests/browser
 
 test-slow: $(STAMP)
 	$(BIN)/python -m pytest -n 2 -m slow

@@ -10,12 +10,20 @@ message on ``pm/market/emulated/clearing`` is the entity
 ``pm/market/emulated/clearing/clearing_price_aud_per_mwh``. Derived series live under the
 key they are derived from (``.../dispatch/<agent>/cumulative_revenue_aud/<label>``).
 Every row is placed on two timelines: the market interval (``interval``, a sequence) and
-market time (``market_time``: the interval's end, NEM time = UTC+10, as an instant).
+NEM time (``nem_time``: the interval's end on the NEM's clock, UTC+10 all year). Rerun
+shows timestamps in UTC, so ``nem_time`` holds the NEM wall-clock time *as if* it were
+UTC: the axis then reads 00:00 at the NEM's midnight, as the reports and
+``intervals.csv`` do.
+
+Series that can explode (the learner's losses and TD error) also get a signed log
+``sign(x) log10(1 + |x|)`` beside them, so one wild interval cannot flatten the panel;
+liveliness is a state per service (``alive`` / ``gone``), not a number.
 """
 
 from __future__ import annotations
 
 import logging
+import math
 from collections import Counter, defaultdict
 from collections.abc import Iterable
 from dataclasses import dataclass, field
@@ -39,26 +47,37 @@ from gateway.messages import (
     decode,
 )
 
-__all__ = ["Row", "SeriesKind", "Snapshot", "TextRow", "ViewModel", "market_time_ns"]
+__all__ = ["Row", "SeriesKind", "Snapshot", "TextRow", "ViewModel", "nem_time_ns", "signed_log10"]
 
 log = logging.getLogger(__name__)
 
-SeriesKind = Literal["line", "points"]
+SeriesKind = Literal["line", "points", "state"]
 NEM_TZ = timezone(timedelta(hours=10))
+LEARNING_SERIES = ("supervised_loss", "critic_loss", "actor_loss", "delta")
+"""Learner metrics that also get a signed-log series (their raw values can span 1e-3 to
+1e11 in one run)."""
 
 
-def market_time_ns(interval_end: str) -> int:
-    """An interval end (ISO 8601, NEM time when it has no offset) as Unix nanoseconds."""
+def nem_time_ns(interval_end: str) -> int:
+    """An interval end (ISO 8601, NEM time when it has no offset) as the NEM's wall-clock
+    time written as if it were UTC, in nanoseconds (what the ``nem_time`` timeline shows)."""
     dt = datetime.fromisoformat(interval_end)
-    if dt.tzinfo is None:
-        dt = dt.replace(tzinfo=NEM_TZ)
-    return int(dt.timestamp()) * 1_000_000_000 + dt.microsecond * 1000
+    if dt.tzinfo is not None:
+        dt = dt.astimezone(NEM_TZ)
+    wall = dt.replace(tzinfo=timezone.utc)
+    return int(wall.timestamp()) * 1_000_000_000 + wall.microsecond * 1000
+
+
+def signed_log10(x: float) -> float:
+    """sign(x) log10(1 + |x|): 0 at 0, about the decade for large |x|, any sign."""
+    return math.copysign(math.log10(1.0 + abs(x)), x)
 
 
 @dataclass
 class Row:
     interval_id: int
-    value: float
+    value: float | str
+    """A number, or a state's name (kind ``state``)."""
 
 
 @dataclass(frozen=True)
@@ -132,6 +151,8 @@ class ViewModel:
         self._errors: Counter = Counter()
         self._m = f"{keys.prefix}/market/{keys.market_id}"
         self._health_at: int | None = None
+        self._alive: dict[str, set[str]] = defaultdict(set)
+        """Per role, the ids whose liveliness token is up."""
 
     # ------------------------------------------------------------------ input
     def ingest(self, key: str, payload: bytes) -> None:
@@ -166,11 +187,18 @@ class ViewModel:
             log.debug("view: %s rejected: %s", key, exc)
 
     def alive(self, key: str, up: bool) -> None:
-        """A liveliness token appeared (``up``) or went away."""
-        self._add(key, self.latest_interval, 1.0 if up else 0.0)
-        role = key.split("/")[-3] if key.count("/") >= 3 else key
+        """A liveliness token appeared (``up``) or went away: the state of its service
+        (``<prefix>/alive/<role>``: emulator, bidder, trainer, view) changes."""
+        parts = key.split("/")
+        role, ident = (parts[-3], parts[-1]) if len(parts) >= 4 else (parts[-1], parts[-1])
+        ids = self._alive[role]
+        was = bool(ids)
+        (ids.add if up else ids.discard)(ident)
+        if bool(ids) != was or up:
+            self._add(f"{self.keys.prefix}/alive/{role}", self.latest_interval,
+                      "alive" if ids else "gone", "state")
         self._text.append(TextRow(f"{self.keys.prefix}/alive", self.latest_interval,
-                                  f"{role} {'alive' if up else 'gone'}: {key}",
+                                  f"{role} {ident} {'alive' if up else 'gone'}",
                                   "INFO" if up else "WARN"))
 
     def baseline(self, label: str, revenue_aud: Iterable[float]) -> None:
@@ -184,7 +212,7 @@ class ViewModel:
 
     # ------------------------------------------------------------------ output
     def time_ns(self, interval_id: int) -> int | None:
-        """Market time of an interval (None before any state told the view the clock)."""
+        """NEM time of an interval (None before any state told the view the clock)."""
         known = self._times.get(interval_id)
         if known is not None:
             return known
@@ -248,15 +276,15 @@ class ViewModel:
                 s.last = interval_id
         self.latest_interval = max(self.latest_interval, interval_id)
 
-    def _add(self, path: str, interval_id: int, value: float | None,
+    def _add(self, path: str, interval_id: int, value: float | str | None,
              kind: SeriesKind = "line") -> None:
         if value is None:
             return
         self.kinds.setdefault(path, kind)
-        self._rows[path].append(Row(interval_id, float(value)))
+        self._rows[path].append(Row(interval_id, value if kind == "state" else float(value)))
 
     def _state(self, key: str, s: MarketState) -> None:
-        ns = market_time_ns(s.interval_end)
+        ns = nem_time_ns(s.interval_end)
         self._interval(key, "state", s.epoch, s.interval_id)
         self._times[s.interval_id] = ns
         if self._t0 is None:
@@ -269,7 +297,7 @@ class ViewModel:
             self._add(f"{key}/demand_forecast_mw", s.interval_id, s.demand_forecast_mw[0])
 
     def _clearing(self, key: str, c: Clearing) -> None:
-        ns = market_time_ns(c.interval_end)  # first: a bad time rejects the whole message
+        ns = nem_time_ns(c.interval_end)  # first: a bad time rejects the whole message
         self._interval(key, "clearing", c.epoch, c.interval_id)
         self._times.setdefault(c.interval_id, ns)
         t = c.interval_id
@@ -338,6 +366,10 @@ class ViewModel:
         for name in ("supervised_loss", "critic_loss", "actor_loss", "delta", "value", "k",
                      "updates_per_s"):
             self._add(f"{key}/{name}", t, getattr(m, name))
+        for name in LEARNING_SERIES:
+            v = getattr(m, name)
+            if v is not None and math.isfinite(v):
+                self._add(f"{key}/signed_log10/{name}", t, signed_log10(v))
         self._add(f"{key}/version", t, m.version)
 
     def _policy(self, key: str, payload: bytes) -> None:
@@ -345,7 +377,8 @@ class ViewModel:
             p = msgspec.json.decode(payload, type=_PolicyVersion)
         except (msgspec.DecodeError, msgspec.ValidationError) as exc:
             raise MessageError(f"not a valid PolicyWeights: {exc}") from exc
-        self._add(f"{key}/version", self.latest_interval, p.version)
+        # Points, over the bid's line of the version in use: both stay visible when equal.
+        self._add(f"{key}/version", self.latest_interval, p.version, "points")
 
     def _error(self, key: str, e: ErrorReport) -> None:
         t = e.interval_id if e.interval_id is not None else self.latest_interval

@@ -60,8 +60,10 @@ class ViewService:
                  label: str = "running", exit_on_finish: bool = False,
                  baseline: Path | None = None, flush_s: float = 1.0,
                  ring_capacity: int = 1 << 14, ready_file: Path | None = None,
-                 finish_grace_s: float = 1.0) -> None:
+                 finish_grace_s: float = 1.0, window: int = 0) -> None:
         svc = config.services
+        self.battery = config.battery
+        self.window = window
         self.keys = Keys(svc.prefix, svc.market_id)
         self.agent_id = svc.agent_id
         self.zenoh = zenoh or svc.zenoh
@@ -105,7 +107,8 @@ class ViewService:
             if self.ready_file is not None:
                 self.ready_file.write_text("ready\n")
             sink = RerunSink(self.target, recording_name=self.label,
-                             blueprint=blueprint(self.keys, self.agent_id, self.label))
+                             blueprint=blueprint(self.keys, self.agent_id, self.label,
+                                                 battery=self.battery, window=self.window))
             self.summary.web_url = getattr(sink, "web_url", None)
             log.info("view %s: subscribed to %d keys, writing to %s", self.label,
                      len(subs), self.summary.target)

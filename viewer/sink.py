@@ -24,14 +24,35 @@ log = logging.getLogger(__name__)
 TargetKind = Literal["save", "spawn", "connect", "serve-web"]
 APP_ID = "pricemaker"
 
+# Short legend names (the panel's title carries the unit).
+NAMES = {
+    "clearing_price_aud_per_mwh": "clearing price", "price_aud_per_mwh": "battery's bid price",
+    "price_forecast_aud_per_mwh": "forecast (no battery)", "demand_mw": "demand",
+    "demand_forecast_mw": "demand forecast", "unserved_mw": "unserved",
+    "power_mw": "bid", "dispatched_power_mw": "dispatched",
+    "supervisor_bid_power_mw": "supervisor's bid", "actor_bid_power_mw": "actor's own MW",
+    "shield_fired": "shield fired", "controller_failed": "no plan", "soe_mwh": "state of energy",
+    "soe_min_mwh": "minimum", "soe_max_mwh": "capacity", "k": "k",
+    "supervised_loss": "supervised loss", "critic_loss": "critic loss",
+    "actor_loss": "actor loss", "delta": "TD error δ", "policy_version": "in use (bid)",
+    "version": "published (trainer)", "intervals_without_bid": "intervals without a bid",
+    "samples_missed": "view: samples missed", "samples_rejected": "view: samples rejected",
+    "state_to_bid_ms": "state to bid", "battery_dispatched_mw": "battery dispatched",
+}
+
 _COLORS = {
     "clearing_price_aud_per_mwh": (31, 119, 180), "price_aud_per_mwh": (255, 127, 14),
     "price_forecast_aud_per_mwh": (150, 150, 150), "power_mw": (255, 127, 14),
     "dispatched_power_mw": (44, 160, 44), "supervisor_bid_power_mw": (31, 119, 180),
     "actor_bid_power_mw": (148, 103, 189), "shield_fired": (214, 39, 40),
     "controller_failed": (0, 0, 0), "soe_mwh": (44, 160, 44), "soe_min_mwh": (214, 39, 40),
-    "soe_max_mwh": (214, 39, 40),
+    "soe_max_mwh": (214, 39, 40), "policy_version": (148, 103, 189), "version": (255, 127, 14),
 }
+# The version in use is a wide line under the published version's small markers: when
+# they are equal (strict learning) both stay visible.
+_WIDTH = {"policy_version": 4.0}
+_MARKER = {"version": 1.5}
+_STATE_COLORS = {"alive": (44, 160, 44), "gone": (214, 39, 40)}
 
 
 class TargetError(ValueError):
@@ -154,15 +175,18 @@ class RerunSink:
         ns = [model.time_ns(t) for t in ids]
         cols = [rr.TimeColumn("interval", sequence=np.asarray(ids, dtype=np.int64))]
         if all(v is not None for v in ns):
-            cols.append(rr.TimeColumn("market_time",
+            cols.append(rr.TimeColumn("nem_time",
                                       timestamp=np.asarray(ns, dtype="datetime64[ns]")))
         return cols
 
     def _columns(self, path: str, series: list[Row], model: ViewModel) -> int:
         ids = [r.interval_id for r in series]
-        values = np.asarray([r.value for r in series], dtype=np.float64)
-        self.rec.send_columns(path, indexes=self._indexes(ids, model),
-                              columns=self.rr.Scalars.columns(scalars=values))
+        if model.kinds.get(path) == "state":
+            columns = self.rr.StateChange.columns(state=[str(r.value) for r in series])
+        else:
+            values = np.asarray([r.value for r in series], dtype=np.float64)
+            columns = self.rr.Scalars.columns(scalars=values)
+        self.rec.send_columns(path, indexes=self._indexes(ids, model), columns=columns)
         return len(series)
 
     def _style(self, path: str, kind: str) -> None:
@@ -171,18 +195,25 @@ class RerunSink:
         self._styled.add(path)
         rr, name = self.rr, path.rsplit("/", 1)[-1]
         color = _COLORS.get(name)
-        if kind == "points":
-            self.rec.log(path, rr.SeriesPoints(markers="cross", marker_sizes=4.0, names=name,
-                                               colors=color or (214, 39, 40)), static=True)
+        label = NAMES.get(name, name.replace("_", " "))
+        if kind == "state":
+            self.rec.log(path, rr.StateConfiguration(
+                values=list(_STATE_COLORS), labels=list(_STATE_COLORS),
+                colors=list(_STATE_COLORS.values())), static=True)
+        elif kind == "points":
+            self.rec.log(path, rr.SeriesPoints(markers="cross", marker_sizes=_MARKER.get(name, 4.0),
+                                               names=label, colors=color or (214, 39, 40)),
+                         static=True)
         else:
             kwargs = {"colors": color} if color else {}
-            self.rec.log(path, rr.SeriesLines(names=name, widths=1.5, **kwargs), static=True)
+            self.rec.log(path, rr.SeriesLines(names=label, widths=_WIDTH.get(name, 1.5), **kwargs),
+                         static=True)
 
     def _at(self, interval_id: int, model: ViewModel) -> None:
         self.rec.set_time("interval", sequence=interval_id)
         ns = model.time_ns(interval_id)
         if ns is not None:
-            self.rec.set_time("market_time", timestamp=np.datetime64(ns, "ns"))
+            self.rec.set_time("nem_time", timestamp=np.datetime64(ns, "ns"))
 
     def _text(self, row: TextRow, model: ViewModel) -> None:
         self._at(row.interval_id, model)
@@ -191,7 +222,8 @@ class RerunSink:
 
     def _merit(self, snap: Snapshot, model: ViewModel) -> None:
         """The stack sorted by price (bar width = MW), the battery's offer in orange, and
-        a red bar at demand as tall as the clearing price."""
+        a red bar at demand as tall as the clearing price. Rerun draws a bar from its
+        abscissa to abscissa + width, so each bar's abscissa is its offer's first MW."""
         rr, m = self.rr, snap.order
         offers = [(p, q, False) for p, q in zip(m.offer_price_aud_per_mwh, m.offer_mw,
                                                 strict=True) if q > 0]
@@ -207,21 +239,22 @@ class RerunSink:
         demand = m.demand_mw
         self._at(m.interval_id, model)
         self.rec.log(f"{snap.path}/offers", rr.BarChart(
-            price[~mine], abscissa=(left + width / 2)[~mine], widths=width[~mine],
+            price[~mine], abscissa=left[~mine], widths=width[~mine],
             color=(120, 144, 176)))
         if gen:
             self.rec.log(f"{snap.path}/battery", rr.BarChart(
-                price[mine], abscissa=(left + width / 2)[mine], widths=width[mine],
+                price[mine], abscissa=left[mine], widths=width[mine],
                 color=(255, 127, 14)))
         elif m.battery_price_aud_per_mwh is not None and m.battery_power_mw < 0:
             load = -m.battery_power_mw  # a charge bid sits on top of the native demand
             self.rec.log(f"{snap.path}/battery", rr.BarChart(
-                np.asarray([m.battery_price_aud_per_mwh]), abscissa=np.asarray([demand + load / 2]),
+                np.asarray([m.battery_price_aud_per_mwh]), abscissa=np.asarray([demand]),
                 widths=np.asarray([load]), color=(255, 127, 14)))
             demand += load
         else:
             self.rec.log(f"{snap.path}/battery", rr.Clear(recursive=False))
+        mark = total * 0.004  # a thin bar, centred on the demand
         self.rec.log(f"{snap.path}/demand", rr.BarChart(
-            np.asarray([m.clearing_price_aud_per_mwh]), abscissa=np.asarray([demand]),
-            widths=np.asarray([total * 0.004]), color=(214, 39, 40)))
+            np.asarray([m.clearing_price_aud_per_mwh]), abscissa=np.asarray([demand - mark / 2]),
+            widths=np.asarray([mark]), color=(214, 39, 40)))
         self.rec.reset_time()

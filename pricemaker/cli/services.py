@@ -63,6 +63,8 @@ def register(sub) -> None:
                       help="exit once the market reports the run finished")
     view.add_argument("--flush-s", type=float, default=1.0,
                       help="how often rows are sent to Rerun")
+    view.add_argument("--window", type=int, default=0,
+                      help="show the last N intervals up to the cursor (0: the whole run)")
     view.add_argument("--ready-file", type=Path, default=None, help=argparse.SUPPRESS)
     view.add_argument("--nice", type=int, default=10,
                       help="lower the view's CPU priority by this much (0: not at all)")
@@ -178,7 +180,7 @@ def view_command(args: argparse.Namespace) -> int:
     stop = install_stop_handlers()
     svc = ViewService(config, target, stop=stop, label=args.label,
                       exit_on_finish=args.exit_on_finish, baseline=args.baseline,
-                      flush_s=args.flush_s, ready_file=args.ready_file)
+                      flush_s=args.flush_s, ready_file=args.ready_file, window=args.window)
     if target.kind == "serve-web":
         print("view: web viewer at http://127.0.0.1:"
               f"{target.arg or 9090} (open it in a browser)", flush=True)

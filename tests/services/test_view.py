@@ -47,7 +47,7 @@ def test_recording_holds_every_entity_once_per_interval(tmp_path) -> None:
         summary = json.loads((out / label / "summary.json").read_text())
         n = summary["intervals"]
         rec = read_recording(tmp_path / f"live-{label}.rrd")
-        assert rec.blueprints == 1 and {"interval", "market_time"} <= rec.timelines
+        assert rec.blueprints == 1 and {"interval", "nem_time"} <= rec.timelines
         learned = label == "supervised_ac"
         for entity in _per_interval(label, learned):
             if "/metrics/" in entity or entity.endswith("/policy/version"):
@@ -56,17 +56,19 @@ def test_recording_holds_every_entity_once_per_interval(tmp_path) -> None:
                 continue
             assert rec.rows.get(entity) == n, (entity, rec.rows.get(entity), n)
             np.testing.assert_array_equal(rec.intervals[entity], np.arange(n), err_msg=entity)
-            assert len(rec.market_time[entity]) == n, entity
+            assert len(rec.nem_time[entity]) == n, entity
         cum = f"{K.dispatch('battery')}/cumulative_revenue_aud/{label}"
         assert rec.scalars[cum][-1] == summary["revenue_aud"]
         for bars in ("offers", "demand"):
             assert 1 <= rec.rows[f"{K.merit_order}/{bars}"] <= n
-        alive = {e for e in rec.rows if e.startswith("pm/alive/")}
-        assert {K.alive("emulator", "emulated"), K.alive("bidder", "battery")} <= alive
+        alive = {e: s for e, s in rec.states.items() if e.startswith("pm/alive/")}
+        # Each service a state: alive first, gone once the run ends.
+        for role in ("emulator", "bidder", "view"):
+            assert alive[f"pm/alive/{role}"][0] == "alive", (role, alive)
         assert rec.scalars[f"pm/view/{label}/samples_missed"][-1] == 0
         assert rec.scalars[f"pm/view/{label}/samples_rejected"][-1] == 0
     rec = read_recording(tmp_path / "live-supervised_ac.rrd")
-    assert K.alive("trainer", "battery") in rec.rows
+    assert rec.states["pm/alive/trainer"][0] == "alive"
     # The MPC baseline beside the learner, equal to the MPC run's own revenue.
     mpc = json.loads((out / "mpc" / "summary.json").read_text())
     assert rec.scalars[f"{K.dispatch('battery')}/cumulative_revenue_aud/mpc"][-1] == \

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from datetime import datetime, timezone
 
 import pytest
@@ -20,7 +21,7 @@ from gateway.messages import (
     TrainingMetrics,
     encode,
 )
-from viewer.model import ViewModel, market_time_ns
+from viewer.model import ViewModel, nem_time_ns, signed_log10
 
 K = Keys()
 M = "pm/market/emulated"
@@ -63,10 +64,21 @@ def values(rows, path):
     return [(r.interval_id, r.value) for r in rows[path]]
 
 
-def test_market_time_is_nem_time_as_an_instant():
-    ns = market_time_ns("2018-06-02T00:00:00")  # NEM time is UTC+10, no daylight saving
-    assert ns == int(datetime(2018, 6, 1, 14, tzinfo=timezone.utc).timestamp()) * 10**9
-    assert market_time_ns("2018-06-02T00:00:00+00:00") - ns == 10 * 3600 * 10**9
+def test_nem_time_shows_the_nem_clock():
+    # Rerun shows timestamps in UTC: the NEM's midnight is written as 00:00 "UTC".
+    ns = nem_time_ns("2018-06-02T00:00:00")  # NEM time (UTC+10, no daylight saving)
+    assert ns == int(datetime(2018, 6, 2, 0, tzinfo=timezone.utc).timestamp()) * 10**9
+    # An instant given with its offset is put on the NEM's clock first.
+    assert nem_time_ns("2018-06-01T14:00:00+00:00") == ns
+    assert nem_time_ns("2018-06-02T00:30:00") - ns == 1800 * 10**9
+
+
+def test_signed_log_keeps_sign_and_order():
+    assert signed_log10(0.0) == 0.0
+    assert signed_log10(9.0) == pytest.approx(1.0)
+    assert signed_log10(-1e11) == pytest.approx(-11.0)
+    xs = [-1e9, -5.0, -0.1, 0.0, 0.1, 5.0, 1e9]
+    assert [signed_log10(x) for x in xs] == sorted(signed_log10(x) for x in xs)
 
 
 def test_each_field_becomes_the_entity_under_its_key():
@@ -97,7 +109,7 @@ def test_rows_wait_for_the_market_clock_and_times_follow_the_state():
     m.ingest(K.state, state(2))
     rows, _, _ = m.take()
     assert values(rows, f"{M}/clearing/clearing_price_aud_per_mwh") == [(3, 72.0)]
-    assert m.time_ns(2) == market_time_ns("2018-06-02T01:00:00")
+    assert m.time_ns(2) == nem_time_ns("2018-06-02T01:00:00")
     assert m.time_ns(3) - m.time_ns(2) == 1800 * 10**9  # one 30-minute interval on
 
 
@@ -138,6 +150,7 @@ def test_bids_learning_and_shield_events():
     assert values(rows, f"{b}/shield_fired") == [(4, -200.0)]
     assert m.kinds[f"{b}/shield_fired"] == "points"
     assert values(rows, "pm/agent/battery/metrics/actor_loss") == [(4, 0.7)]
+    assert values(rows, "pm/agent/battery/metrics/signed_log10/delta") == [(4, -math.log10(2.0))]
     assert values(rows, "pm/agent/battery/metrics/version") == [(4, 8.0)]
 
 
@@ -170,11 +183,16 @@ def test_errors_status_liveliness_policy_and_merit_order():
         (K.status, encode(MarketStatus(market_id="emulated", epoch="e1", status="finished",
                                        next_interval_id=1, intervals=1))))
     m.alive(K.alive("bidder", "battery"), True)
+    m.alive(K.alive("trainer", "battery"), True)
     m.alive(K.alive("bidder", "battery"), False)
     rows, text, snap = m.take()
     assert values(rows, f"{M}/error/battery/wrong_epoch") == [(0, 1.0), (0, 2.0)]
     assert values(rows, "pm/agent/battery/policy/version") == [(0, 12.0)]
-    assert values(rows, K.alive("bidder", "battery")) == [(0, 1.0), (0, 0.0)]
+    assert m.kinds["pm/agent/battery/policy/version"] == "points"  # beside the in-use line
+    # One state per service, named by its role: not two "battery" lines.
+    assert values(rows, "pm/alive/bidder") == [(0, "alive"), (0, "gone")]
+    assert values(rows, "pm/alive/trainer") == [(0, "alive")]
+    assert m.kinds["pm/alive/bidder"] == "state"
     assert snap is not None and snap.order == order and snap.path == K.merit_order
     assert m.finished
     assert [t.level for t in text if "wrong_epoch" in t.text] == ["WARN", "WARN"]

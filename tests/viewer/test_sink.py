@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from gateway.keys import Keys
 from gateway.messages import MeritOrder, encode
 from tests.viewer.test_model import clearing, dispatch, state
 from viewer.blueprint import blueprint
-from viewer.model import ViewModel, market_time_ns
+from viewer.model import ViewModel, nem_time_ns
 from viewer.readback import read_recording
 from viewer.sink import RerunSink, RerunTarget
 
@@ -20,6 +21,7 @@ def test_a_saved_recording_reads_back_row_for_row(tmp_path):
     sink = RerunSink(RerunTarget("save", str(path)), recording_name="t",
                      blueprint=blueprint(K, "battery", "mpc"))
     m = ViewModel(K, label="mpc")
+    m.alive(K.alive("emulator", "emulated"), True)
     n = 30
     for t in range(n):
         m.ingest(K.state, state(t))
@@ -36,13 +38,24 @@ def test_a_saved_recording_reads_back_row_for_row(tmp_path):
     sink.close()
     rec = read_recording(path)
     assert rec.blueprints == 1
-    assert {"interval", "market_time"} <= rec.timelines
+    assert {"interval", "nem_time"} <= rec.timelines
     price = "pm/market/emulated/clearing/clearing_price_aud_per_mwh"
     assert rec.rows[price] == n
     np.testing.assert_array_equal(rec.intervals[price], np.arange(n))
     np.testing.assert_array_equal(rec.scalars[price], 10.0 * np.arange(n))
-    assert rec.market_time[price][0] == market_time_ns("2018-06-02T00:00:00")
+    assert rec.nem_time[price][0] == nem_time_ns("2018-06-02T00:00:00")
+    assert rec.states["pm/alive/emulator"] == ["alive"]
     cum = "pm/market/emulated/dispatch/battery/cumulative_revenue_aud/mpc"
     np.testing.assert_array_equal(rec.scalars[cum], np.arange(1.0, n + 1))
     for bars in ("offers", "battery", "demand"):  # one merit order per flush
         assert rec.rows[f"pm/market/emulated/merit_order/{bars}"] == 3
+    # Each bar spans its offer's MW (Rerun draws abscissa .. abscissa + width): the cheapest
+    # offer from 0 to 1,000 MW, the battery's 100 MW at $40 next, then the $50 offer.
+    offers = rec.bars["pm/market/emulated/merit_order/offers"][-1]
+    np.testing.assert_array_equal(offers["abscissa"], [0.0, 1100.0])
+    np.testing.assert_array_equal(offers["widths"], [1000.0, 800.0])
+    np.testing.assert_array_equal(offers["values"], [10.0, 50.0])
+    battery = rec.bars["pm/market/emulated/merit_order/battery"][-1]
+    np.testing.assert_array_equal(battery["abscissa"], [1000.0])
+    demand = rec.bars["pm/market/emulated/merit_order/demand"][-1]
+    assert demand["abscissa"][0] + demand["widths"][0] / 2 == pytest.approx(1500.0)  # float32

@@ -1,0 +1,208 @@
+"""The live view as a person sees it: a short run's recording served in Rerun's web viewer,
+opened in a real headless Chromium (Debian's, driven by Playwright; WebGL on SwiftShader).
+
+What a program can check, it checks: the page runs without errors of its own (the viewer
+fetching its examples from the internet, closed here, is not one), the viewer holds every
+entity of the recording with every row (read back from the viewer's own store through its
+page API), and the merit order's first bar starts at 0 MW. Screenshots of the whole
+dashboard and of the merit order go to ``runs/browser/`` for a person to look at.
+
+``make test-browser`` installs what this needs (Debian's chromium, Playwright from PyPI)."""
+
+from __future__ import annotations
+
+import base64
+import shutil
+import signal
+import time
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gateway.session import free_tcp_port
+from pricemaker.launch import rerun_binary
+from pricemaker.processes import start as start_child
+from tests.conftest import REPO
+from tests.services.helpers import start, wait_for, write_config
+from viewer.readback import read_recording
+
+pytestmark = pytest.mark.browser
+
+SHOTS = REPO / "runs" / "browser"
+VIEWPORT = {"width": 1800, "height": 1100}
+CHROMIUM_ARGS = ["--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
+                 "--disable-background-networking", "--disable-component-update",
+                 "--disable-sync", "--no-first-run", "--disable-quic"]
+MERIT = "pm/market/emulated/merit_order/offers"
+
+
+def _chromium() -> str:
+    path = shutil.which("chromium") or shutil.which("chromium-browser")
+    assert path, "no chromium on this machine: `make test-browser` installs Debian's"
+    return path
+
+
+def _serves(port: int) -> bool:
+    try:
+        with urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=1) as r:
+            return r.status == 200
+    except OSError:
+        return False
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory) -> Path:
+    """Ten days of the paper's scenario, the MPC then the learner (k starts rising at
+    interval 400), recorded by the live view as ``pricemaker run`` does."""
+    tmp = tmp_path_factory.mktemp("browser-run")
+    cfg = write_config(tmp, end="2018-06-12T00:00:00")
+    run = start("run", tmp, "run", "--config", str(cfg), "--controllers", "mpc",
+                "supervised_ac", "--out", str(tmp / "o"), "--no-figures", "--no-report",
+                "--rerun", "save", str(tmp / "view.rrd"))
+    assert run.wait(300) == 0, run.output()[-3000:]
+    return tmp / "view-supervised_ac.rrd"
+
+
+@pytest.fixture
+def served(recording):
+    """The recording in Rerun's web viewer on loopback; the page's address."""
+    web, grpc = free_tcp_port(), free_tcp_port()
+    viewer = start_child("viewer", [str(rerun_binary()), "--serve-web", "--bind", "127.0.0.1",
+                                    "--port", str(grpc), "--web-viewer-port", str(web),
+                                    str(recording)])
+    try:
+        wait_for(lambda: _serves(web), 60, "the web viewer")
+        yield f"http://127.0.0.1:{web}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc}%2Fproxy"
+    finally:
+        viewer.stop(5.0)
+
+
+class Page:
+    """One Chromium page on the viewer, with what went wrong in it."""
+
+    def __init__(self, browser, url: str):
+        self.page = browser.new_page(viewport=VIEWPORT)
+        self.errors: list[str] = []
+        self.failed: list[str] = []
+        self.page.on("pageerror", lambda e: self.errors.append(f"page error: {e}"))
+        self.page.on("console", lambda m: self.errors.append(m.text)
+                     if m.type == "error" else None)
+        self.page.on("requestfailed", lambda r: self.failed.append(r.url))
+        self.page.goto(url)
+        self.page.wait_for_function("window._handle !== undefined", timeout=120_000)
+
+    def store(self, path: Path) -> Path:
+        """The viewer's own store, as the page's API exports it, into ``path``."""
+        data = self.page.evaluate("""() => {
+            const a = window._handle.save_recording(); let s = '';
+            for (let i = 0; i < a.length; i += 8192)
+                s += String.fromCharCode.apply(null, a.subarray(i, i + 8192));
+            return btoa(s); }""")
+        path.write_bytes(base64.b64decode(data))
+        return path
+
+    def loaded(self, timeout_s: float = 180.0) -> int:
+        """Wait until the viewer's store stops growing (the recording is in); its size."""
+        last, deadline = -1, time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            try:
+                n = int(self.page.evaluate("() => window._handle.save_recording().length"))
+            except Exception:  # noqa: BLE001 - "No active recording" while it connects
+                n = 0
+            if n > 0 and n == last:
+                return n
+            last = n
+            time.sleep(3.0)
+        raise AssertionError("the viewer's store kept growing (or stayed empty)")
+
+    def own_errors(self) -> list[str]:
+        """Errors that are not the viewer failing to reach the internet (closed here)."""
+        external = [u for u in self.failed if not u.startswith(("http://127.0.0.1",
+                                                                 "http://localhost"))]
+        network = ("Failed to load resource: net::ERR_NAME_NOT_RESOLVED",
+                   "TypeError: Failed to fetch")
+        return [e for e in self.errors if not (external and e.startswith(network))]
+
+
+def test_the_web_viewer_shows_the_recording(served, recording, tmp_path) -> None:
+    from playwright.sync_api import sync_playwright
+
+    SHOTS.mkdir(parents=True, exist_ok=True)
+    expected = read_recording(recording)
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=_chromium(), headless=True,
+                                    args=CHROMIUM_ARGS)
+        try:
+            page = Page(browser, served)
+            page.loaded()
+            time.sleep(5.0)  # let the software rasteriser draw the last frame
+            page.page.screenshot(path=SHOTS / "dashboard.png")
+            # The merit order is the top-right panel of the layout's first row.
+            page.page.screenshot(path=SHOTS / "merit_order.png",
+                                 clip={"x": 1200, "y": 35, "width": 600, "height": 265})
+            assert not page.page.evaluate("() => window._handle.has_panicked()")
+            seen = read_recording(page.store(tmp_path / "viewer-store.rrd"))
+            assert not page.own_errors(), page.own_errors()
+        finally:
+            browser.close()
+    # Every entity of the recording is in the viewer, with every row.
+    assert len(expected.rows) > 40
+    missing = {e: n for e, n in expected.rows.items() if seen.rows.get(e) != n}
+    assert not missing, missing
+    # The merit order's bars start where their offers start: the first at 0 MW, each next
+    # one where the one before ends (the battery's offer, when it sells, in between).
+    offers = seen.bars[MERIT][-1]
+    assert offers["abscissa"][0] == 0.0
+    ends = offers["abscissa"] + offers["widths"]
+    gaps = offers["abscissa"][1:] - ends[:-1]
+    holes = np.flatnonzero(np.abs(gaps) > 1e-3 * ends[-1])
+    if holes.size:  # the battery sold in that interval: its bar fills the one hole
+        assert holes.size == 1
+        sold = [b for b in seen.bars[MERIT.replace("offers", "battery")]
+                if b["interval"] == offers["interval"]][-1]
+        np.testing.assert_allclose([sold["abscissa"][0], sold["widths"][0]],
+                                   [ends[holes[0]], gaps[holes[0]]], rtol=1e-6)
+    assert (SHOTS / "dashboard.png").stat().st_size > 50_000
+
+
+def test_a_live_run_in_the_browser(tmp_path) -> None:
+    """``pricemaker run --rerun serve-web`` live: the page fills as the run goes, on the
+    interval timeline, and Ctrl-C after the run stops the viewer."""
+    from playwright.sync_api import sync_playwright
+
+    SHOTS.mkdir(parents=True, exist_ok=True)
+    # Real time, ~0.2 s an interval: about 40 s for the 193 intervals.
+    cfg = write_config(tmp_path, end="2018-06-06T00:00:00",
+                       clock={"mode": "realtime", "speed": 9000.0})
+    web = free_tcp_port()
+    run = start("run", tmp_path, "run", "--config", str(cfg), "--controllers", "mpc",
+                "--out", str(tmp_path / "o"), "--no-figures", "--no-report",
+                "--rerun", "serve-web", str(web))
+    try:
+        url = wait_for(lambda: next((line.split("web viewer at ", 1)[1].strip()
+                                     for line in run.output().splitlines()
+                                     if "web viewer at http" in line), None), 60, "the address")
+        wait_for(lambda: _serves(web), 60, "the web viewer")
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=_chromium(), headless=True,
+                                        args=CHROMIUM_ARGS)
+            try:
+                page = Page(browser, url)
+                wait_for(lambda: "bidder battery is alive" in run.output(), 60, "the loop")
+                time.sleep(15.0)
+                early = read_recording(page.store(tmp_path / "early.rrd"))
+                page.page.screenshot(path=SHOTS / "live.png")
+                wait_for(lambda: "the viewer stays up" in run.output(), 180, "the run's end")
+                page.loaded()
+                late = read_recording(page.store(tmp_path / "late.rrd"))
+                assert not page.own_errors(), page.own_errors()
+            finally:
+                browser.close()
+        price = "pm/market/emulated/clearing/clearing_price_aud_per_mwh"
+        assert 0 < early.rows.get(price, 0) < late.rows[price] == 193
+    finally:
+        run.popen.send_signal(signal.SIGINT)
+        assert run.wait(60) == 130
+        assert not _serves(web)

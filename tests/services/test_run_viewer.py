@@ -1,0 +1,90 @@
+"""``pricemaker run --rerun serve-web`` starts one Rerun viewer for the run and stops it,
+the whole process group, on every way the run can end: Ctrl-C after the run, SIGTERM
+mid-run, and a SIGKILL of ``run`` itself (its children die with it). Nothing keeps the
+ports."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import time
+import urllib.request
+
+import pytest
+
+from gateway.session import free_tcp_port
+from tests.services.helpers import start, wait_for, write_config
+
+
+def _processes() -> dict[int, str]:
+    out = {}
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                cmd = open(f"/proc/{d}/cmdline", "rb").read().replace(b"\0", b" ").decode()
+                state = open(f"/proc/{d}/stat").read().rsplit(")", 1)[1].split()[0]
+            except OSError:
+                continue
+            if state != "Z":
+                out[int(d)] = cmd
+    return out
+
+
+def _viewers(web_port: int) -> list[int]:
+    """Rerun processes serving the web viewer on ``web_port``."""
+    return [pid for pid, cmd in _processes().items()
+            if "--serve-web" in cmd and f"--web-viewer-port {web_port}" in cmd]
+
+
+def _port_free(port: int) -> bool:
+    with socket.socket() as s:
+        try:
+            s.bind(("127.0.0.1", port))
+            return True
+        except OSError:
+            return False
+
+
+def _serves(port: int) -> bool:
+    try:
+        with urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=1) as r:
+            return r.status == 200
+    except OSError:
+        return False
+
+
+@pytest.mark.parametrize("how", ["ctrl-c after the run", "sigterm mid-run", "sigkill mid-run"])
+def test_run_stops_the_viewer_it_started(tmp_path, how) -> None:
+    mid_run = how != "ctrl-c after the run"
+    # Mid-run cases: real time, ~0.1 s an interval, so the run is still going when stopped.
+    clock = {"mode": "realtime", "speed": 18000.0} if mid_run else {}
+    cfg = write_config(tmp_path, end="2018-06-04T00:00:00", clock=clock)
+    web = free_tcp_port()
+    run = start("run", tmp_path, "run", "--config", str(cfg), "--controllers", "mpc",
+                "--out", str(tmp_path / "o"), "--no-figures", "--no-report",
+                "--rerun", "serve-web", str(web))
+    try:
+        wait_for(lambda: _serves(web), 60, "the web viewer")
+        viewers = _viewers(web)
+        assert len(viewers) == 1, _processes()
+        if mid_run:
+            wait_for(lambda: "bidder battery is alive" in run.output(), 60, "the loop running")
+            time.sleep(1.0)
+            run.popen.send_signal(signal.SIGTERM if how == "sigterm mid-run" else signal.SIGKILL)
+            rc = run.wait(60)
+            assert rc == (143 if how == "sigterm mid-run" else -9)
+        else:
+            wait_for(lambda: "the viewer stays up" in run.output(), 120, "the run to finish")
+            assert _serves(web)  # still there to look at after the run
+            run.popen.send_signal(signal.SIGINT)
+            assert run.wait(60) == 130
+        # The viewer, and every service of the loop, is gone; the port is free again.
+        wait_for(lambda: not _viewers(web), 20, "the viewer to stop")
+        wait_for(lambda: _port_free(web), 20, "the web port to be free")
+        wait_for(lambda: not any(f"--config {cfg}" in cmd for cmd in _processes().values()),
+                 20, "the services to stop")
+    finally:
+        run.stop()
+        for pid in _viewers(web):
+            os.kill(pid, signal.SIGKILL)
