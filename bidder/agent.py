@@ -38,6 +38,11 @@ class BidderCore:
             violations_before_shield=decision.proposed.kinds,
             controller_failed=out.proposed is None and out.supervisor is None,
             actor_bid_power_mw=out.actor_bid_power_mw, k=out.k, policy_version=out.policy_version,
+            shadow_power_mw=out.shadow.power_mw if out.shadow is not None else None,
+            shadow_price_aud_per_mwh=(out.shadow.price_aud_per_mwh if out.shadow is not None
+                                      else None),
+            predicted_price_aud_per_mwh=out.predicted_price_aud_per_mwh,
+            trust_score_aud=out.trust_score_aud,
         )
         self.last_decision = decision
         self.last_output = out

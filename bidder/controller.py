@@ -32,6 +32,10 @@ class ControllerOutput:
     k: float | None = None
     policy_version: int | None = None
     """Learned controllers only: see :class:`gateway.messages.BidInfo`."""
+    shadow: Bid | None = None
+    """A bid for the market to clear in shadow (the residual learner's counterfactual)."""
+    predicted_price_aud_per_mwh: float | None = None
+    trust_score_aud: float | None = None
 
 
 class Controller(Protocol):

@@ -16,14 +16,19 @@ from bidder.controller import Controller, MPCController
 from foundation.config import ScenarioConfig
 
 __all__ = ["CONTROLLERS", "ControllerInfo", "INFO", "LEARNED_CONTROLLERS", "PAPER_CONTROLLERS",
-           "make_controller", "supervisor_for"]
+           "describe", "make_controller", "supervisor_for", "with_supervisors"]
 
-CONTROLLERS = ("mpc", "supervised_ac", "mpc_pm_known", "mpc_pm_learned", "supervised_ac_pm")
+CONTROLLERS = ("mpc", "supervised_ac", "mpc_pm_known", "mpc_pm_learned", "supervised_ac_pm",
+               "mpc_dp_known", "mpc_dp_learned", "residual_ac")
 """``mpc``: the paper's price-taker MPC. ``supervised_ac``: the paper's learner.
 ``mpc_pm_known`` / ``mpc_pm_learned``: the price-maker-aware MPC with the emulator's
 stack known, or its price response learned online (:mod:`bidder.price_maker`).
-``supervised_ac_pm``: the paper's learner supervised by ``mpc_pm_learned``."""
-LEARNED_CONTROLLERS = ("supervised_ac", "supervised_ac_pm")
+``supervised_ac_pm``: the paper's learner supervised by ``mpc_pm_learned``.
+``mpc_dp_known`` / ``mpc_dp_learned``: the exact price-maker MPC (dynamic programming on
+the merit order's steps, :mod:`bidder.dp_mpc`) on the emulator's stack, or on the stack
+it learns online. ``residual_ac``: a residual learner on ``mpc_dp_learned`` that acts
+only while it beats it (:mod:`bidder.residual`)."""
+LEARNED_CONTROLLERS = ("supervised_ac", "supervised_ac_pm", "residual_ac")
 """The controllers with a policy learner (a trainer in the distributed run)."""
 PAPER_CONTROLLERS = ("mpc", "supervised_ac")
 """What ``pricemaker run`` runs by default: the paper's experiment."""
@@ -38,15 +43,40 @@ class ControllerInfo:
     controller that learns its model of the market online; ``none``: fixed."""
     supervisor: str = ""
     """The controller it is supervised by ("" for none)."""
+    knows_offers: bool = False
+    """It is given the other players' offers (an upper-bound baseline: no real market
+    tells a bidder that)."""
 
 
 INFO = {
     "mpc": ControllerInfo("none"),
     "supervised_ac": ControllerInfo("policy", "mpc"),
-    "mpc_pm_known": ControllerInfo("none"),
+    "mpc_pm_known": ControllerInfo("none", knows_offers=True),
     "mpc_pm_learned": ControllerInfo("model"),
     "supervised_ac_pm": ControllerInfo("policy", "mpc_pm_learned"),
+    "mpc_dp_known": ControllerInfo("none", knows_offers=True),
+    "mpc_dp_learned": ControllerInfo("model"),
+    "residual_ac": ControllerInfo("policy", "mpc_dp_learned"),
 }
+
+
+def describe(name: str) -> dict[str, str]:
+    """``learns`` and ``supervisor`` of a controller, as its outputs carry them."""
+    info = INFO[name]
+    return {"learns": info.learns, "supervisor": info.supervisor}
+
+
+def with_supervisors(names: tuple[str, ...] | list[str]) -> tuple[str, ...]:
+    """``names`` with every learner's supervisor added before it where missing, so that
+    each learner can be compared with the controller it learns from."""
+    out: list[str] = []
+    for n in names:
+        sup = INFO[n].supervisor if n in INFO else ""
+        if sup and sup not in names and sup not in out:
+            out.append(sup)
+        if n not in out:
+            out.append(n)
+    return tuple(out)
 
 
 def supervisor_for(name: str, cfg: ScenarioConfig) -> Controller | None:
@@ -67,6 +97,12 @@ def make_controller(name: str, cfg: ScenarioConfig, *, record: bool = False,
     agent = cfg.services.agent_id
     if name == "mpc":
         return MPCController(cfg.battery, hours, cfg.mpc, agent_id=agent, record=record)
+    if name == "residual_ac":
+        from bidder.residual import ResidualController
+
+        supervisor = make_controller("mpc_dp_learned", cfg)
+        return ResidualController(cfg.battery, hours, cfg.residual, supervisor,  # type: ignore[arg-type]
+                                  seed=cfg.seed, agent_id=agent, name=name, **learner)
     if name in LEARNED_CONTROLLERS:
         from bidder.learned import SupervisedACController
 
@@ -89,4 +125,21 @@ def make_controller(name: str, cfg: ScenarioConfig, *, record: bool = False,
             response = LearnedCurve()
         return PriceMakerMPCController(cfg.battery, hours, cfg.mpc, agent_id=agent,
                                        record=record, response=response, name=name)
+    if name in ("mpc_dp_known", "mpc_dp_learned"):
+        from bidder.dp_mpc import DPMPCController
+        from bidder.response import KnownStack, LearnedStack
+
+        if name == "mpc_dp_known":
+            if stack is None:
+                from market_emulator.scenario import other_offers
+
+                stack = other_offers(cfg)
+            model = KnownStack(np.asarray(stack[0], float), np.asarray(stack[1], float))
+        else:
+            model = LearnedStack()
+        m = cfg.mpc
+        return DPMPCController(cfg.battery, hours, cfg.interval_hours, model, agent_id=agent,
+                               name=name, record=record, cells=m.grid_cells,
+                               first_step_mw=m.first_step_mw, offer_pricing=m.offer_pricing,
+                               margin_aud_per_mwh=m.offer_margin_aud_per_mwh)
     raise ValueError(f"unknown controller {name!r} (known: {', '.join(CONTROLLERS)})")

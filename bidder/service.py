@@ -3,7 +3,9 @@
 Inputs:  ``<p>/market/<m>/state`` (MarketState), ``<p>/asset/<agent>/telemetry``
          (Telemetry), ``<p>/market/<m>/dispatch/<agent>`` (Dispatch), ``status`` and the
          agent's error key.
-Outputs: ``<p>/market/<m>/bid/<agent>`` (Bid); liveliness ``<p>/alive/bidder/<m>/<agent>``.
+Outputs: ``<p>/market/<m>/bid/<agent>`` (Bid); liveliness ``<p>/alive/bidder/<m>/<agent>``;
+         a model-based controller's learned merit order on ``<p>/agent/<agent>/response``
+         (ResponseCurve, every ``RESPONSE_EVERY`` intervals, best effort: for the view).
 
 It keeps nothing it cannot recompute: the state of energy comes only from Telemetry
 (the one with the same epoch and the interval before the state's), the sequence number
@@ -33,6 +35,7 @@ from gateway.messages import (
     MarketStatus,
     MessageError,
     PolicyWeights,
+    ResponseCurve,
     Telemetry,
     Transition,
     TransitionAck,
@@ -47,6 +50,9 @@ log = logging.getLogger(__name__)
 
 SEQUENCE_PER_INTERVAL = 1000
 """Bid sequence = interval id x this + revision: increasing, and recomputable."""
+RESPONSE_EVERY = 24
+"""A model-based controller's learned merit order goes to the view every this many
+intervals (half a day at 30 minutes)."""
 
 _QUEUE_SIZE = 10_000
 
@@ -105,20 +111,21 @@ class BidderService:
         self.weights_timeout_s = weights_timeout_s
         self.resend_s = resend_s
         self.outbox_drain_s = outbox_drain_s
-        self._revenue: dict[tuple[str, int], float] = {}
+        self._revenue: dict[tuple[str, int], Dispatch] = {}
         self._last_dispatch = -1
         self._outbox: dict[tuple[str, int], tuple[bytes, float]] = {}
         self._holder = None
         if controller in LEARNED_CONTROLLERS:
             from trainer.weights import PolicyHolder
 
-            if config.supervised_ac.k_schedule == "adaptive":
+            if controller != "residual_ac" and config.supervised_ac.k_schedule == "adaptive":
                 # Its rule compares with the supervisor's counterfactual revenue, which
                 # only the in-process run can compute (the market would have to clear twice).
                 raise ConfigError("supervised_ac.k_schedule: adaptive works in "
                                   "`pricemaker simulate` only; the bidder service needs "
                                   "k_schedule: paper")
-            self._holder = PolicyHolder(config.supervised_ac, self.agent_id)
+            self._holder = PolicyHolder(config.residual if controller == "residual_ac"
+                                        else config.supervised_ac, self.agent_id)
 
     def _new_core(self) -> BidderCore:
         learner = ({"policy": self._holder, "sink": self._send_transition}
@@ -180,8 +187,8 @@ class BidderService:
             d = self._decode(stream, payload, Dispatch)
             if d is not None and d.epoch == self._epoch and d.interval_id > self._last_dispatch:
                 self._last_dispatch = d.interval_id  # (a queried one may repeat the last)
-                if self._holder is not None:  # a learner's reward needs the revenue
-                    self._revenue[(d.epoch, d.interval_id)] = d.revenue_aud
+                if self._holder is not None:  # a learner's reward needs the outcome
+                    self._revenue[(d.epoch, d.interval_id)] = d
                 if d.accepted:
                     self.stats.dispatch_accepted += 1
                 else:
@@ -290,11 +297,30 @@ class BidderService:
         self._await_sample(lambda: key in self._revenue, self.keys.dispatch(self.agent_id),
                            "dispatch")
         if key in self._revenue:
-            ctrl.observe(self._revenue.pop(key), core.last_decision)
+            d = self._revenue.pop(key)
+            if getattr(ctrl, "wants_shadow", False):
+                shadow = (None if d.shadow_revenue_aud is None or d.shadow_dispatched_mw is None
+                          else (d.shadow_dispatched_mw, d.shadow_revenue_aud))
+                ctrl.observe(d.revenue_aud, core.last_decision,
+                             dispatched_mw=d.dispatched_power_mw, shadow=shadow)
+            else:
+                ctrl.observe(d.revenue_aud, core.last_decision)
         else:
             self.stats.bad_input["missing_dispatch"] += 1
             log.warning("interval %d: no dispatch for interval %d: no transition",
                         state.interval_id, pending.interval_id)
+
+    def _publish_response(self, pub, state: MarketState) -> None:
+        """A model-based controller's learned merit order, for the view (best effort)."""
+        curve = getattr(self._core.controller, "learned_curve", None) if self._core else None
+        got = curve() if curve is not None else None
+        if got is None:
+            return
+        start, price, top, points = got
+        pub.put(encode(ResponseCurve(
+            agent_id=self.agent_id, epoch=state.epoch, interval_id=state.interval_id,
+            served_mw=tuple(map(float, start)), price_aud_per_mwh=tuple(map(float, price)),
+            served_max_mw=top, points=points)))
 
     def _telemetry_for(self, state: MarketState) -> Telemetry | None:
         want = state.interval_id - 1
@@ -334,6 +360,8 @@ class BidderService:
                 self._transition_pub = session.declare_publisher(
                     k.transition(agent), **QOS["transition"].publisher_kwargs())
             subs = [session.declare_subscriber(key, self._cb(stream)) for stream, key in streams]
+            response_pub = session.declare_publisher(k.response(agent),
+                                                     **QOS["view"].publisher_kwargs())
             if self._holder is not None:
                 self._query(session, k.policy(agent), "policy")
                 if self.learning == "strict":
@@ -381,6 +409,8 @@ class BidderService:
                 self.stats.decide_s.append(time.perf_counter() - self._pending_since)
                 self.stats.bids_sent += 1
                 self._last_bid_interval = state.interval_id
+                if state.interval_id % RESPONSE_EVERY == 0:
+                    self._publish_response(response_pub, state)
             token.undeclare()
             for s in subs:
                 s.undeclare()

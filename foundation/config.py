@@ -25,6 +25,7 @@ __all__ = [
     "MarketConfig",
     "MPCConfig",
     "Offer",
+    "ResidualConfig",
     "ScenarioConfig",
     "ServicesConfig",
     "SupervisedACConfig",
@@ -168,6 +169,18 @@ class MPCConfig(_Section):
     (measured: at most 2.5e-6; ``make bench``)."""
     tolerance: Annotated[float, Meta(gt=0, le=1e-3)] = 1e-6
     """proxsuite's absolute residual tolerance, in the same scaled units."""
+    grid_cells: Annotated[int, Meta(ge=10, le=5000)] = 200
+    """The exact price-maker MPC (``mpc_dp_*``): cells of its state-of-energy grid over
+    the battery's range (200: 5.1 MWh for the paper's 1,029 MWh)."""
+    first_step_mw: Annotated[float, Meta(gt=0)] = 0.5
+    """The exact MPC's first step is chosen among powers this far apart, and every
+    breakpoint of its price response (MW)."""
+    offer_pricing: Literal["step", "margin", "floor"] = "step"
+    """How the exact MPC prices its offer (:mod:`bidder.dp_mpc`): ``step`` (just below the
+    predicted price by ``offer_margin_aud_per_mwh`` when selling, above when buying),
+    ``margin`` ($1 away), ``floor`` (sell at the floor, buy at the cap)."""
+    offer_margin_aud_per_mwh: Annotated[float, Meta(gt=0)] = 0.01
+    """``step`` pricing's distance from the predicted price."""
 
 
 class SupervisedACConfig(_Section):
@@ -212,6 +225,51 @@ class SupervisedACConfig(_Section):
     """Penalty for a bid that is not a finite number."""
     reward_scale: PositiveFloat = 1e-3
     """Reward fed to the learner = (revenue AUD - penalty AUD) x this (1e-3: thousands)."""
+    normaliser_clip: PositiveFloat = 5.0
+    """The running normaliser's output is clipped to +- this many standard deviations
+    (its first statistics rest on a sample or two)."""
+
+
+class ResidualConfig(_Section):
+    """The residual learner (``residual_ac``): corrections to its supervisor's bid (the
+    exact price-maker MPC on its learned stack), learned off-policy, acting only while it
+    has earned the authority. Every quantity is relative to the battery or the market, so
+    one setting serves any scenario."""
+
+    hidden: tuple[Annotated[int, Meta(ge=1)], ...] = (64, 64)
+    """Hidden layer widths of the actor and of the critic (ReLU)."""
+    max_power_share: Annotated[float, Meta(gt=0, le=1)] = 0.1
+    """Largest MW correction, as a share of the battery's largest power."""
+    max_price_aud_per_mwh: PositiveFloat = 5.0
+    """Largest correction of the offer price, $/MWh."""
+    exploration_sigma: Annotated[float, Meta(ge=0, le=1)] = 0.3
+    """Gaussian exploration of the proposed correction, in units of its largest size."""
+    actor_lr: PositiveFloat = 3e-4
+    """Adam step of the actor (it climbs the critic's estimate of its advantage)."""
+    critic_lr: PositiveFloat = 1e-3
+    """Adam step of the critic (regression of the advantage a correction earned)."""
+    batch_size: Annotated[int, Meta(ge=1)] = 64
+    """Transitions per update, sampled from the replay buffer."""
+    buffer_size: Annotated[int, Meta(ge=1)] = 20_000
+    """Transitions the replay buffer keeps (the oldest go first)."""
+    warmup: Annotated[int, Meta(ge=1)] = 256
+    """Transitions in the buffer before the first update."""
+    updates_per_transition: Annotated[int, Meta(ge=0)] = 1
+    """Gradient steps (critic, then actor) per transition once warm."""
+    reward_scale: PositiveFloat = 1e-3
+    """The learner is given the advantage in AUD times this."""
+    trust_window: Annotated[int, Meta(ge=1)] = 192
+    """Evaluations (every other interval without authority: about eight days) over which
+    the learner's advantage over its supervisor is summed."""
+    trust_min: Annotated[int, Meta(ge=1)] = 192
+    """Evaluations the learner needs (after its warm-up) before it may take over."""
+    trust_margin_aud: NonNegativeFloat = 0.0
+    """The windowed advantage must exceed this (AUD) for the learner to act..."""
+    trust_z: NonNegativeFloat = 3.0
+    """... and be this many standard errors above zero (a one-sided test on the window's
+    evaluations: a lucky streak does not hand over the battery)."""
+    price_scale_aud_per_mwh: PositiveFloat = 100.0
+    """$/MWh of one unit of the learner's price features."""
 
 
 class ClockConfig(_Section):
@@ -296,7 +354,9 @@ class ScenarioConfig(_Section):
     whatever the interval length; the battery's offer replaces the last of the other
     players' offers; the state of energy is clipped to its limits)."""
     supervised_ac: SupervisedACConfig = SupervisedACConfig()
-    """The learned controller (``--controller supervised_ac``)."""
+    """The paper's learner (``--controller supervised_ac``, ``supervised_ac_pm``)."""
+    residual: ResidualConfig = ResidualConfig()
+    """The residual learner (``--controller residual_ac``)."""
     services: ServicesConfig = ServicesConfig()
     """The services' names, network and clock (only the distributed run reads it)."""
     feed: FeedConfig = FeedConfig()

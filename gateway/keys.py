@@ -109,6 +109,10 @@ class Keys:
     def metrics(self, agent_id: str) -> str:
         return f"{self.prefix}/agent/{validate_id('agent id', agent_id)}/metrics"
 
+    def response(self, agent_id: str) -> str:
+        """The bidder's learned price response (for the live view)."""
+        return f"{self.prefix}/agent/{validate_id('agent id', agent_id)}/response"
+
     def alive(self, role: str, agent_id: str) -> str:
         """Liveliness token of a running process."""
         return f"{self.prefix}/alive/{validate_id('role', role)}/{self.market_id}/" \

@@ -32,6 +32,7 @@ __all__ = [
     "MeritOrder",
     "MessageError",
     "PolicyWeights",
+    "ResponseCurve",
     "Telemetry",
     "TrainingMetrics",
     "Transition",
@@ -105,6 +106,16 @@ class BidInfo(_Message):
     """A learned controller: the risk factor of the blend a = k (a_A + a_E) + (1 - k) a_S."""
     policy_version: int | None = None
     """A learned controller: the version of the weights that acted."""
+    shadow_power_mw: float | None = None
+    """A second bid the market is asked to clear *in shadow*, without applying it (its
+    result comes back in :class:`Dispatch`): the counterfactual a learner's trust rule
+    compares with. None: no such request."""
+    shadow_price_aud_per_mwh: float | None = None
+    predicted_price_aud_per_mwh: float | None = None
+    """A model-based controller: the clearing price its model predicts for the bid."""
+    trust_score_aud: float | None = None
+    """The residual learner: its advantage over its supervisor, summed over the trust
+    window (AUD; it acts while this is positive)."""
 
 
 class Bid(_Message):
@@ -181,6 +192,11 @@ class Dispatch(_Message):
     """A bid of this agent was cleared this interval."""
     reason: str = ""
     """Why not, when ``accepted`` is false ("no bid", or the rejection)."""
+    shadow_dispatched_mw: float | None = None
+    """The bid's shadow request (``BidInfo.shadow_*``), cleared alone on the same
+    interval without being applied: its MW (None: no request)..."""
+    shadow_revenue_aud: float | None = None
+    """... and its revenue (AUD)."""
 
 
 class Telemetry(_Message):
@@ -264,10 +280,10 @@ class TrainingMetrics(_Message):
 
     agent_id: str
     version: int
-    supervised_loss: float
-    critic_loss: float
-    delta: float
-    value: float
+    supervised_loss: float | None
+    critic_loss: float | None
+    delta: float | None
+    value: float | None
     updates_per_s: float
     k: float = 0.0
     """The risk factor of the interval just learned from."""
@@ -276,6 +292,27 @@ class TrainingMetrics(_Message):
     """The policy-gradient surrogate -delta ln pi(x | s), whose gradient is the actor step."""
     interval_id: int | None = None
     """The interval of the transition just learned from."""
+    advantage: float | None = None
+    """The residual learner: the advantage of the transition just learned from (AUD x
+    reward scale)."""
+
+
+class ResponseCurve(_Message):
+    """A bidder's learned merit order (its model of the other players' price response):
+    a step function of the MW the others serve. Best effort, for the live view."""
+
+    agent_id: str
+    epoch: str
+    interval_id: int
+    """The interval after which it was taken."""
+    served_mw: tuple[float, ...]
+    """Where each step starts (MW served by the others, ascending)."""
+    price_aud_per_mwh: tuple[float, ...]
+    """The step's price."""
+    served_max_mw: float
+    """The largest MW observed (the last step ends there)."""
+    points: int
+    """Observations the curve is fitted to."""
 
 
 class ErrorReport(_Message):

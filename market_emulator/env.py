@@ -134,18 +134,33 @@ class MarketEnv(gym.Env):
             return f"bid price {bid.price_aud_per_mwh} outside [{floor}, {cap}]"
         return self._plant.check(bid.power_mw)
 
-    def preview_revenue(self, bid: Bid | None) -> float:
-        """Revenue the current interval would pay ``bid`` alone (the plant untouched):
-        a counterfactual for comparing controllers."""
+    def preview(self, bid: Bid | None) -> tuple[float, float]:
+        """What the current interval would do with ``bid`` alone, the plant untouched:
+        ``(dispatched MW, revenue AUD)`` (a rejected bid: nothing). The counterfactual a
+        learner is compared with; the market's own rules, as :meth:`step_bid`."""
         if self.done or bid is None or self._reject_reason(bid) is not None or bid.power_mw == 0:
-            return 0.0
+            return 0.0, 0.0
         s, t = self.scenario, self._t
         r = clear(s.offer_price_aud_per_mwh, s.offer_mw, float(s.demand_mw[t]),
                   bid_price_aud_per_mwh=bid.price_aud_per_mwh, bid_power_mw=bid.power_mw,
                   cap_aud_per_mwh=float(s.cap_aud_per_mwh[t]),
                   floor_aud_per_mwh=float(s.floor_aud_per_mwh[t]),
                   load_rule=s.config.market.battery_load_rule, replace_last_offer=s.faithful)
-        return r.price_aud_per_mwh * r.battery_dispatch_mw * s.interval_hours
+        return r.battery_dispatch_mw, r.price_aud_per_mwh * r.battery_dispatch_mw * s.interval_hours
+
+    def preview_revenue(self, bid: Bid | None) -> float:
+        """Revenue of :meth:`preview`."""
+        return self.preview(bid)[1]
+
+    def shadow(self, bid: Bid) -> tuple[float, float] | None:
+        """The shadow request a bid carries (``BidInfo.shadow_*``), cleared alone: ``(MW,
+        AUD)``; None when the bid carries none."""
+        info = bid.info
+        if info is None or info.shadow_power_mw is None or info.shadow_price_aud_per_mwh is None:
+            return None
+        return self.preview(Bid(agent_id=bid.agent_id, interval_id=bid.interval_id,
+                                price_aud_per_mwh=info.shadow_price_aud_per_mwh,
+                                power_mw=info.shadow_power_mw))
 
     def step_bid(self, bid: Bid | None) -> IntervalOutcome:
         """Clear interval ``interval_id`` with ``bid`` and advance."""

@@ -10,8 +10,12 @@ state-of-energy grid of ``soe_step_mwh``:
     p = the power that moves s to s' in one interval (within the power limits),
     V_T = 0 (energy left at the end is worth nothing).
 
-:func:`solve_oracle` also reports the value at half the step, so that callers can check
-the grid is fine enough (the trainer issue asks for under 0.5 % change).
+The grid is relative to the battery (``cells`` over its range: 1,648 by default, 0.625
+MWh for the paper's 1,029 MWh), so that the cost is the same for any size and duration.
+:func:`solve_oracle` also solves on a grid half as fine (twice the step) and reports how
+much that changes the value: its error, roughly, is less than that change. A controller
+whose dispatch is finer than the grid's can come within that error of the oracle, or
+beyond it by as much.
 """
 
 from __future__ import annotations
@@ -24,7 +28,11 @@ import numpy as np
 from market_emulator.clearing import merit_order
 from market_emulator.scenario import Scenario
 
-__all__ = ["OracleResult", "oracle_value", "solve_oracle"]
+__all__ = ["DEFAULT_CELLS", "OracleResult", "oracle_value", "solve_oracle"]
+
+
+DEFAULT_CELLS = 1648
+"""Grid cells over the battery's range (0.625 MWh for the paper's battery)."""
 
 
 @dataclass(frozen=True)
@@ -32,16 +40,17 @@ class OracleResult:
     revenue_aud: float
     revenue_per_day_aud: float
     soe_step_mwh: float
-    half_step_revenue_aud: float
-    """The same optimum on a grid twice as fine."""
+    coarse_revenue_aud: float
+    """The same optimum on a grid with twice the step."""
     power_mw: np.ndarray
-    """The optimal dispatch per interval (+ discharge, - charge), on the coarser grid."""
+    """The optimal dispatch per interval (+ discharge, - charge)."""
+    revenue_path_aud: np.ndarray
+    """The revenue of that dispatch in each interval (sums to ``revenue_aud``)."""
 
     @property
     def grid_change(self) -> float:
-        """Relative change of the value when the grid step is halved."""
-        return abs(self.half_step_revenue_aud - self.revenue_aud) / max(
-            abs(self.half_step_revenue_aud), 1.0)
+        """Relative change of the value from the coarser grid to this one."""
+        return abs(self.revenue_aud - self.coarse_revenue_aud) / max(abs(self.revenue_aud), 1.0)
 
 
 def _offsets(scenario: Scenario, step: float) -> tuple[np.ndarray, np.ndarray]:
@@ -72,40 +81,47 @@ def _rewards(scenario: Scenario, t: int, power: np.ndarray) -> np.ndarray:
     return np.where(infeasible, -np.inf, revenue)
 
 
-def oracle_value(scenario: Scenario, soe_step_mwh: float) -> tuple[float, np.ndarray]:
-    """The optimal revenue (AUD) on one grid, and the optimal dispatch."""
+def oracle_value(scenario: Scenario, soe_step_mwh: float) -> tuple[float, np.ndarray, np.ndarray]:
+    """The optimal revenue (AUD) on one grid, the optimal dispatch and its revenue per
+    interval."""
     b = scenario.config.battery
     n = int(round((b.energy_capacity_mwh - b.soe_min_mwh) / soe_step_mwh)) + 1
     step = (b.energy_capacity_mwh - b.soe_min_mwh) / (n - 1)
     j, power = _offsets(scenario, step)
+    lo, hi = int(-j[0]), int(j[-1])
     T = scenario.n_intervals
     value = np.zeros(n)
+    padded = np.full(n + lo + hi, -np.inf)
+    # windows[s, a] = padded[s + a] = V[s + j[a]]: one view, refreshed with ``padded``.
+    windows = np.lib.stride_tricks.sliding_window_view(padded, j.size)
+    total = np.empty(windows.shape)
     choice = np.zeros((T, n), dtype=np.int16)
+    rewards = np.zeros((T, j.size))
     for t in range(T - 1, -1, -1):
-        r = _rewards(scenario, t, power)
-        best = np.full(n, -np.inf)
-        arg = np.zeros(n, dtype=np.int16)
-        for idx, (jj, rr) in enumerate(zip(j, r, strict=True)):
-            if not np.isfinite(rr):
-                continue
-            lo, hi = max(0, -jj), min(n, n - jj)
-            cand = rr + value[lo + jj:hi + jj]
-            better = cand > best[lo:hi]
-            best[lo:hi] = np.where(better, cand, best[lo:hi])
-            arg[lo:hi] = np.where(better, idx, arg[lo:hi])
-        value, choice[t] = best, arg
+        rewards[t] = _rewards(scenario, t, power)
+        padded[lo:lo + n] = value
+        np.add(windows, rewards[t], out=total)
+        choice[t] = np.argmax(total, axis=1)  # the first best: the smallest move on ties
+        value = total[np.arange(n), choice[t]]
     s0 = int(round((b.initial_soe_mwh - b.soe_min_mwh) / step))
     path = np.zeros(T)
+    earned = np.zeros(T)
     s = s0
     for t in range(T):
         idx = int(choice[t, s])
         path[t] = power[idx]
+        earned[t] = rewards[t, idx]
         s += int(j[idx])
-    return float(value[s0]), path
+    return float(value[s0]), path, earned
 
 
-def solve_oracle(scenario: Scenario, soe_step_mwh: float = 5.0) -> OracleResult:
-    revenue, path = oracle_value(scenario, soe_step_mwh)
-    half, _ = oracle_value(scenario, soe_step_mwh / 2)
+def solve_oracle(scenario: Scenario, soe_step_mwh: float | None = None) -> OracleResult:
+    """The optimum on the grid of ``soe_step_mwh`` (None: ``DEFAULT_CELLS`` over the
+    battery's range), and on one twice as coarse for the grid's error."""
+    b = scenario.config.battery
+    step = soe_step_mwh or (b.energy_capacity_mwh - b.soe_min_mwh) / DEFAULT_CELLS
+    revenue, path, earned = oracle_value(scenario, step)
+    coarse, _, _ = oracle_value(scenario, 2 * step)
     return OracleResult(revenue_aud=revenue, revenue_per_day_aud=revenue / scenario.days,
-                        soe_step_mwh=soe_step_mwh, half_step_revenue_aud=half, power_mw=path)
+                        soe_step_mwh=step, coarse_revenue_aud=coarse, power_mw=path,
+                        revenue_path_aud=earned)

@@ -9,7 +9,9 @@ Outputs: ``state``, ``status``, ``clearing``, ``dispatch/<agent>`` (market keys)
 Each interval: publish the plant's Telemetry (state of energy after the last interval),
 then MarketState; collect bids until gate closure; clear; publish Clearing and Dispatch;
 record the row. The rows and the summary are those of ``pricemaker simulate`` (the same
-:func:`foundation.records.interval_record`), plus the service's counts.
+:func:`foundation.records.interval_record`), plus the service's counts. A bid that asks
+for a shadow clearing (``BidInfo.shadow_*``: a learner's counterfactual) gets it in its
+Dispatch: that second bid cleared alone on the same interval, never applied.
 
 Bid rule (stated once): a bid counts if it decodes, its agent id is the key's and the
 scenario's battery, it answers the current epoch and the interval whose gate is open,
@@ -331,6 +333,7 @@ class EmulatorService:
                 offer = None if bid is None or bid.abstain else bid
                 no_bid += bid is None
                 after = check_bid(cfg.battery, scenario.energy_hours, offer, state, telemetry)
+                shadow = env.shadow(bid) if bid is not None else None  # cleared alone, not applied
                 outcome = env.step_bid(offer)
                 records.append(interval_record(outcome, bid, violation_after_shield=after.any))
                 c = outcome.clearing
@@ -356,7 +359,9 @@ class EmulatorService:
                     market_id=k.market_id, epoch=self.epoch, agent_id=agent, interval_id=t,
                     dispatched_power_mw=c.battery_dispatch_mw,
                     clearing_price_aud_per_mwh=c.price_aud_per_mwh,
-                    revenue_aud=outcome.revenue_aud, accepted=not reason, reason=reason))
+                    revenue_aud=outcome.revenue_aud, accepted=not reason, reason=reason,
+                    shadow_dispatched_mw=shadow[0] if shadow else None,
+                    shadow_revenue_aud=shadow[1] if shadow else None))
                 if not lockstep and not env.done:  # real time: wait for the next window
                     pause = t0 + len(records) * window_s - self._now()
                     if pause > 0:

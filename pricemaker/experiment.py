@@ -74,7 +74,7 @@ def run_experiment(exp: Experiment) -> ExperimentResult:
 
             config = msgspec.structs.replace(base, seed=seed)
             if oracle is None:
-                oracle = solve_oracle(build_scenario(config), 1.25)
+                oracle = solve_oracle(build_scenario(config))
             per_seed[seed] = write_report(config, out_dir, list(exp.controllers), oracle=oracle)
     if exp.report:
         if len(seeds) > 1:

@@ -91,7 +91,7 @@ def heldout(config: ScenarioConfig, split: datetime, out_dir: Path, *,
     # spawn: no torch or solver state crosses a fork.
     with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
         results = list(pool.map(_run, jobs))
-    oracle = {span: solve_oracle(build_scenario(c), 1.25).revenue_per_day_aud
+    oracle = {span: solve_oracle(build_scenario(c)).revenue_per_day_aud
               for span, c in (("train", train_cfg), ("test", test_cfg))}
     out: dict[str, object] = {
         "split": split.isoformat(),

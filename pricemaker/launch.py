@@ -95,8 +95,8 @@ def run_loop(config: Path, controllers: Sequence[str], out_dir: Path, *,
             (out / "trainer.ckpt").unlink(missing_ok=True)
             trainer_ep = f"tcp/127.0.0.1:{free_tcp_port()}"
             trainer = start("trainer", _cli(
-                *flags, "trainer", *common, "--listen", trainer_ep, "--connect", endpoint,
-                *to_view, "--checkpoint", str(out / "trainer.ckpt")))
+                *flags, "trainer", *common, "--controller", name, "--listen", trainer_ep,
+                "--connect", endpoint, *to_view, "--checkpoint", str(out / "trainer.ckpt")))
             connects += ["--connect", trainer_ep]
         emu = start("emulator", _cli(
             *flags, "emulator", *common, "--controller", name, "--out", str(out),

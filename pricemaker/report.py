@@ -44,31 +44,72 @@ _KEYS = ("revenue_per_day_aud", "cleared_share", "violations_before_shield_share
          "violations_after_shield", "generator_bid_share", "paper_figure")
 
 
+def _kind(controller: str) -> dict[str, object]:
+    """``learns``, ``supervisor`` and ``knows_offers`` of a controller (registry)."""
+    from bidder.registry import INFO
+
+    info = INFO.get(controller)
+    if info is None:
+        return {"learns": "none", "supervisor": "", "knows_offers": False}
+    return {"learns": info.learns, "supervisor": info.supervisor,
+            "knows_offers": info.knows_offers}
+
+
+def best_controllers(comparison: dict) -> list[str]:
+    """Sentences naming the run's best controller, and the best that is not given the
+    other players' offers (means over seeds when there are several)."""
+    names = [c for c, e in comparison.items() if isinstance(e, dict) and "learns" in e]
+
+    def mean(c: str) -> float:
+        v = comparison[c]["revenue_per_day_aud"]
+        return float(v["mean"]) if isinstance(v, dict) else float(v)
+
+    if not names:
+        return []
+    lines = []
+    best = max(names, key=mean)
+    share = comparison[best].get("ratio_to_oracle")
+    share = share["mean"] if isinstance(share, dict) else share
+    lines.append(f"The best controller of this run: `{best}` ({mean(best):,.0f} AUD/day"
+                 + (f", {share:.1%} of the oracle" if share is not None else "") + ").")
+    fair = [c for c in names if not comparison[c]["knows_offers"]]
+    if comparison[best]["knows_offers"] and fair:
+        b = max(fair, key=mean)
+        lines.append(f"`{best}` is given the other players' offers, which no real market "
+                     f"tells a bidder; the best without them: `{b}` ({mean(b):,.0f} AUD/day).")
+    return lines
+
+
 def _rows(path: Path) -> list[dict[str, str]]:
     with path.open() as f:
         return list(csv.DictReader(f))
 
 
 def write_report(config: ScenarioConfig, out_dir: Path, controllers: list[str], *,
-                 oracle_step_mwh: float = 1.25, oracle=None) -> dict[str, object]:
+                 oracle=None) -> dict[str, object]:
     """``comparison.json``, ``report.md`` and ``figures/`` of one seed's run in
     ``out_dir``; ``oracle`` (a :class:`~market_emulator.oracle.OracleResult`) is computed
     when not given (it does not depend on the seed)."""
     summaries = {c: json.loads((out_dir / c / "summary.json").read_text()) for c in controllers}
     if oracle is None:
-        oracle = solve_oracle(build_scenario(config), oracle_step_mwh)
+        oracle = solve_oracle(build_scenario(config))
     mpc = summaries.get("mpc", {}).get("revenue_per_day_aud")
     comparison: dict[str, object] = {}
     for c, s in summaries.items():
         entry = {k: s[k] for k in _KEYS}
         entry["ratio_to_mpc"] = s["revenue_per_day_aud"] / mpc if mpc else None
         entry["ratio_to_oracle"] = s["revenue_per_day_aud"] / oracle.revenue_per_day_aud
+        entry.update(_kind(c))
+        sup = entry["supervisor"]
+        entry["ratio_to_supervisor"] = (
+            s["revenue_per_day_aud"] / summaries[sup]["revenue_per_day_aud"]
+            if sup in summaries and summaries[sup]["revenue_per_day_aud"] else None)
         entry["seed"] = s["seed"]
         comparison[c] = entry
     comparison["oracle"] = {
         "revenue_per_day_aud": oracle.revenue_per_day_aud,
         "soe_step_mwh": oracle.soe_step_mwh,
-        "grid_change_when_halved": oracle.grid_change,
+        "grid_change_from_twice_the_step": oracle.grid_change,
         "accounting": config.accounting,
     }
     from pricemaker.players import against_history
@@ -78,6 +119,13 @@ def write_report(config: ScenarioConfig, out_dir: Path, controllers: list[str], 
         **against_history(config)}
     (out_dir / "comparison.json").write_text(json.dumps(comparison, indent=2) + "\n")
     _figures(out_dir, controllers, oracle)
+    from pricemaker.diagnostics import write_oracle_gap
+
+    runs = {c: _rows(out_dir / c / "intervals.csv") for c in controllers}
+    first = next(iter(runs.values()))
+    if len(first) == len(oracle.revenue_path_aud):  # a complete run: the same intervals
+        write_oracle_gap(out_dir, oracle, runs, interval_hours=config.interval_hours,
+                         interval_end=[r["interval_end"] for r in first])
     (out_dir / "report.md").write_text(_markdown(config, comparison, summaries))
     return comparison
 
@@ -101,7 +149,7 @@ def _figures(out_dir: Path, controllers: list[str], oracle) -> None:
     fig.tight_layout()
     fig.savefig(fig_dir / "cumulative_revenue.png", dpi=110)
     plt.close(fig)
-    learned = [c for c in controllers if c.startswith("supervised_ac")]
+    learned = [c for c in controllers if c.startswith("supervised_ac") or c == "residual_ac"]
     if learned:
         fig, ax = plt.subplots(figsize=(9, 3))
         for c in learned:
@@ -110,8 +158,8 @@ def _figures(out_dir: Path, controllers: list[str], oracle) -> None:
         if len(learned) > 1:
             ax.legend()
         ax.set_xlabel("interval")
-        ax.set_ylabel("risk factor k")
-        ax.set_title("Risk factor")
+        ax.set_ylabel("k (residual_ac: authority)")
+        ax.set_title("Risk factor of the blend, or the residual learner's authority")
         fig.tight_layout()
         fig.savefig(fig_dir / "risk_factor.png", dpi=110)
         plt.close(fig)
@@ -138,13 +186,17 @@ def _markdown(config: ScenarioConfig, comparison: dict, summaries: dict) -> str:
         for c in ("supervised_ac", "mpc"):
             v = PAPER_TABLE_II[c].get(key) if paper else None
             cells.append(format(v, fmt) if v is not None else "–")
-        cells += [format(comparison[c][key], fmt) for c in summaries]
+        cells += ["–" if comparison[c].get(key) is None else format(comparison[c][key], fmt)
+                  for c in summaries]
         cells.append(format(oracle["revenue_per_day_aud"], fmt)
                      if key == "revenue_per_day_aud" else "–")
         return "| " + " | ".join(cells) + " |"
 
     lines += [
+        "| learns | – | – | " + " | ".join(comparison[c]["learns"] for c in summaries) + " | – |",
         row("revenue per day (AUD)", "revenue_per_day_aud", ",.0f", paper=False),
+        row("share of the oracle", "ratio_to_oracle", ".1%", paper=False),
+        row("× its supervisor", "ratio_to_supervisor", ".4f", paper=False),
         row("paper_figure ($/day in the paper)", "paper_figure", ",.0f"),
         row("share of bid MW cleared", "cleared_share", ".0%"),
         row("bids caught by the shield", "violations_before_shield_share", ".1%"),
@@ -155,8 +207,9 @@ def _markdown(config: ScenarioConfig, comparison: dict, summaries: dict) -> str:
         sac = comparison["supervised_ac"]
         lines += ["", f"The learned bidder earns {sac['ratio_to_mpc']:.2f} x the MPC's revenue "
                   f"(the paper reports 3.4 x) and {sac['ratio_to_oracle']:.1%} of the oracle's "
-                  f"(perfect foresight, state-of-energy grid {oracle['soe_step_mwh']} MWh; "
-                  f"halving it changes the value by {oracle['grid_change_when_halved']:.2%})."]
+                  f"(perfect foresight, state-of-energy grid {oracle['soe_step_mwh']:.3f} MWh; "
+                  f"twice that step gives {oracle['grid_change_from_twice_the_step']:.2%} "
+                  "less)."]
     pm = [c for c in ("mpc_pm_known", "mpc_pm_learned") if c in comparison]
     for c in pm:
         e = comparison[c]
@@ -173,6 +226,13 @@ def _markdown(config: ScenarioConfig, comparison: dict, summaries: dict) -> str:
             lines += ["", f"`{learner}` earns {r:.2f} x `{best}`: the learner "
                       + ("still beats" if r > 1 else "does not beat")
                       + " a supervisor that knows its own price impact."]
+    for c, e in comparison.items():
+        if isinstance(e, dict) and e.get("learns") == "policy" and e.get("ratio_to_supervisor"):
+            r = e["ratio_to_supervisor"]
+            lines += ["", f"`{c}` earns {r:.4f} x its supervisor `{e['supervisor']}` ("
+                      + ("above it" if r > 1 else "equal to it" if r == 1 else "below it")
+                      + ")."]
+    lines += ["", *best_controllers(comparison)]
     h = comparison.get("other_players_against_history")
     if h:
         lines += ["", f"The other players (`{h['stack']}` stack) against history, "
@@ -182,9 +242,11 @@ def _markdown(config: ScenarioConfig, comparison: dict, summaries: dict) -> str:
                   f"within $10/MWh (medians {h['model_median_aud_per_mwh']:.1f} and "
                   f"{h['real_median_aud_per_mwh']:.1f}; all regions: `pricemaker players`)."]
     lines += ["", _WHY]
-    lines += ["", "Figures: `figures/cumulative_revenue.png`, `figures/risk_factor.png`, and per "
-              "controller `<controller>/figures/` (two days, clearing-price, state-of-energy "
-              "and bid distributions).", ""]
+    lines += ["", "Figures: `figures/cumulative_revenue.png`, `figures/risk_factor.png`, "
+              "`figures/oracle_gap.png` (where each controller loses against the oracle, by "
+              "hour of day and by price band; the figures in `oracle_gap.csv`, the oracle's "
+              "dispatch in `oracle.csv`), and per controller `<controller>/figures/` (two "
+              "days, clearing-price, state-of-energy and bid distributions).", ""]
     return "\n".join(lines)
 
 
@@ -205,13 +267,16 @@ def write_seeds_report(config: ScenarioConfig, out_dir: Path,
     out: dict[str, object] = {"seeds": seeds, "oracle": first["oracle"],
                               "other_players_against_history":
                                   first.get("other_players_against_history")}
-    metrics = _KEYS + ("ratio_to_mpc", "ratio_to_oracle")
+    metrics = _KEYS + ("ratio_to_mpc", "ratio_to_oracle", "ratio_to_supervisor")
     for c in controllers:
-        entry: dict[str, object] = {}
+        entry: dict[str, object] = dict(_kind(c))
         for m in metrics:
-            values = [per_seed[s][c][m] for s in seeds if per_seed[s][c][m] is not None]
+            values = [per_seed[s][c][m] for s in seeds if per_seed[s][c].get(m) is not None]
             if values:
                 entry[m] = spread(values)
+        if "ratio_to_supervisor" in entry:
+            entry["at_least_supervisor_every_seed"] = all(
+                per_seed[s][c]["ratio_to_supervisor"] >= 1.0 for s in seeds)
         entry["per_seed"] = {str(s): per_seed[s][c] for s in seeds}
         out[c] = entry
     (out_dir / "comparison.json").write_text(json.dumps(out, indent=2) + "\n")
@@ -220,7 +285,8 @@ def write_seeds_report(config: ScenarioConfig, out_dir: Path,
              "`seed-<n>/report.md`.", "",
              "| | " + " | ".join(controllers) + " |", "|---|" + "---|" * len(controllers)]
     for m, fmt in (("revenue_per_day_aud", ",.0f"), ("ratio_to_mpc", ".2f"),
-                   ("ratio_to_oracle", ".1%"), ("cleared_share", ".0%"),
+                   ("ratio_to_oracle", ".1%"), ("ratio_to_supervisor", ".4f"),
+                   ("cleared_share", ".0%"),
                    ("violations_before_shield_share", ".1%"), ("violations_after_shield", ".0f"),
                    ("generator_bid_share", ".0%"), ("paper_figure", ",.0f")):
         cells = []
@@ -241,7 +307,12 @@ def write_seeds_report(config: ScenarioConfig, out_dir: Path,
             lines += ["", f"`{learner}` earns {r:.2f} x `{best}` (means over seeds): the "
                       "learner " + ("still beats" if r > 1 else "does not beat")
                       + " a supervisor that knows its own price impact."]
-    lines += ["", _WHY, ""]
+    for c in controllers:
+        if "at_least_supervisor_every_seed" in out[c]:
+            lines += ["", f"`{c}` against its supervisor `{out[c]['supervisor']}`: "
+                      + ("at least equal on every seed." if out[c]["at_least_supervisor_every_seed"]
+                         else "**below it on at least one seed**.")]
+    lines += ["", *best_controllers(out), "", _WHY, ""]
     (out_dir / "report.md").write_text("\n".join(lines))
     return out
 
@@ -285,14 +356,10 @@ def comparison_table(comparison: dict) -> str:
     for c in names:
         e = comparison[c]
         sup = INFO[c].supervisor if c in INFO else ""
-        ratio = None
-        if sup and sup in comparison:
-            mine, theirs = _mean(e["revenue_per_day_aud"]), _mean(
-                comparison[sup]["revenue_per_day_aud"])
-            ratio = mine / theirs if theirs else None
+        ratio = _mean(e.get("ratio_to_supervisor"))
         rows.append([c, _cell(e["revenue_per_day_aud"], ",.0f"),
                      _cell(e.get("ratio_to_oracle"), ".1%"),
-                     f"{ratio:.2f} x {sup}" if ratio is not None else "–",
+                     f"{ratio:.3f} x {sup}" if ratio is not None else "–",
                      _cell(e["cleared_share"], ".0%"),
                      _cell(e["violations_before_shield_share"], ".1%"),
                      _cell(e["violations_after_shield"], ".0f")])
@@ -304,7 +371,8 @@ def comparison_table(comparison: dict) -> str:
              else "Comparison")
     return title + "\n\n" + text_table(
         ["controller", "$/day", "of oracle", "x supervisor", "cleared",
-         "caught by shield", "after shield"], rows)
+         "caught by shield", "after shield"], rows) + "\n\n" + "\n".join(
+        best_controllers(comparison))
 
 
 def summary_table(s: dict) -> str:

@@ -15,7 +15,7 @@ from pathlib import Path
 
 from bidder.agent import BidderCore
 from bidder.controller import Controller, MPCController
-from bidder.registry import make_controller
+from bidder.registry import INFO, describe, make_controller
 from bidder.shield import Shield
 from foundation.config import ScenarioConfig
 from foundation.feasibility import check_bid
@@ -60,6 +60,7 @@ def run_simulation(
     records: list[IntervalRecord] = []
     observe = getattr(controller, "observe", None)  # a learning controller's feedback
     wants_counterfactual = getattr(controller, "wants_counterfactual", False)
+    wants_shadow = getattr(controller, "wants_shadow", False)
     started = time.perf_counter()
     steps: Iterable[int] = range(scenario.n_intervals)
     for _ in (progress(steps) if progress else steps):
@@ -74,9 +75,13 @@ def run_simulation(
         counterfactual = (env.preview_revenue(core.last_output.supervisor)
                           if learns and wants_counterfactual and core.last_output is not None
                           else 0.0)
+        shadow = env.shadow(bid) if wants_shadow else None  # the other bid, cleared alone
         outcome = env.step_bid(offer)
         records.append(interval_record(outcome, bid, violation_after_shield=after.any))
-        if learns:
+        if learns and wants_shadow:
+            observe(outcome.revenue_aud, core.last_decision,
+                    dispatched_mw=outcome.clearing.battery_dispatch_mw, shadow=shadow)
+        elif learns:
             observe(outcome.revenue_aud, core.last_decision, counterfactual)
     if hasattr(controller, "finish"):
         controller.finish()
@@ -91,9 +96,15 @@ def run_simulation(
             "policy_version": controller.learner.version,
             "final_k": float(records[-1].k) if records else 0.0,
         }
+        if hasattr(controller, "authority"):  # the residual learner's trust rule
+            extra["learner"]["authority_share"] = (
+                float(sum(r.k or 0.0 for r in records) / len(records)) if records else 0.0)
+            extra["learner"]["evaluations"] = controller.evaluations
     if scenario.faithful:
         extra["faithful_soe_clip_events"] = env.plant.clip_events
         extra["faithful_soe_clipped_mwh"] = env.plant.clipped_mwh
+    if controller.name in INFO:
+        extra.update(describe(controller.name))
     summary = summarize(records, scenario=cfg.name, controller=controller.name,
                         accounting=cfg.accounting, interval_hours=scenario.interval_hours,
                         seed=cfg.seed, extra=extra)

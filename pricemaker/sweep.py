@@ -70,7 +70,7 @@ def _run_point(p: _Point) -> list[dict]:
     n = scenario.n_intervals
     base = scenario.no_battery_price_aud_per_mwh[:n]
     unserved = float(np.mean(scenario.no_battery_unserved_mw[:n] > 0))
-    oracle = solve_oracle(scenario, 1.25).revenue_per_day_aud
+    oracle = solve_oracle(scenario).revenue_per_day_aud
     rows = []
     common = {"region": p.region, "power_mw": p.power_mw, "duration_h": p.duration_h,
               "energy_mwh": p.power_mw * p.duration_h, "no_battery_unserved_share": unserved}

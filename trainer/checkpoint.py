@@ -1,6 +1,7 @@
 """Trainer checkpoints: every tensor in one safetensors file, the rest in its metadata.
 
-Networks, the state normaliser and the Adagrad accumulators are tensors; the version,
+Networks, the state normaliser (``supervised_ac``) or the replay buffer and its sampler's
+generator (``residual_ac``), and the optimisers' state are tensors; the version,
 the transitions already learned (so that a resumed trainer counts none twice) and a
 fingerprint of the learner's config go into the file's string metadata as JSON. Written
 to a temporary file and renamed, so a kill mid-write leaves the previous checkpoint.
@@ -17,30 +18,42 @@ import torch
 from safetensors import safe_open
 from safetensors.torch import save_file
 
+from trainer.residual import ResidualLearner
 from trainer.supervised_ac import SupervisedAC
 
 __all__ = ["CheckpointError", "load_checkpoint", "save_checkpoint"]
+
+Learner = SupervisedAC | ResidualLearner
 
 
 class CheckpointError(RuntimeError):
     """A checkpoint that cannot be resumed from (the reason is the text)."""
 
 
-def _fingerprint(learner: SupervisedAC) -> str:
-    return msgspec.json.encode(learner.config).decode()
+def _fingerprint(learner: Learner) -> str:
+    return type(learner).__name__ + msgspec.json.encode(learner.config).decode()
 
 
-def _optimisers(learner: SupervisedAC) -> dict[str, torch.optim.Optimizer]:
+def _optimisers(learner: Learner) -> dict[str, torch.optim.Optimizer]:
+    if isinstance(learner, ResidualLearner):
+        return {"actor": learner.opt_actor, "critic": learner.opt_critic}
     return {"supervised": learner.opt_supervised, "policy": learner.opt_policy,
             "critic": learner.opt_critic}
 
 
-def save_checkpoint(path: Path, learner: SupervisedAC, learned: set[tuple[str, int]]) -> None:
+def _modules(learner: Learner) -> tuple[tuple[str, torch.nn.Module], ...]:
+    if isinstance(learner, ResidualLearner):
+        return (("actor", learner.actor_net), ("critic", learner.critic_net))
+    return (("actor", learner.actor_net), ("critic", learner.critic_net), ("norm", learner.norm))
+
+
+def save_checkpoint(path: Path, learner: Learner, learned: set[tuple[str, int]]) -> None:
     tensors: dict[str, torch.Tensor] = {}
-    for prefix, module in (("actor", learner.actor_net), ("critic", learner.critic_net),
-                           ("norm", learner.norm)):
+    for prefix, module in _modules(learner):
         for k, v in module.state_dict().items():
             tensors[f"{prefix}.{k}"] = v.detach().clone().contiguous()
+    if isinstance(learner, ResidualLearner):  # the replay buffer and its sampler
+        tensors.update({f"buffer.{k}": v for k, v in learner.buffer_tensors().items()})
     for name, opt in _optimisers(learner).items():
         for idx, state in opt.state_dict()["state"].items():
             for k, v in state.items():
@@ -53,7 +66,7 @@ def save_checkpoint(path: Path, learner: SupervisedAC, learned: set[tuple[str, i
     os.replace(tmp, path)
 
 
-def load_checkpoint(path: Path, learner: SupervisedAC) -> set[tuple[str, int]]:
+def load_checkpoint(path: Path, learner: Learner) -> set[tuple[str, int]]:
     """Restore ``learner`` from ``path``; returns the transitions it had learned."""
     try:
         with safe_open(str(path), framework="pt") as f:
@@ -63,10 +76,12 @@ def load_checkpoint(path: Path, learner: SupervisedAC) -> set[tuple[str, int]]:
         raise CheckpointError(f"{path}: unreadable checkpoint ({exc})") from exc
     if meta.get("config") != _fingerprint(learner):
         raise CheckpointError(f"{path}: written with another learner config")
-    for prefix, module in (("actor", learner.actor_net), ("critic", learner.critic_net),
-                           ("norm", learner.norm)):
+    for prefix, module in _modules(learner):
         module.load_state_dict({k[len(prefix) + 1:]: v for k, v in tensors.items()
                                 if k.startswith(prefix + ".")})
+    if isinstance(learner, ResidualLearner):
+        learner.load_buffer_tensors({k[7:]: v for k, v in tensors.items()
+                                     if k.startswith("buffer.")})
     for name, opt in _optimisers(learner).items():
         sd = opt.state_dict()
         state: dict[int, dict[str, torch.Tensor]] = {}

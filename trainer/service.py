@@ -37,7 +37,13 @@ from gateway.messages import (
     encode,
 )
 from gateway.session import QOS, ZenohConfig, open_session
-from trainer.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from trainer.checkpoint import (
+    CheckpointError,
+    Learner,
+    load_checkpoint,
+    save_checkpoint,
+)
+from trainer.residual import ResidualLearner
 from trainer.supervised_ac import SupervisedAC, transition_tensordict
 from trainer.weights import encode_weights
 
@@ -60,7 +66,7 @@ class _Policy:
     """One learner and what belongs to it: the transitions it holds, those not yet in a
     checkpoint (not yet acknowledged), its checkpoint file and the agents it serves."""
 
-    learner: SupervisedAC
+    learner: Learner
     agents: tuple[str, ...]
     checkpoint: Path | None
     learned: set[tuple[str, int]] = field(default_factory=set)
@@ -69,17 +75,38 @@ class _Policy:
     last_checkpoint: float = 0.0
 
 
+def make_learner(controller: str, config: ScenarioConfig) -> Learner:
+    """The learner behind a learned controller: the residual learner for ``residual_ac``,
+    the paper's Supervised Actor-Critic otherwise."""
+    if controller == "residual_ac":
+        return ResidualLearner(config.residual, seed=config.seed)
+    return SupervisedAC(config.supervised_ac, seed=config.seed)
+
+
+def learn(learner: Learner, msg: Transition) -> dict[str, float | None]:
+    """One transition learned; the training metrics it gives (TrainingMetrics fields)."""
+    if isinstance(learner, ResidualLearner):
+        r = learner.learn(msg.observation, msg.actor_action, msg.reward)
+        return {"supervised_loss": None, "critic_loss": r.critic_loss, "delta": None,
+                "value": None, "actor_loss": r.actor_loss or 0.0, "advantage": r.advantage}
+    u = learner.learn(transition_tensordict(msg))
+    return {"supervised_loss": u.supervised_loss, "critic_loss": u.critic_loss,
+            "delta": u.delta, "value": u.value, "actor_loss": -u.delta * u.log_prob}
+
+
 class TrainerService:
     """One trainer for one or several agents (``agents``; default the scenario's): with
     ``shared`` one policy learns from all of them and is published to each, otherwise each
-    agent has its own (checkpoints then get the agent id in their name)."""
+    agent has its own (checkpoints then get the agent id in their name). ``controller``
+    names the learned controller whose learner it runs."""
 
     def __init__(self, config: ScenarioConfig, *, zenoh: ZenohConfig | None = None,
                  stop: threading.Event | None = None, publish_every: int = 1,
                  checkpoint: Path | None = None, checkpoint_every: int = 500,
                  checkpoint_s: float = 1.0, agents: tuple[str, ...] | None = None,
-                 shared: bool = False):
+                 shared: bool = False, controller: str = "supervised_ac"):
         self.config = config
+        self.controller = controller
         svc = config.services
         self.zenoh = zenoh or svc.zenoh
         self.keys = Keys(svc.prefix, svc.market_id)
@@ -110,7 +137,7 @@ class TrainerService:
             path = self.checkpoint
             if path is not None and len(groups) > 1:
                 path = path.with_name(f"{path.stem}-{group[0]}{path.suffix}")
-            pol = _Policy(SupervisedAC(cfg.supervised_ac, seed=cfg.seed), group, path)
+            pol = _Policy(make_learner(self.controller, cfg), group, path)
             if path is not None and path.exists():
                 try:
                     pol.learned = load_checkpoint(path, pol.learner)
@@ -194,7 +221,7 @@ class TrainerService:
                         ack(pol, [msg])  # already durable: the ack was lost
                     continue
                 t0 = time.perf_counter()
-                u = pol.learner.learn(transition_tensordict(msg))
+                u = learn(pol.learner, msg)
                 self.stats.update_s.append(time.perf_counter() - t0)
                 pol.learned.add(key)
                 pol.epoch = msg.epoch
@@ -203,11 +230,9 @@ class TrainerService:
                     publish(pol)
                 elapsed = time.perf_counter() - started
                 pubs[agent][2].put(encode(TrainingMetrics(
-                    agent_id=agent, version=pol.learner.version,
-                    supervised_loss=u.supervised_loss, critic_loss=u.critic_loss,
-                    delta=u.delta, value=u.value, k=msg.k, reward=msg.reward,
-                    actor_loss=-u.delta * u.log_prob, interval_id=msg.interval_id,
-                    updates_per_s=self.stats.learned / elapsed if elapsed > 0 else 0.0)))
+                    agent_id=agent, version=pol.learner.version, k=msg.k, reward=msg.reward,
+                    interval_id=msg.interval_id,
+                    updates_per_s=self.stats.learned / elapsed if elapsed > 0 else 0.0, **u)))
                 pol.unacked.append(msg)
                 if (pol.checkpoint is None or pol.learner.version % self.checkpoint_every == 0
                         or time.monotonic() - pol.last_checkpoint >= self.checkpoint_s):

@@ -52,11 +52,17 @@ _ACTIVATIONS = {"leaky_relu": nn.LeakyReLU, "relu": nn.ReLU, "tanh": nn.Tanh}
 
 
 class RunningNorm(nn.Module):
-    """Online mean and variance (Welford), in float64 buffers: part of the weights."""
+    """Online mean and variance (Welford), in float64 buffers: part of the weights.
 
-    def __init__(self, dim: int, eps: float = 1e-8):
+    The normalised value is clipped to [-``clip``, ``clip``]: in the first intervals the
+    statistics rest on a sample or two (at the first, none: the raw MW and MWh went
+    through, and the actor's MW reached -4e6, its loss -1e11), and no input should be
+    more than a few standard deviations out anyway."""
+
+    def __init__(self, dim: int, eps: float = 1e-8, clip: float = 5.0):
         super().__init__()
         self.eps = eps
+        self.clip = clip
         self.register_buffer("count", torch.zeros((), dtype=torch.float64))
         self.register_buffer("mean", torch.zeros(dim, dtype=torch.float64))
         self.register_buffer("m2", torch.zeros(dim, dtype=torch.float64))
@@ -76,7 +82,8 @@ class RunningNorm(nn.Module):
         else:
             std = torch.sqrt(self.m2 / (self.count - 1)).clamp_min(math.sqrt(self.eps))
         mean = self.mean if self.count >= 1 else torch.zeros_like(self.mean)
-        return ((x.to(torch.float64) - mean) / std).to(torch.float32)
+        z = (x.to(torch.float64) - mean) / std
+        return z.clamp(-self.clip, self.clip).to(torch.float32)
 
 
 @torch.no_grad()
@@ -149,7 +156,7 @@ class SupervisedAC:
 
         self.config = config
         torch.manual_seed(seed)  # the one seeding point of the networks' initial weights
-        self.norm = RunningNorm(OBS_DIM)
+        self.norm = RunningNorm(OBS_DIM, clip=config.normaliser_clip)
         normalise = TensorDictModule(self.norm, in_keys=["observation"],
                                      out_keys=["observation_norm"])
         self.actor_net = actor_network(config)

@@ -17,8 +17,9 @@ from safetensors import SafetensorError
 from safetensors.torch import load as st_load
 from safetensors.torch import save as st_save
 
-from foundation.config import SupervisedACConfig
+from foundation.config import ResidualConfig, SupervisedACConfig
 from gateway.messages import PolicyWeights
+from trainer.residual import ResidualLearner, residual_actor
 from trainer.supervised_ac import (
     OBS_DIM,
     RunningNorm,
@@ -27,7 +28,8 @@ from trainer.supervised_ac import (
     actor_network,
 )
 
-__all__ = ["PolicyHolder", "WeightsError", "encode_weights", "policy_tensors"]
+__all__ = ["PolicyHolder", "WeightsError", "encode_weights", "learner_policy_tensors",
+           "policy_tensors"]
 
 
 class WeightsError(ValueError):
@@ -45,26 +47,47 @@ def policy_tensors(norm: RunningNorm, actor_net: torch.nn.Module) -> dict[str, t
     return out
 
 
-def encode_weights(learner: SupervisedAC, agent_id: str, epoch: str) -> PolicyWeights:
-    blob = st_save(policy_tensors(learner.norm, learner.actor_net))
+def learner_policy_tensors(learner: SupervisedAC | ResidualLearner) -> dict[str, torch.Tensor]:
+    """What a bidder needs of ``learner`` to act (the supervised_ac actor and normaliser;
+    the residual learner's actor)."""
+    if isinstance(learner, ResidualLearner):
+        return {f"actor.{k}": v.detach().clone().contiguous()
+                for k, v in learner.actor_net.state_dict().items()}
+    return policy_tensors(learner.norm, learner.actor_net)
+
+
+def encode_weights(learner: SupervisedAC | ResidualLearner, agent_id: str,
+                   epoch: str) -> PolicyWeights:
+    blob = st_save(learner_policy_tensors(learner))
     return PolicyWeights(agent_id=agent_id, version=learner.version, epoch=epoch,
                          safetensors=blob, sha256=hashlib.sha256(blob).hexdigest())
 
 
 class PolicyHolder:
-    """The bidder's copy of the policy (no optimiser, no critic); version 0 = none yet."""
+    """The bidder's copy of the policy (no optimiser, no critic); version 0 = none yet.
+    ``config`` says whose: the paper's learner (``SupervisedACConfig``) or the residual
+    learner (``ResidualConfig``)."""
 
-    def __init__(self, config: SupervisedACConfig, agent_id: str):
+    def __init__(self, config: SupervisedACConfig | ResidualConfig, agent_id: str):
         self.config = config
         self.agent_id = agent_id
-        self.norm = RunningNorm(OBS_DIM)
-        self.actor_net = actor_network(config)
-        self._spec = {k: (tuple(v.shape), v.dtype)
-                      for k, v in policy_tensors(self.norm, self.actor_net).items()}
+        self.residual = isinstance(config, ResidualConfig)
+        if self.residual:
+            self.norm = None
+            self.actor_net = residual_actor(config)  # type: ignore[arg-type]
+            spec = {f"actor.{k}": v for k, v in self.actor_net.state_dict().items()}
+        else:
+            self.norm = RunningNorm(OBS_DIM, clip=config.normaliser_clip)  # type: ignore[union-attr]
+            self.actor_net = actor_network(config)  # type: ignore[arg-type]
+            spec = policy_tensors(self.norm, self.actor_net)
+        self._spec = {k: (tuple(v.shape), v.dtype) for k, v in spec.items()}
         self.version = 0
         self.has_weights = False
 
+    @torch.no_grad()
     def actor_mean(self, observation: torch.Tensor) -> torch.Tensor:
+        if self.residual:  # the same call as ResidualLearner.actor_mean
+            return self.actor_net(observation.reshape(1, -1).float())[0]
         return actor_mean(self.norm, self.actor_net, observation)
 
     def load(self, msg: PolicyWeights) -> None:
@@ -93,6 +116,8 @@ class PolicyHolder:
                 raise WeightsError("non_finite", f"{name} holds NaN or infinity")
         self.actor_net.load_state_dict({k[6:]: v for k, v in tensors.items()
                                         if k.startswith("actor.")})
-        self.norm.load_state_dict({k[5:]: v for k, v in tensors.items() if k.startswith("norm.")})
+        if self.norm is not None:
+            self.norm.load_state_dict({k[5:]: v for k, v in tensors.items()
+                                       if k.startswith("norm.")})
         self.version = msg.version
         self.has_weights = True

@@ -22,7 +22,8 @@ from gateway.keys import Keys
 
 __all__ = ["MERIT_ORDER", "TIMELINE", "blueprint", "view_contents"]
 
-MERIT_ORDER = "Merit order ($/MWh by cumulative MW; orange: battery, red: demand)"
+MERIT_ORDER = ("Merit order ($/MWh by cumulative MW; orange: battery, red: demand, "
+               "green: the bidder's learned stack)")
 TIMELINE = "interval"
 """The timeline the viewer opens on (``nem_time`` is the other)."""
 
@@ -35,18 +36,21 @@ def view_contents(keys: Keys, agent_id: str, label: str) -> dict[str, list[str]]
     return {
         "Market price ($/MWh)": [f"{m}/clearing/clearing_price_aud_per_mwh",
                                  f"{bid}/price_aud_per_mwh",
-                                 f"{m}/state/price_forecast_aud_per_mwh"],
+                                 f"{m}/state/price_forecast_aud_per_mwh",
+                                 f"{bid}/predicted_price_aud_per_mwh"],
         "Demand (MW)": [f"{m}/clearing/demand_mw", f"{m}/state/demand_forecast_mw",
                         f"{m}/clearing/unserved_mw"],
         MERIT_ORDER: [f"{keys.merit_order}/offers", f"{keys.merit_order}/battery",
-                      f"{keys.merit_order}/demand"],
+                      f"{keys.merit_order}/demand", f"{keys.response(agent_id)}/bars"],
         "Battery power (MW, + discharge)": [f"{bid}/power_mw", f"{disp}/dispatched_power_mw",
                                             f"{bid}/supervisor_bid_power_mw",
                                             f"{bid}/actor_bid_power_mw", f"{bid}/shield_fired",
                                             f"{bid}/controller_failed"],
         "State of energy (MWh)": [f"{tel}/soe_mwh", f"{tel}/soe_min_mwh", f"{tel}/soe_max_mwh"],
         "Cumulative revenue ($)": [f"{disp}/cumulative_revenue_aud/**"],
-        "Risk factor k (0 = supervisor, 1 = actor)": [f"{bid}/k"],
+        "Risk factor k, or authority (0 = supervisor, 1 = learner)": [f"{bid}/k"],
+        "Residual learner: advantage over its supervisor (AUD, trust window)": [
+            f"{bid}/trust_score_aud"],
         "Learning (signed log10(1 + |x|))": [f"{met}/signed_log10/supervised_loss",
                                              f"{met}/signed_log10/critic_loss",
                                              f"{met}/signed_log10/actor_loss",
@@ -93,15 +97,18 @@ def blueprint(keys: Keys, agent_id: str, label: str, *, battery: BatteryConfig |
         rrb.Vertical(
             rrb.Horizontal(series("Market price ($/MWh)"), series("Demand (MW)"),
                            rrb.BarChartView(name=MERIT_ORDER,
-                                            origin=f"/{keys.merit_order}",
-                                            contents="$origin/**",
+                                            origin="/",
+                                            contents=c[MERIT_ORDER],
                                             # Bar charts take no series names: the title
                                             # says which colour is what.
                                             plot_legend=rrb.PlotLegend(visible=False))),
             rrb.Horizontal(series("Battery power (MW, + discharge)", power),
                            series("State of energy (MWh)", energy),
                            series("Cumulative revenue ($)")),
-            rrb.Horizontal(series("Risk factor k (0 = supervisor, 1 = actor)", (-0.02, 1.02)),
+            rrb.Horizontal(series("Risk factor k, or authority (0 = supervisor, 1 = learner)",
+                                  (-0.02, 1.02)),
+                           series("Residual learner: advantage over its supervisor (AUD, "
+                                  "trust window)"),
                            series("Learning (signed log10(1 + |x|))"),
                            series("Policy version (line: in use, +: published)")),
             rrb.Horizontal(rrb.StateTimelineView(name="Services alive", origin="/",

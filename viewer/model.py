@@ -42,12 +42,14 @@ from gateway.messages import (
     MarketStatus,
     MeritOrder,
     MessageError,
+    ResponseCurve,
     Telemetry,
     TrainingMetrics,
     decode,
 )
 
-__all__ = ["Row", "SeriesKind", "Snapshot", "TextRow", "ViewModel", "nem_time_ns", "signed_log10"]
+__all__ = ["CurveSnapshot", "Row", "SeriesKind", "Snapshot", "TextRow", "ViewModel", "nem_time_ns",
+           "signed_log10"]
 
 log = logging.getLogger(__name__)
 
@@ -97,6 +99,14 @@ class Snapshot:
     order: MeritOrder
 
 
+@dataclass(frozen=True)
+class CurveSnapshot:
+    """The bidder's latest learned merit order (drawn beside the true one)."""
+
+    path: str
+    curve: ResponseCurve
+
+
 class _PolicyVersion(msgspec.Struct, frozen=True):
     """Only what the view needs of a PolicyWeights: its version (the weights are skipped)."""
 
@@ -141,6 +151,7 @@ class ViewModel:
         self.kinds: dict[str, SeriesKind] = {}
         self._text: list[TextRow] = []
         self._snapshot: Snapshot | None = None
+        self._curve: CurveSnapshot | None = None
         self._times: dict[int, int] = {}
         self._t0: tuple[int, int] | None = None  # (interval, ns) of the first state seen
         self._step_ns = 0
@@ -178,6 +189,8 @@ class ViewModel:
                 self._metrics(key, decode(payload, TrainingMetrics))
             elif kind == "policy":
                 self._policy(key, payload)
+            elif kind == "response":
+                self._response(key, decode(payload, ResponseCurve))
             elif kind == "error":
                 self._error(key, decode(payload, ErrorReport))
             else:
@@ -222,7 +235,8 @@ class ViewModel:
         return ns0 + (interval_id - t0) * self._step_ns
 
     def take(self) -> tuple[dict[str, list[Row]], list[TextRow], Snapshot | None]:
-        """Everything buffered since the last take (rows that cannot be timed yet stay)."""
+        """Everything buffered since the last take (rows that cannot be timed yet stay);
+        the learned curve, if a new one came, is :meth:`take_curve`'s."""
         if self._t0 is None:
             text, self._text = self._text, []
             return {}, text, None
@@ -231,6 +245,11 @@ class ViewModel:
         text, self._text = self._text, []
         snap, self._snapshot = self._snapshot, None
         return rows, text, snap
+
+    def take_curve(self) -> CurveSnapshot | None:
+        """The bidder's newest learned merit order since the last take."""
+        curve, self._curve = self._curve, None
+        return curve
 
     # ------------------------------------------------------------------ handlers
     def _kind(self, key: str) -> str:
@@ -249,7 +268,7 @@ class ViewModel:
         parts = key.split("/")
         if key.startswith(f"{p}/asset/") and parts[-1] == "telemetry":
             return "telemetry"
-        if key.startswith(f"{p}/agent/") and parts[-1] in ("metrics", "policy"):
+        if key.startswith(f"{p}/agent/") and parts[-1] in ("metrics", "policy", "response"):
             return parts[-1]
         return "unknown"
 
@@ -335,6 +354,8 @@ class ViewModel:
         self._add(f"{key}/actor_bid_power_mw", t, i.actor_bid_power_mw)
         self._add(f"{key}/k", t, i.k)
         self._add(f"{key}/policy_version", t, i.policy_version)
+        self._add(f"{key}/predicted_price_aud_per_mwh", t, i.predicted_price_aud_per_mwh)
+        self._add(f"{key}/trust_score_aud", t, i.trust_score_aud)
         if i.shield_fired:
             self._add(f"{key}/shield_fired", t, b.power_mw, "points")
         if i.controller_failed:
@@ -379,6 +400,11 @@ class ViewModel:
             raise MessageError(f"not a valid PolicyWeights: {exc}") from exc
         # Points, over the bid's line of the version in use: both stay visible when equal.
         self._add(f"{key}/version", self.latest_interval, p.version, "points")
+
+    def _response(self, key: str, c: ResponseCurve) -> None:
+        self._new_epoch(c.epoch)
+        self._curve = CurveSnapshot(key, c)
+        self._add(f"{key}/points", c.interval_id, c.points)
 
     def _error(self, key: str, e: ErrorReport) -> None:
         t = e.interval_id if e.interval_id is not None else self.latest_interval

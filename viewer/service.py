@@ -83,7 +83,7 @@ class ViewService:
         m = f"{p}/market/{k.market_id}"
         return [k.state, k.status, k.clearing, k.merit_order, k.bids, f"{m}/dispatch/*",
                 f"{m}/error/*", f"{p}/asset/*/telemetry", f"{p}/agent/*/metrics",
-                f"{p}/agent/*/policy"]
+                f"{p}/agent/*/policy", f"{p}/agent/*/response"]
 
     def run(self) -> ViewSummary:
         import zenoh

@@ -15,7 +15,7 @@ from typing import Literal
 
 import numpy as np
 
-from viewer.model import Row, Snapshot, TextRow, ViewModel
+from viewer.model import CurveSnapshot, Row, Snapshot, TextRow, ViewModel
 
 __all__ = ["RerunSink", "RerunTarget", "TargetError", "default_target"]
 
@@ -38,6 +38,8 @@ NAMES = {
     "version": "published (trainer)", "intervals_without_bid": "intervals without a bid",
     "samples_missed": "view: samples missed", "samples_rejected": "view: samples rejected",
     "state_to_bid_ms": "state to bid", "battery_dispatched_mw": "battery dispatched",
+    "predicted_price_aud_per_mwh": "model's predicted price",
+    "trust_score_aud": "learner's advantage over its window", "points": "points learned",
 }
 
 _COLORS = {
@@ -47,6 +49,7 @@ _COLORS = {
     "actor_bid_power_mw": (148, 103, 189), "shield_fired": (214, 39, 40),
     "controller_failed": (0, 0, 0), "soe_mwh": (44, 160, 44), "soe_min_mwh": (214, 39, 40),
     "soe_max_mwh": (214, 39, 40), "policy_version": (148, 103, 189), "version": (255, 127, 14),
+    "predicted_price_aud_per_mwh": (23, 190, 207), "trust_score_aud": (44, 160, 44),
 }
 # The version in use is a wide line under the published version's small markers: when
 # they are equal (strict learning) both stay visible.
@@ -140,11 +143,14 @@ class RerunSink:
             except Exception:  # noqa: BLE001 - Rerun raises various; the view goes on
                 self.errors += 1
                 log.exception("view: cannot send %s", path)
+        curve = model.take_curve()
         try:
             for row in text:
                 self._text(row, model)
             if snap is not None:
                 self._merit(snap, model)
+            if curve is not None:
+                self._learned(curve, model)
         except Exception:  # noqa: BLE001
             self.errors += 1
             log.exception("view: cannot send text or merit order")
@@ -257,4 +263,18 @@ class RerunSink:
         self.rec.log(f"{snap.path}/demand", rr.BarChart(
             np.asarray([m.clearing_price_aud_per_mwh]), abscissa=np.asarray([demand - mark / 2]),
             widths=np.asarray([mark]), color=(214, 39, 40)))
+        self.rec.reset_time()
+
+    def _learned(self, snap: CurveSnapshot, model: ViewModel) -> None:
+        """The bidder's learned merit order as translucent green bars: each step from its
+        first MW to the next step's."""
+        c = snap.curve
+        start = np.asarray(c.served_mw, dtype=float)
+        if start.size == 0:
+            return
+        end = np.append(start[1:], max(c.served_max_mw, start[-1]))
+        self._at(c.interval_id, model)
+        self.rec.log(f"{snap.path}/bars", self.rr.BarChart(
+            np.asarray(c.price_aud_per_mwh, dtype=float), abscissa=start,
+            widths=np.maximum(end - start, 1e-3), color=(44, 160, 44, 110)))
         self.rec.reset_time()

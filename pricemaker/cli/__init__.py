@@ -29,7 +29,6 @@ __all__ = ["main"]
 
 _DESCRIPTION = ("A price-maker battery that bids into an electricity market and learns "
                 "online, safely, from a model-based supervisor.")
-_SERVICE_COMMANDS = ("run", "emulator", "bidder", "router", "trainer", "view", "feed")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -46,20 +45,22 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _single_threaded_numerics() -> None:
-    """One thread for OpenMP and BLAS in the services (unless the user says otherwise).
+    """One thread for OpenMP, BLAS and torch in every command (unless the user says
+    otherwise).
 
     The loop alternates between two processes on a 2-core machine: OpenMP threads that
     spin-wait after proxsuite's parallel regions steal the other process's core
-    (measured: 420 intervals/s with the defaults, 500 with one thread). Must run before
-    numpy or proxsuite is imported."""
+    (measured: 420 intervals/s with the defaults, 500 with one thread). The learners'
+    networks are a few thousand weights: threads only add contention (three in-process
+    learner runs on 2 cores took minutes each instead of 30 s), and the sweep and the
+    held-out evaluation run one process per core anyway. Must run before numpy, torch or
+    proxsuite is imported."""
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(var, "1")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    tokens = list(sys.argv[1:] if argv is None else argv)
-    if next((t for t in tokens if not t.startswith("-")), None) in _SERVICE_COMMANDS:
-        _single_threaded_numerics()  # before the parser imports numpy
+    _single_threaded_numerics()  # before the parser imports numpy
     args = _parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")

@@ -37,7 +37,8 @@ def register(sub) -> None:
                      help="resend a transition the trainer has not acknowledged after this long")
     bid.set_defaults(func=bidder_command)
 
-    tr = sub.add_parser("trainer", help="the supervised_ac trainer service")
+    tr = sub.add_parser("trainer", help="the trainer service of a learned controller "
+                                        "(--controller supervised_ac, residual_ac, ...)")
     add_network_args(tr)
     tr.add_argument("--checkpoint", type=Path, default=None,
                     help="checkpoint file (resumed from when it exists)")
@@ -99,6 +100,7 @@ def register(sub) -> None:
 
 
 def emulator_command(args: argparse.Namespace) -> int:
+    from bidder.registry import INFO, describe
     from market_emulator.service import EmulatorService
     from pricemaker.simulate import SimulationResult, write_outputs
 
@@ -106,6 +108,8 @@ def emulator_command(args: argparse.Namespace) -> int:
     stop = install_stop_handlers()
     result = EmulatorService(config, stop=stop).run()
     result.summary["controller"] = args.controller
+    if args.controller in INFO:
+        result.summary.update(describe(args.controller))
     # Also when stopped: what was cleared is written, marked incomplete.
     write_outputs(args.out, SimulationResult(result.scenario, None, result.records,
                                              result.summary), figures=not args.no_figures)
@@ -153,7 +157,8 @@ def trainer_command(args: argparse.Namespace) -> int:
     agents = tuple(a for a in (args.agents or "").split(",") if a) or None
     stats = TrainerService(config, stop=stop, publish_every=args.publish_every,
                            checkpoint=args.checkpoint, checkpoint_every=args.checkpoint_every,
-                           agents=agents, shared=args.policy == "shared").run()
+                           agents=agents, shared=args.policy == "shared",
+                           controller=args.controller).run()
     ms = np.asarray(stats.update_s) * 1e3
     timing = f"; update p50 {np.median(ms):.2f} ms" if ms.size else ""
     print(f"trainer: {stats.learned} transitions learned, {stats.duplicates} duplicates, "

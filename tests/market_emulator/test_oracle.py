@@ -26,7 +26,8 @@ def tiny(paper_config):
 
 def test_equals_brute_force_over_every_path(tiny) -> None:
     step = 5.0
-    value, path = oracle_value(tiny, step)
+    value, path, earned = oracle_value(tiny, step)
+    assert earned.sum() == pytest.approx(value, rel=1e-12)
     j, power = _offsets(tiny, step)
     rewards = [_rewards(tiny, t, power) for t in range(tiny.n_intervals)]
     best = -np.inf
@@ -60,7 +61,9 @@ def test_bounds_the_mpc_and_converges(paper_config) -> None:
     cfg = msgspec.structs.replace(
         paper_config, data=msgspec.structs.replace(paper_config.data, end=datetime(2018, 6, 9)))
     scenario = build_scenario(cfg)
-    oracle = solve_oracle(scenario, soe_step_mwh=1.25)
+    oracle = solve_oracle(scenario)
+    assert oracle.soe_step_mwh == pytest.approx(1029.0 / 1648)
     mpc = run_simulation(scenario, controller_for("mpc", scenario))
     assert oracle.revenue_aud > mpc.summary["revenue_aud"]
+    assert oracle.revenue_path_aud.sum() == pytest.approx(oracle.revenue_aud)
     assert oracle.grid_change < 0.005

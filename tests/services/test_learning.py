@@ -31,6 +31,9 @@ def _config(tmp_path, end: str, **sac):
     path = write_config(tmp_path, end=end)
     raw = msgspec.yaml.decode(path.read_bytes())
     raw["supervised_ac"] = {"k_hold_intervals": 50, **sac}
+    # The residual learner warm and trusted within the short run (its defaults wait days).
+    raw["residual"] = {"warmup": 32, "batch_size": 16, "trust_window": 16, "trust_min": 16,
+                       "trust_z": 0.0}
     path.write_bytes(msgspec.yaml.encode(raw))
     load_config(path)
     return path
@@ -40,7 +43,7 @@ def _ep() -> str:
     return f"tcp/127.0.0.1:{free_tcp_port()}"
 
 
-@pytest.mark.parametrize("controller", ["supervised_ac", "supervised_ac_pm"])
+@pytest.mark.parametrize("controller", ["supervised_ac", "supervised_ac_pm", "residual_ac"])
 def test_strict_mode_equals_the_in_process_learner(tmp_path, controller) -> None:
     """Three processes, strict mode: every bid is made on weights that include every
     earlier transition, so the run equals `simulate --controller supervised_ac` bit for
@@ -57,9 +60,40 @@ def test_strict_mode_equals_the_in_process_learner(tmp_path, controller) -> None
     assert rows[-1].split(",")[-1] == "192"  # the last bid acted on 192 learned transitions
     summary = json.loads((tmp_path / "run" / controller / "summary.json").read_text())
     assert summary["violations_after_shield"] == 0 and summary["controller"] == controller
+    if controller == "residual_ac":  # the trust rule did hand over the battery, and back
+        k = [float(r.split(",")[-2]) for r in rows[1:]]
+        assert 0 < sum(k) < len(k)
+        assert summary["learns"] == "policy" and summary["supervisor"] == "mpc_dp_learned"
 
 
-@pytest.mark.parametrize("controller", ["mpc_pm_known", "mpc_pm_learned"])
+def test_residual_learner_async_over_zenoh(tmp_path) -> None:
+    """Async: the bidder acts on the newest weights it has; every transition is learned
+    once and the run completes with no violation after the shield."""
+    cfg = _config(tmp_path, "2018-06-06T00:00:00")
+    emu_ep, trainer_ep = _ep(), _ep()
+    common = ["--config", str(cfg), "--controller", "residual_ac"]
+    trainer = start("trainer", tmp_path, "trainer", *common, "--listen", trainer_ep,
+                    "--connect", emu_ep)
+    emu = start("emulator", tmp_path, "emulator", *common, "--out", str(tmp_path / "out"),
+                "--no-figures", "--listen", emu_ep)
+    bidder = start("bidder", tmp_path, "bidder", *common, "--connect", emu_ep, "--connect",
+                   trainer_ep, "--learning", "async", "--exit-on-finish")
+    try:
+        assert emu.wait(300) == 0, emu.output()[-3000:]
+        assert bidder.wait(120) == 0, bidder.output()[-3000:]
+        wait_for(lambda: "192 transitions sent (192 acknowledged" in bidder.output(), 30,
+                 "every transition acknowledged")
+    finally:
+        for p in (trainer, emu, bidder):
+            p.stop()
+    assert re.search(r"trainer: 192 transitions learned, 0 duplicates", trainer.output())
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["complete"] and summary["violations_after_shield"] == 0
+    assert summary["service"]["intervals_without_bid"] == 0
+
+
+@pytest.mark.parametrize("controller", ["mpc_pm_known", "mpc_pm_learned", "mpc_dp_known",
+                                        "mpc_dp_learned"])
 def test_price_maker_mpc_over_zenoh_equals_the_in_process_run(tmp_path, controller) -> None:
     cfg = _config(tmp_path, "2018-06-04T00:00:00")  # 97 intervals
     run = start("run", tmp_path, "run", "--config", str(cfg), "--controllers", controller,

@@ -324,10 +324,16 @@ def test_run_stops_both_services_when_one_fails(tmp_path, sig) -> None:
                     out[int(d)] = cmd
         return out
 
-    # The emulator, the bidder and the live view.
-    kids = wait_for(lambda: (c := children()) and len(c) == 3 and c, 30, "three services")
-    assert sorted(next(w for w in (" view ", " emulator ", " bidder ") if w in cmd)
-                  for cmd in kids.values()) == [" bidder ", " emulator ", " view "]
+    # The emulator, the bidder and the live view (each once it has exec'd its own command:
+    # between fork and exec a child still shows run's).
+    def roles(c: dict[int, str]) -> list[str]:
+        return sorted(w for cmd in c.values() for w in (" view ", " emulator ", " bidder ")
+                      if w in cmd)
+
+    kids = wait_for(lambda: (c := children()) and roles(c) == [" bidder ", " emulator ",
+                                                               " view "] and c,
+                    30, "three services")
+    assert len(kids) == 3
     bidder = next(pid for pid, cmd in kids.items() if " bidder " in cmd)
     wait_for(lambda: "bidder battery is alive" in run.output(), 30, "the loop running")
     time.sleep(0.5)

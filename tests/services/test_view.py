@@ -20,13 +20,15 @@ K = Keys()
 EVENTS = ("shield_fired", "controller_failed", "error/**")
 # Learning entities exist only in the learned run.
 LEARNING = ("actor_bid_power_mw", "/k", "policy_version", "metrics/", "policy/")
+# Only model-based controllers (the exact MPC and the residual learner on it) have these.
+MODEL = ("predicted_price_aud_per_mwh", "trust_score_aud", "/response/")
 
 
 def _per_interval(label: str, learned: bool) -> list[str]:
     out = []
     for paths in view_contents(K, "battery", label).values():
         for p in paths:
-            if p.endswith("/**") or "merit_order/" in p or any(e in p for e in EVENTS):
+            if p.endswith("/**") or "merit_order/" in p or any(e in p for e in EVENTS + MODEL):
                 continue
             if not learned and any(x in p for x in LEARNING):
                 continue

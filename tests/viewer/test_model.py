@@ -214,3 +214,23 @@ def test_bad_rerun_targets_are_refused(words, tmp_path):
 
     with pytest.raises(TargetError):
         RerunTarget.parse(words, tmp_path / "r.rrd")
+
+
+def test_the_learners_model_and_trust_become_series_and_a_curve():
+    from gateway.messages import ResponseCurve
+
+    info = BidInfo(supervisor_bid_power_mw=100.0, predicted_price_aud_per_mwh=61.0,
+                   trust_score_aud=-12.5, k=0.0, policy_version=3)
+    curve = ResponseCurve(agent_id="battery", epoch="e1", interval_id=4,
+                          served_mw=(0.0, 200.0, 300.0), price_aud_per_mwh=(5.0, 9.0, 11.0),
+                          served_max_mw=2500.0, points=123)
+    m = model_with((K.state, state(4)), (K.bid("battery"), encode(Bid(
+        agent_id="battery", interval_id=4, price_aud_per_mwh=60.0, power_mw=100.0,
+        epoch="e1", info=info))), (K.response("battery"), encode(curve)))
+    rows, _, _ = m.take()
+    b = f"{M}/bid/battery"
+    assert values(rows, f"{b}/predicted_price_aud_per_mwh") == [(4, 61.0)]
+    assert values(rows, f"{b}/trust_score_aud") == [(4, -12.5)]
+    assert values(rows, "pm/agent/battery/response/points") == [(4, 123.0)]
+    snap = m.take_curve()
+    assert snap is not None and snap.curve == curve and m.take_curve() is None

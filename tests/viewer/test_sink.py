@@ -34,6 +34,12 @@ def test_a_saved_recording_reads_back_row_for_row(tmp_path):
                 offer_dispatched_mw=(1000.0, 500.0, 0.0), demand_mw=1500.0,
                 clearing_price_aud_per_mwh=50.0, battery_price_aud_per_mwh=40.0,
                 battery_power_mw=100.0, battery_dispatched_mw=100.0)))
+            if t == 29:
+                from gateway.messages import ResponseCurve
+
+                m.ingest(K.response("battery"), encode(ResponseCurve(
+                    agent_id="battery", epoch="e1", interval_id=t, served_mw=(0.0, 1000.0),
+                    price_aud_per_mwh=(10.0, 50.0), served_max_mw=1800.0, points=60)))
             sink.write(m)
     sink.close()
     rec = read_recording(path)
@@ -57,5 +63,8 @@ def test_a_saved_recording_reads_back_row_for_row(tmp_path):
     np.testing.assert_array_equal(offers["values"], [10.0, 50.0])
     battery = rec.bars["pm/market/emulated/merit_order/battery"][-1]
     np.testing.assert_array_equal(battery["abscissa"], [1000.0])
+    learned = rec.bars["pm/agent/battery/response/bars"][-1]  # the bidder's learned stack
+    np.testing.assert_array_equal(learned["abscissa"], [0.0, 1000.0])
+    np.testing.assert_array_equal(learned["widths"], [1000.0, 800.0])
     demand = rec.bars["pm/market/emulated/merit_order/demand"][-1]
     assert demand["abscissa"][0] + demand["widths"][0] / 2 == pytest.approx(1500.0)  # float32

@@ -1,0 +1,152 @@
+"""The exact price-maker MPC: the planner of :mod:`bidder.planner` on a price response,
+re-solved every interval, the first step bid.
+
+``mpc_dp_known`` plans on the emulator's own stack (:class:`~bidder.response.KnownStack`:
+an upper bound, perfect knowledge of the market); ``mpc_dp_learned`` on the stack it
+learns online (:class:`~bidder.response.LearnedStack`) from what the bidder sees: the
+public forecast (the no-battery price at the forecast demand, when the market's forecast
+is that: ``forecast_source`` ``no_battery_price``) and, each interval, its own dispatch
+(from the change in its state of energy) with the clearing price.
+
+The offer is priced so that the planned quantity clears (``offer_pricing``):
+
+- ``step`` (the default): a sale just below the price the model predicts with it
+  dispatched, by ``margin_aud_per_mwh`` (1 cent): every offer below the marginal one is
+  cheaper than that, so the whole quantity clears at the predicted price; a purchase just
+  above it.
+- ``margin``: the same, a whole dollar away (the secant MPC's rule; with steps a dollar
+  apart, as in the paper's stack, an offer then ties with the step below).
+- ``floor``: sell at the market floor and buy at the cap: the quantity always clears,
+  at whatever price the others set.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from bidder.controller import ControllerOutput
+from bidder.planner import DPPlan, DPPlanner
+from bidder.response import KnownStack, LearnedStack, ResponseModel
+from foundation.config import BatteryConfig
+from gateway.messages import Bid, MarketState, Telemetry
+
+__all__ = ["DPMPCController", "OfferPricing"]
+
+log = logging.getLogger(__name__)
+
+OfferPricing = Literal["step", "margin", "floor"]
+
+
+@dataclass
+class DPMPCController:
+    """The exact price-maker MPC bidder."""
+
+    battery: BatteryConfig
+    energy_hours: float
+    interval_hours: float
+    response: ResponseModel
+    agent_id: str = "battery"
+    name: str = "mpc_dp"
+    cells: int = 200
+    first_step_mw: float = 0.5
+    offer_pricing: OfferPricing = "step"
+    margin_aud_per_mwh: float = 0.01
+    learn_from_forecast: bool = True
+    """Take (forecast demand, forecast price) of each interval as a point of the curve
+    when the market says its forecast is the no-battery price."""
+    terminal: Callable[[np.ndarray], np.ndarray] | None = None
+    """Value (AUD) of the energy left at the horizon's end, on the planner's grid (None:
+    worth nothing)."""
+    record: bool = False
+    failures: int = 0
+    """Kept for the summary (the planner cannot fail: idling is always a plan)."""
+    last_plan: DPPlan | None = field(default=None, init=False)
+    _last: tuple[float, float, float, float] | None = field(default=None, init=False)
+    """(demand, soe before, bid MW, bid price) of the previous interval."""
+
+    def __post_init__(self) -> None:
+        self.planner = DPPlanner(self.battery, self.energy_hours, self.interval_hours,
+                                 cells=self.cells, first_step_mw=self.first_step_mw)
+
+    # ------------------------------------------------------------------ learning
+    @property
+    def learns(self) -> bool:
+        return isinstance(self.response, LearnedStack) and not self.response.frozen
+
+    def freeze(self) -> None:
+        """Stop learning the response (held-out evaluation)."""
+        if isinstance(self.response, LearnedStack):
+            self.response.freeze()
+
+    def dispatched_mw(self, soe_before: float, soe_after: float) -> float:
+        """The MW the plant moved in the last interval, from its state of energy."""
+        b, h = self.battery, self.energy_hours
+        delta = soe_after - soe_before
+        return -delta * b.discharge_efficiency / h if delta < 0 else -delta / (b.charge_efficiency * h)
+
+    def _learn(self, state: MarketState, telemetry: Telemetry) -> None:
+        if not self.learns:
+            return
+        model = self.response
+        assert isinstance(model, LearnedStack)
+        if (self.learn_from_forecast and state.forecast_source in ("", "no_battery_price")
+                and state.price_forecast_aud_per_mwh):
+            model.observe(state.demand_forecast_mw[0], state.price_forecast_aud_per_mwh[0])
+        if self._last is None or state.last_clearing_price_aud_per_mwh is None:
+            return
+        demand, soe_before, bid_mw, _ = self._last
+        q = self.dispatched_mw(soe_before, telemetry.soe_mwh)
+        # Only fully dispatched (or idle) intervals: a partly dispatched battery was the
+        # marginal offer and set the price itself.
+        if abs(q - bid_mw) <= 1e-6 * max(1.0, abs(bid_mw)):
+            model.observe(demand - q, state.last_clearing_price_aud_per_mwh)
+
+    def learned_curve(self) -> tuple[np.ndarray, np.ndarray, float, int] | None:
+        """The learned merit order as steps: (start MW of each step, its price, the largest
+        MW observed, points); None for a known stack or before any point."""
+        model = self.response
+        if not isinstance(model, LearnedStack) or model.n_points == 0:
+            return None
+        ux, fit = model.curve()
+        start = np.concatenate([[0], np.flatnonzero(np.diff(fit) > 1e-9) + 1])
+        return ux[start], fit[start], float(ux[-1]), model.n_points
+
+    # ------------------------------------------------------------------ bidding
+    def price_for(self, plan: DPPlan, state: MarketState) -> float:
+        q, predicted = plan.first_power_mw, plan.predicted_price_aud_per_mwh
+        cap, floor = state.price_cap_aud_per_mwh, state.price_floor_aud_per_mwh
+        if q == 0.0:
+            return min(max(predicted, floor), cap)
+        if self.offer_pricing == "floor":
+            return floor if q > 0 else cap
+        margin = 1.0 if self.offer_pricing == "margin" else self.margin_aud_per_mwh
+        price = predicted - margin if q > 0 else predicted + margin
+        return min(max(price, floor), cap)
+
+    def supervise(self, state: MarketState, telemetry: Telemetry) -> tuple[Bid | None, DPPlan]:
+        self._learn(state, telemetry)
+        demand = np.asarray(state.demand_forecast_mw, float)
+        k = demand.size
+        plan = self.planner.plan(telemetry.soe_mwh, demand,
+                                 np.full(k, state.price_cap_aud_per_mwh),
+                                 np.full(k, state.price_floor_aud_per_mwh), self.response,
+                                 terminal=self.terminal)
+        self.last_plan = plan
+        price = self.price_for(plan, state)
+        self._last = (float(demand[0]), telemetry.soe_mwh, plan.first_power_mw, price)
+        bid = Bid(agent_id=self.agent_id, interval_id=state.interval_id,
+                  price_aud_per_mwh=price, power_mw=plan.first_power_mw)
+        return bid, plan
+
+    def decide(self, state: MarketState, telemetry: Telemetry) -> ControllerOutput:
+        bid, _ = self.supervise(state, telemetry)
+        return ControllerOutput(proposed=bid, supervisor=bid)
+
+
+def known_stack(offer_price_aud_per_mwh: np.ndarray, offer_mw: np.ndarray) -> KnownStack:
+    return KnownStack(np.asarray(offer_price_aud_per_mwh, float), np.asarray(offer_mw, float))

@@ -1,0 +1,147 @@
+"""The exact price-maker planner: dynamic programming over the horizon on a
+state-of-energy grid, against any price response (:mod:`bidder.response`), concave or not.
+
+A merit order is a step function, so the revenue of a dispatch q, q P(D - q) h, jumps at
+every step: no concave model (the secant QP of :mod:`bidder.price_maker`) can plan on it
+exactly. Dynamic programming does not need concavity:
+
+    V_K(s) = terminal(s)                                    (0: energy left is worth nothing)
+    V_k(s) = max_j [ r_k(p_j) + V_k+1(s + j step) ]         k = K-1 .. 1
+    first step: max_p [ r_0(p) + V_1(soe - energy(p)) ]     (V_1 interpolated on the grid)
+
+with r_k(p) = p P_k(D_k - p) x interval hours. For k >= 1 the actions are the moves
+between grid points within the power limits (exact on the grid: a test checks it against
+brute force over every path). The first step, the only one applied, is chosen from a fine
+set of powers (every ``first_step_mw``) and every breakpoint of the response (the MW that
+keeps a step's price: where the best dispatch of a step lies), from the plant's actual
+state of energy; the value of the state it leads to is interpolated between grid points.
+
+Sizes: the grid has ``cells`` + 1 points (200 by default: 5.1 MWh for the paper's 1,029
+MWh battery), so the cost is about (cells + 1) x actions x horizon, a few hundred
+thousand additions and maxima per plan, vectorised by numpy (one call each per step).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from bidder.response import ResponseModel
+from foundation.config import BatteryConfig
+
+__all__ = ["DPPlan", "DPPlanner"]
+
+_SOE_TOL = 1e-9
+
+
+@dataclass(frozen=True)
+class DPPlan:
+    first_power_mw: float
+    """The dispatch to bid for: + discharge, - charge."""
+    predicted_price_aud_per_mwh: float
+    """The modelled clearing price with that dispatch."""
+    predicted_revenue_aud: float
+    """Its modelled revenue this interval."""
+    value_aud: float
+    """Modelled revenue of the whole plan (this interval and the rest of the horizon,
+    plus the terminal value)."""
+    grid_mwh: np.ndarray
+    """The state-of-energy grid."""
+    value_next_aud: np.ndarray
+    """V_1 on the grid: the modelled value of each state after this interval."""
+
+
+class DPPlanner:
+    """One battery's planner (grid and action set are built once)."""
+
+    def __init__(self, battery: BatteryConfig, energy_hours: float, interval_hours: float, *,
+                 cells: int = 200, first_step_mw: float = 0.5):
+        b = self.battery = battery
+        self.energy_hours = h = energy_hours
+        self.interval_hours = interval_hours
+        self.first_step_mw = first_step_mw
+        span = b.energy_capacity_mwh - b.soe_min_mwh
+        self.grid = b.soe_min_mwh + span * np.arange(cells + 1) / cells
+        step = span / cells
+        up = int(math.floor(b.max_charge_mw * h * b.charge_efficiency / step + 1e-9))
+        down = int(math.floor(b.max_discharge_mw * h / b.discharge_efficiency / step + 1e-9))
+        self.offsets = np.arange(-down, up + 1)
+        """Grid moves of one interval: + charges, - discharges."""
+        self.powers = np.where(self.offsets > 0, -self.offsets * step / (h * b.charge_efficiency),
+                               -self.offsets * step * b.discharge_efficiency / h)
+        """The power (MW, + discharge) of each move."""
+        self._pad = (down, up)
+        self._padded = np.full(cells + 1 + down + up, -np.inf)
+        # windows[s, a] = padded[s + a] = V[s + offsets[a]]: a view, updated with ``padded``.
+        self._windows = np.lib.stride_tricks.sliding_window_view(self._padded, self.offsets.size)
+        self._sum = np.empty_like(self._windows)
+        fine = np.arange(-b.max_charge_mw, b.max_discharge_mw + 1e-9, first_step_mw)
+        self._fine = np.unique(np.concatenate([fine, [0.0, -b.max_charge_mw, b.max_discharge_mw]]))
+
+    def soe_after(self, soe_mwh: float | np.ndarray, power_mw: np.ndarray) -> np.ndarray:
+        b, h = self.battery, self.energy_hours
+        return np.where(power_mw >= 0, soe_mwh - power_mw * h / b.discharge_efficiency,
+                        soe_mwh - power_mw * h * b.charge_efficiency)
+
+    def rewards(self, response: ResponseModel, demand_mw: np.ndarray, cap: np.ndarray,
+                floor: np.ndarray, powers: np.ndarray) -> np.ndarray:
+        """r[k, a]: modelled revenue (AUD) of power a in step k; -inf where a purchase
+        would leave demand unserved."""
+        d = np.asarray(demand_mw, float)[:, None]
+        x = d - powers[None, :]
+        price = response.prices(x, d, np.asarray(cap, float)[:, None],
+                                np.asarray(floor, float)[:, None])
+        r = powers[None, :] * price * self.interval_hours
+        unserved = (x > response.served_limit_mw() + 1e-9) & (powers[None, :] < 0)
+        return np.where(unserved, -np.inf, r)
+
+    def first_candidates(self, response: ResponseModel, demand_mw: float) -> np.ndarray:
+        """The fine powers and every breakpoint of the response within the power limits."""
+        b = self.battery
+        sell_x, buy_x = response.breakpoints()
+        sells = demand_mw - np.asarray(sell_x)
+        buys = demand_mw - np.asarray(buy_x)
+        cand = np.concatenate([self._fine, sells[(sells > 0) & (sells <= b.max_discharge_mw)],
+                               buys[(buys < 0) & (buys >= -b.max_charge_mw)]])
+        return np.unique(cand)
+
+    def plan(self, soe_mwh: float, demand_mw: np.ndarray, cap: np.ndarray, floor: np.ndarray,
+             response: ResponseModel,
+             terminal: Callable[[np.ndarray], np.ndarray] | None = None,
+             first_step: Literal["fine", "grid"] = "fine") -> DPPlan:
+        """The best first step over the horizon ``demand_mw`` (index 0: this interval).
+        ``first_step="grid"`` chooses it among the grid moves only (from a state on the
+        grid, the plan is then the exact optimum over grid paths: the tests' brute force)."""
+        b = self.battery
+        K = len(demand_mw)
+        n = self.grid.size
+        lo, hi = self._pad
+        V = np.zeros(n) if terminal is None else np.asarray(terminal(self.grid), float)
+        if K > 1:
+            r = self.rewards(response, demand_mw[1:], cap[1:], floor[1:], self.powers)
+            for k in range(K - 2, -1, -1):  # r[k] is step k + 1 of the horizon
+                self._padded[lo:lo + n] = V
+                np.add(self._windows, r[k], out=self._sum)
+                V = self._sum.max(axis=1)
+        # The first step, from the plant's own state of energy.
+        cand = (self.powers if first_step == "grid"
+                else self.first_candidates(response, float(demand_mw[0])))
+        after = self.soe_after(soe_mwh, cand)
+        ok = (after >= b.soe_min_mwh - _SOE_TOL) & (after <= b.energy_capacity_mwh + _SOE_TOL)
+        r0 = self.rewards(response, demand_mw[:1], cap[:1], floor[:1], cand)[0]
+        total = np.where(ok, r0 + np.interp(np.clip(after, self.grid[0], self.grid[-1]),
+                                            self.grid, V), -np.inf)
+        best = int(np.argmax(total))
+        if not np.isfinite(total[best]):  # idling is always feasible; only round-off gets here
+            best = int(np.flatnonzero(cand == 0.0)[0])
+            total[best] = r0[best] + float(np.interp(soe_mwh, self.grid, V))
+        p = float(cand[best])
+        price = float(response.prices(np.asarray([demand_mw[0] - p]), np.asarray([demand_mw[0]]),
+                                      np.asarray([cap[0]]), np.asarray([floor[0]]))[0])
+        return DPPlan(first_power_mw=p, predicted_price_aud_per_mwh=price,
+                      predicted_revenue_aud=float(r0[best]), value_aud=float(total[best]),
+                      grid_mwh=self.grid, value_next_aud=V)

@@ -1,0 +1,249 @@
+"""The residual learner's bidder side (``residual_ac``): its supervisor's bid, the
+learner's correction to it, the trust rule that decides which goes out, and the
+advantage the learner is taught with (the learner itself: :mod:`trainer.residual`).
+
+Each interval t:
+
+1. the supervisor, the exact price-maker MPC on the stack it learns
+   (:class:`~bidder.dp_mpc.DPMPCController`), plans and bids;
+2. the learner proposes a correction (its actor's output plus seeded exploration) to that
+   bid's MW and price; the proposal is kept feasible for the plant by construction;
+3. **the trust rule**: the proposal goes out only while the learner has authority,
+   otherwise the supervisor's bid does; the bid that does not go out is cleared by the
+   market *in shadow* (``BidInfo.shadow_*``: the emulator clears it without applying it;
+   in one process, the environment does), so both are judged on the same interval;
+4. once t has cleared: advantage = [r(proposal) - r(supervisor)] + [V1(s_proposal) -
+   V1(s_supervisor)] (V1: the supervisor's value of the state of energy each leads to),
+   one transition for the learner, and the trust rule's window moves on.
+
+What is proposed: without authority, every other interval the learner's policy as it
+would act (its actor's mean: an *evaluation*), and in between the policy plus seeded
+exploration (a *trial*: learning data only); with authority, its policy, the supervisor's
+bid in shadow (an evaluation). Every proposal is a transition for the learner; only
+evaluations count for the trust rule. The learner has authority while the advantage
+summed over its last ``trust_window`` evaluations is above ``trust_margin_aud`` and
+``trust_z`` standard errors above zero, once it has had ``trust_min`` of them and its
+warm-up is over; it loses it at the first window that is not. Exploration costs nothing (trials only ever run in shadow), and a learner
+that does not beat its supervisor never acts: on such a market the bids are the
+supervisor's, exactly.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from bidder.controller import ControllerOutput
+from bidder.dp_mpc import DPMPCController
+from bidder.planner import DPPlan
+from bidder.shield import ShieldDecision
+from foundation.config import BatteryConfig, ResidualConfig
+from gateway.messages import Bid, MarketState, Telemetry, Transition
+
+__all__ = ["ResidualController"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class _Pending:
+    interval_id: int
+    epoch: str
+    observation: np.ndarray
+    action: np.ndarray
+    """The explored correction, in [-1, 1]^2."""
+    supervisor: Bid
+    proposal: Bid
+    authority: bool
+    evaluation: bool
+    """The proposal is the policy as it would act (it counts for the trust rule)."""
+    soe_mwh: float
+    plan: DPPlan
+    version: int
+
+
+@dataclass
+class ResidualController:
+    battery: BatteryConfig
+    energy_hours: float
+    config: ResidualConfig
+    supervisor: DPMPCController
+    seed: int = 0
+    agent_id: str = "battery"
+    policy: object | None = None
+    """What acts: anything with ``version``, ``actor_mean(observation)`` (and
+    ``has_weights``); None: the learner in this object."""
+    sink: Callable[[Transition], None] | None = None
+    name: str = "residual_ac"
+    failures: int = 0
+    frozen: bool = False
+    authority: bool = False
+    evaluations: int = 0
+    window: deque = field(default_factory=deque)
+    updates: list = field(default_factory=list)
+    """The learner's :class:`~trainer.residual.ResidualStats` (in one process)."""
+    wants_shadow: bool = True
+    """Ask the market to clear the bid that does not go out, in shadow."""
+
+    def __post_init__(self) -> None:
+        self.window = deque(maxlen=self.config.trust_window)
+        self.learner = None
+        if self.policy is None:
+            from trainer.residual import ResidualLearner
+
+            self.learner = ResidualLearner(self.config, seed=self.seed)
+            self.policy = self.learner
+            if self.sink is None:
+                self.sink = lambda m: self.updates.append(
+                    self.learner.learn(m.observation, m.actor_action, m.reward))
+        self.power_scale_mw = max(self.battery.max_discharge_mw, self.battery.max_charge_mw)
+        self.max_mw = self.config.max_power_share * self.power_scale_mw
+        self.demand_scale_mw: float | None = None
+        self._pending: _Pending | None = None
+
+    # ------------------------------------------------------------------ features
+    def features(self, state: MarketState, telemetry: Telemetry, sup: Bid, plan: DPPlan) -> np.ndarray:
+        from trainer.residual import scaled
+
+        c, b = self.config, self.battery
+        d = float(state.demand_forecast_mw[0])
+        if self.demand_scale_mw is None:
+            self.demand_scale_mw = max(abs(d), 1.0)
+        angle = 2 * math.pi * state.step_of_day / max(state.steps_per_day, 1)
+        ps = c.price_scale_aud_per_mwh
+        predicted = plan.predicted_price_aud_per_mwh
+        moves = np.array([sup.power_mw + self.max_mw, sup.power_mw - self.max_mw])
+        around = self.supervisor.response.prices(
+            d - moves, np.full(2, d), np.full(2, state.price_cap_aud_per_mwh),
+            np.full(2, state.price_floor_aud_per_mwh))
+        forecast = float(state.price_forecast_aud_per_mwh[0]) if state.price_forecast_aud_per_mwh \
+            else predicted
+        return np.array([
+            math.sin(angle), math.cos(angle),
+            scaled(telemetry.soe_mwh, b.energy_capacity_mwh),
+            scaled(sup.power_mw, self.power_scale_mw),
+            scaled(predicted, ps), scaled(forecast, ps),
+            scaled(d, self.demand_scale_mw),
+            scaled(float(around[0]) - predicted, ps), scaled(float(around[1]) - predicted, ps),
+        ], dtype=np.float64)
+
+    def _exploration(self, interval_id: int) -> np.ndarray:
+        # Seeded per interval: a restarted bidder draws the same noise for an interval.
+        g = torch.Generator().manual_seed(self.seed * 1_000_003 + interval_id + 7)
+        return self.config.exploration_sigma * torch.randn(2, generator=g,
+                                                           dtype=torch.float64).numpy()
+
+    def _feasible_mw(self, power_mw: float, telemetry: Telemetry) -> float:
+        """``power_mw`` within the power limits and what the state of energy allows."""
+        b, h = self.battery, self.energy_hours
+        up = min(telemetry.max_discharge_mw,
+                 max(telemetry.soe_mwh - telemetry.soe_min_mwh, 0.0) * b.discharge_efficiency / h)
+        down = min(telemetry.max_charge_mw,
+                   max(telemetry.soe_max_mwh - telemetry.soe_mwh, 0.0) / (b.charge_efficiency * h))
+        return float(min(max(power_mw, -down * (1 - 1e-12)), up * (1 - 1e-12)))
+
+    # ------------------------------------------------------------------ acting
+    def decide(self, state: MarketState, telemetry: Telemetry) -> ControllerOutput:
+        sup, plan = self.supervisor.supervise(state, telemetry)
+        assert self.policy is not None
+        version = int(self.policy.version)
+        obs = self.features(state, telemetry, sup, plan)
+        if getattr(self.policy, "has_weights", True):
+            mean = self.policy.actor_mean(torch.as_tensor(obs)).double().numpy()
+        else:  # no weights yet: no correction of its own (exploration still evaluated)
+            mean = np.zeros(2)
+        evaluation = self.frozen or self.authority or state.interval_id % 2 == 0
+        action = mean if evaluation else np.clip(mean + self._exploration(state.interval_id),
+                                                 -1.0, 1.0)
+        cap, floor = state.price_cap_aud_per_mwh, state.price_floor_aud_per_mwh
+        power = self._feasible_mw(sup.power_mw + action[0] * self.max_mw, telemetry)
+        price = min(max(sup.price_aud_per_mwh + action[1] * self.config.max_price_aud_per_mwh,
+                        floor), cap)
+        proposal = Bid(agent_id=self.agent_id, interval_id=state.interval_id,
+                       price_aud_per_mwh=float(price), power_mw=power)
+        out, shadow = (proposal, sup) if self.authority else (sup, proposal)
+        self._pending = _Pending(state.interval_id, state.epoch, obs, action, sup, proposal,
+                                 self.authority, evaluation, telemetry.soe_mwh, plan, version)
+        return ControllerOutput(out, sup, actor_bid_power_mw=power,
+                                k=1.0 if self.authority else 0.0, policy_version=version,
+                                shadow=shadow,
+                                predicted_price_aud_per_mwh=plan.predicted_price_aud_per_mwh,
+                                trust_score_aud=float(sum(self.window)))
+
+    # ------------------------------------------------------------------ learning
+    def _soe_after(self, soe: float, power_mw: float) -> float:
+        b, h = self.battery, self.energy_hours
+        return soe - power_mw * h / b.discharge_efficiency if power_mw >= 0 else \
+            soe - power_mw * h * b.charge_efficiency
+
+    def observe(self, revenue_aud: float, decision: ShieldDecision,
+                supervisor_counterfactual_aud: float = 0.0, *, dispatched_mw: float = 0.0,
+                shadow: tuple[float, float] | None = None) -> None:
+        """The outcome of the last decision: the applied bid's revenue and dispatch, and
+        the market's shadow clearing of the other bid (``(dispatched MW, revenue AUD)``)."""
+        p, self._pending = self._pending, None
+        if p is None:
+            return
+        if shadow is None:  # the market could not clear the other bid: nothing to compare
+            return
+        applied = (dispatched_mw, revenue_aud)
+        prop, sup = (applied, shadow) if p.authority else (shadow, applied)
+        value = lambda q: float(np.interp(self._soe_after(p.soe_mwh, q), p.plan.grid_mwh,  # noqa: E731
+                                          p.plan.value_next_aud))
+        advantage = (prop[1] - sup[1]) + (value(prop[0]) - value(sup[0]))
+        c = self.config
+        if p.evaluation:
+            self.window.append(advantage)
+            self.evaluations += 1
+            ready = self.evaluations >= c.trust_min and p.version >= c.warmup
+            was = self.authority
+            self.authority = ready and self._beats_supervisor()
+            if was != self.authority:
+                log.info("interval %d: the learner %s authority (windowed advantage %.1f "
+                         "AUD)", p.interval_id, "takes" if self.authority else "loses",
+                         sum(self.window))
+        if self.sink is None or self.frozen:
+            return
+        a = decision.bid
+        self.sink(Transition(
+            agent_id=self.agent_id, epoch=p.epoch, interval_id=p.interval_id,
+            observation=tuple(p.observation.tolist()),
+            supervisor_action=(p.supervisor.power_mw / self.power_scale_mw,
+                               p.supervisor.price_aud_per_mwh / c.price_scale_aud_per_mwh),
+            actor_action=tuple(float(v) for v in p.action),
+            applied_action=((a.power_mw / self.power_scale_mw,
+                             a.price_aud_per_mwh / c.price_scale_aud_per_mwh)
+                            if a is not None else (0.0, 0.0)),
+            k=1.0 if p.authority else 0.0, shield_fired=decision.fired,
+            violations_before_shield=decision.proposed.kinds, penalty_aud=0.0,
+            revenue_aud=float(revenue_aud), reward=float(advantage * c.reward_scale),
+            next_observation=tuple(p.observation.tolist()), policy_version=p.version))
+
+    def _beats_supervisor(self) -> bool:
+        """The window's advantage is above the margin and ``trust_z`` standard errors
+        above zero."""
+        c = self.config
+        a = np.asarray(self.window, dtype=float)
+        if a.size < 2 or a.sum() <= c.trust_margin_aud:
+            return False
+        se = a.std(ddof=1) / math.sqrt(a.size)
+        return bool(a.mean() > c.trust_z * se)
+
+    def learned_curve(self):
+        """The supervisor's learned merit order (:meth:`DPMPCController.learned_curve`)."""
+        return self.supervisor.learned_curve()
+
+    def freeze(self) -> None:
+        """Held-out evaluation: the actor's mean, no exploration, no learning (the trust
+        rule still watches), the supervisor's stack as learned."""
+        self.frozen = True
+        self.supervisor.freeze()
+
+    def finish(self) -> None:
+        self._pending = None

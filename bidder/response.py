@@ -1,0 +1,180 @@
+"""Models of the market's price response: what the uniform price is when the battery
+trades q MW in an interval of demand D.
+
+In a uniform-price market the other players' offers form a merit order: a step function
+P(x) of the MW x they serve. The battery selling q MW (or buying -q) leaves them
+x = D - q to serve (a charge under the paper's rule is added to the demand), so the
+clearing price is P(D - q): one curve, in the battery's MW *and* the demand. Both
+models here give P(x), vectorised; the planner (:mod:`bidder.planner`) turns it into the
+revenue q P(D - q) h of every candidate dispatch.
+
+- :class:`KnownStack`: the other players' offers themselves (the emulator's, known
+  exactly): an upper-bound baseline, perfect knowledge of the market.
+- :class:`LearnedStack`: learned online from what a bidder can see, never the offers: each
+  interval's public forecast (the no-battery price at the forecast demand, when the
+  market publishes that forecast) and, after clearing, the price with the battery's own
+  dispatch (read from its state of energy): a point (x = D - q, price). The curve is the
+  monotone (isotonic) least-squares fit of those points, so a merit order's steps are
+  recovered exactly where points fall on both sides of them. Between two observed
+  points it answers *cautiously*: selling (x below the demand) it takes the lower
+  neighbour's price, buying the upper one's, so a plan never counts on a step it has not
+  seen; beyond the observed range it extends the outermost fitted price (optimism there
+  is how the range grows). Intervals where the battery was only partly dispatched are
+  not used: the battery set that price itself.
+
+Where a plan's best dispatch lies: within one step the price is constant, so revenue
+q P(D - q) is linear in q there, and the best sale of a step is its largest (the
+smallest x still priced at that step), the best purchase of a step its largest too (the
+largest x still at that step's price). :meth:`ResponseModel.breakpoints` gives both
+families of x, and the planner tries each as an exact first step.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+from scipy.optimize import isotonic_regression
+
+__all__ = ["KnownStack", "LearnedStack", "ResponseModel"]
+
+_MW_TOL = 1e-9
+"""Relative MW round-off, as in the clearing module."""
+_STEP_MW = 1e-4
+"""How far above a step's last MW a sale aims to stay on the higher step (a tenth of a
+kW: its revenue is nothing, its safety against round-off is all)."""
+
+
+class ResponseModel(Protocol):
+    """P(x): the clearing price when the other players serve x MW."""
+
+    def prices(self, x_mw: np.ndarray, demand_mw: np.ndarray, cap_aud_per_mwh: np.ndarray,
+               floor_aud_per_mwh: np.ndarray) -> np.ndarray:
+        """The modelled price at each x (broadcast with ``demand_mw``, the interval's
+        demand: x below it is a sale, above it a purchase)."""
+        ...
+
+    def breakpoints(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(sell_x, buy_x)``, ascending: the smallest x priced at each step above the
+        lowest (the best sale of that step), and the largest x priced at each step below
+        the highest (the best purchase of that step)."""
+        ...
+
+    def served_limit_mw(self) -> float:
+        """Largest x the others can serve (inf when unknown): a purchase beyond it would
+        leave demand unserved."""
+        ...
+
+
+@dataclass
+class KnownStack:
+    """The other players' offers, known exactly (the market's own clearing rule)."""
+
+    offer_price_aud_per_mwh: np.ndarray
+    offer_mw: np.ndarray
+
+    def __post_init__(self) -> None:
+        price = np.asarray(self.offer_price_aud_per_mwh, float)
+        mw = np.asarray(self.offer_mw, float)
+        keep = mw > 0
+        order = np.argsort(price[keep], kind="stable")
+        self._price = price[keep][order]
+        self._cum = np.cumsum(mw[keep][order])
+
+    def prices(self, x_mw, demand_mw, cap_aud_per_mwh, floor_aud_per_mwh) -> np.ndarray:
+        x = np.asarray(x_mw, float)
+        # The marginal offer is the first whose cumulative MW reaches x (one exactly used
+        # up is marginal: the clearing module's rule).
+        i = np.searchsorted(self._cum, x - _MW_TOL * np.maximum(np.abs(x), 1.0), side="left")
+        p = np.where(i < self._price.size, self._price[np.minimum(i, self._price.size - 1)],
+                     cap_aud_per_mwh)
+        return np.where(x <= 0, floor_aud_per_mwh, p)
+
+    def breakpoints(self) -> tuple[np.ndarray, np.ndarray]:
+        # Serving x = cum[k] uses offer k up exactly: its price (a purchase's best); just
+        # above it the next offer is marginal (a sale's best on that step). Tied offers
+        # make no step.
+        steps = self._cum[:-1][np.diff(self._price) > 0]
+        return steps + _STEP_MW, steps.copy()
+
+    def served_limit_mw(self) -> float:
+        return float(self._cum[-1]) if self._cum.size else 0.0
+
+
+@dataclass
+class LearnedStack:
+    """The merit order learned from (MW served by the others, clearing price) points."""
+
+    max_points: int = 50_000
+    """Oldest points are dropped beyond this (a market that drifts forgets)."""
+    frozen: bool = False
+    """No more learning (held-out evaluation)."""
+    _x: list[float] = field(default_factory=list)
+    _p: list[float] = field(default_factory=list)
+    _fit: tuple[np.ndarray, np.ndarray] | None = None
+    _breaks: tuple[np.ndarray, np.ndarray] | None = None
+
+    @property
+    def n_points(self) -> int:
+        return len(self._x)
+
+    def observe(self, served_by_others_mw: float, price_aud_per_mwh: float) -> None:
+        """One point of the curve (ignored when frozen or not finite)."""
+        if self.frozen or not (math.isfinite(served_by_others_mw)
+                               and math.isfinite(price_aud_per_mwh)):
+            return
+        self._x.append(float(served_by_others_mw))
+        self._p.append(float(price_aud_per_mwh))
+        if len(self._x) > self.max_points:
+            del self._x[0], self._p[0]
+        self._fit = None
+
+    def freeze(self) -> None:
+        self.frozen = True
+
+    def points(self) -> tuple[np.ndarray, np.ndarray]:
+        """The observed points (x MW, price $/MWh), in arrival order."""
+        return np.asarray(self._x), np.asarray(self._p)
+
+    def curve(self) -> tuple[np.ndarray, np.ndarray]:
+        """The fit: distinct observed x (ascending) and the monotone price at each."""
+        if self._fit is None:
+            x = np.asarray(self._x, float)
+            p = np.asarray(self._p, float)
+            if x.size == 0:
+                self._fit = (x, p)
+            else:
+                order = np.argsort(x, kind="stable")
+                xs, ps = x[order], p[order]
+                # One weighted point per distinct x (repeats are the same question asked again).
+                ux, start, counts = np.unique(xs, return_index=True, return_counts=True)
+                sums = np.add.reduceat(ps, start)
+                fit = isotonic_regression(sums / counts, weights=counts.astype(float),
+                                          increasing=True).x
+                self._fit = (ux, fit)
+            ux, fit = self._fit
+            up = np.flatnonzero(np.diff(fit) > 1e-9)  # a step between ux[i] and ux[i + 1]
+            self._breaks = (ux[up + 1], ux[up])
+        return self._fit
+
+    def prices(self, x_mw, demand_mw, cap_aud_per_mwh, floor_aud_per_mwh) -> np.ndarray:
+        ux, fit = self.curve()
+        x = np.asarray(x_mw, float)
+        if ux.size == 0:  # nothing seen: a price-taker's view, the floor (no trade pays)
+            return np.broadcast_to(np.asarray(floor_aud_per_mwh, float), x.shape).copy()
+        selling = x < np.asarray(demand_mw, float)
+        # Lower neighbour (at or below x) for a sale, upper (at or above) for a purchase.
+        lo = np.clip(np.searchsorted(ux, x, side="right") - 1, 0, ux.size - 1)
+        hi = np.clip(np.searchsorted(ux, x, side="left"), 0, ux.size - 1)
+        out = np.where(selling, fit[lo], fit[hi])
+        return np.clip(out, floor_aud_per_mwh, cap_aud_per_mwh)
+
+    def breakpoints(self) -> tuple[np.ndarray, np.ndarray]:
+        self.curve()
+        assert self._breaks is not None
+        return self._breaks
+
+    def served_limit_mw(self) -> float:
+        return math.inf

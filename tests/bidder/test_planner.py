@@ -1,0 +1,120 @@
+"""The exact planner against brute force over every path on tiny markets, and hand-worked
+cases where a concave model cannot find the optimum."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+
+from bidder.planner import DPPlanner
+from bidder.response import KnownStack, LearnedStack
+from foundation.config import BatteryConfig
+from market_emulator.clearing import clear
+
+CAP, FLOOR = 14_200.0, -1_000.0
+PRICE = np.array([10.0, 30.0, 60.0, 95.0])
+MW = np.array([100.0, 100.0, 100.0, 150.0])
+
+
+def revenue(demand: float, power: float, hours: float) -> float:
+    """The market's own clearing of a battery bid priced to clear (floor to sell, cap to buy)."""
+    price = FLOOR if power > 0 else CAP
+    r = clear(PRICE, MW, demand, bid_price_aud_per_mwh=price, bid_power_mw=power,
+              cap_aud_per_mwh=CAP, floor_aud_per_mwh=FLOOR)
+    return r.price_aud_per_mwh * r.battery_dispatch_mw * hours
+
+
+def brute_force(planner: DPPlanner, soe: float, demand: np.ndarray, hours: float) -> float:
+    """Every sequence of grid moves from ``soe``, valued by the market's own clearing."""
+    b = planner.battery
+    best = -np.inf
+    for path in itertools.product(planner.powers, repeat=len(demand)):
+        s, total = soe, 0.0
+        for d, p in zip(demand, path, strict=True):
+            s = float(planner.soe_after(s, np.array([p]))[0])
+            if not b.soe_min_mwh - 1e-9 <= s <= b.energy_capacity_mwh + 1e-9:
+                break
+            total += revenue(d, p, hours)
+        else:
+            best = max(best, total)
+    return best
+
+
+@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize("efficiency", [1.0, 0.8])
+def test_the_plan_is_the_best_of_every_path(seed: int, efficiency: float) -> None:
+    rng = np.random.default_rng(seed)
+    battery = BatteryConfig(energy_capacity_mwh=100.0, max_discharge_mw=50.0,
+                            max_charge_mw=50.0, charge_efficiency=efficiency,
+                            discharge_efficiency=efficiency)
+    hours = 1.0
+    planner = DPPlanner(battery, hours, hours, cells=4)
+    demand = rng.uniform(60.0, 380.0, 4)
+    soe = float(planner.grid[rng.integers(0, 5)])
+    plan = planner.plan(soe, demand, np.full(4, CAP), np.full(4, FLOOR), KnownStack(PRICE, MW),
+                        first_step="grid")
+    assert plan.value_aud == pytest.approx(brute_force(planner, soe, demand, hours), abs=1e-6)
+
+
+def test_it_sells_exactly_up_to_the_step_a_concave_model_smooths_over() -> None:
+    """One interval, demand 260 MW: selling just under 60 MW keeps the $60 step (3,600 AUD);
+    selling more drops the price to $30 (100 MW: 3,000). The best is non-concave in q."""
+    battery = BatteryConfig(energy_capacity_mwh=500.0, max_discharge_mw=100.0,
+                            max_charge_mw=100.0, initial_soe_mwh=500.0)
+    planner = DPPlanner(battery, 1.0, 1.0)
+    plan = planner.plan(500.0, np.array([260.0]), np.array([CAP]), np.array([FLOOR]),
+                        KnownStack(PRICE, MW))
+    assert plan.first_power_mw == pytest.approx(60.0, abs=1e-3) and plan.first_power_mw < 60.0
+    assert plan.predicted_price_aud_per_mwh == 60.0
+    assert revenue(260.0, plan.first_power_mw, 1.0) == pytest.approx(3600.0, abs=0.01)
+
+
+def test_buy_low_sell_high_across_steps() -> None:
+    """Two intervals, a night (50 MW) and a peak (330 MW): the first step is the best of a
+    brute force over fine powers and every step edge, valued by the market's clearing."""
+    battery = BatteryConfig(energy_capacity_mwh=100.0, max_discharge_mw=100.0,
+                            max_charge_mw=100.0)
+    planner = DPPlanner(battery, 1.0, 1.0, cells=200, first_step_mw=0.5)
+    demand = np.array([50.0, 330.0])
+    plan = planner.plan(0.0, demand, np.full(2, CAP), np.full(2, FLOOR), KnownStack(PRICE, MW))
+    edges = np.array([100.0, 200.0, 300.0])
+    buys = np.unique(np.concatenate([np.arange(0.0, 100.01, 0.5), edges - demand[0]]))
+    sells = np.unique(np.concatenate([np.arange(0.0, 100.01, 0.5), demand[1] - edges - 1e-4]))
+    best = max((revenue(demand[0], -b, 1.0) + revenue(demand[1], s, 1.0), b)
+               for b in buys if 0 <= b <= 100 for s in sells if 0 <= s <= b)
+    assert plan.value_aud == pytest.approx(best[0], abs=1e-6)
+    assert plan.first_power_mw == pytest.approx(-best[1])
+
+
+def test_planning_on_a_learned_stack_reaches_the_exact_knowledge_plan() -> None:
+    rng = np.random.default_rng(2)
+    known = KnownStack(PRICE, MW)
+    learned = LearnedStack()
+    for x in rng.uniform(1.0, 449.0, 4000):
+        learned.observe(float(x), float(known.prices(np.array([x]), x + 1, CAP, FLOOR)[0]))
+    battery = BatteryConfig(energy_capacity_mwh=200.0, max_discharge_mw=60.0,
+                            max_charge_mw=60.0, initial_soe_mwh=100.0)
+    planner = DPPlanner(battery, 0.5, 0.5, cells=80)
+    for _ in range(10):
+        demand = rng.uniform(80.0, 400.0, 12)
+        soe = float(rng.uniform(0.0, 200.0))
+        args = (soe, demand, np.full(12, CAP), np.full(12, FLOOR))
+        exact = planner.plan(*args, known)
+        mine = planner.plan(*args, learned)
+        # The learned plan, valued by the true stack, is within a point spacing's MW of it.
+        true_mine = revenue(demand[0], mine.first_power_mw, 0.5)
+        true_exact = revenue(demand[0], exact.first_power_mw, 0.5)
+        assert abs(mine.first_power_mw - exact.first_power_mw) < 1.0 or \
+            true_mine == pytest.approx(true_exact, abs=60.0)
+        assert mine.value_aud <= exact.value_aud + 1e-6  # caution never promises more
+
+
+def test_idle_is_always_a_plan() -> None:
+    battery = BatteryConfig(energy_capacity_mwh=100.0, max_discharge_mw=50.0, max_charge_mw=50.0)
+    planner = DPPlanner(battery, 1.0, 1.0, cells=10)
+    # Demand beyond the stack even without the battery: any purchase leaves it unserved.
+    plan = planner.plan(0.0, np.array([500.0, 500.0]), np.full(2, CAP), np.full(2, FLOOR),
+                        KnownStack(PRICE, MW))
+    assert plan.first_power_mw == 0.0 and plan.value_aud == 0.0
