@@ -42,22 +42,27 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_foundation.py
 	$(BIN)/python benchmarks/bench_services.py
 
-# Beyond the paper (README): every controller over 3 seeds with the report, the held-out
-# months, the market-power sweep (paper stack, SA1; fleet stack, four regions) and the
-# other players against history. About 40 minutes on 2 cores.
+# Beyond the paper (README, docs/beyond.md): the decomposition from the secant MPC to the
+# oracle, every controller over 3 seeds with the report (three processes each), the
+# held-out months, the market-power sweeps (paper stack, SA1; fleet stack, four regions,
+# learners over 3 seeds) and the other players against history. About 90 minutes on 2 cores.
 beyond: $(STAMP)
+	$(BIN)/pricemaker decompose --config configs/paper.yaml --out runs/decompose
 	$(BIN)/pricemaker run --config configs/paper.yaml --no-view --seeds 3 --out runs/beyond \
-		--controllers mpc supervised_ac mpc_pm_known mpc_pm_learned supervised_ac_pm
+		--controllers mpc supervised_ac mpc_pm_known mpc_pm_learned supervised_ac_pm \
+		mpc_dp_known mpc_dp_learned residual_ac
 	$(BIN)/pricemaker heldout --config configs/paper.yaml --out runs/heldout
-	$(BIN)/pricemaker sweep --config configs/paper.yaml --out runs/sweep
+	$(BIN)/pricemaker sweep --config configs/paper.yaml --out runs/sweep \
+		--controllers mpc mpc_pm_known mpc_pm_learned mpc_dp_known mpc_dp_learned
 	$(BIN)/pricemaker sweep --config configs/paper.yaml --out runs/sweep-learners \
-		--power-mw 100 300 600 --duration-h 3.43 \
-		--controllers supervised_ac supervised_ac_pm mpc_pm_learned
+		--power-mw 100 300 600 --duration-h 3.43 --seeds 3 \
+		--controllers supervised_ac residual_ac mpc_pm_learned
 	$(BIN)/pricemaker sweep --config configs/fleet.yaml --out runs/sweep-fleet \
-		--regions SA1 VIC1 NSW1 QLD1 --power-mw 100 300 600 --duration-h 3.43
+		--regions SA1 VIC1 NSW1 QLD1 --power-mw 100 300 600 --duration-h 3.43 \
+		--controllers mpc mpc_pm_known mpc_pm_learned mpc_dp_known mpc_dp_learned
 	$(BIN)/pricemaker sweep --config configs/fleet.yaml --out runs/sweep-fleet-learners \
-		--regions SA1 VIC1 NSW1 QLD1 --power-mw 300 --duration-h 3.43 \
-		--controllers supervised_ac supervised_ac_pm mpc_pm_learned
+		--regions SA1 VIC1 NSW1 QLD1 --power-mw 300 --duration-h 3.43 --seeds 3 \
+		--controllers supervised_ac residual_ac mpc_pm_learned
 	$(BIN)/pricemaker players --out runs/players
 
 # Rebuild the shipped dataset from the raw AEMO reports (needs ../shared/data/aemo).

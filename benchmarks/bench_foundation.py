@@ -5,9 +5,13 @@
 2. MPC solve time (median, p99) at horizons 48 (30-minute, the paper) and 288 (5-minute
    data, 24 h), proxsuite and the exact HiGHS MILP, with the objective gap.
 3. The whole paper MPC run's wall time (no outputs written, and with outputs).
+4. The exact price-maker MPC (``mpc_dp_*``): its plan time per interval in the closed
+   loop of the paper run at H=48, on the known and on the learned stack, and the residual
+   learner's update time (one transition: store, then a batched critic and actor step).
 
 Targets on the 2-core machine: clearing >= 1,000x faster than nempy; MPC median <= 1 ms
-at H=48 and <= 10 ms at H=288; the paper MPC run <= 10 s. Section 2 runs twice: with the
+at H=48 and <= 10 ms at H=288; the paper MPC run <= 10 s; the exact MPC <= 5 ms per
+interval at H=48. Section 2 runs twice: with the
 portable proxsuite build the project uses (bit-reproducible) and with proxsuite's
 vectorised build.
 """
@@ -115,11 +119,15 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--quick", action="store_true", help="fewer samples")
     ap.add_argument("--mpc-only", action="store_true", help="only section 2")
+    ap.add_argument("--exact-only", action="store_true", help="only section 4")
     args = ap.parse_args()
     q = args.quick
     paper = load_config(REPO / "configs" / "paper.yaml")
     if args.mpc_only:
         bench_mpc_both(paper, q)
+        return
+    if args.exact_only:
+        bench_exact_mpc(paper, q)
         return
     bench_clearing(paper, 2000 if q else 20000, 10 if q else 50)
     bench_mpc_both(paper, q)
@@ -142,6 +150,46 @@ def main() -> None:
         full = time.perf_counter() - t0
     print(f"   simulation loop : {loop:6.2f} s ({r.summary['intervals']} intervals)")
     print(f"   with data load, scenario, CSV, JSON and figures : {full:6.2f} s   (target <= 10 s)")
+    bench_exact_mpc(paper, q)
+
+
+def bench_exact_mpc(paper, q: bool) -> None:
+    """The exact MPC's plan time inside the paper run's closed loop (its learning of the
+    stack included), and the residual learner's update time."""
+    print("4. exact price-maker MPC (dynamic programming on the steps), H=48, closed loop")
+    cfg = paper if not q else msgspec.structs.replace(
+        paper, data=msgspec.structs.replace(paper.data, end=datetime(2018, 7, 1)))
+    scenario = build_scenario(cfg)
+    for name in ("mpc_dp_known", "mpc_dp_learned"):
+        ctrl = controller_for(name, scenario)
+        times: list[float] = []
+        decide = ctrl.decide
+
+        def timed(state, telemetry, decide=decide, times=times):
+            t0 = time.perf_counter()
+            out = decide(state, telemetry)
+            times.append(time.perf_counter() - t0)
+            return out
+
+        ctrl.decide = timed  # type: ignore[method-assign]
+        r = run_simulation(scenario, ctrl)
+        ms = np.array(times) * 1e3
+        print(f"   {name:15s}: per interval median {np.median(ms):5.2f} ms, p99 "
+              f"{np.percentile(ms, 99):5.2f} ms, max {ms.max():5.2f} ms ({ms.size} intervals; "
+              f"{r.summary['revenue_per_day_aud']:,.0f} AUD/day)   (target median <= 5 ms)")
+    from trainer.residual import ResidualLearner
+
+    learner = ResidualLearner(paper.residual, seed=0)
+    rng = np.random.default_rng(0)
+    times = []
+    for _ in range(2000 if q else 6000):
+        obs, act = rng.normal(size=9).tolist(), rng.uniform(-1, 1, 2).tolist()
+        t0 = time.perf_counter()
+        learner.learn(obs, act, float(rng.normal()))
+        times.append(time.perf_counter() - t0)
+    ms = np.array(times[paper.residual.warmup:]) * 1e3
+    print(f"   residual learner, one transition (batch {paper.residual.batch_size}): median "
+          f"{np.median(ms):5.2f} ms, p99 {np.percentile(ms, 99):5.2f} ms")
 
 
 if __name__ == "__main__":

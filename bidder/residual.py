@@ -10,8 +10,10 @@ Each interval t:
    bid's MW and price; the proposal is kept feasible for the plant by construction;
 3. **the trust rule**: the proposal goes out only while the learner has authority,
    otherwise the supervisor's bid does; the bid that does not go out is cleared by the
-   market *in shadow* (``BidInfo.shadow_*``: the emulator clears it without applying it;
-   in one process, the environment does), so both are judged on the same interval;
+   market *in shadow* (``BidInfo.shadow_*``: the emulator clears it without applying it,
+   the feed adapter settles it by its shadow rule; in one process, the environment clears
+   it), so both are judged on the same interval; a market that answers no shadow request
+   gets the response model's estimate instead (:meth:`ResidualController.estimate`);
 4. once t has cleared: advantage = [r(proposal) - r(supervisor)] + [V1(s_proposal) -
    V1(s_supervisor)] (V1: the supervisor's value of the state of energy each leads to),
    one transition for the learner, and the trust rule's window moves on.
@@ -66,6 +68,9 @@ class _Pending:
     soe_mwh: float
     plan: DPPlan
     version: int
+    market: tuple[float, float, float]
+    """(demand MW, cap, floor) of the interval: to estimate the other bid's outcome when the
+    market does not clear it in shadow."""
 
 
 @dataclass
@@ -169,7 +174,8 @@ class ResidualController:
                        price_aud_per_mwh=float(price), power_mw=power)
         out, shadow = (proposal, sup) if self.authority else (sup, proposal)
         self._pending = _Pending(state.interval_id, state.epoch, obs, action, sup, proposal,
-                                 self.authority, evaluation, telemetry.soe_mwh, plan, version)
+                                 self.authority, evaluation, telemetry.soe_mwh, plan, version,
+                                 (float(state.demand_forecast_mw[0]), cap, floor))
         return ControllerOutput(out, sup, actor_bid_power_mw=power,
                                 k=1.0 if self.authority else 0.0, policy_version=version,
                                 shadow=shadow,
@@ -190,8 +196,8 @@ class ResidualController:
         p, self._pending = self._pending, None
         if p is None:
             return
-        if shadow is None:  # the market could not clear the other bid: nothing to compare
-            return
+        if shadow is None:  # a market that clears no shadow bid: the model's estimate
+            shadow = self.estimate(p, p.supervisor if p.authority else p.proposal)
         applied = (dispatched_mw, revenue_aud)
         prop, sup = (applied, shadow) if p.authority else (shadow, applied)
         value = lambda q: float(np.interp(self._soe_after(p.soe_mwh, q), p.plan.grid_mwh,  # noqa: E731
@@ -234,6 +240,19 @@ class ResidualController:
             return False
         se = a.std(ddof=1) / math.sqrt(a.size)
         return bool(a.mean() > c.trust_z * se)
+
+    def estimate(self, p: _Pending, bid: Bid) -> tuple[float, float]:
+        """``(MW, AUD)`` the supervisor's response model expects of ``bid`` alone: dispatched
+        in full when its price is on the right side of the modelled clearing price."""
+        demand, cap, floor = p.market
+        q = bid.power_mw
+        price = float(self.supervisor.response.prices(
+            np.array([demand - q]), np.array([demand]), np.array([cap]), np.array([floor]))[0])
+        clears = (q > 0 and bid.price_aud_per_mwh <= price) or (q < 0 and bid.price_aud_per_mwh
+                                                               >= price)
+        if not clears:
+            return 0.0, 0.0
+        return q, q * price * self.supervisor.interval_hours
 
     def learned_curve(self):
         """The supervisor's learned merit order (:meth:`DPMPCController.learned_curve`)."""

@@ -340,6 +340,9 @@ class FeedService(EmulatorService):
                 offer = None if bid is None or bid.abstain else bid
                 self.summary.bids += offer is not None
                 after = check_bid(cfg.battery, self.hours, offer, st, tel)
+                # A learner's shadow request, settled by the same rule on the same price,
+                # before the plant moves (never applied).
+                other = self._shadow(plant, it, bid)
                 res, rejected = self._settle(plant, it, offer)
                 revenue += res.revenue_aud
                 self.summary.cleared += res.dispatched_power_mw != 0.0
@@ -353,7 +356,9 @@ class FeedService(EmulatorService):
                     dispatched_power_mw=res.dispatched_power_mw,
                     clearing_price_aud_per_mwh=res.settlement_price_aud_per_mwh,
                     revenue_aud=res.revenue_aud, accepted=res.dispatched_power_mw != 0.0,
-                    reason="" if res.dispatched_power_mw != 0.0 else reason))
+                    reason="" if res.dispatched_power_mw != 0.0 else reason,
+                    shadow_dispatched_mw=other.dispatched_power_mw if other else None,
+                    shadow_revenue_aud=other.revenue_aud if other else None))
                 writer.writerow({
                     "interval_id": t, "interval_end": it.interval_end.isoformat(),
                     "price_aud_per_mwh": it.price_aud_per_mwh, "demand_mw": it.demand_mw,
@@ -435,6 +440,21 @@ class FeedService(EmulatorService):
                             floor_aud_per_mwh=floor, cap_aud_per_mwh=cap)
         plant.apply(res.dispatched_power_mw)
         return res, None
+
+    def _shadow(self, plant: BatteryPlant, it: FeedInterval, bid: Bid | None):
+        """The settlement of a bid's shadow request (``BidInfo.shadow_*``), the plant
+        untouched; None when there is none."""
+        info = bid.info if bid is not None else None
+        if info is None or info.shadow_power_mw is None or info.shadow_price_aud_per_mwh is None:
+            return None
+        floor, cap = self._limits(it.interval_end)
+        if plant.check(info.shadow_power_mw) is not None or \
+                not floor <= info.shadow_price_aud_per_mwh <= cap:
+            return shadow_settle(it.price_aud_per_mwh, None, 0.0, self.hours)
+        return shadow_settle(it.price_aud_per_mwh, info.shadow_price_aud_per_mwh,
+                             info.shadow_power_mw, self.hours,
+                             impact_aud_per_mwh_per_mw=self.feed_cfg.impact_aud_per_mwh_per_mw,
+                             floor_aud_per_mwh=floor, cap_aud_per_mwh=cap)
 
     def _error(self, session, kind: str, reason: str, t: int | None) -> None:
         session.put(self.keys.error("_feed"), encode(ErrorReport(

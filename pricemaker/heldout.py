@@ -33,8 +33,12 @@ __all__ = ["heldout", "split_config"]
 
 log = logging.getLogger(__name__)
 
-LEARNING = ("supervised_ac", "supervised_ac_pm", "mpc_pm_learned")
-REFERENCE = ("mpc", "mpc_pm_known")
+LEARNING = ("supervised_ac", "supervised_ac_pm", "residual_ac", "mpc_pm_learned",
+            "mpc_dp_learned")
+"""Controllers that learn (a policy, or their model of the market): frozen for the test."""
+REFERENCE = ("mpc", "mpc_pm_known", "mpc_dp_known")
+POLICY = ("supervised_ac", "supervised_ac_pm", "residual_ac")
+"""The learners that explore with their seed (run ``seeds`` times)."""
 
 
 def split_config(config: ScenarioConfig, split: datetime) -> tuple[ScenarioConfig, ScenarioConfig]:
@@ -85,8 +89,11 @@ def heldout(config: ScenarioConfig, split: datetime, out_dir: Path, *,
 
     out_dir.mkdir(parents=True, exist_ok=True)
     train_cfg, test_cfg = split_config(config, split)
+    from bidder.registry import describe, with_supervisors
+
+    controllers = with_supervisors(controllers)
     jobs = [_Job(config, c, config.seed + s, split) for c in controllers
-            for s in range(seeds if c in LEARNING else 1)]
+            for s in range(seeds if c in POLICY else 1)]
     workers = workers or min(len(jobs), os.cpu_count() or 1)
     # spawn: no torch or solver state crosses a fork.
     with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
@@ -103,7 +110,8 @@ def heldout(config: ScenarioConfig, split: datetime, out_dir: Path, *,
     }
     for c in controllers:
         mine = [r for r in results if r["controller"] == c]
-        entry: dict[str, object] = {"learns": c in LEARNING, "seeds": [r["seed"] for r in mine]}
+        entry: dict[str, object] = {**describe(c), "frozen": c in LEARNING,
+                                    "seeds": [r["seed"] for r in mine]}
         for span in ("train", "test"):
             rev = [r[span]["revenue_per_day_aud"] for r in mine]
             entry[span] = {
@@ -120,6 +128,14 @@ def heldout(config: ScenarioConfig, split: datetime, out_dir: Path, *,
              - r["train"]["revenue_per_day_aud"] / oracle["train"] for r in mine])
         entry["runs"] = mine
         out["controllers"][c] = entry  # type: ignore[index]
+    for c, entry in out["controllers"].items():  # type: ignore[union-attr]
+        sup = entry["supervisor"]
+        if sup and sup in out["controllers"]:  # type: ignore[operator]
+            theirs = {r["seed"]: r["test"]["revenue_per_day_aud"]
+                      for r in out["controllers"][sup]["runs"]}  # type: ignore[index]
+            ratios = [r["test"]["revenue_per_day_aud"] / theirs.get(r["seed"], next(iter(
+                theirs.values()))) for r in entry["runs"]]
+            entry["test_ratio_to_supervisor"] = spread(ratios)
     (out_dir / "heldout.json").write_text(json.dumps(out, indent=2) + "\n")
     (out_dir / "heldout.md").write_text(_markdown(out))
     return out
@@ -143,16 +159,18 @@ def _markdown(out: dict) -> str:
         f"foresight on each span ({o['train']:,.0f} and {o['test']:,.0f} AUD/day).",
         "",
         "| controller | learns | seeds | train $/day | train / oracle | test $/day | "
-        "test / oracle | gap $/day (test − train) | gap in oracle share |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "test / oracle | test × supervisor | gap $/day (test − train) | gap in oracle share |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for c, e in out["controllers"].items():
+        sup = e.get("test_ratio_to_supervisor")
         lines.append(
-            f"| {c} | {'yes' if e['learns'] else 'no'} | {len(e['seeds'])} | "
+            f"| {c} | {e['learns']} | {len(e['seeds'])} | "
             f"{cell(e['train']['revenue_per_day_aud'], ',.0f')} | "
             f"{cell(e['train']['ratio_to_oracle'], '.1%')} | "
             f"{cell(e['test']['revenue_per_day_aud'], ',.0f')} | "
             f"{cell(e['test']['ratio_to_oracle'], '.1%')} | "
+            f"{cell(sup, '.4f') + ' × ' + e['supervisor'] if sup else '–'} | "
             f"{cell(e['gap_revenue_per_day_aud'], ',.0f')} | "
             f"{cell(e['gap_ratio_to_oracle'], '+.1%')} |")
     lines += ["", "The months differ (prices in August–October are not June–July's), so the "

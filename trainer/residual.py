@@ -38,6 +38,7 @@ generator.
 
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import dataclass
 
@@ -50,6 +51,9 @@ from torchrl.data import LazyTensorStorage, ReplayBuffer
 from foundation.config import ResidualConfig
 
 __all__ = ["ACT_DIM", "OBS_DIM", "ResidualLearner", "ResidualStats", "residual_actor"]
+
+# torchrl announces every storage it initialises at INFO: not news for our users.
+logging.getLogger("torchrl").setLevel(logging.WARNING)
 
 OBS_DIM = 9
 ACT_DIM = 2

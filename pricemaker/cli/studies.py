@@ -1,6 +1,7 @@
 """The studies beyond one run: ``sweep`` (battery sizes x regions), ``heldout`` (learn,
-freeze, evaluate on months not seen) and ``players`` (the other players against AEMO's
-prices). Each ends with its table on the terminal and says where its files are."""
+freeze, evaluate on months not seen), ``decompose`` (from the secant MPC to the oracle,
+one change at a time) and ``players`` (the other players against AEMO's prices). Each
+ends with its table on the terminal and says where its files are."""
 
 from __future__ import annotations
 
@@ -34,10 +35,20 @@ def register(sub) -> None:
     sw.add_argument("--duration-h", nargs="+", type=float, default=[1.0, 3.43],
                     help="hours of energy at full power (the paper's battery: 3.43)")
     sw.add_argument("--controllers", nargs="+", choices=CONTROLLERS,
-                    default=["mpc", "mpc_pm_known", "mpc_pm_learned"])
+                    default=["mpc", "mpc_pm_known", "mpc_pm_learned", "mpc_dp_learned"])
+    sw.add_argument("--seeds", type=int, default=1,
+                    help="runs of each policy learner (seed, seed+1, ...)")
     sw.add_argument("--workers", type=int, default=None, help="processes (default: cores)")
     sw.add_argument("--out", required=True, type=Path)
     sw.set_defaults(func=sweep_command)
+
+    de = sub.add_parser("decompose", help="from the secant MPC to the oracle, one change at "
+                                          "a time")
+    de.add_argument("--config", required=True, type=Path)
+    de.add_argument("--seeds", type=int, default=3, help="runs of the policy learner")
+    de.add_argument("--workers", type=int, default=None, help="processes (default: cores)")
+    de.add_argument("--out", required=True, type=Path)
+    de.set_defaults(func=decompose_command)
 
     pl = sub.add_parser("players", help="the other players' prices against AEMO's real RRP")
     pl.add_argument("--config", type=Path, default=Path("configs/paper.yaml"),
@@ -67,9 +78,19 @@ def sweep_command(args: argparse.Namespace) -> int:
     config = load_config(args.config)
     rows = sweep(config, args.out, regions=tuple(args.regions), powers_mw=tuple(args.power_mw),
                  durations_h=tuple(args.duration_h), controllers=tuple(args.controllers),
-                 workers=args.workers)
+                 workers=args.workers, seeds=args.seeds)
     print(sweep_table(rows))
     print(f"sweep.csv and sweep-<region>.png in {args.out.resolve()}")
+    return 0
+
+
+def decompose_command(args: argparse.Namespace) -> int:
+    from foundation.config import load_config
+    from pricemaker.decompose import decompose
+
+    decompose(load_config(args.config), args.out, seeds=args.seeds, workers=args.workers)
+    print((args.out / "decomposition.md").read_text())
+    print(f"decomposition.csv, oracle_gap.csv and figures/ in {args.out.resolve()}")
     return 0
 
 

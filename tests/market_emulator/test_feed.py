@@ -152,3 +152,32 @@ def test_estimated_price_impact_moves_the_settlement_price_against_the_battery()
     floor = shadow_settle(-990.0, -1000.0, 300.0, 0.5, impact_aud_per_mwh_per_mw=1.0)
     assert floor.settlement_price_aud_per_mwh == -1000.0
     assert shadow_settle(50.0, None, 0.0, 0.5).reason == "no bid"
+
+
+def test_the_feed_settles_a_shadow_request_by_its_own_rule(paper_config, tmp_path):
+    """A learner's second bid, on a real feed: settled like the applied one (price-taker
+    at the published price), the plant untouched."""
+    from datetime import datetime
+
+    from gateway.messages import Bid, BidInfo
+    from market_emulator.feed import FeedInterval
+    from market_emulator.feed_service import FeedService
+    from market_emulator.nemweb import DirectorySource
+    from market_emulator.plant import BatteryPlant
+
+    svc = FeedService(paper_config, DirectorySource(tmp_path), tmp_path / "out", live=False)
+    plant = BatteryPlant.from_config(paper_config.battery, 0.5)
+    plant.apply(-300.0)  # 150 MWh in
+    it = FeedInterval(datetime(2018, 6, 2, 12, 0), "SA1", 80.0, 1500.0, 30, "test")
+
+    def bid(power: float, price: float) -> Bid:
+        return Bid(agent_id="battery", interval_id=0, price_aud_per_mwh=70.0, power_mw=-50.0,
+                   info=BidInfo(shadow_power_mw=power, shadow_price_aud_per_mwh=price))
+
+    sold = svc._shadow(plant, it, bid(100.0, 75.0))
+    assert (sold.dispatched_power_mw, sold.revenue_aud) == (100.0, 100.0 * 80.0 * 0.5)
+    assert svc._shadow(plant, it, bid(100.0, 85.0)).dispatched_power_mw == 0.0  # above RRP
+    assert svc._shadow(plant, it, bid(400.0, 75.0)).dispatched_power_mw == 0.0  # infeasible
+    assert svc._shadow(plant, it, Bid(agent_id="battery", interval_id=0,
+                                      price_aud_per_mwh=1.0, power_mw=1.0)) is None
+    assert plant.soe_mwh == 150.0

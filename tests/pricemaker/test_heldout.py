@@ -46,16 +46,22 @@ def test_a_frozen_learner_learns_nothing_more(paper_config):
 def test_heldout_report_is_made_of_the_runs(paper_config, tmp_path):
     cfg = short(paper_config)
     out = heldout(cfg, datetime(2018, 6, 5), tmp_path,
-                  controllers=("mpc_pm_learned", "mpc"), seeds=2, workers=2)
+                  controllers=("residual_ac", "mpc"), seeds=2, workers=2)
     saved = json.loads((tmp_path / "heldout.json").read_text())
     assert saved["split"] == "2018-06-05T00:00:00"
-    e = saved["controllers"]["mpc_pm_learned"]
+    e = saved["controllers"]["residual_ac"]
+    # A policy learner runs per seed; its supervisor was added, deterministic: one run.
     assert e["seeds"] == [0, 1] and saved["controllers"]["mpc"]["seeds"] == [0]
+    assert saved["controllers"]["mpc_dp_learned"]["seeds"] == [0]
+    assert e["learns"] == "policy" and e["supervisor"] == "mpc_dp_learned" and e["frozen"]
     runs = e["runs"]
     gaps = [r["test"]["revenue_per_day_aud"] - r["train"]["revenue_per_day_aud"] for r in runs]
     assert e["gap_revenue_per_day_aud"]["mean"] == pytest.approx(sum(gaps) / 2)
     o = saved["oracle_revenue_per_day_aud"]["test"]
     assert e["test"]["ratio_to_oracle"]["mean"] == pytest.approx(
         e["test"]["revenue_per_day_aud"]["mean"] / o)
-    assert "| mpc_pm_learned | yes | 2 |" in (tmp_path / "heldout.md").read_text()
-    assert out["controllers"]["mpc"]["learns"] is False
+    assert "| residual_ac | policy | 2 |" in (tmp_path / "heldout.md").read_text()
+    assert out["controllers"]["mpc"]["learns"] == "none"
+    sup = saved["controllers"]["mpc_dp_learned"]["test"]["revenue_per_day_aud"]["mean"]
+    assert e["test_ratio_to_supervisor"]["mean"] == pytest.approx(
+        e["test"]["revenue_per_day_aud"]["mean"] / sup)

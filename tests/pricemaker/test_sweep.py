@@ -26,9 +26,21 @@ def test_sized_battery_keeps_everything_else(paper_config):
 
 def test_sweep_grid_csv_and_plots(paper_config, tmp_path):
     rows = sweep(short(paper_config), tmp_path, regions=("SA1",), powers_mw=(50.0, 300.0),
-                 durations_h=(2.0,), controllers=("mpc", "mpc_pm_known"), workers=2)
+                 durations_h=(2.0,), controllers=("mpc", "mpc_pm_known", "residual_ac"),
+                 workers=2, seeds=2)
     saved = list(csv.DictReader((tmp_path / "sweep.csv").open()))
-    assert len(saved) == len(rows) == 2 * 3  # two sizes x (two controllers + the oracle)
+    # Two sizes x (mpc, mpc_pm_known, the learner's supervisor added, the learner on two
+    # seeds, the oracle).
+    assert len(saved) == len(rows) == 2 * 6
+    for power in (50.0, 300.0):
+        learner = [r for r in rows if r["power_mw"] == power and r["controller"] == "residual_ac"]
+        sup = next(r for r in rows if r["power_mw"] == power
+                   and r["controller"] == "mpc_dp_learned")
+        assert [r["seed"] for r in learner] == [0, 1]
+        for r in learner:
+            assert r["learns"] == "policy" and r["supervisor"] == "mpc_dp_learned"
+            assert r["ratio_to_supervisor"] == pytest.approx(
+                r["revenue_per_day_aud"] / sup["revenue_per_day_aud"])
     assert (tmp_path / "sweep-SA1.png").stat().st_size > 10_000
     for power in (50.0, 300.0):
         at = {r["controller"]: r for r in rows if r["power_mw"] == power}
