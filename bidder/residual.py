@@ -93,6 +93,9 @@ class ResidualController:
     window: deque = field(default_factory=deque)
     updates: list = field(default_factory=list)
     """The learner's :class:`~trainer.residual.ResidualStats` (in one process)."""
+    advantages: dict = field(default_factory=lambda: {"n": 0, "positive": 0,
+                                                      "positive_aud": 0.0, "negative_aud": 0.0})
+    """Every proposal's advantage over the supervisor, counted (trials and evaluations)."""
     wants_shadow: bool = True
     """Ask the market to clear the bid that does not go out, in shadow."""
 
@@ -203,6 +206,10 @@ class ResidualController:
         value = lambda q: float(np.interp(self._soe_after(p.soe_mwh, q), p.plan.grid_mwh,  # noqa: E731
                                           p.plan.value_next_aud))
         advantage = (prop[1] - sup[1]) + (value(prop[0]) - value(sup[0]))
+        a = self.advantages
+        a["n"] += 1
+        a["positive"] += advantage > 0
+        a["positive_aud" if advantage > 0 else "negative_aud"] += advantage
         c = self.config
         if p.evaluation:
             self.window.append(advantage)

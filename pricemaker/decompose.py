@@ -16,7 +16,9 @@ The steps (every one in one process, on the config's scenario; the learners over
 Writes ``decomposition.csv`` (one row per step: ``step``, ``controller``, ``change``,
 ``runs``, ``revenue_per_day_aud`` (mean), its standard deviation over seeds,
 ``ratio_to_oracle``, ``change_aud_per_day`` from the step before), ``decomposition.md``,
-and where each step's controller loses against the oracle (:mod:`pricemaker.diagnostics`).
+``decomposition.json`` (the same, each run's learner and learned-stack figures),
+``daily.csv`` (each step's revenue per day of the run) and where each step's controller
+loses against the oracle (:mod:`pricemaker.diagnostics`).
 """
 
 from __future__ import annotations
@@ -90,7 +92,8 @@ def _run(job: _Job) -> dict:
     return {"step": job.step, "seed": job.seed,
             "revenue_per_day_aud": result.summary["revenue_per_day_aud"],
             "violations_after_shield": result.summary["violations_after_shield"],
-            "rows": rows}
+            "learner": result.summary.get("learner"),
+            "learned_stack": result.summary.get("learned_stack"), "rows": rows}
 
 
 def decompose(config: ScenarioConfig, out_dir: Path, *, seeds: int = 3,
@@ -133,13 +136,35 @@ def decompose(config: ScenarioConfig, out_dir: Path, *, seeds: int = 3,
             for i in range(len(STEPS))}
     write_oracle_gap(out_dir, oracle, runs, interval_hours=config.interval_hours,
                      interval_end=[r["interval_end"] for r in next(iter(runs.values()))])
+    _daily(out_dir / "daily.csv", results, config)
     (out_dir / "decomposition.json").write_text(json.dumps(
         {"rows": rows, "oracle_soe_step_mwh": oracle.soe_step_mwh,
          "oracle_grid_change": oracle.grid_change,
-         "violations_after_shield": sum(r["violations_after_shield"] for r in results)},
+         "violations_after_shield": sum(r["violations_after_shield"] for r in results),
+         "runs": [{k: r[k] for k in ("step", "seed", "revenue_per_day_aud", "learner",
+                                     "learned_stack")} for r in results]},
         indent=2) + "\n")
     (out_dir / "decomposition.md").write_text(_markdown(config, rows, oracle))
     return rows
+
+
+def _daily(path: Path, results: list[dict], config: ScenarioConfig) -> None:
+    """``daily.csv``: each step's revenue per day of the run (AUD; a learner's first seed),
+    one column per step: where the days' gains and losses lie."""
+    per_day = int(round(24 / config.interval_hours))
+    cols: dict[str, list[float]] = {}
+    for i, step in enumerate(STEPS):
+        rows = next(r for r in results if r["step"] == i)["rows"]
+        rev = [float(r["revenue_aud"]) for r in rows]
+        cols[f"{i + 1}_{step.controller}"] = [sum(rev[d:d + per_day])
+                                              for d in range(0, len(rev), per_day)]
+    first = next(r for r in results if r["step"] == 0)["rows"]
+    with path.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["day", "first_interval_end", *cols])
+        for d in range(len(next(iter(cols.values())))):
+            w.writerow([d + 1, first[d * per_day]["interval_end"],
+                        *(c[d] for c in cols.values())])
 
 
 def _markdown(config: ScenarioConfig, rows: list[dict], oracle) -> str:

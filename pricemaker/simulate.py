@@ -100,6 +100,10 @@ def run_simulation(
             extra["learner"]["authority_share"] = (
                 float(sum(r.k or 0.0 for r in records) / len(records)) if records else 0.0)
             extra["learner"]["evaluations"] = controller.evaluations
+            extra["learner"]["advantage"] = dict(controller.advantages)
+    curve = getattr(controller, "learned_curve", None)
+    if curve is not None and (got := curve()) is not None:  # a learned stack
+        extra["learned_stack"] = {"points": got[3], "steps": int(len(got[0]))}
     if scenario.faithful:
         extra["faithful_soe_clip_events"] = env.plant.clip_events
         extra["faithful_soe_clipped_mwh"] = env.plant.clipped_mwh

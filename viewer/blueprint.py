@@ -22,8 +22,7 @@ from gateway.keys import Keys
 
 __all__ = ["MERIT_ORDER", "TIMELINE", "blueprint", "view_contents"]
 
-MERIT_ORDER = ("Merit order ($/MWh by cumulative MW; orange: battery, red: demand, "
-               "green: the bidder's learned stack)")
+MERIT_ORDER = "Merit order, $/MWh by MW (orange battery, red demand, green learned)"
 TIMELINE = "interval"
 """The timeline the viewer opens on (``nem_time`` is the other)."""
 
@@ -49,7 +48,7 @@ def view_contents(keys: Keys, agent_id: str, label: str) -> dict[str, list[str]]
         "State of energy (MWh)": [f"{tel}/soe_mwh", f"{tel}/soe_min_mwh", f"{tel}/soe_max_mwh"],
         "Cumulative revenue ($)": [f"{disp}/cumulative_revenue_aud/**"],
         "Risk factor k, or authority (0 = supervisor, 1 = learner)": [f"{bid}/k"],
-        "Residual learner: advantage over its supervisor (AUD, trust window)": [
+        "Learner vs its supervisor (AUD over the trust window)": [
             f"{bid}/trust_score_aud"],
         "Learning (signed log10(1 + |x|))": [f"{met}/signed_log10/supervised_loss",
                                              f"{met}/signed_log10/critic_loss",
@@ -107,8 +106,7 @@ def blueprint(keys: Keys, agent_id: str, label: str, *, battery: BatteryConfig |
                            series("Cumulative revenue ($)")),
             rrb.Horizontal(series("Risk factor k, or authority (0 = supervisor, 1 = learner)",
                                   (-0.02, 1.02)),
-                           series("Residual learner: advantage over its supervisor (AUD, "
-                                  "trust window)"),
+                           series("Learner vs its supervisor (AUD over the trust window)"),
                            series("Learning (signed log10(1 + |x|))"),
                            series("Policy version (line: in use, +: published)")),
             rrb.Horizontal(rrb.StateTimelineView(name="Services alive", origin="/",

@@ -163,6 +163,7 @@ class ViewModel:
         self._m = f"{keys.prefix}/market/{keys.market_id}"
         self._health_at: int | None = None
         self._alive: dict[str, set[str]] = defaultdict(set)
+        self._first_clearing_seen = False
         """Per role, the ids whose liveliness token is up."""
 
     # ------------------------------------------------------------------ input
@@ -282,6 +283,7 @@ class ViewModel:
         self.stats.epochs += 1
         self._streams.clear()
         self._revenue.clear()
+        self._first_clearing_seen = False
         self._no_bid.clear()
         self.finished = False
 
@@ -323,7 +325,11 @@ class ViewModel:
         self._add(f"{key}/clearing_price_aud_per_mwh", t, c.clearing_price_aud_per_mwh)
         self._add(f"{key}/demand_mw", t, c.demand_mw)
         self._add(f"{key}/unserved_mw", t, c.unserved_mw)
-        self._add(f"{key}/state_to_bid_ms", t, c.state_to_bid_ms)
+        # The first clearing of an epoch times the services' start-up (the bidder waiting
+        # for the trainer's first weights, say), not the loop: it would flatten the panel.
+        if self._first_clearing_seen:
+            self._add(f"{key}/state_to_bid_ms", t, c.state_to_bid_ms)
+        self._first_clearing_seen = True
 
     def _merit(self, key: str, m: MeritOrder) -> None:
         self._interval(key, "merit_order", m.epoch, m.interval_id)

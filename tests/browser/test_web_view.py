@@ -53,16 +53,22 @@ def _serves(port: int) -> bool:
 
 
 @pytest.fixture(scope="module")
-def recording(tmp_path_factory) -> Path:
-    """Ten days of the paper's scenario, the MPC then the learner (k starts rising at
-    interval 400), recorded by the live view as ``pricemaker run`` does."""
+def recordings(tmp_path_factory) -> Path:
+    """Ten days of the paper's scenario: the MPC, the paper's learner (k starts rising at
+    interval 400) and the residual learner (its supervisor learning the stack), recorded
+    by the live view as ``pricemaker run`` does."""
     tmp = tmp_path_factory.mktemp("browser-run")
     cfg = write_config(tmp, end="2018-06-12T00:00:00")
     run = start("run", tmp, "run", "--config", str(cfg), "--controllers", "mpc",
-                "supervised_ac", "--out", str(tmp / "o"), "--no-figures", "--no-report",
-                "--rerun", "save", str(tmp / "view.rrd"))
-    assert run.wait(300) == 0, run.output()[-3000:]
-    return tmp / "view-supervised_ac.rrd"
+                "supervised_ac", "residual_ac", "--out", str(tmp / "o"), "--no-figures",
+                "--no-report", "--rerun", "save", str(tmp / "view.rrd"))
+    assert run.wait(400) == 0, run.output()[-3000:]
+    return tmp
+
+
+@pytest.fixture(params=["supervised_ac", "residual_ac"])
+def recording(request, recordings) -> Path:
+    return recordings / f"view-{request.param}.rrd"
 
 
 @pytest.fixture
@@ -138,9 +144,10 @@ def test_the_web_viewer_shows_the_recording(served, recording, tmp_path) -> None
             page = Page(browser, served)
             page.loaded()
             time.sleep(5.0)  # let the software rasteriser draw the last frame
-            page.page.screenshot(path=SHOTS / "dashboard.png")
+            label = recording.stem.removeprefix("view-")
+            page.page.screenshot(path=SHOTS / f"dashboard-{label}.png")
             # The merit order is the top-right panel of the layout's first row.
-            page.page.screenshot(path=SHOTS / "merit_order.png",
+            page.page.screenshot(path=SHOTS / f"merit_order-{label}.png",
                                  clip={"x": 1200, "y": 35, "width": 600, "height": 265})
             assert not page.page.evaluate("() => window._handle.has_panicked()")
             seen = read_recording(page.store(tmp_path / "viewer-store.rrd"))
@@ -164,7 +171,11 @@ def test_the_web_viewer_shows_the_recording(served, recording, tmp_path) -> None
                 if b["interval"] == offers["interval"]][-1]
         np.testing.assert_allclose([sold["abscissa"][0], sold["widths"][0]],
                                    [ends[holes[0]], gaps[holes[0]]], rtol=1e-6)
-    assert (SHOTS / "dashboard.png").stat().st_size > 50_000
+    assert (SHOTS / f"dashboard-{label}.png").stat().st_size > 50_000
+    if label == "residual_ac":  # its supervisor's learned stack came through too
+        assert seen.bars["pm/agent/battery/response/bars"]
+        assert seen.rows["pm/market/emulated/bid/battery/trust_score_aud"] == \
+            expected.rows["pm/market/emulated/bid/battery/trust_score_aud"] > 400
 
 
 def test_a_live_run_in_the_browser(tmp_path) -> None:

@@ -56,9 +56,12 @@ def test_recording_holds_every_entity_once_per_interval(tmp_path) -> None:
                 # One per transition learned: every interval whose next state was seen.
                 assert rec.rows[entity] >= n - 1, entity
                 continue
-            assert rec.rows.get(entity) == n, (entity, rec.rows.get(entity), n)
-            np.testing.assert_array_equal(rec.intervals[entity], np.arange(n), err_msg=entity)
-            assert len(rec.nem_time[entity]) == n, entity
+            # The first interval's latency times the start-up: the view leaves it out.
+            first = 1 if entity.endswith("state_to_bid_ms") else 0
+            assert rec.rows.get(entity) == n - first, (entity, rec.rows.get(entity), n)
+            np.testing.assert_array_equal(rec.intervals[entity], np.arange(first, n),
+                                          err_msg=entity)
+            assert len(rec.nem_time[entity]) == n - first, entity
         cum = f"{K.dispatch('battery')}/cumulative_revenue_aud/{label}"
         assert rec.scalars[cum][-1] == summary["revenue_aud"]
         for bars in ("offers", "demand"):

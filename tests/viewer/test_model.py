@@ -91,13 +91,15 @@ def test_each_field_becomes_the_entity_under_its_key():
     assert values(rows, f"{M}/state/price_forecast_aud_per_mwh") == [(0, 50.0)]
     assert values(rows, f"{M}/state/demand_forecast_mw") == [(0, 1500.0)]
     assert values(rows, f"{M}/clearing/clearing_price_aud_per_mwh") == [(0, 72.0)]
-    assert values(rows, f"{M}/clearing/state_to_bid_ms") == [(0, 1.5)]
+    # The first clearing's latency times the start-up, not the loop: left out.
+    assert f"{M}/clearing/state_to_bid_ms" not in rows
     assert values(rows, f"{M}/dispatch/battery/cumulative_revenue_aud/mpc") == [(0, 3600.0)]
     assert values(rows, "pm/asset/battery/telemetry/soe_mwh") == [(0, 50.0)]
     assert values(rows, "pm/asset/battery/telemetry/soe_max_mwh") == [(0, 1029.0)]
     # Taken once: the next take has only what came after.
     m.ingest(K.clearing, clearing(1, 10.0))
     rows, _, _ = m.take()
+    assert values(rows, f"{M}/clearing/state_to_bid_ms") == [(1, 1.5)]
     assert list(rows) == [f"{M}/clearing/{f}" for f in (
         "clearing_price_aud_per_mwh", "demand_mw", "unserved_mw", "state_to_bid_ms")] + [
         "pm/view/mpc/samples_missed", "pm/view/mpc/samples_rejected"]
