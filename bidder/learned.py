@@ -134,21 +134,18 @@ class SupervisedACController:
     """Set by :meth:`freeze`: no exploration, no learning, this risk factor throughout."""
     _last_k: float = 0.0
     updates: list = field(default_factory=list)
-    """The :class:`trainer.supervised_ac.UpdateStats` of every in-process learning step."""
+    """The training metrics of every in-process learning step (:func:`trainer.learners.learn`)."""
 
     def __post_init__(self) -> None:
         if self.supervisor is None:
             self.supervisor = MPCController(self.battery, self.energy_hours, self.mpc_config,
                                             agent_id=self.agent_id)
         self.learner = None
-        if self.policy is None:
-            from trainer.supervised_ac import SupervisedAC, transition_tensordict
+        if self.policy is None:  # the learner in this object (one process)
+            from trainer.learners import learn, learner_for
 
-            self.learner = SupervisedAC(self.config, seed=self.seed)
-            self.policy = self.learner
-            if self.sink is None:
-                self.sink = lambda msg: self.updates.append(
-                    self.learner.learn(transition_tensordict(msg)))
+            self.learner = self.policy = learner_for(self.config, self.seed)
+            self.sink = self.sink or (lambda m: self.updates.append(learn(self.learner, m)))
         self.risk = RiskSchedule(self.config)
         self.power_scale_mw = self.config.power_scale_mw or max(self.battery.max_discharge_mw,
                                                                 self.battery.max_charge_mw)

@@ -92,7 +92,7 @@ class ResidualController:
     evaluations: int = 0
     window: deque = field(default_factory=deque)
     updates: list = field(default_factory=list)
-    """The learner's :class:`~trainer.residual.ResidualStats` (in one process)."""
+    """The learner's training metrics (:func:`trainer.learners.learn`; in one process)."""
     advantages: dict = field(default_factory=lambda: {"n": 0, "positive": 0,
                                                       "positive_aud": 0.0, "negative_aud": 0.0})
     """Every proposal's advantage over the supervisor, counted (trials and evaluations)."""
@@ -102,14 +102,11 @@ class ResidualController:
     def __post_init__(self) -> None:
         self.window = deque(maxlen=self.config.trust_window)
         self.learner = None
-        if self.policy is None:
-            from trainer.residual import ResidualLearner
+        if self.policy is None:  # the learner in this object (one process)
+            from trainer.learners import learn, learner_for
 
-            self.learner = ResidualLearner(self.config, seed=self.seed)
-            self.policy = self.learner
-            if self.sink is None:
-                self.sink = lambda m: self.updates.append(
-                    self.learner.learn(m.observation, m.actor_action, m.reward))
+            self.learner = self.policy = learner_for(self.config, self.seed)
+            self.sink = self.sink or (lambda m: self.updates.append(learn(self.learner, m)))
         self.power_scale_mw = max(self.battery.max_discharge_mw, self.battery.max_charge_mw)
         self.max_mw = self.config.max_power_share * self.power_scale_mw
         self.demand_scale_mw: float | None = None

@@ -23,7 +23,7 @@ from trainer.supervised_ac import SupervisedAC
 
 __all__ = ["CheckpointError", "load_checkpoint", "save_checkpoint"]
 
-Learner = SupervisedAC | ResidualLearner
+Learner = SupervisedAC | ResidualLearner  # (trainer.learners.Learner: the same)
 
 
 class CheckpointError(RuntimeError):

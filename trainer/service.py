@@ -37,14 +37,8 @@ from gateway.messages import (
     encode,
 )
 from gateway.session import QOS, ZenohConfig, open_session
-from trainer.checkpoint import (
-    CheckpointError,
-    Learner,
-    load_checkpoint,
-    save_checkpoint,
-)
-from trainer.residual import ResidualLearner
-from trainer.supervised_ac import SupervisedAC, transition_tensordict
+from trainer.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from trainer.learners import Learner, learn, make_learner
 from trainer.weights import encode_weights
 
 __all__ = ["TrainerService", "TrainerStats"]
@@ -73,25 +67,6 @@ class _Policy:
     unacked: list[Transition] = field(default_factory=list)
     epoch: str = ""
     last_checkpoint: float = 0.0
-
-
-def make_learner(controller: str, config: ScenarioConfig) -> Learner:
-    """The learner behind a learned controller: the residual learner for ``residual_ac``,
-    the paper's Supervised Actor-Critic otherwise."""
-    if controller == "residual_ac":
-        return ResidualLearner(config.residual, seed=config.seed)
-    return SupervisedAC(config.supervised_ac, seed=config.seed)
-
-
-def learn(learner: Learner, msg: Transition) -> dict[str, float | None]:
-    """One transition learned; the training metrics it gives (TrainingMetrics fields)."""
-    if isinstance(learner, ResidualLearner):
-        r = learner.learn(msg.observation, msg.actor_action, msg.reward)
-        return {"supervised_loss": None, "critic_loss": r.critic_loss, "delta": None,
-                "value": None, "actor_loss": r.actor_loss or 0.0, "advantage": r.advantage}
-    u = learner.learn(transition_tensordict(msg))
-    return {"supervised_loss": u.supervised_loss, "critic_loss": u.critic_loss,
-            "delta": u.delta, "value": u.value, "actor_loss": -u.delta * u.log_prob}
 
 
 class TrainerService:

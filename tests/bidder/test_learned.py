@@ -81,7 +81,7 @@ def test_learned_run_is_safe_and_learns(short_run) -> None:
         if r.shield_fired:
             assert r.bid_power_mw in (0.0, r.supervisor_bid_power_mw)
     stats = controller.updates
-    assert len(stats) == n - 1 and all(np.isfinite(s.critic_loss) for s in stats)
+    assert len(stats) == n - 1 and all(np.isfinite(s["critic_loss"]) for s in stats)
     assert result.summary["learner"]["updates"] == n - 1
 
 

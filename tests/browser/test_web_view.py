@@ -15,7 +15,6 @@ import base64
 import shutil
 import signal
 import time
-import urllib.request
 from pathlib import Path
 
 import numpy as np
@@ -25,7 +24,7 @@ from gateway.session import free_tcp_port
 from pricemaker.launch import rerun_binary
 from pricemaker.processes import start as start_child
 from tests.conftest import REPO
-from tests.services.helpers import start, wait_for, write_config
+from tests.services.helpers import serves_http, start, wait_for, write_config
 from viewer.readback import read_recording
 
 pytestmark = pytest.mark.browser
@@ -42,14 +41,6 @@ def _chromium() -> str:
     path = shutil.which("chromium") or shutil.which("chromium-browser")
     assert path, "no chromium on this machine: `make test-browser` installs Debian's"
     return path
-
-
-def _serves(port: int) -> bool:
-    try:
-        with urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=1) as r:
-            return r.status == 200
-    except OSError:
-        return False
 
 
 @pytest.fixture(scope="module")
@@ -79,7 +70,7 @@ def served(recording):
                                     "--port", str(grpc), "--web-viewer-port", str(web),
                                     str(recording)])
     try:
-        wait_for(lambda: _serves(web), 60, "the web viewer")
+        wait_for(lambda: serves_http(web), 60, "the web viewer")
         yield f"http://127.0.0.1:{web}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc}%2Fproxy"
     finally:
         viewer.stop(5.0)
@@ -195,7 +186,7 @@ def test_a_live_run_in_the_browser(tmp_path) -> None:
         url = wait_for(lambda: next((line.split("web viewer at ", 1)[1].strip()
                                      for line in run.output().splitlines()
                                      if "web viewer at http" in line), None), 60, "the address")
-        wait_for(lambda: _serves(web), 60, "the web viewer")
+        wait_for(lambda: serves_http(web), 60, "the web viewer")
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=_chromium(), headless=True,
                                         args=CHROMIUM_ARGS)
@@ -216,4 +207,4 @@ def test_a_live_run_in_the_browser(tmp_path) -> None:
     finally:
         run.popen.send_signal(signal.SIGINT)
         assert run.wait(60) == 130
-        assert not _serves(web)
+        assert not serves_http(web)

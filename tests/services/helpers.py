@@ -90,6 +90,17 @@ def start(name: str, tmp_path: Path, *args: str) -> Service:
     return Service(name, p, log)
 
 
+def serves_http(port: int) -> bool:
+    """A web server on loopback ``port`` answers 200."""
+    import urllib.request
+
+    try:
+        with urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=1) as r:
+            return r.status == 200
+    except OSError:
+        return False
+
+
 def wait_for(predicate, timeout: float, what: str, poll: float = 0.02):
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:

@@ -9,12 +9,11 @@ import os
 import signal
 import socket
 import time
-import urllib.request
 
 import pytest
 
 from gateway.session import free_tcp_port
-from tests.services.helpers import start, wait_for, write_config
+from tests.services.helpers import serves_http, start, wait_for, write_config
 
 
 def _processes() -> dict[int, str]:
@@ -46,14 +45,6 @@ def _port_free(port: int) -> bool:
             return False
 
 
-def _serves(port: int) -> bool:
-    try:
-        with urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=1) as r:
-            return r.status == 200
-    except OSError:
-        return False
-
-
 @pytest.mark.parametrize("how", ["ctrl-c after the run", "sigterm mid-run", "sigkill mid-run"])
 def test_run_stops_the_viewer_it_started(tmp_path, how) -> None:
     mid_run = how != "ctrl-c after the run"
@@ -65,7 +56,7 @@ def test_run_stops_the_viewer_it_started(tmp_path, how) -> None:
                 "--out", str(tmp_path / "o"), "--no-figures", "--no-report",
                 "--rerun", "serve-web", str(web))
     try:
-        wait_for(lambda: _serves(web), 60, "the web viewer")
+        wait_for(lambda: serves_http(web), 60, "the web viewer")
         viewers = _viewers(web)
         assert len(viewers) == 1, _processes()
         if mid_run:
@@ -76,7 +67,7 @@ def test_run_stops_the_viewer_it_started(tmp_path, how) -> None:
             assert rc == (143 if how == "sigterm mid-run" else -9)
         else:
             wait_for(lambda: "the viewer stays up" in run.output(), 120, "the run to finish")
-            assert _serves(web)  # still there to look at after the run
+            assert serves_http(web)  # still there to look at after the run
             run.popen.send_signal(signal.SIGINT)
             assert run.wait(60) == 130
         # The viewer, and every service of the loop, is gone; the port is free again.

@@ -1,0 +1,38 @@
+"""Which learner a learned controller has, and one transition learned by it: the same
+two calls for the trainer service and for a controller learning in one process."""
+
+from __future__ import annotations
+
+from foundation.config import ResidualConfig, ScenarioConfig, SupervisedACConfig
+from gateway.messages import Transition
+from trainer.residual import ResidualLearner
+from trainer.supervised_ac import SupervisedAC, transition_tensordict
+
+__all__ = ["Learner", "learn", "learner_for", "make_learner"]
+
+Learner = SupervisedAC | ResidualLearner
+
+
+def learner_for(section: SupervisedACConfig | ResidualConfig, seed: int) -> Learner:
+    """The learner a config section describes (the paper's, or the residual one)."""
+    if isinstance(section, ResidualConfig):
+        return ResidualLearner(section, seed=seed)
+    return SupervisedAC(section, seed=seed)
+
+
+def make_learner(controller: str, config: ScenarioConfig) -> Learner:
+    """The learner behind a learned controller: the residual learner for ``residual_ac``,
+    the paper's Supervised Actor-Critic otherwise."""
+    section = config.residual if controller == "residual_ac" else config.supervised_ac
+    return learner_for(section, config.seed)
+
+
+def learn(learner: Learner, msg: Transition) -> dict[str, float | None]:
+    """One transition learned; the training metrics it gives (TrainingMetrics fields)."""
+    if isinstance(learner, ResidualLearner):
+        r = learner.learn(msg.observation, msg.actor_action, msg.reward)
+        return {"supervised_loss": None, "critic_loss": r.critic_loss, "delta": None,
+                "value": None, "actor_loss": r.actor_loss or 0.0, "advantage": r.advantage}
+    u = learner.learn(transition_tensordict(msg))
+    return {"supervised_loss": u.supervised_loss, "critic_loss": u.critic_loss,
+            "delta": u.delta, "value": u.value, "actor_loss": -u.delta * u.log_prob}
