@@ -171,8 +171,24 @@ def test_garbage_and_duplicates_have_no_effect(tmp_path) -> None:
     with open_session(ZenohConfig(connect=(ep,), listen=(own,))) as session:
         import queue
 
+        from gateway.messages import decode
+
         work: queue.Queue = queue.Queue()
-        session.declare_subscriber(KEYS.state, lambda s: work.put(("state", s.payload.to_bytes())))
+        # Set when the market's last state reaches us: a sample sent after it may reach the
+        # market after it has finished, whichever state the (possibly lagging) garbage
+        # publisher is answering.
+        final_seen = threading.Event()
+
+        def on_state(sample) -> None:
+            payload = sample.payload.to_bytes()
+            try:
+                if decode(payload, MarketState).interval_id == 144:
+                    final_seen.set()
+            except Exception:  # the garbage thread decodes again and fails loudly
+                pass
+            work.put(("state", payload))
+
+        session.declare_subscriber(KEYS.state, on_state)
         session.declare_subscriber(KEYS.bid("battery"),
                                    lambda s: work.put(("bid", s.payload.to_bytes())))
         ours = session.declare_publisher(KEYS.bid("battery"), **QOS["bid"].publisher_kwargs())
@@ -182,17 +198,17 @@ def test_garbage_and_duplicates_have_no_effect(tmp_path) -> None:
         done = threading.Event()
 
         last: dict[str, int] = dict.fromkeys(("decode", "agent_mismatch", "unknown_agent",
-                                              "wrong_epoch", "future_interval", "past_interval"), 0)
+                                              "wrong_epoch", "future_interval", "past_interval",
+                                              "duplicate"), 0)
 
-        def send(kind: str, pub, payload: bytes, final: bool = False) -> None:
+        def send(kind: str, pub, payload: bytes) -> None:
+            final = final_seen.is_set()  # read before the put: errs towards "may be late"
             pub.put(payload)
             sent[kind] = sent.get(kind, 0) + 1
             if final:
                 last[kind] += 1
 
         def garbage() -> None:
-            from gateway.messages import decode
-
             while not done.is_set():
                 try:
                     what, payload = work.get(timeout=0.1)
@@ -204,18 +220,17 @@ def test_garbage_and_duplicates_have_no_effect(tmp_path) -> None:
                         send("duplicate", ours, payload)
                     continue
                 st = decode(payload, MarketState)
-                t, e, f = st.interval_id, st.epoch, st.interval_id == 144
-                send("decode", ours, b"\xff\x00 not json", f)
-                send("decode", ours, b'{"agent_id": "battery"}', f)
-                send("decode", ours, _bid_json(interval_id=t, epoch=e, extra_field=1), f)
-                send("agent_mismatch", ours, _bid_json(agent_id="other", interval_id=t, epoch=e),
-                     f)
+                t, e = st.interval_id, st.epoch
+                send("decode", ours, b"\xff\x00 not json")
+                send("decode", ours, b'{"agent_id": "battery"}')
+                send("decode", ours, _bid_json(interval_id=t, epoch=e, extra_field=1))
+                send("agent_mismatch", ours, _bid_json(agent_id="other", interval_id=t, epoch=e))
                 send("unknown_agent", intruder, _bid_json(agent_id="intruder", interval_id=t,
-                                                          epoch=e), f)
-                send("wrong_epoch", ours, _bid_json(interval_id=t, epoch="not-this-one"), f)
-                send("future_interval", ours, _bid_json(interval_id=t + 3, epoch=e), f)
+                                                          epoch=e))
+                send("wrong_epoch", ours, _bid_json(interval_id=t, epoch="not-this-one"))
+                send("future_interval", ours, _bid_json(interval_id=t + 3, epoch=e))
                 if t >= 2:
-                    send("past_interval", ours, _bid_json(interval_id=t - 2, epoch=e), f)
+                    send("past_interval", ours, _bid_json(interval_id=t - 2, epoch=e))
 
         worker = threading.Thread(target=garbage, daemon=True)
         worker.start()
@@ -235,12 +250,15 @@ def test_garbage_and_duplicates_have_no_effect(tmp_path) -> None:
     # Which interval a bid is early or late for depends on how far the garbage publisher
     # lags the market (under load, by several intervals): a bid for interval t + 3 can
     # arrive when t + 3 is open (then its sequence number, 0, is stale) or closed. Their
-    # total is exact; a duplicate arrives after its bid's gate has closed.
+    # total is exact; a duplicate arrives after its bid's gate has closed. One more may go
+    # uncounted: a sample sent just before the last state reached us can lose the race with
+    # the bidder's last bid.
     timing = ("future_interval", "past_interval", "after_gate_closure", "stale_sequence",
               "repeated_sequence")
     late = sum(rejected.get(kind, 0) for kind in timing)
     expected = sent["duplicate"] + sent["past_interval"] + sent["future_interval"]
-    assert expected - last["past_interval"] - last["future_interval"] - 1 <= late <= expected, \
+    may_be_late = last["past_interval"] + last["future_interval"] + last["duplicate"]
+    assert expected - may_be_late - 1 <= late <= expected, \
         rejected
     assert sent["duplicate"] == 145
     assert rejected.get("after_gate_closure", 0) + rejected.get("repeated_sequence", 0) > 0
