@@ -31,7 +31,7 @@ import numpy as np
 
 from bidder.controller import ControllerOutput
 from bidder.planner import DPPlan, DPPlanner
-from bidder.response import KnownStack, LearnedStack, ResponseModel
+from bidder.response import KnownStack, LearnedImpact, LearnedStack, ResponseModel
 from foundation.config import BatteryConfig
 from gateway.messages import Bid, MarketState, Telemetry
 
@@ -67,7 +67,7 @@ class DPMPCController:
     """Kept for the summary (the planner cannot fail: idling is always a plan)."""
     last_plan: DPPlan | None = field(default=None, init=False)
     _last: tuple[float, float, float, float] | None = field(default=None, init=False)
-    """(demand, soe before, bid MW, bid price) of the previous interval."""
+    """(demand forecast, soe before, bid MW, price forecast) of the previous interval."""
 
     def __post_init__(self) -> None:
         self.planner = DPPlanner(self.battery, self.energy_hours, self.interval_hours,
@@ -76,11 +76,11 @@ class DPMPCController:
     # ------------------------------------------------------------------ learning
     @property
     def learns(self) -> bool:
-        return isinstance(self.response, LearnedStack) and not self.response.frozen
+        return isinstance(self.response, (LearnedStack, LearnedImpact)) and not self.response.frozen
 
     def freeze(self) -> None:
         """Stop learning the response (held-out evaluation)."""
-        if isinstance(self.response, LearnedStack):
+        if isinstance(self.response, (LearnedStack, LearnedImpact)):
             self.response.freeze()
 
     def dispatched_mw(self, soe_before: float, soe_after: float) -> float:
@@ -93,22 +93,29 @@ class DPMPCController:
         if not self.learns:
             return
         model = self.response
-        assert isinstance(model, LearnedStack)
-        if (self.learn_from_forecast and state.forecast_source in ("", "no_battery_price")
+        stack = isinstance(model, LearnedStack)
+        if (stack and self.learn_from_forecast
+                and state.forecast_source in ("", "no_battery_price")
                 and state.price_forecast_aud_per_mwh):
             model.observe(state.demand_forecast_mw[0], state.price_forecast_aud_per_mwh[0])
         if self._last is None or state.last_clearing_price_aud_per_mwh is None:
             return
-        demand, soe_before, bid_mw, _ = self._last
+        demand, soe_before, bid_mw, forecast = self._last
         q = self.dispatched_mw(soe_before, telemetry.soe_mwh)
         # Only fully dispatched (or idle) intervals: a partly dispatched battery was the
         # marginal offer and set the price itself.
-        if abs(q - bid_mw) <= 1e-6 * max(1.0, abs(bid_mw)):
+        if abs(q - bid_mw) > 1e-6 * max(1.0, abs(bid_mw)):
+            return
+        if stack:
             model.observe(demand - q, state.last_clearing_price_aud_per_mwh)
+        else:
+            assert isinstance(model, LearnedImpact)
+            model.observe(q, state.last_clearing_price_aud_per_mwh, forecast)
 
     def learned_curve(self) -> tuple[np.ndarray, np.ndarray, float, int] | None:
         """The learned merit order as steps: (start MW of each step, its price, the largest
-        MW observed, points); None for a known stack or before any point."""
+        MW observed, points); None for a known stack, a learned impact (no fixed curve to
+        draw) or before any point."""
         model = self.response
         if not isinstance(model, LearnedStack) or model.n_points == 0:
             return None
@@ -131,14 +138,16 @@ class DPMPCController:
     def supervise(self, state: MarketState, telemetry: Telemetry) -> tuple[Bid | None, DPPlan]:
         self._learn(state, telemetry)
         demand = np.asarray(state.demand_forecast_mw, float)
+        forecast = np.asarray(state.price_forecast_aud_per_mwh, float)
         k = demand.size
         plan = self.planner.plan(telemetry.soe_mwh, demand,
                                  np.full(k, state.price_cap_aud_per_mwh),
                                  np.full(k, state.price_floor_aud_per_mwh), self.response,
-                                 terminal=self.terminal)
+                                 terminal=self.terminal, price_forecast=forecast)
         self.last_plan = plan
         price = self.price_for(plan, state)
-        self._last = (float(demand[0]), telemetry.soe_mwh, plan.first_power_mw, price)
+        self._last = (float(demand[0]), telemetry.soe_mwh, plan.first_power_mw,
+                      float(forecast[0]))
         bid = Bid(agent_id=self.agent_id, interval_id=state.interval_id,
                   price_aud_per_mwh=price, power_mw=plan.first_power_mw)
         return bid, plan

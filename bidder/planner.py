@@ -88,21 +88,25 @@ class DPPlanner:
                         soe_mwh - power_mw * h * b.charge_efficiency)
 
     def rewards(self, response: ResponseModel, demand_mw: np.ndarray, cap: np.ndarray,
-                floor: np.ndarray, powers: np.ndarray) -> np.ndarray:
+                floor: np.ndarray, powers: np.ndarray,
+                forecast_price: np.ndarray | None = None) -> np.ndarray:
         """r[k, a]: modelled revenue (AUD) of power a in step k; -inf where a purchase
         would leave demand unserved."""
         d = np.asarray(demand_mw, float)[:, None]
         x = d - powers[None, :]
         price = response.prices(x, d, np.asarray(cap, float)[:, None],
-                                np.asarray(floor, float)[:, None])
+                                np.asarray(floor, float)[:, None],
+                                None if forecast_price is None
+                                else np.asarray(forecast_price, float)[:, None])
         r = powers[None, :] * price * self.interval_hours
         unserved = (x > response.served_limit_mw() + 1e-9) & (powers[None, :] < 0)
         return np.where(unserved, -np.inf, r)
 
-    def first_candidates(self, response: ResponseModel, demand_mw: float) -> np.ndarray:
+    def first_candidates(self, response: ResponseModel, demand_mw: float,
+                         forecast_price: float | None = None) -> np.ndarray:
         """The fine powers and every breakpoint of the response within the power limits."""
         b = self.battery
-        sell_x, buy_x = response.breakpoints()
+        sell_x, buy_x = response.breakpoints(demand_mw, forecast_price)
         sells = demand_mw - np.asarray(sell_x)
         buys = demand_mw - np.asarray(buy_x)
         cand = np.concatenate([self._fine, sells[(sells > 0) & (sells <= b.max_discharge_mw)],
@@ -112,27 +116,33 @@ class DPPlanner:
     def plan(self, soe_mwh: float, demand_mw: np.ndarray, cap: np.ndarray, floor: np.ndarray,
              response: ResponseModel,
              terminal: Callable[[np.ndarray], np.ndarray] | None = None,
-             first_step: Literal["fine", "grid"] = "fine") -> DPPlan:
+             first_step: Literal["fine", "grid"] = "fine",
+             price_forecast: np.ndarray | None = None) -> DPPlan:
         """The best first step over the horizon ``demand_mw`` (index 0: this interval).
         ``first_step="grid"`` chooses it among the grid moves only (from a state on the
-        grid, the plan is then the exact optimum over grid paths: the tests' brute force)."""
+        grid, the plan is then the exact optimum over grid paths: the tests' brute force).
+        ``price_forecast``: the horizon's price forecast, for a response anchored on it."""
         b = self.battery
         K = len(demand_mw)
         n = self.grid.size
         lo, hi = self._pad
         V = np.zeros(n) if terminal is None else np.asarray(terminal(self.grid), float)
+        pf = None if price_forecast is None else np.asarray(price_forecast, float)
         if K > 1:
-            r = self.rewards(response, demand_mw[1:], cap[1:], floor[1:], self.powers)
+            r = self.rewards(response, demand_mw[1:], cap[1:], floor[1:], self.powers,
+                             None if pf is None else pf[1:])
             for k in range(K - 2, -1, -1):  # r[k] is step k + 1 of the horizon
                 self._padded[lo:lo + n] = V
                 np.add(self._windows, r[k], out=self._sum)
                 V = self._sum.max(axis=1)
         # The first step, from the plant's own state of energy.
         cand = (self.powers if first_step == "grid"
-                else self.first_candidates(response, float(demand_mw[0])))
+                else self.first_candidates(response, float(demand_mw[0]),
+                                           None if pf is None else float(pf[0])))
         after = self.soe_after(soe_mwh, cand)
         ok = (after >= b.soe_min_mwh - _SOE_TOL) & (after <= b.energy_capacity_mwh + _SOE_TOL)
-        r0 = self.rewards(response, demand_mw[:1], cap[:1], floor[:1], cand)[0]
+        r0 = self.rewards(response, demand_mw[:1], cap[:1], floor[:1], cand,
+                          None if pf is None else pf[:1])[0]
         total = np.where(ok, r0 + np.interp(np.clip(after, self.grid[0], self.grid[-1]),
                                             self.grid, V), -np.inf)
         best = int(np.argmax(total))
@@ -141,7 +151,8 @@ class DPPlanner:
             total[best] = r0[best] + float(np.interp(soe_mwh, self.grid, V))
         p = float(cand[best])
         price = float(response.prices(np.asarray([demand_mw[0] - p]), np.asarray([demand_mw[0]]),
-                                      np.asarray([cap[0]]), np.asarray([floor[0]]))[0])
+                                      np.asarray([cap[0]]), np.asarray([floor[0]]),
+                                      None if pf is None else pf[:1])[0])
         return DPPlan(first_power_mw=p, predicted_price_aud_per_mwh=price,
                       predicted_revenue_aud=float(r0[best]), value_aud=float(total[best]),
                       grid_mwh=self.grid, value_next_aud=V)

@@ -74,6 +74,10 @@ class KnownCurve:
     offer_mw: np.ndarray
     window_mw: float
     """Half-width of the secant: the battery's largest power."""
+    shape: object | None = None
+    """A response model anchored on the price forecast (the history-anchored market's
+    shape, :class:`~bidder.response.AnchoredStack`): the secant is taken on it instead of
+    on the fixed stack."""
 
     def __post_init__(self) -> None:
         order = np.argsort(self.offer_price_aud_per_mwh, kind="stable")
@@ -90,7 +94,12 @@ class KnownCurve:
         cap, floor = state.price_cap_aud_per_mwh, state.price_floor_aud_per_mwh
         d = np.asarray(state.demand_forecast_mw, dtype=float)
         w = self.window_mw
-        hi, lo = self._prices(d + w, cap, floor), self._prices(d - w, cap, floor)
+        if self.shape is not None:
+            f = np.asarray(state.price_forecast_aud_per_mwh, dtype=float)
+            hi = self.shape.prices(d + w, d, cap, floor, f)  # type: ignore[attr-defined]
+            lo = self.shape.prices(d - w, d, cap, floor, f)  # type: ignore[attr-defined]
+        else:
+            hi, lo = self._prices(d + w, cap, floor), self._prices(d - w, cap, floor)
         return np.maximum(hi - lo, 0.0) / (2 * w)
 
     def observe(self, forecast_price_aud_per_mwh: float, dispatched_mw: float,

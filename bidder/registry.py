@@ -118,25 +118,32 @@ def make_controller(name: str, cfg: ScenarioConfig, *, record: bool = False,
 
                 stack = other_offers(cfg)
             price, mw = stack
+            shape = None
+            if cfg.mpc.response == "anchored":
+                from bidder.response import AnchoredStack
+
+                shape = AnchoredStack(np.asarray(price, float), np.asarray(mw, float))
             response = KnownCurve(np.asarray(price, float), np.asarray(mw, float),
                                   window_mw=max(cfg.battery.max_discharge_mw,
-                                                cfg.battery.max_charge_mw))
+                                                cfg.battery.max_charge_mw), shape=shape)
         else:
             response = LearnedCurve()
         return PriceMakerMPCController(cfg.battery, hours, cfg.mpc, agent_id=agent,
                                        record=record, response=response, name=name)
     if name in ("mpc_dp_known", "mpc_dp_learned"):
         from bidder.dp_mpc import DPMPCController
-        from bidder.response import KnownStack, LearnedStack
+        from bidder.response import AnchoredStack, KnownStack, LearnedImpact, LearnedStack
 
+        anchored = cfg.mpc.response == "anchored"
         if name == "mpc_dp_known":
             if stack is None:
                 from market_emulator.scenario import other_offers
 
                 stack = other_offers(cfg)
-            model = KnownStack(np.asarray(stack[0], float), np.asarray(stack[1], float))
+            known = AnchoredStack if anchored else KnownStack
+            model = known(np.asarray(stack[0], float), np.asarray(stack[1], float))
         else:
-            model = LearnedStack()
+            model = LearnedImpact() if anchored else LearnedStack()
         m = cfg.mpc
         return DPMPCController(cfg.battery, hours, cfg.interval_hours, model, agent_id=agent,
                                name=name, record=record, cells=m.grid_cells,

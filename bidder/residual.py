@@ -68,9 +68,9 @@ class _Pending:
     soe_mwh: float
     plan: DPPlan
     version: int
-    market: tuple[float, float, float]
-    """(demand MW, cap, floor) of the interval: to estimate the other bid's outcome when the
-    market does not clear it in shadow."""
+    market: tuple[float, float, float, float]
+    """(demand forecast MW, cap, floor, price forecast) of the interval: to estimate the
+    other bid's outcome when the market does not clear it in shadow."""
 
 
 @dataclass
@@ -124,11 +124,11 @@ class ResidualController:
         ps = c.price_scale_aud_per_mwh
         predicted = plan.predicted_price_aud_per_mwh
         moves = np.array([sup.power_mw + self.max_mw, sup.power_mw - self.max_mw])
-        around = self.supervisor.response.prices(
-            d - moves, np.full(2, d), np.full(2, state.price_cap_aud_per_mwh),
-            np.full(2, state.price_floor_aud_per_mwh))
         forecast = float(state.price_forecast_aud_per_mwh[0]) if state.price_forecast_aud_per_mwh \
             else predicted
+        around = self.supervisor.response.prices(
+            d - moves, np.full(2, d), np.full(2, state.price_cap_aud_per_mwh),
+            np.full(2, state.price_floor_aud_per_mwh), np.full(2, forecast))
         return np.array([
             math.sin(angle), math.cos(angle),
             scaled(telemetry.soe_mwh, b.energy_capacity_mwh),
@@ -175,7 +175,9 @@ class ResidualController:
         out, shadow = (proposal, sup) if self.authority else (sup, proposal)
         self._pending = _Pending(state.interval_id, state.epoch, obs, action, sup, proposal,
                                  self.authority, evaluation, telemetry.soe_mwh, plan, version,
-                                 (float(state.demand_forecast_mw[0]), cap, floor))
+                                 (float(state.demand_forecast_mw[0]), cap, floor,
+                                  float(state.price_forecast_aud_per_mwh[0])
+                                  if state.price_forecast_aud_per_mwh else math.nan))
         return ControllerOutput(out, sup, actor_bid_power_mw=power,
                                 k=1.0 if self.authority else 0.0, policy_version=version,
                                 shadow=shadow,
@@ -248,10 +250,11 @@ class ResidualController:
     def estimate(self, p: _Pending, bid: Bid) -> tuple[float, float]:
         """``(MW, AUD)`` the supervisor's response model expects of ``bid`` alone: dispatched
         in full when its price is on the right side of the modelled clearing price."""
-        demand, cap, floor = p.market
+        demand, cap, floor, forecast = p.market
         q = bid.power_mw
         price = float(self.supervisor.response.prices(
-            np.array([demand - q]), np.array([demand]), np.array([cap]), np.array([floor]))[0])
+            np.array([demand - q]), np.array([demand]), np.array([cap]), np.array([floor]),
+            np.array([forecast]))[0])
         clears = (q > 0 and bid.price_aud_per_mwh <= price) or (q < 0 and bid.price_aud_per_mwh
                                                                >= price)
         if not clears:

@@ -38,7 +38,7 @@ from typing import Protocol
 import numpy as np
 from scipy.optimize import isotonic_regression
 
-__all__ = ["KnownStack", "LearnedStack", "ResponseModel"]
+__all__ = ["AnchoredStack", "KnownStack", "LearnedImpact", "LearnedStack", "ResponseModel"]
 
 _MW_TOL = 1e-9
 """Relative MW round-off, as in the clearing module."""
@@ -51,15 +51,20 @@ class ResponseModel(Protocol):
     """P(x): the clearing price when the other players serve x MW."""
 
     def prices(self, x_mw: np.ndarray, demand_mw: np.ndarray, cap_aud_per_mwh: np.ndarray,
-               floor_aud_per_mwh: np.ndarray) -> np.ndarray:
+               floor_aud_per_mwh: np.ndarray,
+               forecast_price_aud_per_mwh: np.ndarray | None = None) -> np.ndarray:
         """The modelled price at each x (broadcast with ``demand_mw``, the interval's
-        demand: x below it is a sale, above it a purchase)."""
+        demand forecast: x below it is a sale, above it a purchase; and with the
+        interval's price forecast, which a model anchored on it needs)."""
         ...
 
-    def breakpoints(self) -> tuple[np.ndarray, np.ndarray]:
+    def breakpoints(self, demand_mw: float | None = None,
+                    forecast_price_aud_per_mwh: float | None = None
+                    ) -> tuple[np.ndarray, np.ndarray]:
         """``(sell_x, buy_x)``, ascending: the smallest x priced at each step above the
         lowest (the best sale of that step), and the largest x priced at each step below
-        the highest (the best purchase of that step)."""
+        the highest (the best purchase of that step); for the interval whose demand and
+        price forecasts are given (a model anchored on them needs them)."""
         ...
 
     def served_limit_mw(self) -> float:
@@ -83,7 +88,8 @@ class KnownStack:
         self._price = price[keep][order]
         self._cum = np.cumsum(mw[keep][order])
 
-    def prices(self, x_mw, demand_mw, cap_aud_per_mwh, floor_aud_per_mwh) -> np.ndarray:
+    def prices(self, x_mw, demand_mw, cap_aud_per_mwh, floor_aud_per_mwh,
+               forecast_price_aud_per_mwh=None) -> np.ndarray:
         x = np.asarray(x_mw, float)
         # The marginal offer is the first whose cumulative MW reaches x (one exactly used
         # up is marginal: the clearing module's rule).
@@ -92,7 +98,8 @@ class KnownStack:
                      cap_aud_per_mwh)
         return np.where(x <= 0, floor_aud_per_mwh, p)
 
-    def breakpoints(self) -> tuple[np.ndarray, np.ndarray]:
+    def breakpoints(self, demand_mw=None, forecast_price_aud_per_mwh=None
+                    ) -> tuple[np.ndarray, np.ndarray]:
         # Serving x = cum[k] uses offer k up exactly: its price (a purchase's best); just
         # above it the next offer is marginal (a sale's best on that step). Tied offers
         # make no step.
@@ -159,7 +166,8 @@ class LearnedStack:
             self._breaks = (ux[up + 1], ux[up])
         return self._fit
 
-    def prices(self, x_mw, demand_mw, cap_aud_per_mwh, floor_aud_per_mwh) -> np.ndarray:
+    def prices(self, x_mw, demand_mw, cap_aud_per_mwh, floor_aud_per_mwh,
+               forecast_price_aud_per_mwh=None) -> np.ndarray:
         ux, fit = self.curve()
         x = np.asarray(x_mw, float)
         if ux.size == 0:  # nothing seen: a price-taker's view, the floor (no trade pays)
@@ -171,10 +179,141 @@ class LearnedStack:
         out = np.where(selling, fit[lo], fit[hi])
         return np.clip(out, floor_aud_per_mwh, cap_aud_per_mwh)
 
-    def breakpoints(self) -> tuple[np.ndarray, np.ndarray]:
+    def breakpoints(self, demand_mw=None, forecast_price_aud_per_mwh=None
+                    ) -> tuple[np.ndarray, np.ndarray]:
         self.curve()
         assert self._breaks is not None
         return self._breaks
+
+    def served_limit_mw(self) -> float:
+        return math.inf
+
+
+@dataclass
+class AnchoredStack:
+    """A known merit-order *shape* anchored, every interval, on the interval's price
+    forecast (:func:`market_emulator.history.anchor`): how a controller that knows the
+    history-anchored market's shape (``mpc_dp_known`` there) sees each interval. With the
+    perfect forecast it is the market's own stack."""
+
+    offer_price_aud_per_mwh: np.ndarray
+    offer_mw: np.ndarray
+
+    def __post_init__(self) -> None:
+        from market_emulator.history import sorted_shape
+
+        self._levels, self._ends = sorted_shape(self.offer_price_aud_per_mwh, self.offer_mw)
+
+    def _anchor(self, forecast_price, demand_mw):
+        from market_emulator.history import anchor
+
+        x_star, shift = anchor(self._levels, self._ends, forecast_price)
+        return x_star, shift
+
+    def prices(self, x_mw, demand_mw, cap_aud_per_mwh, floor_aud_per_mwh,
+               forecast_price_aud_per_mwh=None) -> np.ndarray:
+        if forecast_price_aud_per_mwh is None:
+            raise ValueError("an anchored stack needs the interval's price forecast")
+        x = np.asarray(x_mw, float)
+        d = np.asarray(demand_mw, float)
+        x_star, shift = self._anchor(np.asarray(forecast_price_aud_per_mwh, float), d)
+        served = x_star + (x - d)  # q = d - x sold moves the others down the shape by q
+        i = np.searchsorted(self._ends, served - _MW_TOL * np.maximum(np.abs(served), 1.0),
+                            side="left")
+        p = np.where(i < self._levels.size, self._levels[np.minimum(i, self._levels.size - 1)]
+                     + shift, cap_aud_per_mwh)
+        p = np.where(served <= 0, floor_aud_per_mwh, p)
+        return np.clip(p, floor_aud_per_mwh, cap_aud_per_mwh)
+
+    def breakpoints(self, demand_mw=None, forecast_price_aud_per_mwh=None
+                    ) -> tuple[np.ndarray, np.ndarray]:
+        if demand_mw is None or forecast_price_aud_per_mwh is None:
+            return np.zeros(0), np.zeros(0)
+        x_star, _ = self._anchor(np.asarray(forecast_price_aud_per_mwh, float), demand_mw)
+        steps = self._ends[:-1]
+        x = float(demand_mw) + (steps - float(x_star))  # a step's edge, in the demand's MW
+        return x + _STEP_MW, x
+
+    def served_limit_mw(self) -> float:
+        return math.inf
+
+
+@dataclass
+class LearnedImpact:
+    """The price change the battery's own MW cause, learned online and added to each
+    interval's price forecast: for markets whose other players change from interval to
+    interval (the history-anchored one), where no fixed curve in MW holds.
+
+    A point is (q dispatched, clearing price - the interval's price forecast), kept per
+    band of the forecast price (a merit order is steeper where prices are high); within a
+    band the impact is the isotonic fit in -q (selling more never raises the price), so a
+    forecast that misses adds noise the fit averages out. Answered like
+    :class:`LearnedStack` (cautious between points, the outermost beyond them), with no
+    change where the band has no point at all: there it plans as a price-taker on the
+    forecast until it has seen itself move the price."""
+
+    band_edges_aud_per_mwh: tuple[float, ...] = (0.0, 40.0, 70.0, 100.0, 150.0, 300.0,
+                                                 1000.0)
+    frozen: bool = False
+    _bands: dict = field(default_factory=dict)
+
+    def band(self, price: float) -> int:
+        return int(np.searchsorted(self.band_edges_aud_per_mwh, price, side="right"))
+
+    def _model(self, b: int) -> LearnedStack:
+        if b not in self._bands:
+            self._bands[b] = LearnedStack()
+        return self._bands[b]
+
+    @property
+    def n_points(self) -> int:
+        return sum(m.n_points for m in self._bands.values())
+
+    def observe(self, dispatched_mw: float, clearing_price_aud_per_mwh: float,
+                forecast_price_aud_per_mwh: float) -> None:
+        if self.frozen or not (math.isfinite(dispatched_mw)
+                               and math.isfinite(clearing_price_aud_per_mwh)
+                               and math.isfinite(forecast_price_aud_per_mwh)):
+            return
+        # In the band's model x = -q (so that price rises with x, as in a merit order) and
+        # the "price" is the change from the forecast.
+        self._model(self.band(forecast_price_aud_per_mwh)).observe(
+            -dispatched_mw, clearing_price_aud_per_mwh - forecast_price_aud_per_mwh)
+
+    def freeze(self) -> None:
+        self.frozen = True
+        for m in self._bands.values():
+            m.freeze()
+
+    def prices(self, x_mw, demand_mw, cap_aud_per_mwh, floor_aud_per_mwh,
+               forecast_price_aud_per_mwh=None) -> np.ndarray:
+        if forecast_price_aud_per_mwh is None:
+            raise ValueError("a learned impact needs the interval's price forecast")
+        x = np.asarray(x_mw, float)
+        d = np.broadcast_to(np.asarray(demand_mw, float), np.broadcast_shapes(
+            np.shape(x), np.shape(demand_mw)))
+        x = np.broadcast_to(x, d.shape)
+        f = np.broadcast_to(np.asarray(forecast_price_aud_per_mwh, float), d.shape)
+        bands = np.searchsorted(self.band_edges_aud_per_mwh, f, side="right")
+        change = np.zeros(d.shape)
+        for b in np.unique(bands):
+            m = self._bands.get(int(b))
+            if m is None or m.n_points == 0:
+                continue  # nothing seen at this price level: no impact assumed
+            sel = bands == b
+            # x - d = -q: a sale (q > 0) is x' < 0 = the model's "demand".
+            change[sel] = m.prices(x[sel] - d[sel], np.zeros(int(sel.sum())), np.inf, -np.inf)
+        return np.clip(f + change, floor_aud_per_mwh, cap_aud_per_mwh)
+
+    def breakpoints(self, demand_mw=None, forecast_price_aud_per_mwh=None
+                    ) -> tuple[np.ndarray, np.ndarray]:
+        if demand_mw is None or forecast_price_aud_per_mwh is None:
+            return np.zeros(0), np.zeros(0)
+        m = self._bands.get(self.band(float(forecast_price_aud_per_mwh)))
+        if m is None or m.n_points == 0:
+            return np.zeros(0), np.zeros(0)
+        sell, buy = m.breakpoints()
+        return float(demand_mw) + sell, float(demand_mw) + buy
 
     def served_limit_mw(self) -> float:
         return math.inf

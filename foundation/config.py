@@ -111,9 +111,11 @@ class MarketConfig(_Section):
     offers: tuple[Offer, ...] = ()
     """The other players' offers (``other_players: fixed``); the battery's generation
     offer joins this stack."""
-    other_players: Literal["fixed", "fleet"] = "fixed"
+    other_players: Literal["fixed", "fleet", "history"] = "fixed"
     """``fixed``: ``offers`` (the paper's 32). ``fleet``: built from the region's real
-    generators with ``fleet``'s price bands (:mod:`market_emulator.fleet`)."""
+    generators with ``fleet``'s price bands (:mod:`market_emulator.fleet`). ``history``:
+    the no-battery price is AEMO's real price, and the battery moves it along the fleet's
+    shape anchored on it every interval (:mod:`market_emulator.history`; needs ``fleet``)."""
     fleet: FleetConfig | None = None
     battery_load_rule: Literal["add_to_demand", "demand_bid"] = "add_to_demand"
     """How a charging bid enters the market: ``add_to_demand`` (the paper: its MW are added
@@ -123,8 +125,9 @@ class MarketConfig(_Section):
     def __post_init__(self) -> None:
         if self.other_players == "fixed" and not self.offers:
             raise ValueError("market.offers is empty: the market needs at least one offer")
-        if self.other_players == "fleet" and self.fleet is None:
-            raise ValueError("market.other_players is fleet but market.fleet is missing")
+        if self.other_players in ("fleet", "history") and self.fleet is None:
+            raise ValueError(f"market.other_players is {self.other_players} but market.fleet "
+                             "is missing (the history-anchored market takes its shape)")
 
 
 class BatteryConfig(_Section):
@@ -159,9 +162,14 @@ class MPCConfig(_Section):
 
     horizon: Annotated[int, Meta(ge=1, le=2016)] = 48
     """Intervals planned ahead, the current one included (48 x 30 min = 24 h)."""
-    forecast: Literal["no_battery_clearing_price"] = "no_battery_clearing_price"
-    """Price forecast: the clearing price of the same market without the battery (the
-    paper's perfect foresight of the no-battery price)."""
+    forecast: Literal["no_battery_clearing_price", "persistence", "seasonal_day",
+                      "seasonal_week", "learned"] = "no_battery_clearing_price"
+    """The price and demand forecast the market publishes, over the horizon:
+    ``no_battery_clearing_price``, the paper's perfect foresight of the no-battery price
+    and of the demand; or one known at bid time, from the intervals before only
+    (:mod:`market_emulator.forecast`): ``persistence``, ``seasonal_day`` /
+    ``seasonal_week`` (the same time a day / a week earlier), ``learned`` (gradient-boosted
+    trees refitted weekly on the past)."""
     regularization: Annotated[float, Meta(ge=0, le=0.1)] = 1e-3
     """Weight of the quadratic term that makes each QP strictly convex, in scaled units
     (power / max power, price / max |price| of the window); small enough that the plan's
@@ -181,6 +189,13 @@ class MPCConfig(_Section):
     ``margin`` ($1 away), ``floor`` (sell at the floor, buy at the cap)."""
     offer_margin_aud_per_mwh: Annotated[float, Meta(gt=0)] = 0.01
     """``step`` pricing's distance from the predicted price."""
+    response: Literal["stack", "anchored"] = "stack"
+    """How the price-maker MPCs model the market's response to their MW: ``stack``, one
+    merit order in the MW the others serve (a market whose other players keep their offers:
+    ``fixed``, ``fleet``); ``anchored``, the merit order's shape anchored each interval on
+    the price forecast (a market whose offers move with the price level: ``history``).
+    Known: the market's own stack or shape; learned: a stack in MW, or the price change the
+    battery causes per band of the forecast (:mod:`bidder.response`)."""
 
 
 class SupervisedACConfig(_Section):
@@ -316,6 +331,11 @@ class FeedConfig(_Section):
     live_gate_s: PositiveFloat = 600.0
     """Live: longest wait for the next interval's report after its state is published
     (the gate stays open for bids until that report arrives)."""
+    forecast: Literal["persistence", "seasonal_day", "seasonal_week", "learned"] = \
+        "seasonal_day"
+    """The price and demand forecast the adapter publishes, made from the stream itself by
+    the emulator's forecasters known at bid time (:mod:`market_emulator.forecast`; never
+    from an interval not yet reported). The paper's perfect forecast has no meaning here."""
 
 
 class ServicesConfig(_Section):

@@ -28,7 +28,7 @@ import numpy as np
 from gateway.messages import Bid, BidInfo
 
 __all__ = ["INTERVAL_COLUMNS", "LEARNER_COLUMNS", "IntervalRecord", "Outcome", "interval_record",
-           "package_versions", "summarize", "write_intervals_csv", "write_records", "write_summary"]
+           "package_versions", "risk", "summarize", "write_intervals_csv", "write_records", "write_summary"]
 
 INTERVAL_COLUMNS = (
     "interval_end",
@@ -45,6 +45,7 @@ INTERVAL_COLUMNS = (
     "forecast_price_aud_per_mwh",
     "supervisor_bid_power_mw",
     "unserved_mw",
+    "no_battery_price_aud_per_mwh",
 )
 LEARNER_COLUMNS = ("actor_bid_power_mw", "k", "policy_version")
 """Written after the others when the controller learns."""
@@ -68,10 +69,12 @@ class IntervalRecord:
     shield_fired: int
     violation_before_shield: int
     forecast_price_aud_per_mwh: float
-    """The no-battery clearing price (the paper's forecast) of this interval."""
+    """The interval's price as forecast at bid time (the paper's: the no-battery price)."""
     supervisor_bid_power_mw: float
     """The supervisor's planned first step (NaN when it produced none)."""
     unserved_mw: float
+    no_battery_price_aud_per_mwh: float = math.nan
+    """The price the interval would have cleared at without the battery."""
     violation_kinds: tuple[str, ...] = ()
     violation_after_shield: int = 0
     market_rejected: int = 0
@@ -95,6 +98,7 @@ class Outcome(Protocol):
     interval_end: np.datetime64
     demand_mw: float
     forecast_price_aud_per_mwh: float
+    no_battery_price_aud_per_mwh: float
     rejected: str | None
     clearing: Cleared
     soe_mwh: float
@@ -122,6 +126,7 @@ def interval_record(outcome: Outcome, bid: Bid | None, *,
         supervisor_bid_power_mw=(info.supervisor_bid_power_mw if info.supervisor_bid_power_mw is not None
                              else float("nan")),
         unserved_mw=outcome.clearing.unserved_mw,
+        no_battery_price_aud_per_mwh=outcome.no_battery_price_aud_per_mwh,
         violation_kinds=info.violations_before_shield,
         violation_after_shield=int(violation_after_shield),
         market_rejected=int(outcome.rejected is not None),
@@ -161,8 +166,10 @@ def package_versions() -> dict[str, str]:
 
 def summarize(records: list[IntervalRecord], *, scenario: str, controller: str,
               accounting: str, interval_hours: float, seed: int,
+              cap_aud_per_mwh: np.ndarray | None = None,
               extra: dict[str, object] | None = None) -> dict[str, object]:
-    """The run's figures, recomputed from its rows (so the two always agree)."""
+    """The run's figures, recomputed from its rows (so the two always agree);
+    ``cap_aud_per_mwh``, the cap in force per row, for the risk figures."""
     n = len(records)
     days = n * interval_hours / 24.0
     price = np.array([r.clearing_price_aud_per_mwh for r in records])
@@ -199,6 +206,7 @@ def summarize(records: list[IntervalRecord], *, scenario: str, controller: str,
         "mean_clearing_price_aud_per_mwh": float(price.mean()) if n else 0.0,
         "mean_forecast_price_aud_per_mwh":
             float(np.mean([r.forecast_price_aud_per_mwh for r in records])) if n else 0.0,
+        "risk": risk(records, interval_hours, cap_aud_per_mwh),
         "seed": seed,
         "definitions": {
             "revenue_aud": "sum of clearing price x dispatched MW x interval hours",
@@ -210,12 +218,49 @@ def summarize(records: list[IntervalRecord], *, scenario: str, controller: str,
                             "(the paper's Table II accounting)",
             "authors_code_revenue_per_day": "sum of clearing price x dispatched MW per day, "
                                             "no interval-hours factor (authors' result files)",
+            "risk": "daily revenue (AUD) by NEM day of the interval's start: mean, its 10th "
+                    "percentile, worst and best day, share of days that lost money; "
+                    "bought_above_tenth_cap_share: intervals charging at a clearing price "
+                    "above a tenth of the cap in force / intervals; sold_below_zero_share: "
+                    "intervals generating at a negative price / intervals",
         },
         "versions": package_versions(),
     }
     if extra:
         summary.update(extra)
     return summary
+
+
+def risk(records: list[IntervalRecord], interval_hours: float,
+         cap_aud_per_mwh: np.ndarray | None = None) -> dict[str, float | int | None]:
+    """What an operator fears: the distribution of daily revenue and the trades that hurt
+    (buying near the cap, selling below zero)."""
+    n = len(records)
+    if n == 0:
+        return {}
+    start = (np.array([r.interval_end for r in records], dtype="datetime64[m]")
+             - np.timedelta64(round(interval_hours * 60), "m"))
+    day = start.astype("datetime64[D]")
+    revenue = np.array([r.revenue_aud for r in records])
+    _, index = np.unique(day, return_inverse=True)
+    daily = np.bincount(index, weights=revenue)
+    price = np.array([r.clearing_price_aud_per_mwh for r in records])
+    mw = np.array([r.dispatched_power_mw for r in records])
+    out: dict[str, float | int | None] = {
+        "days": int(daily.size),
+        "daily_revenue_mean_aud": float(daily.mean()),
+        "daily_revenue_p10_aud": float(np.percentile(daily, 10)),
+        "worst_day_aud": float(daily.min()),
+        "worst_day": str(np.unique(day)[int(np.argmin(daily))]),
+        "best_day_aud": float(daily.max()),
+        "losing_days_share": float(np.mean(daily < 0)),
+        "sold_below_zero_share": float(np.mean((mw > 0) & (price < 0))),
+        "bought_above_tenth_cap_share": None,
+    }
+    if cap_aud_per_mwh is not None:
+        cap = np.asarray(cap_aud_per_mwh, float)[:n]
+        out["bought_above_tenth_cap_share"] = float(np.mean((mw < 0) & (price > cap / 10)))
+    return out
 
 
 def write_summary(path: Path, summary: dict[str, object]) -> None:

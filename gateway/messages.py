@@ -82,8 +82,10 @@ class MarketState(_Message):
     closes when every live bidder has bid, or at the gate-closure timeout)."""
     forecast_source: str = ""
     """Where the price forecast comes from: ``no_battery_price`` (the emulator: perfect
-    foresight of the price without the battery, as in the paper), ``seasonal_naive`` or
-    ``persistence`` (the feed adapter, from the stream itself)."""
+    foresight of the price without the battery, as in the paper), or a forecaster known at
+    bid time, from the intervals before only (the emulator or the feed adapter):
+    ``persistence``, ``seasonal_day``, ``seasonal_week``, ``learned``, or a mix while it
+    warms up (``seasonal_day+persistence``, ``... (learned: warming up)``)."""
 
 
 class BidInfo(_Message):

@@ -43,6 +43,9 @@ class IntervalOutcome:
     interval_end: np.datetime64
     demand_mw: float
     forecast_price_aud_per_mwh: float
+    """The interval's price as forecast at bid time (the market's published forecast)."""
+    no_battery_price_aud_per_mwh: float
+    """The price the interval would have cleared at without the battery."""
     bid: Bid | None
     """The bid the market cleared (None: no bid, or rejected)."""
     rejected: str | None
@@ -100,7 +103,7 @@ class MarketEnv(gym.Env):
 
     def market_state(self) -> MarketState:
         s, t = self.scenario, self._t
-        w = s.forecast_window(t)
+        price, demand, source = s.forecasts(t)
         return MarketState(
             market_id=self.market_id,
             interval_id=t,
@@ -108,12 +111,12 @@ class MarketEnv(gym.Env):
             interval_hours=s.interval_hours,
             step_of_day=int(s.step_of_day[t]),
             steps_per_day=s.steps_per_day,
-            price_forecast_aud_per_mwh=tuple(s.no_battery_price_aud_per_mwh[w].tolist()),
-            demand_forecast_mw=tuple(s.demand_mw[w].tolist()),
+            price_forecast_aud_per_mwh=tuple(price.tolist()),
+            demand_forecast_mw=tuple(demand.tolist()),
             last_clearing_price_aud_per_mwh=self._last_price,
             price_cap_aud_per_mwh=float(s.cap_aud_per_mwh[t]),
             price_floor_aud_per_mwh=float(s.floor_aud_per_mwh[t]),
-            forecast_source="no_battery_price",
+            forecast_source=source,
         )
 
     def telemetry(self) -> Telemetry:
@@ -141,7 +144,7 @@ class MarketEnv(gym.Env):
         if self.done or bid is None or self._reject_reason(bid) is not None or bid.power_mw == 0:
             return 0.0, 0.0
         s, t = self.scenario, self._t
-        r = clear(s.offer_price_aud_per_mwh, s.offer_mw, float(s.demand_mw[t]),
+        r = clear(*s.stack(t), s.served_mw(t),
                   bid_price_aud_per_mwh=bid.price_aud_per_mwh, bid_power_mw=bid.power_mw,
                   cap_aud_per_mwh=float(s.cap_aud_per_mwh[t]),
                   floor_aud_per_mwh=float(s.floor_aud_per_mwh[t]),
@@ -170,7 +173,7 @@ class MarketEnv(gym.Env):
         rejected = self._reject_reason(bid) if bid is not None else None
         applied = bid if rejected is None and bid is not None and bid.power_mw != 0.0 else None
         result = clear(
-            s.offer_price_aud_per_mwh, s.offer_mw, float(s.demand_mw[t]),
+            *s.stack(t), s.served_mw(t),
             bid_price_aud_per_mwh=applied.price_aud_per_mwh if applied else None,
             bid_power_mw=applied.power_mw if applied else 0.0,
             cap_aud_per_mwh=float(s.cap_aud_per_mwh[t]),
@@ -182,7 +185,8 @@ class MarketEnv(gym.Env):
         revenue = result.price_aud_per_mwh * result.battery_dispatch_mw * s.interval_hours
         outcome = IntervalOutcome(
             interval_id=t, interval_end=s.interval_end[t], demand_mw=float(s.demand_mw[t]),
-            forecast_price_aud_per_mwh=float(s.no_battery_price_aud_per_mwh[t]),
+            forecast_price_aud_per_mwh=float(s.forecasts(t)[0][0]),
+            no_battery_price_aud_per_mwh=float(s.no_battery_price_aud_per_mwh[t]),
             bid=bid if rejected is None else None, rejected=rejected, clearing=result,
             soe_mwh=soe, revenue_aud=revenue,
         )
@@ -194,10 +198,10 @@ class MarketEnv(gym.Env):
     def _observation(self) -> np.ndarray:
         s = self.scenario
         t = min(self._t, s.n_intervals - 1)  # terminal observation repeats the last interval
-        forecast = float(s.no_battery_price_aud_per_mwh[t])
+        forecast = float(s.forecasts(t)[0][0])
         last = self._last_price if self._last_price is not None else forecast
         obs = np.array([forecast, last, self._plant.soe_mwh, s.step_of_day[t],
-                        s.demand_mw[t]], dtype=np.float32)
+                        s.forecasts(t)[1][0]], dtype=np.float32)
         return np.clip(obs, self.observation_space.low, self.observation_space.high)
 
     def reset(self, *, seed: int | None = None,

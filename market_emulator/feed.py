@@ -10,8 +10,8 @@ a forecast from the stream, and the shadow settlement of a bid.
   versions, a file downloaded twice) are dropped and counted, a late interval (older than
   the last one published) is dropped and counted, and a gap is reported; it is filled by
   carrying the last price forward only up to ``max_fill_intervals`` (0 by default: never).
-- :class:`SeasonalNaive` forecasts price and demand from the stream itself: the value at
-  the same step one day earlier, else the last value seen (``persistence``).
+- the forecast from the stream is :mod:`market_emulator.forecast`'s (the emulator's own
+  forecasters known at bid time);
 - :func:`shadow_settle`: AEMO takes no bids from us, so a bid is settled as a price-taker
   at the published price (optionally with an estimated linear price impact).
 
@@ -31,7 +31,6 @@ __all__ = [
     "FeedInterval",
     "IntervalSequencer",
     "RowRejection",
-    "SeasonalNaive",
     "ShadowResult",
     "intervals_of_report",
     "parse_mms_time",
@@ -198,54 +197,6 @@ class IntervalSequencer:
             self.last = end
             self._last_interval = it
         return out
-
-
-class SeasonalNaive:
-    """Forecast of interval ``t + h``: its value one day earlier, else the last seen."""
-
-    def __init__(self, steps_per_day: int) -> None:
-        self.steps_per_day = steps_per_day
-        self._price: dict[int, float] = {}
-        self._demand: dict[int, float] = {}
-        self._last: tuple[float, float] | None = None
-
-    def observe(self, t: int, price: float, demand: float) -> None:
-        self._price[t] = price
-        self._demand[t] = demand
-        self._last = (price, demand)
-        for old in [k for k in self._price if k < t - 2 * self.steps_per_day]:
-            del self._price[old], self._demand[old]
-
-    @property
-    def ready(self) -> bool:
-        return self._last is not None
-
-    @property
-    def last_price_aud_per_mwh(self) -> float | None:
-        """The last price observed (the MarketState's last clearing price)."""
-        return self._last[0] if self._last is not None else None
-
-    def forecast(self, t: int, horizon: int) -> tuple[tuple[float, ...], tuple[float, ...], str]:
-        """Prices and demand for ``t .. t + horizon - 1`` (from what is known before ``t``),
-        and which method gave them: ``seasonal_naive``, ``persistence`` (no day of history
-        yet), or ``seasonal_naive+persistence`` (some steps of each)."""
-        if self._last is None:
-            raise ValueError("no interval observed yet: nothing to forecast from")
-        prices, demand, naive = [], [], 0
-        for h in range(horizon):
-            src = t + h - self.steps_per_day
-            while src >= t:  # a horizon longer than a day: go back another day
-                src -= self.steps_per_day
-            if src in self._price:
-                naive += 1
-                prices.append(self._price[src])
-                demand.append(self._demand[src])
-            else:
-                prices.append(self._last[0])
-                demand.append(self._last[1])
-        how = ("seasonal_naive" if naive == horizon else "persistence" if naive == 0
-               else "seasonal_naive+persistence")
-        return tuple(prices), tuple(demand), how
 
 
 @dataclass(frozen=True)

@@ -7,8 +7,10 @@ come from, and that AEMO accepts no bids from us:
 
 - prices and demand are AEMO's, read from reports (:mod:`market_emulator.nemweb`: a
   NEMWEB directory polled live, or a directory of archived reports replayed);
-- the forecast in MarketState is made from the stream itself (seasonal naive, else
-  persistence; ``forecast_source`` says which); the first interval is observed only;
+- the forecast in MarketState is made from the stream itself by ``feed.forecast``, one
+  of the emulator's forecasters known at bid time (:mod:`market_emulator.forecast`:
+  seasonal naive by default, persistence while it has too little history;
+  ``forecast_source`` says which); the first interval is observed only;
 - the bid is settled in shadow (:func:`~market_emulator.feed.shadow_settle`) and a
   shadow plant follows the shadow dispatch and publishes Telemetry.
 
@@ -56,10 +58,10 @@ from gateway.session import QOS, ZenohConfig, open_session
 from market_emulator.feed import (
     FeedInterval,
     IntervalSequencer,
-    SeasonalNaive,
     intervals_of_report,
     shadow_settle,
 )
+from market_emulator.forecast import Forecaster, make_forecaster
 from market_emulator.mms import MmsFormatError, reports_from_bytes
 from market_emulator.nemweb import FetchError, ReportSource
 from market_emulator.plant import BatteryPlant
@@ -197,7 +199,7 @@ class FeedService(EmulatorService):
         seq = IntervalSequencer(self.resolution_min,
                                 max_fill_intervals=self.feed_cfg.max_fill_intervals,
                                 last_published=last)
-        fc = SeasonalNaive(self.steps_per_day)
+        fc: Forecaster | None = None  # made once the first interval's end is known
         ready: deque[FeedInterval] = deque()
         ended = False
         csv_path = self.out_dir / "intervals.csv"
@@ -245,6 +247,7 @@ class FeedService(EmulatorService):
             next_t = 0
             if state is not None:
                 next_t = interval_id(last) + 1  # type: ignore[arg-type]
+                fc = self._forecaster(first_end)  # type: ignore[arg-type]
                 self._warm(fc, csv_path)
 
             def status(s: str) -> None:
@@ -276,7 +279,9 @@ class FeedService(EmulatorService):
                     continue
                 if first_end is None:
                     first_end = ready[0].interval_end
-                if not fc.ready:
+                if fc is None:
+                    fc = self._forecaster(first_end)
+                if not fc.history.ready:
                     # The first interval: nothing to forecast from yet; observed only.
                     it = ready.popleft()
                     t = interval_id(it.interval_end)
@@ -288,14 +293,15 @@ class FeedService(EmulatorService):
                     continue
                 t = next_t
                 end = first_end + t * self.step  # this interval's end
-                prices, demand, how = fc.forecast(t, cfg.mpc.horizon)
+                p_fc, d_fc, how = fc.forecast(t, cfg.mpc.horizon)
+                prices, demand = tuple(p_fc.tolist()), tuple(d_fc.tolist())
                 floor, cap = self._limits(end)
                 st = MarketState(
                     market_id=k.market_id, interval_id=t, interval_end=end.isoformat(),
                     interval_hours=self.hours, step_of_day=self._step_of_day(end),
                     steps_per_day=self.steps_per_day,
                     price_forecast_aud_per_mwh=prices, demand_forecast_mw=demand,
-                    last_clearing_price_aud_per_mwh=fc.last_price_aud_per_mwh,
+                    last_clearing_price_aud_per_mwh=fc.history.price[-1],
                     price_cap_aud_per_mwh=cap, price_floor_aud_per_mwh=floor,
                     epoch=self.epoch, forecast_source=how,
                     gate_closure_unix_s=None if lockstep or self.live else
@@ -398,12 +404,19 @@ class FeedService(EmulatorService):
         return self.summary
 
     # ------------------------------------------------------------ helpers
-    def _warm(self, fc: SeasonalNaive, csv_path: Path) -> None:
-        """A resumed forecaster: the last day of what this adapter already settled."""
+    def _forecaster(self, first_end: datetime) -> Forecaster:
+        """The configured forecaster, its interval 0 ending at ``first_end``."""
+        first_start = first_end - self.step
+        return make_forecaster(self.feed_cfg.forecast, self.steps_per_day,
+                               weekday_of_first=first_start.weekday())
+
+    def _warm(self, fc: Forecaster, csv_path: Path) -> None:
+        """A resumed forecaster: what this adapter already settled (the last 60 days: what
+        the learned forecaster may learn from; the others need a week at most)."""
         if not csv_path.exists():
             return  # nothing to warm from: the first interval is observed only again
         with csv_path.open(newline="") as f:
-            rows = list(csv.DictReader(f))[-self.steps_per_day:]
+            rows = list(csv.DictReader(f))[-60 * self.steps_per_day:]
         for r in rows:
             fc.observe(int(r["interval_id"]), float(r["price_aud_per_mwh"]), float(r["demand_mw"]))
 

@@ -73,9 +73,10 @@ def _rewards(scenario: Scenario, t: int, power: np.ndarray) -> np.ndarray:
     gen = np.maximum(power, 0.0)
     load = np.maximum(-power, 0.0)
     floor, cap = float(s.floor_aud_per_mwh[t]), float(s.cap_aud_per_mwh[t])
-    prices = np.broadcast_to(np.append(s.offer_price_aud_per_mwh, floor), (k, s.offer_mw.size + 1))
-    mws = np.concatenate([np.broadcast_to(s.offer_mw, (k, s.offer_mw.size)), gen[:, None]], axis=1)
-    result = merit_order(prices, mws, s.demand_mw[t] + load, cap, floor)
+    offer_price, offer_mw = s.stack(t)
+    prices = np.broadcast_to(np.append(offer_price, floor), (k, offer_mw.size + 1))
+    mws = np.concatenate([np.broadcast_to(offer_mw, (k, offer_mw.size)), gen[:, None]], axis=1)
+    result = merit_order(prices, mws, s.served_mw(t) + load, cap, floor)
     revenue = result.price_aud_per_mwh * power * s.interval_hours
     infeasible = (result.unserved_mw > 1e-9) & (load > 0)
     return np.where(infeasible, -np.inf, revenue)

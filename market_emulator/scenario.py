@@ -7,7 +7,15 @@ shipped data runs to 2018-11-01).
 
 The forecast of the paper is perfect foresight of the no-battery clearing price: the
 other players' stack cleared against the demand alone, computed here once for every row
-by one vectorised :func:`~market_emulator.clearing.merit_order`.
+by one vectorised :func:`~market_emulator.clearing.merit_order`. Any other
+``mpc.forecast`` is known at bid time (:mod:`market_emulator.forecast`): run over the
+no-battery price and the demand, it sees only the intervals before the one it forecasts,
+starting from the data before ``data.start`` (up to 60 days) as its history.
+
+The other players: ``fixed`` offers or the region's ``fleet``, the same stack every
+interval, serving the demand; or ``history`` (:mod:`market_emulator.history`): the
+fleet's shape anchored every interval on AEMO's real price, so that the no-battery price
+is the RRP, serving the MW ``market_demand_mw`` where the shape meets it.
 """
 
 from __future__ import annotations
@@ -39,6 +47,7 @@ class Scenario:
     """Hours of energy one interval's MW move: ``interval_hours``, or 1.0 under the
     ``faithful`` accounting (the authors' code)."""
     offer_price_aud_per_mwh: np.ndarray
+    """The other players' offer prices ($/MWh; the shape, before any row's shift)."""
     offer_mw: np.ndarray
     cap_aud_per_mwh: np.ndarray
     floor_aud_per_mwh: np.ndarray
@@ -47,6 +56,41 @@ class Scenario:
     steps_per_day: int
     step_of_day: np.ndarray
     """Index of each interval within its day (0 = the interval starting at midnight)."""
+    market_demand_mw: np.ndarray | None = None
+    """MW the other players serve without the battery, per row (None: ``demand_mw``;
+    the history-anchored market: where its shape meets the real price)."""
+    price_shift_aud_per_mwh: np.ndarray | None = None
+    """Per row, the shift of every offer price (None: none; the history-anchored market)."""
+    price_forecast_aud_per_mwh: np.ndarray | None = None
+    """(run rows, horizon) forecasts known at bid time (None: the paper's perfect one,
+    ``no_battery_price_aud_per_mwh`` over the horizon)."""
+    demand_forecast_mw: np.ndarray | None = None
+    forecast_source: tuple[str, ...] = ()
+    """Per run row, which method gave its forecast."""
+
+    def served_mw(self, t: int) -> float:
+        """The MW the other players serve in row t without the battery."""
+        return float((self.market_demand_mw if self.market_demand_mw is not None
+                      else self.demand_mw)[t])
+
+    def stack(self, t: int) -> tuple[np.ndarray, np.ndarray]:
+        """The other players' offers in row t: (prices $/MWh, MW)."""
+        if self.price_shift_aud_per_mwh is None:
+            return self.offer_price_aud_per_mwh, self.offer_mw
+        shifted = self.offer_price_aud_per_mwh + self.price_shift_aud_per_mwh[t]
+        return (np.clip(shifted, self.floor_aud_per_mwh[t], self.cap_aud_per_mwh[t]),
+                self.offer_mw)
+
+    def forecasts(self, t: int) -> tuple[np.ndarray, np.ndarray, str]:
+        """Price and demand over the horizon from run row t (shorter at the data's end),
+        as known at bid time, and the source."""
+        w = self.forecast_window(t)
+        if self.price_forecast_aud_per_mwh is None:
+            return (self.no_battery_price_aud_per_mwh[w], self.demand_mw[w],
+                    "no_battery_price")
+        k = w.stop - w.start
+        return (self.price_forecast_aud_per_mwh[t, :k], self.demand_forecast_mw[t, :k],
+                self.forecast_source[t])
 
     @property
     def days(self) -> float:
@@ -65,7 +109,7 @@ def other_offers(config: ScenarioConfig) -> tuple[np.ndarray, np.ndarray]:
     """The other players' stack (prices $/MWh, MW): the fixed offers, or the region's
     fleet (:mod:`market_emulator.fleet`)."""
     m = config.market
-    if m.other_players == "fleet":
+    if m.other_players in ("fleet", "history"):  # history: the fleet is its shape
         from market_emulator.fleet import fleet_stack
 
         stack = fleet_stack(m.fleet, config.data.region)  # type: ignore[arg-type]
@@ -94,8 +138,20 @@ def build_scenario(config: ScenarioConfig, dataset: PriceDataset | None = None,
     floor = limits.floor_for(starts).astype(float)
     offer_price, offer_mw = other_offers(config)
     demand = series.demand_mw[first:stop]
-    base = merit_order(offer_price, offer_mw, demand, cap, floor)
+    rrp = series.rrp_aud_per_mwh[first:stop]
+    served, shift = None, None
+    if config.market.other_players == "history":
+        from market_emulator.history import anchor, sorted_shape
+
+        served, shift = anchor(*sorted_shape(offer_price, offer_mw), rrp)
+        prices = np.clip(offer_price[None, :] + shift[:, None], floor[:, None], cap[:, None])
+        base = merit_order(prices, offer_mw, served, cap, floor)
+    else:
+        base = merit_order(offer_price, offer_mw, demand, cap, floor)
     interval_hours = d.resolution_min / 60.0
+    steps_per_day = int(24 * 60 // d.resolution_min)
+    forecast = _forecasts(config, series, first, n, base.price_aud_per_mwh, steps_per_day,
+                          limits)
     return Scenario(
         config=config,
         interval_end=ends,
@@ -110,7 +166,49 @@ def build_scenario(config: ScenarioConfig, dataset: PriceDataset | None = None,
         floor_aud_per_mwh=floor,
         no_battery_price_aud_per_mwh=base.price_aud_per_mwh,
         no_battery_unserved_mw=base.unserved_mw,
-        steps_per_day=int(24 * 60 // d.resolution_min),
+        steps_per_day=steps_per_day,
         step_of_day=((starts - starts.astype("datetime64[D]")).astype("timedelta64[m]")
                      .astype(np.int64) // d.resolution_min),
+        market_demand_mw=served,
+        price_shift_aud_per_mwh=shift,
+        **forecast,
     )
+
+
+_WARMUP_DAYS = 60
+"""History a forecaster known at bid time may have from before ``data.start``."""
+
+
+def _forecasts(config: ScenarioConfig, series, first: int, n: int,
+               no_battery: np.ndarray, steps_per_day: int, limits: PriceLimits) -> dict:
+    """The forecast fields of a scenario: none for the paper's perfect forecast, else the
+    forecaster's over the run, from the no-battery price and the demand it has seen."""
+    name = config.mpc.forecast
+    if name == "no_battery_clearing_price":
+        return {}
+    from market_emulator.forecast import forecast_matrix, make_forecaster
+
+    start = max(0, first - _WARMUP_DAYS * steps_per_day)
+    if start == first:
+        raise DatasetError(f"mpc.forecast {name!r} needs data before {config.data.start} to "
+                           "learn from: the dataset starts there")
+    # Before the run the no-battery price is the market's without the battery: the RRP in
+    # the history-anchored market; the stack's price at the demand otherwise.
+    before = series.rrp_aud_per_mwh[start:first]
+    if config.market.other_players != "history":
+        price, mw = other_offers(config)
+        starts = series.interval_end[start:first] - np.timedelta64(config.data.resolution_min, "m")
+        before = merit_order(price, mw, series.demand_mw[start:first],
+                             limits.cap_for(starts).astype(float),
+                             limits.floor_for(starts).astype(float)).price_aud_per_mwh
+    price_series = np.concatenate([before, no_battery[:n]])
+    demand_series = series.demand_mw[start:first + n]
+    ends = series.interval_end[start]
+    weekday = int(((ends - np.timedelta64(config.data.resolution_min, "m"))
+                   .astype("datetime64[D]").astype(np.int64) + 3) % 7)  # 1970-01-01: Thursday
+    # The market's forecast, the same for every bidder and seed (seed 0 of its own).
+    forecaster = make_forecaster(name, steps_per_day, seed=0, weekday_of_first=weekday)
+    p, dem, how = forecast_matrix(forecaster, price_series, demand_series, first - start, n,
+                                  config.mpc.horizon)
+    return {"price_forecast_aud_per_mwh": p, "demand_forecast_mw": dem,
+            "forecast_source": tuple(how)}

@@ -290,8 +290,6 @@ class EmulatorService:
             pubs, declared = self._join(session)
             pubs["merit_order"] = session.declare_publisher(k.merit_order,
                                                             **QOS["view"].publisher_kwargs())
-            offer_prices = tuple(np.asarray(scenario.offer_price_aud_per_mwh, float).tolist())
-            offer_mws = tuple(np.asarray(scenario.offer_mw, float).tolist())
 
             def status(s: str) -> None:
                 self._publish(pubs["status"], k.status, MarketStatus(
@@ -344,12 +342,15 @@ class EmulatorService:
                     dispatched_total_mw=float(c.offer_dispatch_mw.sum()) + max(c.battery_dispatch_mw, 0.0),
                     unserved_mw=c.unserved_mw, state_to_bid_ms=bid_ms))
                 battery = offer if outcome.bid is not None and offer is not None else None
+                offer_prices, offer_mws = scenario.stack(t)
                 self._publish(pubs["merit_order"], k.merit_order, MeritOrder(
                     market_id=k.market_id, epoch=self.epoch, interval_id=t,
                     interval_end=records[-1].interval_end,
-                    offer_price_aud_per_mwh=offer_prices, offer_mw=offer_mws,
+                    offer_price_aud_per_mwh=tuple(np.asarray(offer_prices, float).tolist()),
+                    offer_mw=tuple(np.asarray(offer_mws, float).tolist()),
                     offer_dispatched_mw=tuple(c.offer_dispatch_mw.tolist()),
-                    demand_mw=outcome.demand_mw, clearing_price_aud_per_mwh=c.price_aud_per_mwh,
+                    demand_mw=scenario.served_mw(t),
+                    clearing_price_aud_per_mwh=c.price_aud_per_mwh,
                     battery_price_aud_per_mwh=battery.price_aud_per_mwh if battery else None,
                     battery_power_mw=battery.power_mw if battery else 0.0,
                     battery_dispatched_mw=c.battery_dispatch_mw))
@@ -400,7 +401,8 @@ class EmulatorService:
             extra["faithful_soe_clipped_mwh"] = env.plant.clipped_mwh
         summary = summarize(records, scenario=cfg.name, controller="mpc",
                             accounting=cfg.accounting, interval_hours=scenario.interval_hours,
-                            seed=cfg.seed, extra=extra)
+                            seed=cfg.seed,
+                            cap_aud_per_mwh=scenario.cap_aud_per_mwh, extra=extra)
         return EmulatorResult(scenario, records, summary, complete)
 
     def _drain_late(self, session, next_interval: int) -> None:

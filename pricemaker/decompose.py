@@ -87,7 +87,8 @@ def _run(job: _Job) -> dict:
     scenario = build_scenario(cfg)
     result = run_simulation(scenario, controller_for(step.controller, scenario))
     rows = [{"interval_end": r.interval_end, "revenue_aud": r.revenue_aud,
-             "forecast_price_aud_per_mwh": r.forecast_price_aud_per_mwh}
+             "forecast_price_aud_per_mwh": r.forecast_price_aud_per_mwh,
+             "no_battery_price_aud_per_mwh": r.no_battery_price_aud_per_mwh}
             for r in result.records]
     return {"step": job.step, "seed": job.seed,
             "revenue_per_day_aud": result.summary["revenue_per_day_aud"],

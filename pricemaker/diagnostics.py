@@ -53,7 +53,8 @@ def oracle_gap(oracle_revenue_aud: np.ndarray, runs: Mapping[str, Sequence[Mappi
         starts = ends - np.timedelta64(int(round(interval_hours * 60)), "m")
         hours = ((starts - starts.astype("datetime64[D]")).astype("timedelta64[h]")
                  .astype(int))
-        price = np.array([float(r["forecast_price_aud_per_mwh"]) for r in recs])
+        price = np.array([float(r.get("no_battery_price_aud_per_mwh")
+                                or r["forecast_price_aud_per_mwh"]) for r in recs])
         band = np.searchsorted(BAND_EDGES_AUD_PER_MWH, price, side="right")
         total_gap = float((oracle - mine).sum())
         for grouping, keys, labels in (("hour", hours, [str(h) for h in range(24)]),

@@ -78,7 +78,7 @@ def write_figures(out_dir: Path, records: Sequence[IntervalRecord], *, controlle
                                    "soe_distribution.png", "bid_distribution.png")]
     _two_days(paths[0], recs, controller, title, interval_hours, steps_per_day)
     price = np.array([r.clearing_price_aud_per_mwh for r in recs])
-    forecast = np.array([r.forecast_price_aud_per_mwh for r in recs])
+    forecast = np.array([r.no_battery_price_aud_per_mwh for r in recs])
     bins = np.linspace(min(price.min(), forecast.min()), max(price.max(), forecast.max()), 60)
     _hist(paths[1], {f"with battery ({name})": price, "without battery": forecast},
           "clearing price ($/MWh)", "Clearing price distribution", bins)

@@ -109,7 +109,7 @@ def test_the_advantage_is_revenue_plus_the_value_of_the_energy(paper_config) -> 
                   value_next_aud=np.array([0.0, 25_000.0, 40_000.0]))
     bid = Bid(agent_id="battery", interval_id=0, price_aud_per_mwh=49.0, power_mw=100.0)
     ctrl._pending = _Pending(0, "e", np.zeros(9), np.zeros(2), bid, bid, False, True, 500.0,
-                             plan, 10_000, (1500.0, 14_200.0, -1000.0))
+                             plan, 10_000, (1500.0, 14_200.0, -1000.0, 60.0))
     # Applied (the supervisor's): 100 MW for 2,500 AUD; in shadow (the proposal): 80 MW for
     # 2,200 AUD, 10 MWh more left, worth 25,000 / 500 = 50 AUD/MWh by the plan's value.
     ctrl.observe(2500.0, ShieldDecision(bid, "proposed", SAFE, SAFE), dispatched_mw=100.0,
@@ -122,7 +122,7 @@ def test_the_advantage_is_revenue_plus_the_value_of_the_energy(paper_config) -> 
     ctrl.supervisor.response = KnownStack(np.array([30.0, 60.0]), np.array([1400.0, 1000.0]))
     proposal = Bid(agent_id="battery", interval_id=1, price_aud_per_mwh=55.0, power_mw=80.0)
     ctrl._pending = _Pending(1, "e", np.zeros(9), np.zeros(2), bid, proposal, False, True,
-                             500.0, plan, 10_000, (1500.0, 14_200.0, -1000.0))
+                             500.0, plan, 10_000, (1500.0, 14_200.0, -1000.0, 60.0))
     ctrl.observe(2500.0, ShieldDecision(bid, "proposed", SAFE, SAFE), dispatched_mw=100.0)
     # 80 MW at $60 (1,420 MW left to the others: the $60 step) for half an hour: 2,400 AUD.
     assert got[-1].reward == pytest.approx((2400.0 - 2500.0 + 10.0 * 50.0) * 1e-3)

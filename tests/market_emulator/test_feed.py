@@ -10,7 +10,6 @@ import pytest
 from market_emulator.feed import (
     FeedInterval,
     IntervalSequencer,
-    SeasonalNaive,
     intervals_of_report,
     shadow_settle,
 )
@@ -110,23 +109,6 @@ def test_sequencer_resumes_after_the_last_published_interval():
     seq.push([_it(i) for i in range(1, 6)])
     assert [i.interval_end for i in seq.pop()] == [_it(4).interval_end, _it(5).interval_end]
     assert seq.stats.duplicates == 3
-
-
-def test_seasonal_naive_uses_yesterday_else_the_last_value():
-    fc = SeasonalNaive(steps_per_day=4)
-    with pytest.raises(ValueError):
-        fc.forecast(0, 2)
-    for t, p in enumerate([10.0, 20.0, 30.0]):
-        fc.observe(t, p, 100.0 + t)
-    prices, demand, how = fc.forecast(3, 3)  # 3 has no yesterday; 4 and 5 have 0 and 1
-    assert how == "seasonal_naive+persistence" and prices == (30.0, 10.0, 20.0)
-    fresh = SeasonalNaive(steps_per_day=4)
-    fresh.observe(0, 7.0, 1.0)
-    assert fresh.forecast(1, 2) == ((7.0, 7.0), (1.0, 1.0), "persistence")
-    fc.observe(3, 40.0, 103.0)
-    prices, demand, how = fc.forecast(4, 4)  # a full day behind it
-    assert how == "seasonal_naive"
-    assert prices == (10.0, 20.0, 30.0, 40.0) and demand == (100.0, 101.0, 102.0, 103.0)
 
 
 @pytest.mark.parametrize("price, bid_price, mw, dispatched, revenue", [

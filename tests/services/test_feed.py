@@ -120,7 +120,7 @@ def test_replay_a_directory_with_the_bidder_unchanged(tmp_path) -> None:
     assert sum(float(r["shadow_dispatched_power_mw"]) != 0 for r in table) > 10
     # A day of history covers the whole horizon only from the second day on.
     how = [r["forecast_source"] for r in table]
-    assert how[0] == "seasonal_naive+persistence" and how[-1] == "seasonal_naive"
+    assert how[0] == "seasonal_day+persistence" and how[-1] == "seasonal_day"
     assert seen and {s.forecast_source for s in seen} <= set(how)
     assert all(len(s.price_forecast_aud_per_mwh) == 48 for s in seen)
     rec = read_recording(tmp_path / "feed.rrd")
