@@ -42,6 +42,9 @@ _WHY = ("Why a ratio to the MPC can differ from the paper's 3.4 x: the authors' 
 
 _KEYS = ("revenue_per_day_aud", "cleared_share", "violations_before_shield_share",
          "violations_after_shield", "generator_bid_share", "paper_figure")
+_RISK = ("daily_revenue_p10_aud", "worst_day_aud", "losing_days_share",
+         "bought_above_tenth_cap_share", "sold_below_zero_share")
+"""From each summary's ``risk`` (:func:`foundation.records.risk`)."""
 
 
 def _kind(controller: str) -> dict[str, object]:
@@ -97,6 +100,7 @@ def write_report(config: ScenarioConfig, out_dir: Path, controllers: list[str], 
     comparison: dict[str, object] = {}
     for c, s in summaries.items():
         entry = {k: s[k] for k in _KEYS}
+        entry.update({k: s.get("risk", {}).get(k) for k in _RISK})
         entry["ratio_to_mpc"] = s["revenue_per_day_aud"] / mpc if mpc else None
         entry["ratio_to_oracle"] = s["revenue_per_day_aud"] / oracle.revenue_per_day_aud
         entry.update(_kind(c))
@@ -202,6 +206,13 @@ def _markdown(config: ScenarioConfig, comparison: dict, summaries: dict) -> str:
         row("bids caught by the shield", "violations_before_shield_share", ".1%"),
         row("violations after the shield", "violations_after_shield", "d", paper=False),
         row("generator bids", "generator_bid_share", ".0%"),
+        row("worst day (AUD)", "worst_day_aud", ",.0f", paper=False),
+        row("10th percentile of daily revenue (AUD)", "daily_revenue_p10_aud", ",.0f",
+            paper=False),
+        row("days that lost money", "losing_days_share", ".1%", paper=False),
+        row("intervals buying above a tenth of the cap", "bought_above_tenth_cap_share", ".2%",
+            paper=False),
+        row("intervals selling below $0", "sold_below_zero_share", ".2%", paper=False),
     ]
     if "mpc" in comparison and "supervised_ac" in comparison:
         sac = comparison["supervised_ac"]
@@ -267,7 +278,7 @@ def write_seeds_report(config: ScenarioConfig, out_dir: Path,
     out: dict[str, object] = {"seeds": seeds, "oracle": first["oracle"],
                               "other_players_against_history":
                                   first.get("other_players_against_history")}
-    metrics = _KEYS + ("ratio_to_mpc", "ratio_to_oracle", "ratio_to_supervisor")
+    metrics = _KEYS + _RISK + ("ratio_to_mpc", "ratio_to_oracle", "ratio_to_supervisor")
     for c in controllers:
         entry: dict[str, object] = dict(_kind(c))
         for m in metrics:
@@ -288,7 +299,10 @@ def write_seeds_report(config: ScenarioConfig, out_dir: Path,
                    ("ratio_to_oracle", ".1%"), ("ratio_to_supervisor", ".4f"),
                    ("cleared_share", ".0%"),
                    ("violations_before_shield_share", ".1%"), ("violations_after_shield", ".0f"),
-                   ("generator_bid_share", ".0%"), ("paper_figure", ",.0f")):
+                   ("generator_bid_share", ".0%"), ("paper_figure", ",.0f"),
+                   ("worst_day_aud", ",.0f"), ("daily_revenue_p10_aud", ",.0f"),
+                   ("losing_days_share", ".1%"), ("bought_above_tenth_cap_share", ".2%"),
+                   ("sold_below_zero_share", ".2%")):
         cells = []
         for c in controllers:
             d = out[c].get(m)
@@ -361,16 +375,17 @@ def comparison_table(comparison: dict) -> str:
                      _cell(e.get("ratio_to_oracle"), ".1%"),
                      f"{ratio:.3f} x {sup}" if ratio is not None else "–",
                      _cell(e["cleared_share"], ".0%"),
+                     _cell(e.get("worst_day_aud"), ",.0f"),
                      _cell(e["violations_before_shield_share"], ".1%"),
                      _cell(e["violations_after_shield"], ".0f")])
     o = comparison["oracle"]
     rows.append(["oracle (perfect foresight)", f"{o['revenue_per_day_aud']:,.0f}", "100.0%",
-                 "–", "–", "–", "–"])
+                 "–", "–", "–", "–", "–"])
     seeds = comparison.get("seeds")
     title = (f"Comparison over seeds {', '.join(map(str, seeds))} (mean ± std)" if seeds
              else "Comparison")
     return title + "\n\n" + text_table(
-        ["controller", "$/day", "of oracle", "x supervisor", "cleared",
+        ["controller", "$/day", "of oracle", "x supervisor", "cleared", "worst day $",
          "caught by shield", "after shield"], rows) + "\n\n" + "\n".join(
         best_controllers(comparison))
 

@@ -111,7 +111,8 @@ def run_simulation(
         extra.update(describe(controller.name))
     summary = summarize(records, scenario=cfg.name, controller=controller.name,
                         accounting=cfg.accounting, interval_hours=scenario.interval_hours,
-                        seed=cfg.seed, extra=extra)
+                        seed=cfg.seed,
+                        cap_aud_per_mwh=scenario.cap_aud_per_mwh, extra=extra)
     return SimulationResult(scenario, controller, records, summary)
 
 

@@ -5,10 +5,15 @@ each point every controller runs the scenario in one process (the in-process run
 benchmark's fast path, no I/O but the summary), and the perfect-foresight oracle gives
 the ceiling. Points run in a pool of spawned processes, one per core.
 
-Per point and controller: revenue per day, the share of bid MW cleared, and the price
-impact: the mean of |clearing price - no-battery price| over the intervals where the
-battery was dispatched ($/MWh); and the intervals where the MPC found no plan (no bid
-was made: proxsuite hit its iteration limit). Writes ``sweep.csv`` (one row per point and controller)
+A fourth axis, ``forecasts``, runs every point under each ``mpc.forecast`` (the
+forecast's MAE, overall and on the top 1 % of prices, is in each row).
+
+Per point and controller: revenue per day, its share of the oracle's and its ratio to
+the best MPC of the point (``ratio_to_best_mpc``: what a learner must beat), the share
+of bid MW cleared, the price impact: the mean of |clearing price - no-battery price| over
+the intervals where the battery was dispatched ($/MWh); the intervals where the MPC found
+no plan (no bid was made: proxsuite hit its iteration limit); and the risk figures of
+:func:`foundation.records.risk` (worst day, 10th percentile of daily revenue, bad trades). Writes ``sweep.csv`` (one row per point and controller)
 and ``sweep-<region>.png`` (the three against power, one line per controller and
 duration).
 """
@@ -16,6 +21,7 @@ duration).
 from __future__ import annotations
 
 import csv
+import dataclasses
 import logging
 import os
 from concurrent.futures import ProcessPoolExecutor
@@ -32,15 +38,20 @@ __all__ = ["COLUMNS", "sized", "sweep", "sweep_table"]
 
 log = logging.getLogger(__name__)
 
-COLUMNS = ("region", "power_mw", "duration_h", "energy_mwh", "controller", "learns", "supervisor",
-           "seed", "revenue_per_day_aud", "ratio_to_oracle", "ratio_to_supervisor",
-           "cleared_share", "price_impact_aud_per_mwh", "no_battery_unserved_share",
-           "violations_before_shield_share", "violations_after_shield", "mpc_failures")
+COLUMNS = ("region", "power_mw", "duration_h", "energy_mwh", "forecast",
+           "forecast_mae_aud_per_mwh", "forecast_mae_top1pct_aud_per_mwh", "controller",
+           "learns", "supervisor", "seed", "revenue_per_day_aud", "ratio_to_oracle",
+           "ratio_to_supervisor", "ratio_to_best_mpc", "cleared_share",
+           "price_impact_aud_per_mwh", "no_battery_unserved_share",
+           "violations_before_shield_share", "violations_after_shield", "mpc_failures",
+           "worst_day_aud", "daily_revenue_p10_aud", "bought_above_tenth_cap_share",
+           "sold_below_zero_share")
 
 
-def sized(config: ScenarioConfig, region: str, power_mw: float, duration_h: float
-          ) -> ScenarioConfig:
-    """The config with another region and a battery of ``power_mw`` x ``duration_h``."""
+def sized(config: ScenarioConfig, region: str, power_mw: float, duration_h: float,
+          forecast: str | None = None) -> ScenarioConfig:
+    """The config with another region, a battery of ``power_mw`` x ``duration_h`` and
+    (given) another ``mpc.forecast``."""
     b = config.battery
     battery = msgspec.structs.replace(
         b, max_discharge_mw=power_mw, max_charge_mw=power_mw,
@@ -48,7 +59,9 @@ def sized(config: ScenarioConfig, region: str, power_mw: float, duration_h: floa
         initial_soe_mwh=min(b.initial_soe_mwh, power_mw * duration_h),
         soe_min_mwh=min(b.soe_min_mwh, power_mw * duration_h))
     data = msgspec.structs.replace(config.data, region=region)
-    cfg = msgspec.structs.replace(config, battery=battery, data=data)
+    mpc = config.mpc if forecast is None else msgspec.structs.replace(config.mpc,
+                                                                      forecast=forecast)
+    cfg = msgspec.structs.replace(config, battery=battery, data=data, mpc=mpc)
     return msgspec.convert(msgspec.to_builtins(cfg), ScenarioConfig)  # validated
 
 
@@ -60,6 +73,7 @@ class _Point:
     duration_h: float
     controllers: tuple[str, ...]
     seeds: int = 1
+    forecast: str | None = None
 
 
 def _run_point(p: _Point) -> list[dict]:
@@ -68,15 +82,20 @@ def _run_point(p: _Point) -> list[dict]:
     from market_emulator.scenario import build_scenario
     from pricemaker.simulate import controller_for, run_simulation
 
-    cfg = sized(p.config, p.region, p.power_mw, p.duration_h)
+    from pricemaker.uncertainty import forecast_mae
+
+    cfg = sized(p.config, p.region, p.power_mw, p.duration_h, p.forecast)
     scenario = build_scenario(cfg)
     n = scenario.n_intervals
     base = scenario.no_battery_price_aud_per_mwh[:n]
     unserved = float(np.mean(scenario.no_battery_unserved_mw[:n] > 0))
     oracle = solve_oracle(scenario).revenue_per_day_aud
     rows = []
+    mae, mae_top = forecast_mae(scenario)
     common = {"region": p.region, "power_mw": p.power_mw, "duration_h": p.duration_h,
-              "energy_mwh": p.power_mw * p.duration_h, "no_battery_unserved_share": unserved}
+              "energy_mwh": p.power_mw * p.duration_h, "forecast": cfg.mpc.forecast,
+              "forecast_mae_aud_per_mwh": mae, "forecast_mae_top1pct_aud_per_mwh": mae_top,
+              "no_battery_unserved_share": unserved}
     revenue: dict[tuple[str, int], float] = {}
     for c in p.controllers:
         info = describe(c)
@@ -84,8 +103,9 @@ def _run_point(p: _Point) -> list[dict]:
         seeds = range(cfg.seed, cfg.seed + (p.seeds if info["learns"] == "policy" else 1))
         for seed in seeds:
             run_cfg = msgspec.structs.replace(cfg, seed=seed)
-            result = run_simulation(build_scenario(run_cfg), controller_for(
-                c, build_scenario(run_cfg)))
+            # The forecasts do not depend on the seed: the point's scenario, reseeded.
+            run_scenario = dataclasses.replace(scenario, config=run_cfg)
+            result = run_simulation(run_scenario, controller_for(c, run_scenario))
             s = result.summary
             revenue[(c, seed)] = s["revenue_per_day_aud"]
             sup = info["supervisor"]
@@ -101,27 +121,40 @@ def _run_point(p: _Point) -> list[dict]:
                          "cleared_share": s["cleared_share"], "price_impact_aud_per_mwh": impact,
                          "violations_before_shield_share": s["violations_before_shield_share"],
                          "violations_after_shield": s["violations_after_shield"],
-                         "mpc_failures": s.get("mpc_failures", 0)})
+                         "mpc_failures": s.get("mpc_failures", 0),
+                         **{k: s["risk"].get(k) for k in _RISK}})
+    # The best MPC at this point (no policy learner; the same forecast): what a learner
+    # must beat to earn its keep.
+    mpcs = [r["revenue_per_day_aud"] for r in rows if r["learns"] != "policy"]
+    best = max(mpcs) if mpcs else None
+    for r in rows:
+        r["ratio_to_best_mpc"] = r["revenue_per_day_aud"] / best if best else None
     rows.append({**common, "controller": "oracle", "learns": "none", "supervisor": "",
                  "seed": cfg.seed, "revenue_per_day_aud": oracle, "ratio_to_oracle": 1.0,
-                 "ratio_to_supervisor": None, "cleared_share": None,
-                 "price_impact_aud_per_mwh": None, "violations_before_shield_share": None,
-                 "violations_after_shield": 0, "mpc_failures": 0})
+                 "ratio_to_supervisor": None, "ratio_to_best_mpc": oracle / best if best else None,
+                 "cleared_share": None, "price_impact_aud_per_mwh": None,
+                 "violations_before_shield_share": None, "violations_after_shield": 0,
+                 "mpc_failures": 0, **dict.fromkeys(_RISK)})
     return rows
+
+
+_RISK = ("worst_day_aud", "daily_revenue_p10_aud", "bought_above_tenth_cap_share",
+         "sold_below_zero_share")
 
 
 def sweep(config: ScenarioConfig, out_dir: Path, *, regions: tuple[str, ...],
           powers_mw: tuple[float, ...], durations_h: tuple[float, ...],
           controllers: tuple[str, ...], workers: int | None = None,
-          seeds: int = 1) -> list[dict]:
+          seeds: int = 1, forecasts: tuple[str, ...] | None = None) -> list[dict]:
     """Every grid point (its controllers, each learner's supervisor added) in a pool of
-    spawned processes; ``seeds`` runs of each policy learner."""
+    spawned processes; ``seeds`` runs of each policy learner; ``forecasts``, an axis of
+    ``mpc.forecast`` (None: the config's)."""
     from bidder.registry import with_supervisors
 
     out_dir.mkdir(parents=True, exist_ok=True)
     controllers = with_supervisors(controllers)
-    points = [_Point(config, r, p, d, controllers, seeds) for r in regions for p in powers_mw
-              for d in durations_h]
+    points = [_Point(config, r, p, d, controllers, seeds, f) for r in regions
+              for f in (forecasts or (None,)) for p in powers_mw for d in durations_h]
     workers = workers or min(len(points), os.cpu_count() or 1)
     with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
         rows = [row for point in pool.map(_run_point, points) for row in point]
@@ -129,9 +162,13 @@ def sweep(config: ScenarioConfig, out_dir: Path, *, regions: tuple[str, ...],
         w = csv.DictWriter(f, fieldnames=COLUMNS)
         w.writeheader()
         w.writerows(rows)
+    axis = forecasts or (None,)
     for region in regions:
-        _plot(out_dir / f"sweep-{region}.png", region,
-              [r for r in rows if r["region"] == region], durations_h)
+        for f in axis:  # one figure per forecast when there are several
+            mine = [r for r in rows if r["region"] == region and (f is None or r["forecast"] == f)]
+            name = f"sweep-{region}.png" if len(axis) == 1 else f"sweep-{region}-{f}.png"
+            _plot(out_dir / name, region if len(axis) == 1 else f"{region}, forecast {f}", mine,
+                  durations_h)
     return rows
 
 
@@ -175,8 +212,8 @@ def sweep_table(rows: list[dict]) -> str:
 
     groups: dict[tuple, list[dict]] = {}
     for r in rows:
-        groups.setdefault((r["region"], r["power_mw"], r["duration_h"], r["controller"]),
-                          []).append(r)
+        groups.setdefault((r["region"], r.get("forecast", ""), r["power_mw"], r["duration_h"],
+                           r["controller"]), []).append(r)
 
     def cell(vals: list, fmt: str) -> str:
         vals = [v for v in vals if v is not None]
@@ -185,12 +222,15 @@ def sweep_table(rows: list[dict]) -> str:
         d = spread(vals)
         return format(d["mean"], fmt) + (f" ± {format(d['std'], fmt)}" if d["n"] > 1 else "")
 
-    body = [[region, f"{pw:g}", f"{dh:g}", c, str(len(g)),
+    body = [[region, forecast, f"{pw:g}", f"{dh:g}", c, str(len(g)),
              cell([r["revenue_per_day_aud"] for r in g], ",.0f"),
              cell([r["ratio_to_oracle"] for r in g], ".1%"),
+             cell([r.get("ratio_to_best_mpc") for r in g], ".3f"),
              cell([r["ratio_to_supervisor"] for r in g], ".3f"),
+             cell([r.get("worst_day_aud") for r in g], ",.0f"),
              cell([r["cleared_share"] for r in g], ".0%"),
              str(sum(r["mpc_failures"] for r in g))]
-            for (region, pw, dh, c), g in groups.items()]
-    return text_table(["region", "MW", "hours", "controller", "runs", "$/day", "of oracle",
-                       "x supervisor", "cleared", "failed plans"], body)
+            for (region, forecast, pw, dh, c), g in groups.items()]
+    return text_table(["region", "forecast", "MW", "hours", "controller", "runs", "$/day",
+                       "of oracle", "x best MPC", "x supervisor", "worst day $", "cleared",
+                       "failed plans"], body)

@@ -1,7 +1,9 @@
-"""The studies beyond one run: ``sweep`` (battery sizes x regions), ``heldout`` (learn,
-freeze, evaluate on months not seen), ``decompose`` (from the secant MPC to the oracle,
-one change at a time) and ``players`` (the other players against AEMO's prices). Each
-ends with its table on the terminal and says where its files are."""
+"""The studies beyond one run: ``sweep`` (battery sizes x regions x forecasts),
+``heldout`` (learn, freeze, evaluate on months not seen), ``decompose`` (from the secant
+MPC to the oracle, one change at a time), ``players`` (the other players against AEMO's
+prices), ``forecasts`` (each forecast's error) and ``impact`` (the battery's price impact
+on the history-anchored market). Each ends with its table on the terminal and says where
+its files are."""
 
 from __future__ import annotations
 
@@ -12,6 +14,7 @@ from pathlib import Path
 from bidder.registry import CONTROLLERS
 
 REGIONS = ("NSW1", "QLD1", "SA1", "TAS1", "VIC1")
+MAINLAND = ("NSW1", "QLD1", "SA1", "VIC1")
 
 
 def register(sub) -> None:
@@ -38,6 +41,10 @@ def register(sub) -> None:
                     default=["mpc", "mpc_pm_known", "mpc_pm_learned", "mpc_dp_learned"])
     sw.add_argument("--seeds", type=int, default=1,
                     help="runs of each policy learner (seed, seed+1, ...)")
+    sw.add_argument("--forecasts", nargs="+", default=None,
+                    choices=("no_battery_clearing_price", "persistence", "seasonal_day",
+                             "seasonal_week", "learned"),
+                    help="mpc.forecast at every point (default: the config's)")
     sw.add_argument("--workers", type=int, default=None, help="processes (default: cores)")
     sw.add_argument("--out", required=True, type=Path)
     sw.set_defaults(func=sweep_command)
@@ -57,6 +64,24 @@ def register(sub) -> None:
     pl.add_argument("--regions", nargs="+", default=list(REGIONS))
     pl.add_argument("--out", required=True, type=Path)
     pl.set_defaults(func=players_command)
+
+    from market_emulator.forecast import FORECASTERS
+
+    fc = sub.add_parser("forecasts", help="each forecast's error against what happened")
+    fc.add_argument("--config", type=Path, default=Path("configs/history.yaml"))
+    fc.add_argument("--regions", nargs="+", default=list(MAINLAND), choices=REGIONS)
+    fc.add_argument("--forecasts", nargs="+", default=list(FORECASTERS),
+                    choices=("no_battery_clearing_price", *FORECASTERS))
+    fc.add_argument("--out", required=True, type=Path)
+    fc.set_defaults(func=forecasts_command)
+
+    im = sub.add_parser("impact", help="the battery's price impact against its MW, per region")
+    im.add_argument("--config", type=Path, default=Path("configs/history.yaml"))
+    im.add_argument("--regions", nargs="+", default=list(MAINLAND), choices=REGIONS)
+    im.add_argument("--power-mw", nargs="+", type=float,
+                    default=[-300, -200, -100, -50, 0, 50, 100, 200, 300])
+    im.add_argument("--out", required=True, type=Path)
+    im.set_defaults(func=impact_command)
 
 
 def heldout_command(args: argparse.Namespace) -> int:
@@ -78,7 +103,8 @@ def sweep_command(args: argparse.Namespace) -> int:
     config = load_config(args.config)
     rows = sweep(config, args.out, regions=tuple(args.regions), powers_mw=tuple(args.power_mw),
                  durations_h=tuple(args.duration_h), controllers=tuple(args.controllers),
-                 workers=args.workers, seeds=args.seeds)
+                 workers=args.workers, seeds=args.seeds,
+                 forecasts=tuple(args.forecasts) if args.forecasts else None)
     print(sweep_table(rows))
     print(f"sweep.csv and sweep-<region>.png in {args.out.resolve()}")
     return 0
@@ -101,4 +127,26 @@ def players_command(args: argparse.Namespace) -> int:
     players_report(load_config(args.config), load_config(args.fleet_config), args.out,
                    tuple(args.regions))
     print((args.out / "players.md").read_text())
+    return 0
+
+
+def forecasts_command(args: argparse.Namespace) -> int:
+    from foundation.config import load_config
+    from pricemaker.uncertainty import forecast_errors, write_forecast_report
+
+    config = load_config(args.config)
+    rows = forecast_errors(config, tuple(args.regions), tuple(args.forecasts))
+    print(write_forecast_report(config, rows, args.out))
+    print(f"forecasts.csv and forecasts.md in {args.out.resolve()}")
+    return 0
+
+
+def impact_command(args: argparse.Namespace) -> int:
+    from foundation.config import load_config
+    from pricemaker.uncertainty import price_impact, write_impact_report
+
+    config = load_config(args.config)
+    rows = price_impact(config, tuple(args.regions), tuple(args.power_mw))
+    print(write_impact_report(config, rows, args.out))
+    print(f"impact.csv, impact.md and impact.png in {args.out.resolve()}")
     return 0

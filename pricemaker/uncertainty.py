@@ -1,0 +1,201 @@
+"""The history-anchored market measured before any controller runs on it.
+
+- :func:`forecast_errors` (``pricemaker forecasts``): each forecaster known at bid time
+  against what happened, per region, over the config's span: the mean absolute error of
+  the price ($/MWh) for the interval itself (``next``: forecast when its state is
+  published) and over the whole horizon, the same on the intervals whose real price is in
+  the span's top 1 %, and the demand's (MW).
+- :func:`price_impact` (``pricemaker impact``): how far the battery's own MW move the
+  price, per region: for each power (+ selling at the floor, - buying at the cap, so that
+  it is dispatched in full), the clearing price minus the no-battery price (the RRP) over
+  every interval of the span, its median and quartiles ($/MWh), cleared by the market's
+  own :func:`~market_emulator.clearing.merit_order`.
+
+Each writes a CSV, a markdown table and (impact) a figure.
+"""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import msgspec
+import numpy as np
+
+from foundation.config import ScenarioConfig
+
+__all__ = ["FORECAST_COLUMNS", "IMPACT_COLUMNS", "forecast_errors", "forecast_mae", "price_impact",
+           "write_forecast_report", "write_impact_report"]
+
+FORECAST_COLUMNS = ("region", "forecast", "intervals", "price_mae_next_aud_per_mwh",
+                    "price_mae_horizon_aud_per_mwh", "price_mae_top1pct_next_aud_per_mwh",
+                    "price_mae_top1pct_horizon_aud_per_mwh", "demand_mae_next_mw",
+                    "demand_mae_horizon_mw")
+IMPACT_COLUMNS = ("region", "power_mw", "intervals", "median_change_aud_per_mwh",
+                  "q25_change_aud_per_mwh", "q75_change_aud_per_mwh", "mean_change_aud_per_mwh",
+                  "median_rrp_aud_per_mwh")
+
+
+def _in_region(config: ScenarioConfig, region: str, forecast: str | None = None
+               ) -> ScenarioConfig:
+    data = msgspec.structs.replace(config.data, region=region)
+    mpc = config.mpc if forecast is None else msgspec.structs.replace(config.mpc,
+                                                                      forecast=forecast)
+    cfg = msgspec.structs.replace(config, data=data, mpc=mpc)
+    return msgspec.convert(msgspec.to_builtins(cfg), ScenarioConfig)  # validated
+
+
+def _errors(s, name: str, region: str) -> dict:
+    n, h = s.n_intervals, s.config.mpc.horizon
+    truth_p = s.no_battery_price_aud_per_mwh
+    truth_d = s.demand_mw
+    rows = min(n, truth_p.size - h + 1)  # origins whose whole horizon is in the data
+    if s.price_forecast_aud_per_mwh is None:  # the perfect one
+        fp = np.stack([truth_p[t:t + h] for t in range(rows)])
+        fd = np.stack([truth_d[t:t + h] for t in range(rows)])
+    else:
+        fp, fd = s.price_forecast_aud_per_mwh, s.demand_forecast_mw
+    idx = np.arange(rows)[:, None] + np.arange(h)[None, :]
+    err_p = np.abs(fp[:rows] - truth_p[idx])
+    err_d = np.abs(fd[:rows] - truth_d[idx])
+    top = truth_p[:n] >= np.quantile(truth_p[:n], 0.99)
+    top_rows = top[:rows]
+    top_targets = np.isin(idx, np.flatnonzero(top))
+    return {
+        "region": region, "forecast": name, "intervals": int(n),
+        "price_mae_next_aud_per_mwh": float(err_p[:, 0].mean()),
+        "price_mae_horizon_aud_per_mwh": float(err_p.mean()),
+        "price_mae_top1pct_next_aud_per_mwh": float(err_p[top_rows, 0].mean()),
+        "price_mae_top1pct_horizon_aud_per_mwh": float(err_p[top_targets].mean()),
+        "demand_mae_next_mw": float(err_d[:, 0].mean()),
+        "demand_mae_horizon_mw": float(err_d.mean()),
+    }
+
+
+def forecast_mae(s) -> tuple[float, float]:
+    """A scenario's price forecast error for each interval itself ($/MWh): over all
+    intervals, and over those whose real price is in the span's top 1 %."""
+    e = _errors(s, s.config.mpc.forecast, s.config.data.region)
+    return e["price_mae_next_aud_per_mwh"], e["price_mae_top1pct_next_aud_per_mwh"]
+
+
+def forecast_errors(config: ScenarioConfig, regions: tuple[str, ...],
+                    forecasts: tuple[str, ...]) -> list[dict]:
+    """One row per region and forecaster (see the module docstring)."""
+    from market_emulator.scenario import build_scenario
+
+    return [_errors(build_scenario(_in_region(config, r, f)), f, r)
+            for r in regions for f in forecasts]
+
+
+def price_impact(config: ScenarioConfig, regions: tuple[str, ...],
+                 powers_mw: tuple[float, ...]) -> list[dict]:
+    """One row per region and power (see the module docstring); the config's market."""
+    from market_emulator.clearing import merit_order
+    from market_emulator.scenario import build_scenario
+
+    rows = []
+    for region in regions:
+        cfg = _in_region(config, region, "no_battery_clearing_price")
+        s = build_scenario(cfg)
+        n = s.n_intervals
+        price = np.stack([s.stack(t)[0] for t in range(n)])
+        mw = s.offer_mw
+        served = np.array([s.served_mw(t) for t in range(n)])
+        cap, floor = s.cap_aud_per_mwh[:n], s.floor_aud_per_mwh[:n]
+        base = s.no_battery_price_aud_per_mwh[:n]
+        for q in powers_mw:
+            if q >= 0:  # the battery's offer at the floor: the others serve what is left
+                left = served - q
+                p = merit_order(price, mw, np.maximum(left, 0.0), cap, floor).price_aud_per_mwh
+                p = np.where(left <= 0, floor, p)  # the battery itself is marginal
+            else:  # its load added to the demand (market.battery_load_rule add_to_demand)
+                p = merit_order(price, mw, served - q, cap, floor).price_aud_per_mwh
+            change = p - base
+            rows.append({"region": region, "power_mw": float(q), "intervals": int(n),
+                         "median_change_aud_per_mwh": float(np.median(change)),
+                         "q25_change_aud_per_mwh": float(np.quantile(change, 0.25)),
+                         "q75_change_aud_per_mwh": float(np.quantile(change, 0.75)),
+                         "mean_change_aud_per_mwh": float(change.mean()),
+                         "median_rrp_aud_per_mwh": float(np.median(base))})
+    return rows
+
+
+def _write_csv(path: Path, columns: tuple[str, ...], rows: list[dict]) -> None:
+    with path.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=columns)
+        w.writeheader()
+        w.writerows(rows)
+
+
+def write_forecast_report(config: ScenarioConfig, rows: list[dict], out_dir: Path) -> str:
+    """``forecasts.csv`` and ``forecasts.md`` in ``out_dir``; returns the markdown."""
+    from pricemaker.report import text_table
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    _write_csv(out_dir / "forecasts.csv", FORECAST_COLUMNS, rows)
+    body = [[r["region"], r["forecast"], f"{r['price_mae_next_aud_per_mwh']:.1f}",
+             f"{r['price_mae_horizon_aud_per_mwh']:.1f}",
+             f"{r['price_mae_top1pct_next_aud_per_mwh']:,.0f}",
+             f"{r['price_mae_top1pct_horizon_aud_per_mwh']:,.0f}",
+             f"{r['demand_mae_next_mw']:.0f}", f"{r['demand_mae_horizon_mw']:.0f}"]
+            for r in rows]
+    d = config.data
+    text = (f"# Forecast errors ({config.market.other_players} market, {d.start} .. {d.end}, "
+            f"{d.resolution_min}-minute intervals, horizon {config.mpc.horizon})\n\n"
+            "Mean absolute error of the forecast known at bid time: `next` is the interval's "
+            "own forecast, `horizon` every step of the horizon; `top 1 %` only the intervals "
+            "whose real price is in the span's top 1 %.\n\n```\n"
+            + text_table(["region", "forecast", "price $/MWh next", "horizon",
+                          "top 1 % next", "top 1 % horizon", "demand MW next", "horizon"], body)
+            + "\n```\n")
+    (out_dir / "forecasts.md").write_text(text)
+    return text
+
+
+def write_impact_report(config: ScenarioConfig, rows: list[dict], out_dir: Path) -> str:
+    """``impact.csv``, ``impact.md`` and ``impact.png`` in ``out_dir``; returns the
+    markdown."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from pricemaker.report import text_table
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    _write_csv(out_dir / "impact.csv", IMPACT_COLUMNS, rows)
+    regions = list(dict.fromkeys(r["region"] for r in rows))
+    fig, ax = plt.subplots(figsize=(7.5, 4.5))
+    for i, region in enumerate(regions):
+        mine = sorted((r for r in rows if r["region"] == region), key=lambda r: r["power_mw"])
+        q = [r["power_mw"] for r in mine]
+        ax.plot(q, [r["median_change_aud_per_mwh"] for r in mine], marker="o", color=f"C{i}",
+                label=f"{region} (median RRP ${mine[0]['median_rrp_aud_per_mwh']:.0f})")
+        ax.fill_between(q, [r["q25_change_aud_per_mwh"] for r in mine],
+                        [r["q75_change_aud_per_mwh"] for r in mine], color=f"C{i}", alpha=0.15)
+    ax.axhline(0, color="grey", lw=0.8)
+    ax.axvline(0, color="grey", lw=0.8)
+    ax.set_xlabel("battery power (MW; + selling, - buying)")
+    ax.set_ylabel("clearing price - no-battery price ($/MWh)")
+    ax.set_title("The battery's price impact on the history-anchored market\n"
+                 "(median over the span's intervals; band: quartiles)")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out_dir / "impact.png", dpi=110)
+    plt.close(fig)
+    powers = sorted({r["power_mw"] for r in rows})
+    by = {(r["region"], r["power_mw"]): r for r in rows}
+    body = [[region] + [f"{by[(region, q)]['median_change_aud_per_mwh']:+.1f} "
+                        f"[{by[(region, q)]['q25_change_aud_per_mwh']:+.0f}, "
+                        f"{by[(region, q)]['q75_change_aud_per_mwh']:+.0f}]" for q in powers]
+            for region in regions]
+    d = config.data
+    text = (f"# The battery's price impact ({config.market.other_players} market, {d.start} .. "
+            f"{d.end})\n\nClearing price minus the no-battery price ($/MWh), median "
+            "[quartiles] over every interval, for the battery dispatched in full at each "
+            "power (+ selling, - buying).\n\n```\n"
+            + text_table(["region"] + [f"{q:+g} MW" for q in powers], body) + "\n```\n")
+    (out_dir / "impact.md").write_text(text)
+    return text
