@@ -16,7 +16,10 @@ data:
   dataset: null                # null = the dataset shipped with the package
 
 market:
-  battery_load_rule: add_to_demand
+  # A purchase is a bid with a price, as a battery's load is in the NEM: it buys only while
+  # the price is at or below its bid. (The paper's add_to_demand buys at any price; on real
+  # prices with a forecast that misses, that means charging through $14,000 spikes.)
+  battery_load_rule: demand_bid
   # The shape: the region's real 2018-era generators (market_emulator/fleet.py), each
   # offering `availability` x its registered MW in price bands by fuel and technology;
   # anchored every interval on the real price, so that without the battery the market

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import csv
+import io
 import json
 import queue
 import re
 import threading
+from datetime import datetime
 
 import msgspec
 import pytest
@@ -16,6 +19,7 @@ from foundation.config import load_config
 from gateway.keys import Keys
 from gateway.messages import MarketState, PolicyWeights, decode, encode
 from gateway.session import QOS, ZenohConfig, free_tcp_port, open_session
+from tests.conftest import REPO
 from tests.services.helpers import (
     simulate_csv_controller,
     start,
@@ -101,6 +105,33 @@ def test_price_maker_mpc_over_zenoh_equals_the_in_process_run(tmp_path, controll
     assert run.wait(300) == 0, run.output()
     got = (tmp_path / "run" / controller / "intervals.csv").read_text()
     assert got == simulate_csv_controller(cfg, tmp_path / "sim", controller)
+
+
+def test_history_market_with_a_learned_forecast_equals_the_in_process_run(tmp_path) -> None:
+    """Real prices and a forecast known at bid time, across processes: the emulator's
+    learned forecaster (past its two weeks of warm-up, so its trees forecast) and the
+    residual learner on it give the in-process run's intervals.csv bit for bit."""
+    raw = msgspec.yaml.decode((REPO / "configs" / "history.yaml").read_bytes())
+    raw["data"]["end"] = datetime(2018, 6, 17, 12)  # 745 intervals (ends inclusive)
+    raw["residual"] = {"warmup": 32, "batch_size": 16, "trust_window": 16, "trust_min": 16,
+                       "trust_z": 0.0}
+    cfg = tmp_path / "history.yaml"
+    cfg.write_bytes(msgspec.yaml.encode(raw))
+    load_config(cfg)
+    run = start("run", tmp_path, "run", "--config", str(cfg), "--controllers", "residual_ac",
+                "--out", str(tmp_path / "run"), "--no-figures", "--no-report", "--no-view")
+    assert run.wait(600) == 0, run.output()
+    got = (tmp_path / "run" / "residual_ac" / "intervals.csv").read_text()
+    assert got == simulate_csv_controller(cfg, tmp_path / "sim", "residual_ac")
+    rows = list(csv.DictReader(io.StringIO(got)))
+    assert len(rows) == 745
+    # The forecast is known at bid time (not the no-battery price), by the trees at the end.
+    assert any(r["forecast_price_aud_per_mwh"] != r["no_battery_price_aud_per_mwh"] for r in rows)
+    from market_emulator.scenario import build_scenario
+
+    assert build_scenario(load_config(cfg)).forecast_source[-100:] == ("learned",) * 100
+    summary = json.loads((tmp_path / "run" / "residual_ac" / "summary.json").read_text())
+    assert summary["violations_after_shield"] == 0
 
 
 def test_bad_weights_are_rejected_by_a_running_bidder(tmp_path) -> None:
