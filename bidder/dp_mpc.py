@@ -18,6 +18,13 @@ The offer is priced so that the planned quantity clears (``offer_pricing``):
   apart, as in the paper's stack, an offer then ties with the step below).
 - ``floor``: sell at the market floor and buy at the cap: the quantity always clears,
   at whatever price the others set.
+- ``value``: at the value of the energy the quantity moves, by the plan's own value of
+  the state of energy after this interval (V1): sell q MW at (V1(s) - V1(s - q h)) /
+  (q h), buy at (V1(s + q h) - V1(s)) / (q h), $/MWh. The plan chose q because the
+  predicted price beats that value, so with a perfect forecast it clears as ``step``
+  does; when the forecast misses, the offer clears exactly when the price still pays for
+  the energy (the storage operator's opportunity-cost offer), instead of only when the
+  price is on the forecast's side (``step``) or always (``floor``).
 """
 
 from __future__ import annotations
@@ -39,7 +46,7 @@ __all__ = ["DPMPCController", "OfferPricing"]
 
 log = logging.getLogger(__name__)
 
-OfferPricing = Literal["step", "margin", "floor"]
+OfferPricing = Literal["step", "margin", "floor", "value"]
 
 
 @dataclass
@@ -124,13 +131,19 @@ class DPMPCController:
         return ux[start], fit[start], float(ux[-1]), model.n_points
 
     # ------------------------------------------------------------------ bidding
-    def price_for(self, plan: DPPlan, state: MarketState) -> float:
+    def price_for(self, plan: DPPlan, state: MarketState, soe_mwh: float) -> float:
         q, predicted = plan.first_power_mw, plan.predicted_price_aud_per_mwh
         cap, floor = state.price_cap_aud_per_mwh, state.price_floor_aud_per_mwh
         if q == 0.0:
             return min(max(predicted, floor), cap)
         if self.offer_pricing == "floor":
             return floor if q > 0 else cap
+        if self.offer_pricing == "value":
+            after = float(self.planner.soe_after(soe_mwh, np.array([q]))[0])
+            v = np.interp([soe_mwh, after], plan.grid_mwh, plan.value_next_aud)
+            # Revenue q x price x h must make up the value the move gives up (a sale) or
+            # the purchase must cost no more than it adds (a buy): the same expression.
+            return min(max(float(v[0] - v[1]) / (q * self.interval_hours), floor), cap)
         margin = 1.0 if self.offer_pricing == "margin" else self.margin_aud_per_mwh
         price = predicted - margin if q > 0 else predicted + margin
         return min(max(price, floor), cap)
@@ -145,7 +158,7 @@ class DPMPCController:
                                  np.full(k, state.price_floor_aud_per_mwh), self.response,
                                  terminal=self.terminal, price_forecast=forecast)
         self.last_plan = plan
-        price = self.price_for(plan, state)
+        price = self.price_for(plan, state, telemetry.soe_mwh)
         self._last = (float(demand[0]), telemetry.soe_mwh, plan.first_power_mw,
                       float(forecast[0]))
         bid = Bid(agent_id=self.agent_id, interval_id=state.interval_id,

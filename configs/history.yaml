@@ -69,3 +69,7 @@ mpc:
   horizon: 48                  # 24 h of 30-minute intervals
   forecast: learned            # known at bid time: gradient-boosted trees on the past only
   response: anchored           # the price-maker MPCs anchor the merit order on the forecast
+  # The exact MPC offers at the value of the energy it moves (by its own value of the state
+  # of energy): with a forecast that misses, its offers clear when the price still pays for
+  # the energy, not only when the price lands on the forecast's side (step; docs/history.md).
+  offer_pricing: value

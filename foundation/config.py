@@ -183,10 +183,12 @@ class MPCConfig(_Section):
     first_step_mw: Annotated[float, Meta(gt=0)] = 0.5
     """The exact MPC's first step is chosen among powers this far apart, and every
     breakpoint of its price response (MW)."""
-    offer_pricing: Literal["step", "margin", "floor"] = "step"
+    offer_pricing: Literal["step", "margin", "floor", "value"] = "step"
     """How the exact MPC prices its offer (:mod:`bidder.dp_mpc`): ``step`` (just below the
     predicted price by ``offer_margin_aud_per_mwh`` when selling, above when buying),
-    ``margin`` ($1 away), ``floor`` (sell at the floor, buy at the cap)."""
+    ``margin`` ($1 away), ``floor`` (sell at the floor, buy at the cap), ``value`` (at the
+    value of the energy moved, by the plan's value of the state of energy: it clears
+    whenever the price pays for the energy, whatever the forecast said)."""
     offer_margin_aud_per_mwh: Annotated[float, Meta(gt=0)] = 0.01
     """``step`` pricing's distance from the predicted price."""
     response: Literal["stack", "anchored"] = "stack"
