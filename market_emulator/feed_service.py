@@ -75,7 +75,8 @@ log = logging.getLogger(__name__)
 STATE_FILE = "feed-state.json"
 _END = object()
 COLUMNS = ("interval_id", "interval_end", "price_aud_per_mwh", "demand_mw", "estimated",
-           "forecast_source", "bid_price_aud_per_mwh", "bid_power_mw",
+           "forecast_source", "forecast_price_aud_per_mwh", "bid_price_aud_per_mwh",
+           "bid_power_mw",
            "shadow_dispatched_power_mw", "shadow_settlement_price_aud_per_mwh",
            "shadow_revenue_aud", "soe_mwh", "shield_fired", "reason", "source")
 
@@ -369,6 +370,7 @@ class FeedService(EmulatorService):
                     "interval_id": t, "interval_end": it.interval_end.isoformat(),
                     "price_aud_per_mwh": it.price_aud_per_mwh, "demand_mw": it.demand_mw,
                     "estimated": int(it.estimated), "forecast_source": how,
+                    "forecast_price_aud_per_mwh": prices[0],
                     "bid_price_aud_per_mwh": offer.price_aud_per_mwh if offer else "",
                     "bid_power_mw": offer.power_mw if offer else 0.0,
                     "shadow_dispatched_power_mw": res.dispatched_power_mw,

@@ -172,7 +172,9 @@ def test_a_restarted_adapter_never_publishes_an_interval_twice(tmp_path) -> None
     for n in DAYS[:2]:
         (src / n).write_bytes((REPORTS / n).read_bytes())
     # Real time at 1/30000 of a 30-minute interval: ~60 ms a gate, ~6 s for the two days.
-    cfg = feed_config(tmp_path, clock={"mode": "realtime", "speed": 30000.0})
+    # Persistence: each forecast is the price before it, also right after the restart.
+    cfg = feed_config(tmp_path, clock={"mode": "realtime", "speed": 30000.0},
+                      feed={"forecast": "persistence"})
     ep = f"tcp/127.0.0.1:{free_tcp_port()}"
     out = tmp_path / "feed"
     with open_session(ZenohConfig(connect=(ep,))) as session:
@@ -202,6 +204,10 @@ def test_a_restarted_adapter_never_publishes_an_interval_twice(tmp_path) -> None
     summary = json.loads((out / "summary.json").read_text())
     assert summary["feed"]["resumed_from"] == ends[done_before - 1]
     check_accounting(out, DAYS[:2])
+    assert {r["forecast_source"] for r in table} == {"persistence"}
+    first_price = real_prices(DAYS[:1])  # the observed-only first interval's price
+    before = [min(first_price.items())[1]] + [float(r["price_aud_per_mwh"]) for r in table[:-1]]
+    assert [float(r["forecast_price_aud_per_mwh"]) for r in table] == before
 
 
 def test_dispatchis_from_nemweb_reaches_the_market_keys(tmp_path) -> None:
