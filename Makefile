@@ -7,7 +7,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 RUN_DIR ?= runs/paper
 
-.PHONY: run test test-browser test-slow bench beyond data clean
+.PHONY: run test test-browser test-slow bench beyond uncertainty data clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -64,6 +64,22 @@ beyond: $(STAMP)
 		--regions SA1 VIC1 NSW1 QLD1 --power-mw 300 --duration-h 3.43 --seeds 3 \
 		--controllers supervised_ac residual_ac mpc_pm_learned
 	$(BIN)/pricemaker players --out runs/players
+
+# Real prices, real uncertainty (docs/history.md): the history-anchored market's forecasts
+# and price impact, then every controller under each forecast in SA1 and under the learned
+# forecast in the four mainland regions (about 45 minutes on 2 cores).
+ALL_CONTROLLERS := mpc supervised_ac mpc_pm_known mpc_pm_learned supervised_ac_pm \
+	mpc_dp_known mpc_dp_learned residual_ac
+uncertainty: $(STAMP)
+	$(BIN)/pricemaker forecasts --config configs/history.yaml --out runs/uncertainty/forecasts
+	$(BIN)/pricemaker impact --config configs/history.yaml --out runs/uncertainty/impact
+	$(BIN)/pricemaker sweep --config configs/history.yaml --out runs/uncertainty/sa1 \
+		--regions SA1 --power-mw 300 --duration-h 3.43 --seeds 3 \
+		--forecasts no_battery_clearing_price persistence seasonal_day seasonal_week learned \
+		--controllers $(ALL_CONTROLLERS)
+	$(BIN)/pricemaker sweep --config configs/history.yaml --out runs/uncertainty/regions \
+		--regions NSW1 QLD1 SA1 VIC1 --power-mw 300 --duration-h 3.43 --seeds 3 \
+		--forecasts learned --controllers $(ALL_CONTROLLERS)
 
 # Rebuild the shipped dataset from the raw AEMO reports (needs ../shared/data/aemo).
 data: $(STAMP)

@@ -42,6 +42,8 @@ _WHY = ("Why a ratio to the MPC can differ from the paper's 3.4 x: the authors' 
 
 _KEYS = ("revenue_per_day_aud", "cleared_share", "violations_before_shield_share",
          "violations_after_shield", "generator_bid_share", "paper_figure")
+NOT_CONTROLLERS = ("oracle", "other_players_against_history", "forecast", "seeds")
+"""The entries of ``comparison.json`` that are not a controller's."""
 _RISK = ("daily_revenue_p10_aud", "worst_day_aud", "losing_days_share",
          "bought_above_tenth_cap_share", "sold_below_zero_share")
 """From each summary's ``risk`` (:func:`foundation.records.risk`)."""
@@ -127,6 +129,7 @@ def write_report(config: ScenarioConfig, out_dir: Path, controllers: list[str], 
 
     runs = {c: _rows(out_dir / c / "intervals.csv") for c in controllers}
     first = next(iter(runs.values()))
+    comparison["forecast"] = forecast_error(config.mpc.forecast, first)
     if len(first) == len(oracle.revenue_path_aud):  # a complete run: the same intervals
         write_oracle_gap(out_dir, oracle, runs, interval_hours=config.interval_hours,
                          interval_end=[r["interval_end"] for r in first])
@@ -153,6 +156,25 @@ def _figures(out_dir: Path, controllers: list[str], oracle) -> None:
     fig.tight_layout()
     fig.savefig(fig_dir / "cumulative_revenue.png", dpi=110)
     plt.close(fig)
+    # Risk: each controller's days from worst to best (the distribution of daily revenue).
+    fig, ax = plt.subplots(figsize=(9, 4))
+    for c in controllers:
+        rows = _rows(out_dir / c / "intervals.csv")
+        start = (np.array([r["interval_end"] for r in rows], dtype="datetime64[m]")
+                 - np.timedelta64(config_minutes(rows), "m"))
+        _, index = np.unique(start.astype("datetime64[D]"), return_inverse=True)
+        daily = np.sort(np.bincount(index, weights=[float(r["revenue_aud"]) for r in rows]))
+        ax.plot(np.arange(daily.size) / max(daily.size - 1, 1), daily / 1e3, label=c)
+    ax.axhline(0, color="grey", lw=0.8)
+    ax.set_yscale("symlog", linthresh=10)
+    ax.set_xlabel("share of days (sorted from the worst)")
+    ax.set_ylabel("daily revenue (k AUD, symlog)")
+    ax.set_title("Daily revenue, worst day first")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(fig_dir / "daily_revenue.png", dpi=110)
+    plt.close(fig)
     learned = [c for c in controllers if c.startswith("supervised_ac") or c == "residual_ac"]
     if learned:
         fig, ax = plt.subplots(figsize=(9, 3))
@@ -169,6 +191,26 @@ def _figures(out_dir: Path, controllers: list[str], oracle) -> None:
         plt.close(fig)
 
 
+def forecast_error(name: str, rows: list[dict[str, str]]) -> dict[str, object]:
+    """The run's price forecast for each interval (made at bid time) against the price
+    without the battery, from the run's own rows: MAE overall and in the top 1 % of
+    prices ($/MWh)."""
+    f = np.array([float(r["forecast_price_aud_per_mwh"]) for r in rows])
+    real = np.array([float(r["no_battery_price_aud_per_mwh"]) for r in rows])
+    err = np.abs(f - real)
+    top = real >= np.quantile(real, 0.99) if real.size else real.astype(bool)
+    return {"name": name, "mae_aud_per_mwh": float(err.mean()) if err.size else 0.0,
+            "mae_top1pct_aud_per_mwh": float(err[top].mean()) if top.any() else 0.0}
+
+
+def config_minutes(rows: list[dict[str, str]]) -> int:
+    """The interval length (minutes) of a run's rows, from their ends."""
+    if len(rows) < 2:
+        return 30
+    a, b = (np.datetime64(rows[i]["interval_end"], "m") for i in (0, 1))
+    return int((b - a) / np.timedelta64(1, "m"))
+
+
 def _markdown(config: ScenarioConfig, comparison: dict, summaries: dict) -> str:
     oracle = comparison["oracle"]
     lines = [
@@ -180,14 +222,23 @@ def _markdown(config: ScenarioConfig, comparison: dict, summaries: dict) -> str:
         "MW x interval hours; `paper_figure` is the paper's Table II accounting (2 x the mean "
         "of clearing price x dispatched MW).",
         "",
-        "| | paper SAC | paper MPC | " + " | ".join(f"ours: {c}" for c in summaries) +
-        " | oracle |",
-        "|---|---|---|" + "---|" * len(summaries) + "---|",
     ]
+    # The paper's own columns only beside the paper's market: fixed offers, perfect forecast.
+    papers = (config.market.other_players == "fixed"
+              and config.mpc.forecast == "no_battery_clearing_price")
+    fc = comparison.get("forecast")
+    if fc and fc["name"] != "no_battery_clearing_price":
+        lines += [f"The forecast is known at bid time: `{fc['name']}`, "
+                  f"{fc['mae_aud_per_mwh']:.1f} $/MWh from the price without the battery on "
+                  f"average, {fc['mae_top1pct_aud_per_mwh']:,.0f} $/MWh in the top 1 % of "
+                  "prices.", ""]
+    head = "| | paper SAC | paper MPC | " if papers else "| | "
+    lines += [head + " | ".join(f"ours: {c}" for c in summaries) + " | oracle |",
+              "|---|" + ("---|---|" if papers else "") + "---|" * len(summaries) + "---|"]
 
     def row(label: str, key: str, fmt: str, paper: bool = True) -> str:
         cells = [label]
-        for c in ("supervised_ac", "mpc"):
+        for c in (("supervised_ac", "mpc") if papers else ()):
             v = PAPER_TABLE_II[c].get(key) if paper else None
             cells.append(format(v, fmt) if v is not None else "–")
         cells += ["–" if comparison[c].get(key) is None else format(comparison[c][key], fmt)
@@ -197,7 +248,8 @@ def _markdown(config: ScenarioConfig, comparison: dict, summaries: dict) -> str:
         return "| " + " | ".join(cells) + " |"
 
     lines += [
-        "| learns | – | – | " + " | ".join(comparison[c]["learns"] for c in summaries) + " | – |",
+        "| learns | " + ("– | – | " if papers else "")
+        + " | ".join(comparison[c]["learns"] for c in summaries) + " | – |",
         row("revenue per day (AUD)", "revenue_per_day_aud", ",.0f", paper=False),
         row("share of the oracle", "ratio_to_oracle", ".1%", paper=False),
         row("× its supervisor", "ratio_to_supervisor", ".4f", paper=False),
@@ -245,15 +297,17 @@ def _markdown(config: ScenarioConfig, comparison: dict, summaries: dict) -> str:
                       + ")."]
     lines += ["", *best_controllers(comparison)]
     h = comparison.get("other_players_against_history")
-    if h:
+    if h and h["stack"] != "history":  # the history-anchored market is the RRP by design
         lines += ["", f"The other players (`{h['stack']}` stack) against history, "
                   f"{h['region']}: the no-battery price is {h['median_abs_error_aud_per_mwh']:.1f} "
                   f"$/MWh from AEMO's real RRP at the median, correlation "
                   f"{h['correlation']:.2f}, {h['share_within_10_aud_per_mwh']:.0%} of intervals "
                   f"within $10/MWh (medians {h['model_median_aud_per_mwh']:.1f} and "
                   f"{h['real_median_aud_per_mwh']:.1f}; all regions: `pricemaker players`)."]
-    lines += ["", _WHY]
-    lines += ["", "Figures: `figures/cumulative_revenue.png`, `figures/risk_factor.png`, "
+    if papers:
+        lines += ["", _WHY]
+    lines += ["", "Figures: `figures/cumulative_revenue.png`, `figures/daily_revenue.png` (each "
+              "controller's days from the worst), `figures/risk_factor.png`, "
               "`figures/oracle_gap.png` (where each controller loses against the oracle, by "
               "hour of day and by price band; the figures in `oracle_gap.csv`, the oracle's "
               "dispatch in `oracle.csv`), and per controller `<controller>/figures/` (two "
@@ -274,10 +328,11 @@ def write_seeds_report(config: ScenarioConfig, out_dir: Path,
     ``report.md`` in ``out_dir``; each seed's own are in ``out_dir/seed-<n>/``)."""
     seeds = sorted(per_seed)
     first = per_seed[seeds[0]]
-    controllers = [c for c in first if c not in ("oracle", "other_players_against_history")]
+    controllers = [c for c in first if c not in NOT_CONTROLLERS]
     out: dict[str, object] = {"seeds": seeds, "oracle": first["oracle"],
                               "other_players_against_history":
-                                  first.get("other_players_against_history")}
+                                  first.get("other_players_against_history"),
+                              "forecast": first.get("forecast")}
     metrics = _KEYS + _RISK + ("ratio_to_mpc", "ratio_to_oracle", "ratio_to_supervisor")
     for c in controllers:
         entry: dict[str, object] = dict(_kind(c))
@@ -364,8 +419,7 @@ def comparison_table(comparison: dict) -> str:
     """The run's comparison for the terminal: one row per controller and the oracle."""
     from bidder.registry import INFO
 
-    names = [c for c in comparison if c not in ("oracle", "other_players_against_history",
-                                                "seeds")]
+    names = [c for c in comparison if c not in NOT_CONTROLLERS]
     rows = []
     for c in names:
         e = comparison[c]
