@@ -103,13 +103,14 @@ def write_report(config: ScenarioConfig, out_dir: Path, controllers: list[str], 
     for c, s in summaries.items():
         entry = {k: s[k] for k in _KEYS}
         entry.update({k: s.get("risk", {}).get(k) for k in _RISK})
-        entry["ratio_to_mpc"] = s["revenue_per_day_aud"] / mpc if mpc else None
+        # A ratio to a revenue that is not positive says nothing.
+        entry["ratio_to_mpc"] = s["revenue_per_day_aud"] / mpc if mpc and mpc > 0 else None
         entry["ratio_to_oracle"] = s["revenue_per_day_aud"] / oracle.revenue_per_day_aud
         entry.update(_kind(c))
         sup = entry["supervisor"]
         entry["ratio_to_supervisor"] = (
             s["revenue_per_day_aud"] / summaries[sup]["revenue_per_day_aud"]
-            if sup in summaries and summaries[sup]["revenue_per_day_aud"] else None)
+            if sup in summaries and summaries[sup]["revenue_per_day_aud"] > 0 else None)
         entry["seed"] = s["seed"]
         comparison[c] = entry
     comparison["oracle"] = {
@@ -342,7 +343,7 @@ def write_seeds_report(config: ScenarioConfig, out_dir: Path,
                 entry[m] = spread(values)
         if "ratio_to_supervisor" in entry:
             entry["at_least_supervisor_every_seed"] = all(
-                per_seed[s][c]["ratio_to_supervisor"] >= 1.0 for s in seeds)
+                (per_seed[s][c].get("ratio_to_supervisor") or 0.0) >= 1.0 for s in seeds)
         entry["per_seed"] = {str(s): per_seed[s][c] for s in seeds}
         out[c] = entry
     (out_dir / "comparison.json").write_text(json.dumps(out, indent=2) + "\n")

@@ -116,8 +116,9 @@ def _run_point(p: _Point) -> list[dict]:
             rows.append({**common, "controller": c, **info, "seed": seed,
                          "revenue_per_day_aud": s["revenue_per_day_aud"],
                          "ratio_to_oracle": s["revenue_per_day_aud"] / oracle if oracle else None,
+                         # A ratio to a revenue that is not positive says nothing.
                          "ratio_to_supervisor": s["revenue_per_day_aud"] / sup_rev
-                         if sup_rev else None,
+                         if sup_rev and sup_rev > 0 else None,
                          "cleared_share": s["cleared_share"], "price_impact_aud_per_mwh": impact,
                          "violations_before_shield_share": s["violations_before_shield_share"],
                          "violations_after_shield": s["violations_after_shield"],
@@ -128,10 +129,11 @@ def _run_point(p: _Point) -> list[dict]:
     mpcs = [r["revenue_per_day_aud"] for r in rows if r["learns"] != "policy"]
     best = max(mpcs) if mpcs else None
     for r in rows:
-        r["ratio_to_best_mpc"] = r["revenue_per_day_aud"] / best if best else None
+        r["ratio_to_best_mpc"] = r["revenue_per_day_aud"] / best if best and best > 0 else None
     rows.append({**common, "controller": "oracle", "learns": "none", "supervisor": "",
                  "seed": cfg.seed, "revenue_per_day_aud": oracle, "ratio_to_oracle": 1.0,
-                 "ratio_to_supervisor": None, "ratio_to_best_mpc": oracle / best if best else None,
+                 "ratio_to_supervisor": None,
+                 "ratio_to_best_mpc": oracle / best if best and best > 0 else None,
                  "cleared_share": None, "price_impact_aud_per_mwh": None,
                  "violations_before_shield_share": None, "violations_after_shield": 0,
                  "mpc_failures": 0, **dict.fromkeys(_RISK)})
