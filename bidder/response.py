@@ -252,8 +252,13 @@ class LearnedImpact:
     change where the band has no point at all: there it plans as a price-taker on the
     forecast until it has seen itself move the price."""
 
-    band_edges_aud_per_mwh: tuple[float, ...] = (0.0, 40.0, 70.0, 100.0, 150.0, 300.0,
-                                                 1000.0)
+    band_edges_aud_per_mwh: tuple[float, ...] = (
+        *(float(p) for p in range(-50, 160, 10)), 200.0, 300.0, 500.0, 1000.0, 5000.0)
+    """Where the forecast price's bands start and end ($/MWh): $10 wide from -$50 to $150,
+    where most intervals are and the merit order's steps are close, wider above. Chosen
+    on SA1's paper span with a perfect forecast (122,683 AUD/day against 116,462 with
+    seven bands, 118,451 with $5 bands, 120,897 with $10 bands up to $300); the other
+    regions were not looked at before it was fixed."""
     frozen: bool = False
     _bands: dict = field(default_factory=dict)
 
