@@ -5,7 +5,7 @@ In a uniform-price market the other players' offers form a merit order: a step f
 P(x) of the MW x they serve. The battery selling q MW (or buying -q) leaves them
 x = D - q to serve (a charge under the paper's rule is added to the demand), so the
 clearing price is P(D - q): one curve, in the battery's MW *and* the demand. Both
-models here give P(x), vectorised; the planner (:mod:`bidder.planner`) turns it into the
+models give P(x), vectorised; the planner (:mod:`bidder.planner`) turns it into the
 revenue q P(D - q) h of every candidate dispatch.
 
 - :class:`KnownStack`: the other players' offers themselves (the emulator's, known
@@ -21,6 +21,16 @@ revenue q P(D - q) h of every candidate dispatch.
   seen; beyond the observed range it extends the outermost fitted price (optimism there
   is how the range grows). Intervals where the battery was only partly dispatched are
   not used: the battery set that price itself.
+
+Where the other players' offers move with the price level from one interval to the next
+(the history-anchored market, ``mpc.response: anchored``), one curve in MW does not hold;
+the price is then modelled around each interval's forecast:
+
+- :class:`AnchoredStack`: the market's merit-order shape anchored on the interval's
+  forecast price (:func:`market_emulator.history.anchor`): the market's own clearing when
+  the forecast is perfect (tested), an upper bound of what knowing the shape gives.
+- :class:`LearnedImpact`: the price change the battery's own MW cause, learned online per
+  band of the forecast price, added to the forecast.
 
 Where a plan's best dispatch lies: within one step the price is constant, so revenue
 q P(D - q) is linear in q there, and the best sale of a step is its largest (the

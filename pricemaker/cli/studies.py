@@ -41,7 +41,7 @@ def register(sub) -> None:
                     default=["mpc", "mpc_pm_known", "mpc_pm_learned", "mpc_dp_learned"])
     sw.add_argument("--seeds", type=int, default=1,
                     help="runs of each policy learner (seed, seed+1, ...)")
-    sw.add_argument("--forecasts", nargs="+", default=None,
+    sw.add_argument("--forecasts", "--forecast", nargs="+", default=None,
                     choices=("no_battery_clearing_price", "persistence", "seasonal_day",
                              "seasonal_week", "learned"),
                     help="mpc.forecast at every point (default: the config's)")
