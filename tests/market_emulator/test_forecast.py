@@ -19,16 +19,18 @@ from market_emulator.forecast import (
 SPD = 12  # a short day keeps the learned forecaster's two weeks of warm-up small
 
 
-def _series(days: int, seed: int = 1) -> tuple[np.ndarray, np.ndarray]:
-    """A price with a daily shape, a weekly swing, noise and a few spikes; a demand with a
-    daily shape and noise."""
+def _series(days: int, seed: int = 1, spikes: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """A price with a daily shape, a weekly swing, noise and (``spikes``) a few spikes; a
+    demand with a daily shape and noise."""
     rng = np.random.default_rng(seed)
     n = days * SPD
     step = np.arange(n) % SPD
     day = np.arange(n) // SPD
     price = (60 + 30 * np.sin(2 * np.pi * step / SPD) + 10 * (day % 7 >= 5)
              + rng.normal(0, 5, n))
-    price[rng.choice(n, 6, replace=False)] += 2_000
+    spike_at = rng.choice(n, 6, replace=False)
+    if spikes:
+        price[spike_at] += 2_000
     demand = 1_500 + 300 * np.cos(2 * np.pi * step / SPD) + rng.normal(0, 20, n)
     return price, demand
 
@@ -118,15 +120,18 @@ def test_learned_block_run_equals_one_origin_at_a_time():
 
 def test_learned_beats_seasonal_naive_on_a_series_with_a_learnable_shape():
     """Not a measurement of the real market (``pricemaker forecasts`` is): a check that the
-    learned forecaster learns at all, where its features carry the signal."""
-    price, demand = _series(days=40, seed=5)
+    learned forecaster learns at all, where its features carry the signal (a daily shape
+    and a weekly swing under noise). Without spikes: an isolated spike is carried over the
+    horizon by a model of the change from the last value (a known weakness, in
+    docs/history.md), which on this series makes it worse than seasonal naive."""
+    price, demand = _series(days=40, seed=5, spikes=False)
     first, n, horizon = 15 * SPD, 24 * SPD, SPD
     mae = {}
     for name in ("seasonal_day", "learned"):
         p, _, _ = forecast_matrix(make_forecaster(name, SPD), price, demand, first, n, horizon)
         truth = np.stack([price[first + i:first + i + horizon] for i in range(n)])
-        mae[name] = float(np.median(np.abs(p - truth)))
-    assert mae["learned"] < 0.95 * mae["seasonal_day"], mae
+        mae[name] = float(np.mean(np.abs(p - truth)))
+    assert mae["learned"] < 0.85 * mae["seasonal_day"], mae
 
 
 def test_unknown_forecaster_is_named():

@@ -53,7 +53,10 @@ def test_run_command_equals_in_process_run(tmp_path) -> None:
     comparison = json.loads((tmp_path / "run" / "comparison.json").read_text())
     oracle = comparison["oracle"]["revenue_per_day_aud"]
     assert comparison["mpc"]["revenue_per_day_aud"] == summary["revenue_per_day_aud"]
-    assert comparison["mpc"]["ratio_to_mpc"] == 1.0
+    # A ratio to a revenue that is not positive is not given (the MPC's first days here
+    # can lose money: it starts empty).
+    mine = summary["revenue_per_day_aud"]
+    assert comparison["mpc"]["ratio_to_mpc"] == (1.0 if mine > 0 else None)
     assert comparison["mpc"]["ratio_to_oracle"] == summary["revenue_per_day_aud"] / oracle < 1.0
     assert "| revenue per day (AUD) |" in (tmp_path / "run" / "report.md").read_text()
     assert (tmp_path / "run" / "figures" / "cumulative_revenue.png").stat().st_size > 1000
