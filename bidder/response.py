@@ -214,11 +214,10 @@ class AnchoredStack:
 
         self._levels, self._ends = sorted_shape(self.offer_price_aud_per_mwh, self.offer_mw)
 
-    def _anchor(self, forecast_price, demand_mw):
+    def _anchor(self, forecast_price):
         from market_emulator.history import anchor
 
-        x_star, shift = anchor(self._levels, self._ends, forecast_price)
-        return x_star, shift
+        return anchor(self._levels, self._ends, forecast_price)
 
     def prices(self, x_mw, demand_mw, cap_aud_per_mwh, floor_aud_per_mwh,
                forecast_price_aud_per_mwh=None) -> np.ndarray:
@@ -226,7 +225,7 @@ class AnchoredStack:
             raise ValueError("an anchored stack needs the interval's price forecast")
         x = np.asarray(x_mw, float)
         d = np.asarray(demand_mw, float)
-        x_star, shift = self._anchor(np.asarray(forecast_price_aud_per_mwh, float), d)
+        x_star, shift = self._anchor(np.asarray(forecast_price_aud_per_mwh, float))
         served = x_star + (x - d)  # q = d - x sold moves the others down the shape by q
         i = np.searchsorted(self._ends, served - _MW_TOL * np.maximum(np.abs(served), 1.0),
                             side="left")
@@ -239,7 +238,7 @@ class AnchoredStack:
                     ) -> tuple[np.ndarray, np.ndarray]:
         if demand_mw is None or forecast_price_aud_per_mwh is None:
             return np.zeros(0), np.zeros(0)
-        x_star, _ = self._anchor(np.asarray(forecast_price_aud_per_mwh, float), demand_mw)
+        x_star, _ = self._anchor(np.asarray(forecast_price_aud_per_mwh, float))
         steps = self._ends[:-1]
         x = float(demand_mw) + (steps - float(x_star))  # a step's edge, in the demand's MW
         return x + _STEP_MW, x

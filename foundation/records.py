@@ -27,8 +27,8 @@ import numpy as np
 
 from gateway.messages import Bid, BidInfo
 
-__all__ = ["INTERVAL_COLUMNS", "LEARNER_COLUMNS", "IntervalRecord", "Outcome", "interval_record",
-           "package_versions", "risk", "summarize", "write_intervals_csv", "write_records", "write_summary"]
+__all__ = ["INTERVAL_COLUMNS", "LEARNER_COLUMNS", "IntervalRecord", "Outcome", "daily_revenue",
+           "interval_record", "package_versions", "risk", "summarize", "write_intervals_csv", "write_records", "write_summary"]
 
 INTERVAL_COLUMNS = (
     "interval_end",
@@ -231,6 +231,16 @@ def summarize(records: list[IntervalRecord], *, scenario: str, controller: str,
     return summary
 
 
+def daily_revenue(interval_end: list[str] | np.ndarray, revenue_aud: list[float] | np.ndarray,
+                  interval_hours: float) -> tuple[np.ndarray, np.ndarray]:
+    """Revenue (AUD) per NEM day of each interval's start: ``(days, AUD per day)``, the
+    days in order."""
+    start = (np.asarray(interval_end, dtype="datetime64[m]")
+             - np.timedelta64(round(interval_hours * 60), "m"))
+    days, index = np.unique(start.astype("datetime64[D]"), return_inverse=True)
+    return days, np.bincount(index, weights=np.asarray(revenue_aud, float))
+
+
 def risk(records: list[IntervalRecord], interval_hours: float,
          cap_aud_per_mwh: np.ndarray | None = None) -> dict[str, float | int | None]:
     """What an operator fears: the distribution of daily revenue and the trades that hurt
@@ -238,12 +248,8 @@ def risk(records: list[IntervalRecord], interval_hours: float,
     n = len(records)
     if n == 0:
         return {}
-    start = (np.array([r.interval_end for r in records], dtype="datetime64[m]")
-             - np.timedelta64(round(interval_hours * 60), "m"))
-    day = start.astype("datetime64[D]")
-    revenue = np.array([r.revenue_aud for r in records])
-    _, index = np.unique(day, return_inverse=True)
-    daily = np.bincount(index, weights=revenue)
+    days, daily = daily_revenue([r.interval_end for r in records],
+                                [r.revenue_aud for r in records], interval_hours)
     price = np.array([r.clearing_price_aud_per_mwh for r in records])
     mw = np.array([r.dispatched_power_mw for r in records])
     out: dict[str, float | int | None] = {
@@ -251,7 +257,7 @@ def risk(records: list[IntervalRecord], interval_hours: float,
         "daily_revenue_mean_aud": float(daily.mean()),
         "daily_revenue_p10_aud": float(np.percentile(daily, 10)),
         "worst_day_aud": float(daily.min()),
-        "worst_day": str(np.unique(day)[int(np.argmin(daily))]),
+        "worst_day": str(days[int(np.argmin(daily))]),
         "best_day_aud": float(daily.max()),
         "losing_days_share": float(np.mean(daily < 0)),
         "sold_below_zero_share": float(np.mean((mw > 0) & (price < 0))),

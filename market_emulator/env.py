@@ -198,10 +198,11 @@ class MarketEnv(gym.Env):
     def _observation(self) -> np.ndarray:
         s = self.scenario
         t = min(self._t, s.n_intervals - 1)  # terminal observation repeats the last interval
-        forecast = float(s.forecasts(t)[0][0])
+        price, demand, _ = s.forecasts(t)
+        forecast = float(price[0])
         last = self._last_price if self._last_price is not None else forecast
         obs = np.array([forecast, last, self._plant.soe_mwh, s.step_of_day[t],
-                        s.forecasts(t)[1][0]], dtype=np.float32)
+                        demand[0]], dtype=np.float32)
         return np.clip(obs, self.observation_space.low, self.observation_space.high)
 
     def reset(self, *, seed: int | None = None,

@@ -38,14 +38,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Literal, Protocol
+from typing import Protocol
 
 import numpy as np
 
 __all__ = ["FORECASTERS", "Forecaster", "LearnedForecaster", "Persistence", "SeasonalNaive",
            "forecast_matrix", "make_forecaster"]
 
-ForecastName = Literal["persistence", "seasonal_day", "seasonal_week", "learned"]
 FORECASTERS: tuple[str, ...] = ("persistence", "seasonal_day", "seasonal_week", "learned")
 """The forecasters known at bid time (``mpc.forecast``), beside the paper's perfect one."""
 
@@ -81,13 +80,17 @@ class _History:
         if t < expected:
             raise ValueError(f"interval {t} observed, expected {expected} or later: "
                              "forecasters take every interval once, in order")
-        # A gap (the real feed skips intervals it has no report for): the missing intervals
-        # carry the last value forward, for the forecasters' arithmetic only.
-        for _ in range(t - expected):
-            self.price.append(self.price[-1])
-            self.demand.append(self.demand[-1])
+        self._carry_to(t - 1)
         self.price.append(float(price))
         self.demand.append(float(demand))
+
+    def _carry_to(self, t: int) -> None:
+        """A gap up to interval t (the real feed skips intervals it has no report for): the
+        missing intervals carry the last value forward, for the forecasters' arithmetic
+        only."""
+        for _ in range(t - self.last):
+            self.price.append(self.price[-1])
+            self.demand.append(self.demand[-1])
 
     def up_to(self, t: int) -> None:
         """Ready to forecast from t: nothing at or after t observed (else the forecast would
@@ -97,9 +100,7 @@ class _History:
         if self.last >= t:
             raise ValueError(f"forecast for {t} asked after interval {self.last} was observed: "
                              "a forecast known at bid time never sees its own interval")
-        for _ in range(t - 1 - self.last):
-            self.price.append(self.price[-1])
-            self.demand.append(self.demand[-1])
+        self._carry_to(t - 1)
 
     @property
     def ready(self) -> bool:

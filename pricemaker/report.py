@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from foundation.config import ScenarioConfig
+from foundation.records import daily_revenue
 from market_emulator.oracle import solve_oracle
 from market_emulator.scenario import build_scenario
 
@@ -125,7 +126,7 @@ def write_report(config: ScenarioConfig, out_dir: Path, controllers: list[str], 
         "stack": config.market.other_players, "region": config.data.region,
         **against_history(config)}
     (out_dir / "comparison.json").write_text(json.dumps(comparison, indent=2) + "\n")
-    _figures(out_dir, controllers, oracle)
+    _figures(out_dir, controllers, oracle, config.interval_hours)
     from pricemaker.diagnostics import write_oracle_gap
 
     runs = {c: _rows(out_dir / c / "intervals.csv") for c in controllers}
@@ -138,7 +139,7 @@ def write_report(config: ScenarioConfig, out_dir: Path, controllers: list[str], 
     return comparison
 
 
-def _figures(out_dir: Path, controllers: list[str], oracle) -> None:
+def _figures(out_dir: Path, controllers: list[str], oracle, interval_hours: float) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -161,10 +162,9 @@ def _figures(out_dir: Path, controllers: list[str], oracle) -> None:
     fig, ax = plt.subplots(figsize=(9, 4))
     for c in controllers:
         rows = _rows(out_dir / c / "intervals.csv")
-        start = (np.array([r["interval_end"] for r in rows], dtype="datetime64[m]")
-                 - np.timedelta64(config_minutes(rows), "m"))
-        _, index = np.unique(start.astype("datetime64[D]"), return_inverse=True)
-        daily = np.sort(np.bincount(index, weights=[float(r["revenue_aud"]) for r in rows]))
+        _, daily = daily_revenue([r["interval_end"] for r in rows],
+                                 [float(r["revenue_aud"]) for r in rows], interval_hours)
+        daily = np.sort(daily)
         ax.plot(np.arange(daily.size) / max(daily.size - 1, 1), daily / 1e3, label=c)
     ax.axhline(0, color="grey", lw=0.8)
     ax.set_yscale("symlog", linthresh=10)
@@ -202,14 +202,6 @@ def forecast_error(name: str, rows: list[dict[str, str]]) -> dict[str, object]:
     top = real >= np.quantile(real, 0.99) if real.size else real.astype(bool)
     return {"name": name, "mae_aud_per_mwh": float(err.mean()) if err.size else 0.0,
             "mae_top1pct_aud_per_mwh": float(err[top].mean()) if top.any() else 0.0}
-
-
-def config_minutes(rows: list[dict[str, str]]) -> int:
-    """The interval length (minutes) of a run's rows, from their ends."""
-    if len(rows) < 2:
-        return 30
-    a, b = (np.datetime64(rows[i]["interval_end"], "m") for i in (0, 1))
-    return int((b - a) / np.timedelta64(1, "m"))
 
 
 def _markdown(config: ScenarioConfig, comparison: dict, summaries: dict) -> str:
