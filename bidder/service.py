@@ -20,8 +20,11 @@ import logging
 import queue
 import threading
 import time
+import uuid
 from collections import Counter
 from dataclasses import dataclass, field
+
+import msgspec
 
 from bidder.agent import BidderCore
 from bidder.registry import LEARNED_CONTROLLERS, make_controller
@@ -29,6 +32,7 @@ from bidder.shield import Shield
 from foundation.config import ConfigError, ScenarioConfig
 from gateway.keys import Keys
 from gateway.messages import (
+    SEQUENCE_PER_INTERVAL,
     Dispatch,
     ErrorReport,
     MarketState,
@@ -41,20 +45,22 @@ from gateway.messages import (
     TransitionAck,
     decode,
     encode,
+    too_large,
 )
 from gateway.session import QOS, ZenohConfig, open_session
 
-__all__ = ["BidderService", "BidderStats", "SEQUENCE_PER_INTERVAL"]
+__all__ = ["BidderService", "BidderStats"]
 
 log = logging.getLogger(__name__)
 
-SEQUENCE_PER_INTERVAL = 1000
-"""Bid sequence = interval id x this + revision: increasing, and recomputable."""
 RESPONSE_EVERY = 24
 """A model-based controller's learned merit order goes to the view every this many
 intervals (half a day at 30 minutes)."""
 
 _QUEUE_SIZE = 10_000
+_STREAM_TYPES = {"state": MarketState, "telemetry": Telemetry, "dispatch": Dispatch,
+                 "status": MarketStatus, "error": ErrorReport, "policy": PolicyWeights,
+                 "ack": TransitionAck}
 
 
 @dataclass
@@ -69,6 +75,8 @@ class BidderStats:
     bad_input: Counter[str] = field(default_factory=Counter)
     """Inputs this bidder could not use, by stream (undecodable, missing telemetry, late)."""
     finished: bool = False
+    no_market: bool = False
+    """It gave up: no market was heard within ``no_market_s`` (``exit_on_finish`` only)."""
     transitions_sent: int = 0
     transitions_resent: int = 0
     transitions_acked: int = 0
@@ -89,7 +97,8 @@ class BidderService:
                  zenoh: ZenohConfig | None = None, stop: threading.Event | None = None,
                  exit_on_finish: bool = False, telemetry_wait_s: float = 1.0,
                  learning: str = "strict", weights_timeout_s: float = 30.0,
-                 resend_s: float = 5.0, outbox_drain_s: float = 60.0):
+                 resend_s: float = 5.0, outbox_drain_s: float = 60.0,
+                 no_market_s: float = 30.0):
         self.config = config
         self.controller_name = controller
         svc = config.services
@@ -100,6 +109,11 @@ class BidderService:
         self.exit_on_finish = exit_on_finish
         self.telemetry_wait_s = telemetry_wait_s
         self.stats = BidderStats()
+        self._shed: Counter[str] = Counter()
+        """Samples dropped in Zenoh's callbacks (only they write it; merged into
+        ``stats.bad_input`` at the end)."""
+        self._participant = config.participant
+        self._instance = uuid.uuid4().hex[:12]
         self._inbox: queue.Queue[tuple[str, bytes, float]] = queue.Queue(_QUEUE_SIZE)
         self._epoch: str | None = None
         self._core: BidderCore | None = None
@@ -111,6 +125,9 @@ class BidderService:
         self.weights_timeout_s = weights_timeout_s
         self.resend_s = resend_s
         self.outbox_drain_s = outbox_drain_s
+        self.no_market_s = no_market_s
+        """Heard nothing of any market for this long: say so (and, with ``exit_on_finish``,
+        give up: a run that has ended, or an address where nothing listens)."""
         self._revenue: dict[tuple[str, int], Dispatch] = {}
         self._last_dispatch = -1
         self._outbox: dict[tuple[str, int], tuple[bytes, float]] = {}
@@ -137,7 +154,15 @@ class BidderService:
     # ------------------------------------------------------------ callbacks: queue only
     def _cb(self, stream: str):
         def put(sample) -> None:
-            self._inbox.put((stream, sample.payload.to_bytes(), time.perf_counter()))
+            # Never block Zenoh's thread: a flood that fills the inbox is shed, counted.
+            big = too_large(len(sample.payload), _STREAM_TYPES[stream])
+            if big:
+                self._shed[f"{stream}_oversize"] += 1
+                return
+            try:
+                self._inbox.put_nowait((stream, sample.payload.to_bytes(), time.perf_counter()))
+            except queue.Full:
+                self._shed[f"{stream}_inbox_full"] += 1
         return put
 
     # ------------------------------------------------------------ handling
@@ -150,6 +175,13 @@ class BidderService:
             return None
 
     def _handle(self, stream: str, payload: bytes, arrived: float) -> None:
+        try:
+            self._handle_one(stream, payload, arrived)
+        except Exception:  # no input may take the bidder down: count it, log it, go on
+            self.stats.bad_input[f"{stream}_internal"] += 1
+            log.exception("a %s sample could not be handled", stream)
+
+    def _handle_one(self, stream: str, payload: bytes, arrived: float) -> None:
         if stream == "telemetry":
             tel = self._decode(stream, payload, Telemetry)
             if tel is not None and tel.agent_id == self.agent_id:
@@ -373,7 +405,20 @@ class BidderService:
             self._query(session, k.state, "state")
             log.info("bidder %s up (market %s)", agent, k.market_id)
             finish_deadline: float | None = None
+            up_since = time.monotonic()
+            warned = 0
             while not self.stop.is_set():
+                if self._epoch is None:
+                    silent = time.monotonic() - up_since
+                    if silent >= (warned + 1) * self.no_market_s:
+                        warned += 1
+                        where = ", ".join(self.zenoh.connect) or "(peers on this host)"
+                        log.warning("no market heard after %.0f s (connecting to %s): is the "
+                                    "emulator running, and are the address and credentials "
+                                    "right?", silent, where)
+                        if self.exit_on_finish:
+                            self.stats.no_market = True
+                            break
                 if self.exit_on_finish and self.stats.finished:
                     # Transitions the trainer has not acknowledged yet are resent until it
                     # has (or for outbox_drain_s): none is lost to the end of the run.
@@ -403,8 +448,9 @@ class BidderService:
                     continue
                 assert self._core is not None
                 self._observe_last(state)
-                bid = self._core.act(state, tel,
-                                     sequence=state.interval_id * SEQUENCE_PER_INTERVAL)
+                bid = msgspec.structs.replace(
+                    self._core.act(state, tel, sequence=state.interval_id * SEQUENCE_PER_INTERVAL),
+                    participant=self._participant, instance=self._instance)
                 bid_pub.put(encode(bid))
                 self.stats.decide_s.append(time.perf_counter() - self._pending_since)
                 self.stats.bids_sent += 1
@@ -414,5 +460,6 @@ class BidderService:
             token.undeclare()
             for s in subs:
                 s.undeclare()
+        self.stats.bad_input.update(self._shed)
         log.info("bidder %s stopped: %d bids sent", agent, self.stats.bids_sent)
         return self.stats

@@ -9,6 +9,7 @@ and its unit.
 
 from __future__ import annotations
 
+import math
 from datetime import datetime
 from pathlib import Path
 from typing import Annotated, Literal
@@ -42,8 +43,29 @@ class ConfigError(ValueError):
     """A configuration that cannot be used, with the file and the reason."""
 
 
+NEM_FLOOR_AUD_PER_MWH = -1000.0
+"""The NEM's market floor price (unchanged since 2001): no offer is priced below it."""
+OFFER_PRICE_MAX_AUD_PER_MWH = 100_000.0
+"""No offer price above this (the NEM's cap has never reached a quarter of it): a number
+beyond it is a typo, not a price."""
+
+
+def _finite(value: object) -> bool:
+    if isinstance(value, float):
+        return math.isfinite(value)
+    if isinstance(value, tuple):
+        return all(_finite(v) for v in value)
+    return True
+
+
 class _Section(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    pass
+    def __post_init__(self) -> None:
+        """Every number finite (``.nan`` and ``.inf`` are YAML floats that would pass
+        every range and fail far later): sections with their own rules call this first."""
+        for name in self.__struct_fields__:
+            if not _finite(getattr(self, name)):
+                raise ValueError(f"{type(self).__name__}.{name} must be a finite number, not "
+                                 f"{getattr(self, name)!r}")
 
 
 class Offer(_Section):
@@ -51,7 +73,8 @@ class Offer(_Section):
 
     power_mw: PositiveFloat
     """Offered quantity, MW."""
-    price_aud_per_mwh: float
+    price_aud_per_mwh: Annotated[float, Meta(ge=NEM_FLOOR_AUD_PER_MWH,
+                                             le=OFFER_PRICE_MAX_AUD_PER_MWH)]
     """Offer price, $/MWh (within the market floor and cap)."""
 
 
@@ -70,10 +93,12 @@ class DataConfig(_Section):
     """Path of a dataset built by ``pricemaker data build``; None = the shipped one."""
 
     def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.start.tzinfo is not None or self.end.tzinfo is not None:
+            raise ValueError("data.start and data.end are NEM time (UTC+10, no daylight "
+                             "saving): give them without a zone, e.g. 2018-06-02T00:00:00")
         if self.end < self.start:
             raise ValueError(f"data.end ({self.end}) is before data.start ({self.start})")
-        if self.start.tzinfo is not None or self.end.tzinfo is not None:
-            raise ValueError("data.start and data.end are NEM time: give them without a zone")
 
 
 class FleetRule(_Section):
@@ -90,6 +115,11 @@ class FleetRule(_Section):
     """The share of registered capacity offered (wind and solar: their average output)."""
 
     def __post_init__(self) -> None:
+        super().__post_init__()
+        for _, price in self.bands:
+            if not NEM_FLOOR_AUD_PER_MWH <= price <= OFFER_PRICE_MAX_AUD_PER_MWH:
+                raise ValueError(f"fleet rule {self.fuel!r}: band price {price} outside "
+                                 f"[{NEM_FLOOR_AUD_PER_MWH}, {OFFER_PRICE_MAX_AUD_PER_MWH}]")
         total = sum(share for share, _ in self.bands)
         if not self.bands or abs(total - 1.0) > 1e-6:
             raise ValueError(f"fleet rule {self.fuel!r}: band shares sum to {total}, not 1")
@@ -123,6 +153,7 @@ class MarketConfig(_Section):
     where the clearing price is at or below its price)."""
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         if self.other_players == "fixed" and not self.offers:
             raise ValueError("market.offers is empty: the market needs at least one offer")
         if self.other_players in ("fleet", "history") and self.fleet is None:
@@ -133,11 +164,11 @@ class MarketConfig(_Section):
 class BatteryConfig(_Section):
     """The storage unit (the plant's physics and the bidder's model of it)."""
 
-    energy_capacity_mwh: PositiveFloat
-    """Maximum state of energy, MWh."""
-    max_discharge_mw: PositiveFloat
-    """Largest generation (discharge) power, MW."""
-    max_charge_mw: PositiveFloat
+    energy_capacity_mwh: Annotated[float, Meta(gt=0, le=1e6)]
+    """Maximum state of energy, MWh (at most 1 TWh: a larger number is a typo)."""
+    max_discharge_mw: Annotated[float, Meta(gt=0, le=1e5)]
+    """Largest generation (discharge) power, MW (at most 100 GW, twice the NEM's demand)."""
+    max_charge_mw: Annotated[float, Meta(gt=0, le=1e5)]
     """Largest consumption (charge) power, MW (a positive number)."""
     soe_min_mwh: NonNegativeFloat = 0.0
     """Minimum state of energy, MWh."""
@@ -149,6 +180,7 @@ class BatteryConfig(_Section):
     """State of energy at the start of the run, MWh."""
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         if self.soe_min_mwh >= self.energy_capacity_mwh:
             raise ValueError(f"battery.soe_min_mwh ({self.soe_min_mwh}) must be below "
                              f"battery.energy_capacity_mwh ({self.energy_capacity_mwh})")
@@ -353,6 +385,7 @@ class ServicesConfig(_Section):
     clock: ClockConfig = ClockConfig()
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         from gateway.keys import Keys, validate_id
 
         Keys(self.prefix, self.market_id)
@@ -368,8 +401,8 @@ class ScenarioConfig(_Section):
     market: MarketConfig
     battery: BatteryConfig
     mpc: MPCConfig = MPCConfig()
-    seed: int = 0
-    """The one seeding point of a run."""
+    seed: Annotated[int, Meta(ge=0, le=2**32 - 1)] = 0
+    """The one seeding point of a run (0 to 2^32 - 1: what numpy and gymnasium take)."""
     accounting: Literal["corrected", "faithful"] = "corrected"
     """``corrected``: the model as it should be. ``faithful``: the authors' code's
     accounting, to compare with their recorded figures (each step moves MW x 1 h of energy
@@ -388,6 +421,17 @@ class ScenarioConfig(_Section):
     def interval_hours(self) -> float:
         """Length of one interval, hours."""
         return self.data.resolution_min / 60.0
+
+    @property
+    def participant(self) -> str:
+        """Who a bidder is to the market: its battery, readable, and a fingerprint of what
+        the market and the bidder must agree on (data, market, battery, accounting)."""
+        import hashlib
+
+        b = self.battery
+        shared = msgspec.json.encode([self.data, self.market, self.battery, self.accounting])
+        return (f"{b.energy_capacity_mwh:g}MWh/{b.max_discharge_mw:g}MW/{b.max_charge_mw:g}MW/"
+                f"{hashlib.sha256(shared).hexdigest()[:8]}")
 
     @property
     def energy_hours(self) -> float:

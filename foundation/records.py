@@ -14,8 +14,10 @@ paper's own figures use other accountings; they are reported beside it, labelled
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import math
+import os
 import platform
 from collections import Counter
 from dataclasses import dataclass
@@ -27,8 +29,60 @@ import numpy as np
 
 from gateway.messages import Bid, BidInfo
 
-__all__ = ["INTERVAL_COLUMNS", "LEARNER_COLUMNS", "IntervalRecord", "Outcome", "daily_revenue",
-           "interval_record", "package_versions", "risk", "summarize", "write_intervals_csv", "write_records", "write_summary"]
+__all__ = ["INTERVAL_COLUMNS", "JOURNAL", "LEARNER_COLUMNS", "IntervalRecord", "JournalError",
+           "Outcome", "append_record", "atomic_write", "daily_revenue", "interval_record",
+           "package_versions", "read_journal", "risk", "summarize", "write_intervals_csv",
+           "write_records", "write_summary"]
+
+JOURNAL = "intervals.journal.jsonl"
+"""The emulator's journal: one JSON line per cleared interval, flushed as it is cleared
+(``kill -9`` loses at most the interval in flight); ``--resume`` continues from it."""
+
+
+class JournalError(ValueError):
+    """A journal that cannot be resumed from (the line and the reason)."""
+
+
+def append_record(f, record: IntervalRecord) -> None:
+    """One journal line (floats exactly, NaN as NaN), flushed to the OS."""
+    row = dataclasses.asdict(record)
+    row["violation_kinds"] = list(record.violation_kinds)
+    f.write(json.dumps(row) + "\n")
+    f.flush()
+
+
+def read_journal(path: Path) -> list[IntervalRecord]:
+    """The records of a journal. A last line cut short (the interval in flight at a
+    crash) is dropped; any other unreadable line is a :class:`JournalError`."""
+    lines = path.read_text().split("\n")
+    records = []
+    for i, line in enumerate(lines, 1):
+        if not line:
+            continue
+        try:
+            row = json.loads(line)
+            row["violation_kinds"] = tuple(row["violation_kinds"])
+            records.append(IntervalRecord(**row))
+        except (ValueError, TypeError, KeyError) as exc:
+            if i == len(lines):  # no newline after it: the write was cut
+                break
+            raise JournalError(f"{path} line {i}: {exc}") from exc
+    return records
+
+
+def atomic_write(path: Path, write) -> None:
+    """``write(file)`` into a temporary name beside ``path``, then rename: a failed write
+    (a full disk, a crash) never leaves a ``path`` that looks complete."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    try:
+        with tmp.open("w", newline="") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
 
 INTERVAL_COLUMNS = (
     "interval_end",
@@ -146,11 +200,14 @@ def _cell(value: object) -> object:
 def write_intervals_csv(path: Path, records: list[IntervalRecord]) -> None:
     learner = any(r.policy_version is not None for r in records)
     columns = INTERVAL_COLUMNS + (LEARNER_COLUMNS if learner else ())
-    with path.open("w", newline="") as f:
+
+    def write(f) -> None:
         w = csv.writer(f)
         w.writerow(columns)
         for r in records:
             w.writerow([_cell(getattr(r, c)) for c in columns])
+
+    atomic_write(path, write)
 
 
 def package_versions() -> dict[str, str]:
@@ -270,7 +327,7 @@ def risk(records: list[IntervalRecord], interval_hours: float,
 
 
 def write_summary(path: Path, summary: dict[str, object]) -> None:
-    path.write_text(json.dumps(summary, indent=2) + "\n")
+    atomic_write(path, lambda f: f.write(json.dumps(summary, indent=2) + "\n"))
 
 
 def write_records(out_dir: Path, records: list[IntervalRecord], summary: dict[str, object]) -> None:

@@ -16,12 +16,19 @@ restarted market and a gap in what it received.
 
 from __future__ import annotations
 
+import math
 from typing import Literal, TypeVar
 
 import msgspec
 
 __all__ = [
+    "DEFAULT_MAX_PAYLOAD_BYTES",
+    "MAX_INT",
+    "MAX_PAYLOAD_BYTES",
+    "MAX_TEXT_CHARS",
+    "MAX_VERSION",
     "SCHEMA_VERSION",
+    "SEQUENCE_PER_INTERVAL",
     "Bid",
     "BidInfo",
     "Clearing",
@@ -39,6 +46,7 @@ __all__ = [
     "TransitionAck",
     "decode",
     "encode",
+    "too_large",
 ]
 
 SCHEMA_VERSION = 1
@@ -137,6 +145,14 @@ class Bid(_Message):
     """The epoch of the MarketState this bid answers."""
     abstain: bool = False
     info: BidInfo | None = None
+    participant: str = ""
+    """The bidder's battery and scenario (:attr:`foundation.config.ScenarioConfig.participant`,
+    e.g. ``1029MWh/300MW/300MW/3f2a9c1e``): the market refuses a bid whose battery or
+    scenario differs from its own (``participant_mismatch``). Empty: not stated (a
+    scripted client), not checked."""
+    instance: str = ""
+    """The bidding process (random at its start): two processes bidding for one agent's
+    interval are reported."""
 
 
 class Clearing(_Message):
@@ -275,6 +291,12 @@ class PolicyWeights(_Message):
     """The market epoch the learner last learned from ("" before any)."""
     safetensors: bytes
     sha256: str
+    """SHA-256 of the agent id, version, epoch, ``sharing_agents`` and the safetensors
+    bytes (:func:`trainer.weights.weights_digest`): a replayed payload with another
+    version fails it."""
+    sharing_agents: int = 1
+    """How many agents' transitions this policy learns from (its version moves by at most
+    this per transition of any one of them)."""
 
 
 class TrainingMetrics(_Message):
@@ -338,8 +360,95 @@ def encode(message: _Message) -> bytes:
     return _ENCODER.encode(message)
 
 
+MAX_PAYLOAD_BYTES: dict[type, int] = {
+    Bid: 16 * 1024,  # a bid with its diagnostics is under 1 KiB
+    Transition: 64 * 1024,
+    MeritOrder: 4 * 1024 * 1024,  # a history market's fleet has thousands of steps
+    PolicyWeights: 64 * 1024 * 1024,
+}
+"""The largest payload of each type a receiver decodes (larger ones are shed unread:
+:func:`too_large`); a type not named here: :data:`DEFAULT_MAX_PAYLOAD_BYTES`."""
+DEFAULT_MAX_PAYLOAD_BYTES = 256 * 1024
+MAX_TEXT_CHARS = 256
+"""The longest identifier or name a message may carry (ids, epochs, times, sources;
+:class:`ErrorReport`'s reason excepted, which its sender shortens)."""
+MAX_INT = 2 ** 53
+"""The largest integer magnitude on the wire: what every JSON client holds exactly."""
+MAX_VERSION = 10 ** 8
+"""The largest policy version: transitions learned from (a century of 30-second
+intervals); a larger one cannot come from a trainer."""
+SEQUENCE_PER_INTERVAL = 1000
+"""A bid's sequence number is ``interval_id x this + revision`` (revision 0-999): it
+increases within an epoch, a restarted bidder recomputes it, and the market refuses a
+number its interval cannot have (``sequence_out_of_range``), so that no single message
+can make every later real bid look stale."""
+
+# Fields whose text is free (bounded by their sender, not by MAX_TEXT_CHARS).
+_FREE_TEXT = {"reason", "violations_before_shield", "status", "sha256"}
+
+
+def too_large(payload_bytes: int, type_: type) -> str | None:
+    """Why a payload of this size is not decoded as ``type_`` (None: it may be)."""
+    limit = MAX_PAYLOAD_BYTES.get(type_, DEFAULT_MAX_PAYLOAD_BYTES)
+    if payload_bytes > limit:
+        return f"{payload_bytes} bytes, more than the {limit} a {type_.__name__} may have"
+    return None
+
+
+def _check_values(msg: msgspec.Struct, where: str = "") -> None:
+    """Every number finite and within :data:`MAX_INT`, every id within
+    :data:`MAX_TEXT_CHARS`, nested messages too; :class:`MessageError` names the field."""
+    for name in msg.__struct_fields__:
+        value = getattr(msg, name)
+        field = f"{where}{name}"
+        if isinstance(value, bool) or value is None:
+            continue
+        if isinstance(value, float):
+            if not math.isfinite(value):
+                raise MessageError(f"{field} is not finite ({value})")
+        elif isinstance(value, int):
+            if not -MAX_INT <= value <= MAX_INT:
+                raise MessageError(f"{field} is out of range (|x| > 2^53)")
+        elif isinstance(value, str):
+            if len(value) > MAX_TEXT_CHARS and name not in _FREE_TEXT:
+                raise MessageError(f"{field} has {len(value)} characters, more than "
+                                   f"{MAX_TEXT_CHARS}")
+        elif isinstance(value, tuple):
+            if value and isinstance(value[0], float) and not all(map(math.isfinite, value)):
+                raise MessageError(f"{field} holds a value that is not finite")
+        elif isinstance(value, msgspec.Struct):
+            _check_values(value, f"{field}.")
+
+
+def _check_ranges(msg: _Message) -> None:
+    """What each type's fields may be beyond finite: one place per message type."""
+    if isinstance(msg, Bid):
+        if msg.interval_id < 0:
+            raise MessageError(f"interval_id {msg.interval_id} is negative")
+        if msg.sequence < 0:
+            raise MessageError(f"sequence {msg.sequence} is negative")
+    elif isinstance(msg, PolicyWeights):
+        if not 0 <= msg.version <= MAX_VERSION:
+            raise MessageError(f"version {msg.version} outside [0, {MAX_VERSION}]")
+        if msg.sharing_agents < 1:
+            raise MessageError(f"sharing_agents {msg.sharing_agents} is below 1")
+    elif isinstance(msg, Telemetry):
+        if msg.max_discharge_mw < 0 or msg.max_charge_mw < 0 or msg.soe_min_mwh > msg.soe_max_mwh:
+            raise MessageError("telemetry limits are inconsistent (negative power limits, "
+                               "or minimum above maximum state of energy)")
+    elif isinstance(msg, MarketState):
+        if msg.interval_hours <= 0 or msg.steps_per_day <= 0 or \
+                msg.price_floor_aud_per_mwh > msg.price_cap_aud_per_mwh:
+            raise MessageError("market state is inconsistent (interval length or steps per "
+                               "day not positive, or floor above cap)")
+
+
 def decode(payload: bytes | bytearray | memoryview, type_: type[M]) -> M:
-    """Decode and validate a payload as ``type_``; :class:`MessageError` says why not."""
+    """Decode and validate a payload as ``type_``; :class:`MessageError` says why not.
+
+    Beyond the schema, every number must be finite and within range, and each type's
+    own rules hold (:func:`_check_ranges`): a peer cannot hand a service a NaN, an
+    infinity (JSON's ``1e999``) or a number no sender could have produced."""
     dec = _DECODERS.get(type_)
     if dec is None:
         dec = _DECODERS[type_] = msgspec.json.Decoder(type_)
@@ -350,4 +459,6 @@ def decode(payload: bytes | bytearray | memoryview, type_: type[M]) -> M:
     if msg.schema_version != SCHEMA_VERSION:
         raise MessageError(f"{type_.__name__} schema_version {msg.schema_version}, "
                            f"this build speaks {SCHEMA_VERSION}")
+    _check_values(msg)
+    _check_ranges(msg)
     return msg

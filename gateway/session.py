@@ -116,7 +116,29 @@ def open_session(cfg: ZenohConfig):  # -> zenoh.Session
         raise
     except Exception as exc:
         raise SessionError(f"cannot open a Zenoh {cfg.mode} session "
-                           f"(listen {list(cfg.listen)}, connect {list(cfg.connect)}): {exc}") from exc
+                           f"(listen {list(cfg.listen)}, connect {list(cfg.connect)}): "
+                           f"{_why_not(cfg) or exc}") from exc
+
+
+def _why_not(cfg: ZenohConfig) -> str | None:
+    """Tell "nothing listens there" from "something listens but refused us" (a wrong
+    password reads like no router to Zenoh): a plain TCP connect to each endpoint."""
+    reasons = []
+    for ep in cfg.connect:
+        proto, _, addr = ep.partition("/")
+        host, _, port = addr.rpartition(":")
+        if proto != "tcp" or not port.isdigit():
+            continue
+        try:
+            with socket.create_connection((host.strip("[]"), int(port)), timeout=1.0):
+                pass
+        except OSError:
+            reasons.append(f"nothing listens at {ep}")
+            continue
+        reasons.append(f"something listens at {ep} but refused this session: "
+                       + ("wrong user or password?" if cfg.user is not None else
+                          "does it need credentials (--user, --password-file)?"))
+    return "; ".join(reasons) or None
 
 
 @dataclass(frozen=True)

@@ -165,6 +165,19 @@ class MarketEnv(gym.Env):
                                 price_aud_per_mwh=info.shadow_price_aud_per_mwh,
                                 power_mw=info.shadow_power_mw))
 
+    def resume_at(self, interval_id: int, soe_mwh: float, last_price_aud_per_mwh: float | None
+                  ) -> None:
+        """Continue a run from its journal: at ``interval_id`` with the plant's state of
+        energy after the interval before (the scenario's forecasts depend on the interval
+        alone, so nothing else carries over; the faithful accounting's clip counters
+        restart at zero)."""
+        if not 0 <= interval_id <= self.scenario.n_intervals:
+            raise ValueError(f"cannot resume at interval {interval_id}: the run has "
+                             f"{self.scenario.n_intervals}")
+        self._t = interval_id
+        self._plant.soe_mwh = float(soe_mwh)
+        self._last_price = last_price_aud_per_mwh
+
     def step_bid(self, bid: Bid | None) -> IntervalOutcome:
         """Clear interval ``interval_id`` with ``bid`` and advance."""
         if self.done:

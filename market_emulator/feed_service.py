@@ -184,6 +184,7 @@ class FeedService(EmulatorService):
     # ------------------------------------------------------------ run
     def run(self) -> FeedSummary:  # noqa: C901 - the loop reads best in one piece
         cfg, k, agent = self.config, self.keys, self.agent_id
+        self._energy_hours = self.hours
         self.out_dir.mkdir(parents=True, exist_ok=True)
         state = self._load_state()
         plant = BatteryPlant.from_config(cfg.battery, self.hours)
@@ -196,7 +197,11 @@ class FeedService(EmulatorService):
             plant.soe_mwh = float(state["soe_mwh"])
             revenue = float(state["shadow_revenue_aud"])
             self.summary.resumed_from = state["last_end"]
+            # The counts cover the whole intervals.csv, not just this process's part.
+            for name in ("intervals", "cleared", "bids"):
+                setattr(self.summary, name, int(state.get(name, 0)))
             log.info("feed: resuming after %s (state of energy %.3f MWh)", last, plant.soe_mwh)
+        settled_before = self.summary.intervals  # --max-intervals counts this process's
         seq = IntervalSequencer(self.resolution_min,
                                 max_fill_intervals=self.feed_cfg.max_fill_intervals,
                                 last_published=last)
@@ -271,7 +276,8 @@ class FeedService(EmulatorService):
             t0 = self._now()
             published = 0
             while not self.stop.is_set():
-                if self.max_intervals is not None and self.summary.intervals >= self.max_intervals:
+                if self.max_intervals is not None and \
+                        self.summary.intervals - settled_before >= self.max_intervals:
                     break
                 if not ready:
                     if ended:
@@ -311,6 +317,7 @@ class FeedService(EmulatorService):
                 self._publish(pubs["telemetry"], k.telemetry(agent), tel)
                 self._publish(pubs["state"], k.state, st)
                 self._published_at = self._now()
+                self._gate = (st, tel)
                 n_timed = len(self.state_to_bid_s)
                 have = bool(ready) and ready[0].interval_end <= end
                 if self.live and not have:
@@ -386,7 +393,8 @@ class FeedService(EmulatorService):
                 next_t = t + 1
                 self._save_state({"first_end": first_end.isoformat(), "last_end": last.isoformat(),
                                   "soe_mwh": plant.soe_mwh, "shadow_revenue_aud": revenue,
-                                  "epoch": self.epoch})
+                                  "epoch": self.epoch, "intervals": self.summary.intervals,
+                                  "cleared": self.summary.cleared, "bids": self.summary.bids})
                 if not lockstep and not self.live:
                     pause = t0 + published * window_s - self._now()
                     if pause > 0:
@@ -511,6 +519,8 @@ class FeedService(EmulatorService):
                 "epoch": self.epoch,
                 "bids_received": self.bids_received,
                 "bids_rejected": dict(sorted(self.rejected.items())),
+                "samples_shed": dict(self.shed),
+                "error_reports_suppressed": self.error_reports_suppressed,
             },
             "wall_time_s": wall_s,
         }

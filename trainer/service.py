@@ -26,6 +26,8 @@ from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from safetensors import SafetensorError
+
 from foundation.config import ScenarioConfig
 from gateway.keys import Keys
 from gateway.messages import (
@@ -35,6 +37,7 @@ from gateway.messages import (
     TransitionAck,
     decode,
     encode,
+    too_large,
 )
 from gateway.session import QOS, ZenohConfig, open_session
 from trainer.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
@@ -53,6 +56,7 @@ class TrainerStats:
     rejected: Counter[str] = field(default_factory=Counter)
     resumed_version: int | None = None
     update_s: list[float] = field(default_factory=list)
+    checkpoint_errors: int = 0
 
 
 @dataclass
@@ -96,6 +100,18 @@ class TrainerService:
         self._inbox: queue.Queue[tuple[str, bytes]] = queue.Queue(100_000)
         self._latest: dict[str, bytes] = {}
         self._lock = threading.Lock()
+        self._shed: Counter[str] = Counter()
+
+    def _offer(self, agent: str, sample) -> None:
+        """Zenoh's callback: never blocks; an oversized transition or a full inbox is shed
+        and counted (the bidder resends what is not acknowledged)."""
+        if too_large(len(sample.payload), Transition):
+            self._shed["oversize"] += 1
+            return
+        try:
+            self._inbox.put_nowait((agent, sample.payload.to_bytes()))
+        except queue.Full:
+            self._shed["inbox_full"] += 1
 
     def _on_query(self, query) -> None:
         key = str(query.key_expr)
@@ -134,15 +150,15 @@ class TrainerService:
                         session.declare_publisher(k.metrics(a),
                                                   **QOS["metrics"].publisher_kwargs()))
                     for a in self.agents}
-            subs = [session.declare_subscriber(
-                k.transition(a), lambda s, a=a: self._inbox.put((a, s.payload.to_bytes())))
-                for a in self.agents]
+            subs = [session.declare_subscriber(k.transition(a), lambda s, a=a: self._offer(a, s))
+                    for a in self.agents]
             queryables = [session.declare_queryable(k.policy(a), self._on_query)
                           for a in self.agents]
 
             def publish(pol: _Policy) -> None:
                 for a in pol.agents:
-                    payload = encode(encode_weights(pol.learner, a, pol.epoch))
+                    payload = encode(encode_weights(pol.learner, a, pol.epoch,
+                                                    len(pol.agents)))
                     with self._lock:
                         self._latest[k.policy(a)] = payload
                     pubs[a][0].put(payload)
@@ -155,7 +171,16 @@ class TrainerService:
 
             def checkpoint(pol: _Policy) -> None:
                 if pol.checkpoint is not None:
-                    save_checkpoint(pol.checkpoint, pol.learner, pol.learned)
+                    try:
+                        save_checkpoint(pol.checkpoint, pol.learner, pol.learned)
+                    except (OSError, SafetensorError) as exc:
+                        # A full disk: keep learning; acknowledge nothing not yet durable
+                        # (the bidder keeps resending it), and try again later.
+                        self.stats.checkpoint_errors += 1
+                        log.error("checkpoint %s failed (%s): transitions stay "
+                                  "unacknowledged", pol.checkpoint, exc)
+                        pol.last_checkpoint = time.monotonic()
+                        return
                 ack(pol, pol.unacked)
                 pol.unacked.clear()
                 pol.last_checkpoint = time.monotonic()
@@ -220,4 +245,5 @@ class TrainerService:
                 q.undeclare()
             for sub in subs:
                 sub.undeclare()
+        self.stats.rejected.update(self._shed)
         return self.stats

@@ -1,8 +1,12 @@
 """Policy weights on the wire: safetensors bytes with a SHA-256, validated before use.
 
 A payload anyone on the network can publish must not be able to run code, so weights
-are never pickled: safetensors holds named tensors and nothing else. The bidder's
-:class:`PolicyHolder` accepts a payload only if its checksum matches, it parses, it has
+are never pickled: safetensors holds named tensors and nothing else. The checksum
+(:func:`weights_digest`) covers the agent, the version, the epoch and the number of
+agents sharing the policy as well as the bytes, so a genuine payload replayed with
+another version is refused. (A SHA-256 is not a signature: a peer that computes its own
+is kept out by the access-control router, which lets only the trainer publish weights.)
+The bidder's :class:`PolicyHolder` accepts a payload only if its checksum matches, it parses, it has
 exactly the expected tensor names, shapes and dtypes, every value is finite, it is for
 this agent, and its version is newer than the one held. Anything else raises
 :class:`WeightsError` with the reason, and the last good weights stay.
@@ -29,7 +33,7 @@ from trainer.supervised_ac import (
 )
 
 __all__ = ["PolicyHolder", "WeightsError", "encode_weights", "learner_policy_tensors",
-           "policy_tensors"]
+           "policy_tensors", "weights_digest"]
 
 
 class WeightsError(ValueError):
@@ -56,11 +60,21 @@ def learner_policy_tensors(learner: SupervisedAC | ResidualLearner) -> dict[str,
     return policy_tensors(learner.norm, learner.actor_net)
 
 
+def weights_digest(agent_id: str, version: int, epoch: str, sharing_agents: int,
+                   blob: bytes) -> str:
+    """The SHA-256 a :class:`PolicyWeights` carries: of its header and its bytes."""
+    h = hashlib.sha256(f"{agent_id}\n{version}\n{epoch}\n{sharing_agents}\n".encode())
+    h.update(blob)
+    return h.hexdigest()
+
+
 def encode_weights(learner: SupervisedAC | ResidualLearner, agent_id: str,
-                   epoch: str) -> PolicyWeights:
+                   epoch: str, sharing_agents: int = 1) -> PolicyWeights:
     blob = st_save(learner_policy_tensors(learner))
     return PolicyWeights(agent_id=agent_id, version=learner.version, epoch=epoch,
-                         safetensors=blob, sha256=hashlib.sha256(blob).hexdigest())
+                         safetensors=blob, sharing_agents=sharing_agents,
+                         sha256=weights_digest(agent_id, learner.version, epoch,
+                                               sharing_agents, blob))
 
 
 class PolicyHolder:
@@ -98,8 +112,10 @@ class PolicyHolder:
         if self.has_weights and msg.version <= self.version:
             raise WeightsError("stale", f"version {msg.version} is not newer than "
                                         f"{self.version}")
-        if hashlib.sha256(msg.safetensors).hexdigest() != msg.sha256:
-            raise WeightsError("checksum", "the SHA-256 of the payload does not match")
+        if weights_digest(msg.agent_id, msg.version, msg.epoch, msg.sharing_agents,
+                          msg.safetensors) != msg.sha256:
+            raise WeightsError("checksum", "the SHA-256 of the header and payload does not "
+                                           "match (altered, or replayed with another version)")
         try:
             tensors = st_load(msg.safetensors)
         except (SafetensorError, ValueError) as exc:

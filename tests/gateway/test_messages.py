@@ -99,3 +99,39 @@ def _with(msg, **changes):
     import msgspec
 
     return msgspec.structs.replace(msg, **changes)
+
+
+BID = b'{"agent_id": "battery", "interval_id": 3, "price_aud_per_mwh": %s, "power_mw": %s, ' \
+      b'"sequence": %s, "epoch": "e1"}'
+
+
+@pytest.mark.parametrize("price, power, sequence, match", [
+    (b"1e999", b"10", b"3000", "price_aud_per_mwh"),  # JSON's infinity
+    (b"72", b"-1e999", b"3000", "power_mw"),
+    (b"72", b"10", b"-1", "sequence -1 is negative"),
+    (b"72", b"10", b"1" + b"0" * 30, "sequence is out of range|Integer value out of range"),
+    (b"72", b"10", b"9007199254740993", "sequence is out of range"),
+])
+def test_numbers_no_sender_can_mean_are_refused_with_the_field(price, power, sequence,
+                                                               match) -> None:
+    with pytest.raises(MessageError, match=match):
+        decode(BID % (price, power, sequence), Bid)
+    assert decode(BID % (b"72", b"10", b"3000"), Bid).sequence == 3000  # the control
+
+
+def test_a_huge_id_or_a_non_finite_forecast_is_refused() -> None:
+    bid = json.loads(encode(EXAMPLES[1]))
+    bid["agent_id"] = "x" * 10_000
+    with pytest.raises(MessageError, match="agent_id has 10000 characters"):
+        decode(json.dumps(bid).encode(), Bid)
+    state = encode(STATE).replace(b"-30.25", b"1e999")
+    with pytest.raises(MessageError, match="price_forecast_aud_per_mwh"):
+        decode(state, MarketState)
+
+
+def test_payload_size_limits_are_per_type() -> None:
+    from gateway.messages import PolicyWeights, too_large
+
+    assert too_large(1_000, Bid) is None
+    assert "more than the 16384 a Bid may have" in too_large(10_000_000, Bid)
+    assert too_large(10_000_000, PolicyWeights) is None

@@ -23,6 +23,13 @@ def _creds() -> dict[str, str]:
                 (ZENOH_DIR / "credentials.txt").read_text().split())
 
 
+def _password_file(tmp_path, user: str):
+    """The user's password in a file (a password on the command line shows in `ps`)."""
+    path = tmp_path / f"{user}.password"
+    path.write_text(_creds()[user] + "\n")
+    return path
+
+
 @pytest.fixture
 def acl_router(tmp_path):
     ep = f"tcp/127.0.0.1:{free_tcp_port()}"
@@ -44,8 +51,14 @@ def _client(ep: str, user: str | None, password: str | None = None) -> ZenohConf
 @pytest.mark.parametrize("user, password", [(None, None), ("bidder-battery", "wrong"),
                                             ("nobody", "x")])
 def test_no_session_without_valid_credentials(acl_router, user, password) -> None:
-    with pytest.raises(SessionError, match="cannot open"):
+    """Refused, and the reason tells a refusal from an address where nothing listens."""
+    says = ("does it need credentials" if user is None else "wrong user or password")
+    with pytest.raises(SessionError, match=f"cannot open.*refused this session: {says}"):
         with open_session(_client(acl_router, user, password)):
+            pass
+    nowhere = f"tcp/127.0.0.1:{free_tcp_port()}"
+    with pytest.raises(SessionError, match=f"nothing listens at {nowhere}"):
+        with open_session(_client(nowhere, user, password)):
             pass
 
 
@@ -54,10 +67,10 @@ def test_only_the_agents_bidder_gets_a_bid_accepted(acl_router, tmp_path) -> Non
     with a bid on agent battery's key before the real bidder can: the router drops them
     all, so the run equals the in-process one and the market never saw a foreign bid."""
     cfg = write_config(tmp_path, end="2018-06-04T00:00:00")  # 97 intervals
-    creds = _creds()
     emu = start("emulator", tmp_path, "emulator", "--config", str(cfg), "--out",
                 str(tmp_path / "out"), "--no-figures", "--mode", "client", "--connect",
-                acl_router, "--user", "emulator", "--password", creds["emulator"])
+                acl_router, "--user", "emulator", "--password-file",
+                str(_password_file(tmp_path, "emulator")))
     with open_session(_client(acl_router, "viewer")) as session:
         states: queue.Queue = queue.Queue()
         session.declare_subscriber(KEYS.state, lambda s: states.put(s.payload.to_bytes()))
@@ -80,7 +93,7 @@ def test_only_the_agents_bidder_gets_a_bid_accepted(acl_router, tmp_path) -> Non
         worker.start()
         bidder = start("bidder", tmp_path, "bidder", "--config", str(cfg), "--exit-on-finish",
                        "--mode", "client", "--connect", acl_router, "--user", "bidder-battery",
-                       "--password", creds["bidder-battery"])
+                       "--password-file", str(_password_file(tmp_path, "bidder-battery")))
         assert emu.wait(120) == 0, emu.output()
         assert bidder.wait(30) == 0, bidder.output()
         done.set()
@@ -113,7 +126,7 @@ def test_without_acl_the_forged_bids_would_count(tmp_path) -> None:
                 st = decode(states.get(timeout=30), MarketState)
                 pub.put(encode(Bid(agent_id="battery", interval_id=st.interval_id,
                                    price_aud_per_mwh=st.price_cap_aud_per_mwh, power_mw=-300.0,
-                                   sequence=st.interval_id, epoch=st.epoch)))
+                                   sequence=st.interval_id * 1000, epoch=st.epoch)))
             assert emu.wait(60) == 0, emu.output()
     finally:
         router.stop()

@@ -159,12 +159,13 @@ def test_bad_weights_are_rejected_by_a_running_bidder(tmp_path) -> None:
         sent = {"non_finite": 0, "shape": 0, "checksum": 0, "unreadable": 0, "stale": 0}
 
         def payload(tensors, version, sha=None) -> bytes:
-            import hashlib
+            from trainer.weights import weights_digest
 
             blob = tensors if isinstance(tensors, bytes) else st_save(tensors)
             return encode(PolicyWeights(agent_id="battery", version=version, epoch="x",
                                         safetensors=blob,
-                                        sha256=sha or hashlib.sha256(blob).hexdigest()))
+                                        sha256=sha or weights_digest("battery", version, "x",
+                                                                     1, blob)))
 
         def attack() -> None:
             while not done.is_set():

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import hashlib
-
 import msgspec
 import pytest
 import torch
@@ -14,7 +12,13 @@ from gateway.messages import PolicyWeights, decode, encode
 from tests.trainer.test_supervised_ac import transition
 from trainer.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from trainer.supervised_ac import SupervisedAC
-from trainer.weights import PolicyHolder, WeightsError, encode_weights, policy_tensors
+from trainer.weights import (
+    PolicyHolder,
+    WeightsError,
+    encode_weights,
+    policy_tensors,
+    weights_digest,
+)
 
 CFG = SupervisedACConfig()
 OBS = torch.tensor([70.0, 60.0, 500.0, 3.0, 1300.0], dtype=torch.float64)
@@ -29,7 +33,7 @@ def learner(version: int = 5) -> SupervisedAC:
 
 def signed(blob: bytes, version: int, agent: str = "battery") -> PolicyWeights:
     return PolicyWeights(agent_id=agent, version=version, epoch="e", safetensors=blob,
-                         sha256=hashlib.sha256(blob).hexdigest())
+                         sha256=weights_digest(agent, version, "e", 1, blob))
 
 
 def test_good_weights_cross_the_wire_and_act_alike() -> None:
@@ -39,6 +43,38 @@ def test_good_weights_cross_the_wire_and_act_alike() -> None:
     holder.load(msg)
     assert holder.version == 5 and holder.has_weights
     assert torch.equal(holder.actor_mean(OBS), ac.actor_mean(OBS))
+
+
+@pytest.mark.parametrize("version", [6, 10**6, 10**8])
+def test_a_genuine_payload_replayed_with_another_version_is_refused(version) -> None:
+    """The checksum covers the version: a real trainer's weights, replayed with a higher
+    version (which would make every later real update look stale), fail it, and the
+    bidder keeps acting on, and moving on from, the real ones."""
+    ac = learner(5)
+    genuine = encode_weights(ac, "battery", "e")
+    holder = PolicyHolder(CFG, "battery")
+    holder.load(genuine)
+    replayed = msgspec.structs.replace(genuine, version=version)
+    with pytest.raises(WeightsError) as exc:
+        holder.load(decode(encode(replayed), PolicyWeights))
+    assert exc.value.kind == "checksum" and holder.version == 5
+    ac.learn(transition(1.0))
+    holder.load(decode(encode(encode_weights(ac, "battery", "e")), PolicyWeights))
+    assert holder.version == 6
+
+
+def test_a_version_no_trainer_can_have_is_refused_on_the_wire() -> None:
+    """A version beyond MAX_VERSION (more transitions than a century of intervals) is not
+    a PolicyWeights at all."""
+    from gateway.messages import MAX_VERSION, MessageError
+
+    blob = st_save(policy_tensors(learner(0).norm, learner(0).actor_net))
+    for version in (MAX_VERSION + 1, 10**30, -1):
+        msg = encode(PolicyWeights(agent_id="battery", version=version, epoch="e",
+                                   safetensors=blob,
+                                   sha256=weights_digest("battery", version, "e", 1, blob)))
+        with pytest.raises(MessageError, match="version"):
+            decode(msg, PolicyWeights)
 
 
 def _tampered(kind: str) -> PolicyWeights:
