@@ -7,7 +7,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 RUN_DIR ?= runs/paper
 
-.PHONY: run test test-browser test-slow bench beyond uncertainty data clean
+.PHONY: run test test-browser test-slow bench soak beyond uncertainty data clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -20,7 +20,7 @@ $(STAMP): pyproject.toml | $(BIN)/python
 	touch $(STAMP)
 
 run: $(STAMP)
-	$(BIN)/pricemaker run --config configs/paper.yaml --out $(RUN_DIR)
+	$(BIN)/pricemaker run --config configs/paper.yaml --out $(RUN_DIR) --overwrite
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -n 2
@@ -41,6 +41,10 @@ test-slow: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_foundation.py
 	$(BIN)/python benchmarks/bench_services.py
+
+# A hostile flood beside the running loop, alternated with clean runs (a few minutes).
+soak: $(STAMP)
+	$(BIN)/python benchmarks/bench_soak.py
 
 # Beyond the paper (README, docs/beyond.md): the decomposition from the secant MPC to the
 # oracle, every controller over 3 seeds with the report (three processes each), the

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import msgspec
 
-from foundation.config import ScenarioConfig
+from foundation.config import ConfigError, ScenarioConfig
 from pricemaker.report import spread
 
 __all__ = ["heldout", "split_config"]
@@ -44,7 +44,8 @@ POLICY = ("supervised_ac", "supervised_ac_pm", "residual_ac")
 def split_config(config: ScenarioConfig, split: datetime) -> tuple[ScenarioConfig, ScenarioConfig]:
     """The training span (start .. split) and the test span (the interval after split .. end)."""
     if not config.data.start < split < config.data.end:
-        raise ValueError(f"split {split} must fall inside {config.data.start} .. {config.data.end}")
+        raise ConfigError(f"--split {split} must fall inside the scenario's span "
+                          f"({config.data.start} .. {config.data.end})")
     step = timedelta(minutes=config.data.resolution_min)
     data = config.data
     train = msgspec.structs.replace(config, data=msgspec.structs.replace(data, end=split))

@@ -99,7 +99,7 @@ def run_loop(config: Path, controllers: Sequence[str], out_dir: Path, *,
                 "--connect", endpoint, *to_view, "--checkpoint", str(out / "trainer.ckpt")))
             connects += ["--connect", trainer_ep]
         emu = start("emulator", _cli(
-            *flags, "emulator", *common, "--controller", name, "--out", str(out),
+            *flags, "emulator", *common, "--controller", name, "--out", str(out), "--overwrite",
             "--listen", endpoint, *to_view, *([] if figures else ["--no-figures"])))
         bid = start("bidder", _cli(
             *flags, "bidder", *common, "--controller", name, *connects, "--exit-on-finish"))

@@ -76,3 +76,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except BrokenPipeError:  # output piped into `head` and the like: not an error
         sys.stderr.close()
         return 0
+    except OSError as exc:  # a full disk, a directory that went away: the reason, no traceback
+        where = f" {exc.filename}" if exc.filename else ""
+        print(f"pricemaker: error:{where} {exc.strerror or exc}", file=sys.stderr)
+        return 1

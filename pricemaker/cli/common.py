@@ -4,6 +4,8 @@
 from __future__ import annotations
 
 import argparse
+import math
+import os
 from datetime import datetime
 from pathlib import Path
 
@@ -11,13 +13,35 @@ import msgspec
 
 from foundation.config import ConfigError, ScenarioConfig, load_config
 
-__all__ = ["add_clock_args", "add_network_args", "add_rerun_args", "peak_rss_mb",
-           "service_config"]
+__all__ = ["add_clock_args", "add_credential_args", "add_network_args", "add_rerun_args",
+           "non_negative_float", "non_negative_int", "password",
+           "peak_rss_mb", "positive_float", "positive_int", "service_config"]
+
+
+def _number(kind: type, test, what: str):
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+        if not (math.isfinite(value) and test(value)):
+            raise argparse.ArgumentTypeError(f"{text!r} must be {what}")
+        return value
+    parse.__name__ = what  # argparse names the type in its message
+    return parse
+
+
+positive_int = _number(int, lambda v: v >= 1, "a whole number of at least 1")
+non_negative_int = _number(int, lambda v: 0 <= v < 2**32, "a whole number from 0 to 2^32 - 1")
+positive_float = _number(float, lambda v: v > 0, "a positive number")
+non_negative_float = _number(float, lambda v: v >= 0, "zero or a positive number")
 
 
 def add_network_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", required=True, type=Path)
-    p.add_argument("--controller", default="mpc")
+    from bidder.registry import CONTROLLERS
+
+    p.add_argument("--controller", default="mpc", choices=CONTROLLERS)
     p.add_argument("--accounting", choices=("corrected", "faithful"), default=None)
     p.add_argument("--mode", choices=("peer", "client", "router"), default=None,
                    help="Zenoh mode (default: the config's, peer)")
@@ -25,18 +49,55 @@ def add_network_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--connect", action="append", help="Zenoh endpoint to connect to (repeatable)")
     p.add_argument("--zenoh-config", type=Path, default=None,
                    help="Zenoh JSON5 file (authentication, access control)")
-    p.add_argument("--user", default=None, help="Zenoh user (user-password authentication)")
-    p.add_argument("--password", default=None)
-    p.add_argument("--lease-ms", type=int, default=None)
-    p.add_argument("--seed", type=int, default=None, help="override the config's seed")
+    add_credential_args(p)
+    p.add_argument("--lease-ms", type=positive_int, default=None)
+    p.add_argument("--seed", type=non_negative_int, default=None,
+                   help="override the config's seed")
     add_clock_args(p)
-    p.add_argument("--start-timeout-s", type=float, default=None)
+    p.add_argument("--start-timeout-s", type=non_negative_float, default=None)
+
+
+PASSWORD_ENV = "PRICEMAKER_ZENOH_PASSWORD"
+
+
+def add_credential_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--user", default=None, help="Zenoh user (user-password authentication)")
+    p.add_argument("--password-file", type=Path, default=None,
+                   help=f"a file holding the user's password (or set ${PASSWORD_ENV}); "
+                        "a password on the command line shows in `ps`")
+    p.add_argument("--password", default=None, help=argparse.SUPPRESS)
+
+
+def password(args: argparse.Namespace) -> str | None:
+    """The user's password: from ``--password-file``, else ``$PRICEMAKER_ZENOH_PASSWORD``,
+    else the deprecated ``--password`` (which every user of the machine can read in
+    ``ps``); :class:`ConfigError` when a user has none."""
+    if getattr(args, "password_file", None) is not None:
+        try:
+            secret = args.password_file.read_text().strip()
+        except OSError as exc:
+            raise ConfigError(f"--password-file {args.password_file}: cannot read "
+                              f"({exc.strerror})") from exc
+    else:
+        secret = os.environ.get(PASSWORD_ENV) or args.password
+        if args.password:
+            import logging
+
+            logging.getLogger(__name__).warning(
+                "--password is visible to every user of this machine (ps); use "
+                "--password-file or $%s", PASSWORD_ENV)
+    if args.user and not secret:
+        raise ConfigError(f"--user {args.user} needs a password: --password-file FILE or "
+                          f"${PASSWORD_ENV}")
+    if secret and not args.user:
+        raise ConfigError("a password was given without --user")
+    return secret or None
 
 
 def add_clock_args(p: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
     p.add_argument("--clock", choices=("lockstep", "realtime"), default=None)
-    p.add_argument("--gate-timeout-s", type=float, default=None)
-    p.add_argument("--speed", type=float, default=None, help="real-time speed factor")
+    p.add_argument("--gate-timeout-s", type=positive_float, default=None)
+    p.add_argument("--speed", type=positive_float, default=None, help="real-time speed factor")
 
 
 def add_rerun_args(p: argparse.ArgumentParser) -> None:
@@ -57,8 +118,9 @@ def service_config(args: argparse.Namespace) -> ScenarioConfig:
     changes: dict[str, object] = {}
     if args.zenoh_config:
         changes["config_file"] = str(args.zenoh_config)
+    secret = password(args)
     if args.user:
-        changes["user"], changes["password"] = args.user, args.password
+        changes["user"], changes["password"] = args.user, secret
     if args.lease_ms:
         changes["lease_ms"] = args.lease_ms
     clock = svc.clock

@@ -9,7 +9,12 @@ import sys
 from pathlib import Path
 
 from bidder.registry import CONTROLLERS, PAPER_CONTROLLERS
-from pricemaker.cli.common import add_clock_args, add_rerun_args
+from pricemaker.cli.common import (
+    add_clock_args,
+    add_rerun_args,
+    non_negative_int,
+    positive_int,
+)
 
 
 def register(sub) -> None:
@@ -19,13 +24,16 @@ def register(sub) -> None:
                      choices=CONTROLLERS, help="default: the paper's, mpc and supervised_ac")
     run.add_argument("--no-report", action="store_true",
                      help="skip comparison.json, report.md and the oracle")
-    run.add_argument("--seeds", type=int, default=1,
+    run.add_argument("--seeds", type=positive_int, default=1,
                      help="run N seeds (seed, seed+1, ...) into DIR/seed-<n>/ and report "
                           "mean and spread")
-    run.add_argument("--seed", type=int, default=None,
+    run.add_argument("--seed", type=non_negative_int, default=None,
                      help="the first seed (default: the config's)")
     run.add_argument("--out", required=True, type=Path,
                      help="output directory (one per controller)")
+    run.add_argument("--overwrite", action="store_true",
+                     help="replace an earlier run's outputs in --out (without it, an --out "
+                          "that holds one is refused)")
     run.add_argument("--accounting", choices=("corrected", "faithful"), default=None)
     run.add_argument("--no-figures", action="store_true")
     run.add_argument("--no-view", action="store_true", help="run without the live view")
@@ -42,7 +50,15 @@ def run_command(args: argparse.Namespace) -> int:
     from pricemaker.report import comparison_table
     from viewer.sink import RerunTarget, TargetError
 
+    from pricemaker.outputs import prepare_out
+
     load_config(args.config)  # fail here, with the reason, before any process starts
+    # What a run writes into --out: removed as a whole with --overwrite, so no output of
+    # an earlier run (a controller's directory, figures, a seed) stays beside the new.
+    earlier = [p.name for p in args.out.glob("*") if p.name in CONTROLLERS or p.name in (
+        "comparison.json", "report.md", "figures", "seeds.json") or p.name.startswith(
+        ("seed-", "recording"))] if args.out.is_dir() else []
+    prepare_out(args.out, outputs=earlier, overwrite=args.overwrite)
     terminate_on_sigterm()  # SIGTERM unwinds like Ctrl-C: every child is stopped
     service_args: list[str] = []
     if args.accounting:

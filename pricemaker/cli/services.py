@@ -22,6 +22,12 @@ def register(sub) -> None:
     emu = sub.add_parser("emulator", help="the market emulator service")
     add_network_args(emu)
     emu.add_argument("--out", required=True, type=Path)
+    again = emu.add_mutually_exclusive_group()
+    again.add_argument("--resume", action="store_true",
+                       help="continue the run whose journal is in --out (after a crash or a "
+                            "stop)")
+    again.add_argument("--overwrite", action="store_true",
+                       help="replace the outputs of an earlier run in --out")
     emu.add_argument("--no-figures", action="store_true")
     emu.set_defaults(func=emulator_command)
 
@@ -35,6 +41,9 @@ def register(sub) -> None:
     bid.add_argument("--weights-timeout-s", type=float, default=30.0)
     bid.add_argument("--resend-s", type=float, default=5.0,
                      help="resend a transition the trainer has not acknowledged after this long")
+    bid.add_argument("--no-market-s", type=float, default=30.0,
+                     help="warn when no market is heard for this long (with --exit-on-finish: "
+                          "give up and exit 1)")
     bid.set_defaults(func=bidder_command)
 
     tr = sub.add_parser("trainer", help="the trainer service of a learned controller "
@@ -91,7 +100,9 @@ def register(sub) -> None:
     feed.set_defaults(func=feed_command)
 
     router = sub.add_parser("router", help="a Zenoh router (for runs across hosts)")
-    router.add_argument("--listen", action="append")
+    router.add_argument("--listen", action="append",
+                        help=f"endpoint to listen on (repeatable; default {ROUTER_DEFAULT_LISTEN}, "
+                             "loopback only: tcp/0.0.0.0:7447 accepts other hosts)")
     router.add_argument("--zenoh-config", type=Path, default=None,
                         help="Zenoh JSON5 file, e.g. configs/zenoh/router-acl.json5")
     router.add_argument("--credentials", type=Path, default=None,
@@ -104,21 +115,37 @@ def emulator_command(args: argparse.Namespace) -> int:
     from market_emulator.service import EmulatorService
     from pricemaker.simulate import SimulationResult, write_outputs
 
+    from foundation.records import JOURNAL
+    from pricemaker.outputs import prepare_out
+
     config = service_config(args)
+    prepare_out(args.out, resume=args.resume, overwrite=args.overwrite,
+                journal=JOURNAL, outputs=("intervals.csv", "summary.json", "figures"))
     stop = install_stop_handlers()
-    result = EmulatorService(config, stop=stop).run()
+    emulator = EmulatorService(config, stop=stop, journal=args.out / JOURNAL,
+                               resume=args.resume)
+    result = emulator.run()
     result.summary["controller"] = args.controller
     if args.controller in INFO:
         result.summary.update(describe(args.controller))
     # Also when stopped: what was cleared is written, marked incomplete.
     write_outputs(args.out, SimulationResult(result.scenario, None, result.records,
                                              result.summary), figures=not args.no_figures)
+    if result.complete:
+        (args.out / JOURNAL).unlink(missing_ok=True)  # intervals.csv holds it all now
     s = result.summary
     svc = s["service"]
     print(f"emulator: {s['intervals']} intervals, revenue {s['revenue_per_day_aud']:.2f} $/day, "
           f"{svc['bids_rejected_total']} bids rejected, {svc['intervals_without_bid']} "
           f"intervals without a bid; peak RSS {peak_rss_mb():.0f} MB; outputs in "
           f"{Path(args.out).resolve()} (pid {os.getpid()})")
+    if emulator.failure:
+        print(f"pricemaker emulator: error: {emulator.failure}; what was cleared is in "
+              f"{args.out} (resume with --resume once there is room)", file=sys.stderr)
+        return 1
+    if not result.complete:
+        print(f"emulator: stopped after {s['intervals']} intervals; `pricemaker emulator "
+              f"--resume --out {args.out}` continues the run", file=sys.stderr)
     return 0 if result.complete else (stop.exit_code or 1)
 
 
@@ -132,7 +159,7 @@ def bidder_command(args: argparse.Namespace) -> int:
     stop = install_stop_handlers()
     stats = BidderService(config, args.controller, stop=stop, exit_on_finish=args.exit_on_finish,
                           learning=args.learning, weights_timeout_s=args.weights_timeout_s,
-                          resend_s=args.resend_s).run()
+                          resend_s=args.resend_s, no_market_s=args.no_market_s).run()
     ms = np.asarray(stats.decide_s) * 1e3
     timing = (f"; state in to bid out p50 {np.median(ms):.3f} ms, p99 "
               f"{np.percentile(ms, 99):.3f} ms" if ms.size else "")
@@ -144,6 +171,10 @@ def bidder_command(args: argparse.Namespace) -> int:
               f"acknowledged, {stats.transitions_resent} resent); {stats.weights_loaded} weights "
               f"loaded, rejected {dict(stats.weights_rejected)}, {stats.weights_timeouts} "
               f"timeouts")
+    if stats.no_market:
+        print(f"pricemaker bidder: error: no market heard in {args.no_market_s:.0f} s "
+              "(the run may have ended, or nothing listens at the address)", file=sys.stderr)
+        return 1
     return stop.exit_code if stop.is_set() else 0
 
 
@@ -234,14 +265,32 @@ def feed_command(args: argparse.Namespace) -> int:
     return stop.exit_code if stop.is_set() else 0
 
 
+ROUTER_DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
+DEMO_SECRET_MARK = "demo-secret"
+"""The shipped credentials file's passwords contain this: a router using them warns."""
+
+
 def router_command(args: argparse.Namespace) -> int:
+    """A Zenoh router: on loopback unless ``--listen`` says otherwise (a config file's own
+    endpoints are replaced too), loud about demo credentials."""
     from gateway.session import ZenohConfig, open_session
 
-    cfg = ZenohConfig(mode="router", listen=tuple(args.listen or ()),
+    listen = tuple(args.listen or (ROUTER_DEFAULT_LISTEN,))
+    if args.credentials is not None and args.credentials.is_file() and \
+            DEMO_SECRET_MARK in args.credentials.read_text(errors="replace"):
+        print(f"pricemaker router: WARNING: {args.credentials} holds the shipped DEMO "
+              "credentials: anyone who has this repository can connect as any role. "
+              "Replace every secret before other hosts can reach this router.",
+              file=sys.stderr, flush=True)
+    cfg = ZenohConfig(mode="router", listen=listen,
                       config_file=str(args.zenoh_config) if args.zenoh_config else None,
                       credentials_file=str(args.credentials.resolve()) if args.credentials else None)
     stop = install_stop_handlers()
     with open_session(cfg):
-        print(f"router listening on {', '.join(args.listen or ['(config file)'])}", flush=True)
+        exposed = [e for e in listen if "127.0.0.1" not in e and "[::1]" not in e
+                   and "localhost" not in e]
+        print(f"router listening on {', '.join(listen)}"
+              f"{' (reachable from other hosts)' if exposed else ' (loopback only)'}",
+              flush=True)
         stop.wait()
     return 0

@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from bidder.registry import CONTROLLERS
+from pricemaker.cli.common import non_negative_int
 
 
 def register(sub) -> None:
@@ -15,7 +16,7 @@ def register(sub) -> None:
     sim.add_argument("--out", required=True, type=Path, help="output directory")
     sim.add_argument("--accounting", choices=("corrected", "faithful"), default=None,
                      help="override the config's accounting")
-    sim.add_argument("--seed", type=int, default=None, help="override the config's seed")
+    sim.add_argument("--seed", type=non_negative_int, default=None, help="override the config's seed")
     sim.add_argument("--no-figures", action="store_true")
     sim.add_argument("--no-progress", action="store_true")
     sim.set_defaults(func=simulate_command)

@@ -12,6 +12,7 @@ from datetime import datetime
 from pathlib import Path
 
 from bidder.registry import CONTROLLERS
+from pricemaker.cli.common import positive_float, positive_int
 
 REGIONS = ("NSW1", "QLD1", "SA1", "TAS1", "VIC1")
 MAINLAND = ("NSW1", "QLD1", "SA1", "VIC1")
@@ -26,34 +27,34 @@ def register(sub) -> None:
                     default=datetime(2018, 8, 1), help="end of the training span (NEM time)")
     ho.add_argument("--controllers", nargs="+", default=list(LEARNING + REFERENCE),
                     choices=CONTROLLERS)
-    ho.add_argument("--seeds", type=int, default=3, help="seeds per learned controller")
-    ho.add_argument("--workers", type=int, default=None, help="processes (default: cores)")
+    ho.add_argument("--seeds", type=positive_int, default=3, help="seeds per learned controller")
+    ho.add_argument("--workers", type=positive_int, default=None, help="processes (default: cores)")
     ho.add_argument("--out", required=True, type=Path)
     ho.set_defaults(func=heldout_command)
 
     sw = sub.add_parser("sweep", help="market-power sweep: battery sizes x regions")
     sw.add_argument("--config", required=True, type=Path)
     sw.add_argument("--regions", nargs="+", default=["SA1"], choices=REGIONS)
-    sw.add_argument("--power-mw", nargs="+", type=float, default=[50, 100, 300, 600])
-    sw.add_argument("--duration-h", nargs="+", type=float, default=[1.0, 3.43],
+    sw.add_argument("--power-mw", nargs="+", type=positive_float, default=[50, 100, 300, 600])
+    sw.add_argument("--duration-h", nargs="+", type=positive_float, default=[1.0, 3.43],
                     help="hours of energy at full power (the paper's battery: 3.43)")
     sw.add_argument("--controllers", nargs="+", choices=CONTROLLERS,
                     default=["mpc", "mpc_pm_known", "mpc_pm_learned", "mpc_dp_learned"])
-    sw.add_argument("--seeds", type=int, default=1,
+    sw.add_argument("--seeds", type=positive_int, default=1,
                     help="runs of each policy learner (seed, seed+1, ...)")
     sw.add_argument("--forecasts", "--forecast", nargs="+", default=None,
                     choices=("no_battery_clearing_price", "persistence", "seasonal_day",
                              "seasonal_week", "learned"),
                     help="mpc.forecast at every point (default: the config's)")
-    sw.add_argument("--workers", type=int, default=None, help="processes (default: cores)")
+    sw.add_argument("--workers", type=positive_int, default=None, help="processes (default: cores)")
     sw.add_argument("--out", required=True, type=Path)
     sw.set_defaults(func=sweep_command)
 
     de = sub.add_parser("decompose", help="from the secant MPC to the oracle, one change at "
                                           "a time")
     de.add_argument("--config", required=True, type=Path)
-    de.add_argument("--seeds", type=int, default=3, help="runs of the policy learner")
-    de.add_argument("--workers", type=int, default=None, help="processes (default: cores)")
+    de.add_argument("--seeds", type=positive_int, default=3, help="runs of the policy learner")
+    de.add_argument("--workers", type=positive_int, default=None, help="processes (default: cores)")
     de.add_argument("--out", required=True, type=Path)
     de.set_defaults(func=decompose_command)
 
@@ -78,7 +79,7 @@ def register(sub) -> None:
     im = sub.add_parser("impact", help="the battery's price impact against its MW, per region")
     im.add_argument("--config", type=Path, default=Path("configs/history.yaml"))
     im.add_argument("--regions", nargs="+", default=list(MAINLAND), choices=REGIONS)
-    im.add_argument("--power-mw", nargs="+", type=float,
+    im.add_argument("--power-mw", nargs="+", type=positive_float,
                     default=[-300, -200, -100, -50, 0, 50, 100, 200, 300])
     im.add_argument("--out", required=True, type=Path)
     im.set_defaults(func=impact_command)

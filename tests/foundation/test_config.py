@@ -2,6 +2,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import msgspec
 import pytest
 
 from foundation.config import ConfigError, load_config
@@ -65,3 +66,37 @@ def test_overrides_are_validated_like_the_file():
         load_config(PAPER_CONFIG, accounting="bogus")
     with pytest.raises(ConfigError):
         load_config(PAPER_CONFIG, colour="red")
+
+
+@pytest.mark.parametrize("path, value, says", [
+    (("market", "offers", 0, "price_aud_per_mwh"), float("nan"), "price_aud_per_mwh"),
+    (("market", "offers", 0, "price_aud_per_mwh"), -5000.0, ">= -1000.0"),
+    (("market", "offers", 0, "price_aud_per_mwh"), 1e308, "<= 100000.0"),
+    (("market", "offers", 0, "power_mw"), float("inf"), "must be a finite number"),
+    (("battery", "max_discharge_mw"), float("inf"), "battery.max_discharge_mw"),
+    (("battery", "energy_capacity_mwh"), float("inf"), "battery.energy_capacity_mwh"),
+    (("seed",), -1, "$.seed"),
+])
+def test_numbers_that_would_fail_later_are_refused_at_load(tmp_path, path, value, says) -> None:
+    """NaN, infinities, prices beyond the floor or any cap, a negative seed: each failed
+    deep inside a run (a traceback, a hang in proxsuite, a run with no bid); now the loader
+    names the field."""
+    raw = msgspec.yaml.decode(PAPER_CONFIG.read_bytes())
+    node = raw
+    for key in path[:-1]:
+        node = node[key]
+    node[path[-1]] = value
+    bad = tmp_path / "bad.yaml"
+    bad.write_bytes(msgspec.yaml.encode(raw))
+    with pytest.raises(ConfigError) as exc:
+        load_config(bad)
+    assert says in str(exc.value)
+
+
+def test_a_start_time_with_a_zone_is_refused_with_the_reason(tmp_path) -> None:
+    text = PAPER_CONFIG.read_text().replace("start: 2018-06-02T00:00:00",
+                                            "start: 2018-06-02T00:00:00+10:00")
+    bad = tmp_path / "tz.yaml"
+    bad.write_text(text)
+    with pytest.raises(ConfigError, match="give them without a zone"):
+        load_config(bad)

@@ -203,6 +203,7 @@ def test_a_restarted_adapter_never_publishes_an_interval_twice(tmp_path) -> None
     assert len(seen) == len(set(seen))  # no Clearing published twice either
     summary = json.loads((out / "summary.json").read_text())
     assert summary["feed"]["resumed_from"] == ends[done_before - 1]
+    assert summary["intervals"] == len(table)  # the whole file, not the second process's part
     check_accounting(out, DAYS[:2])
     assert {r["forecast_source"] for r in table} == {"persistence"}
     first_price = real_prices(DAYS[:1])  # the observed-only first interval's price

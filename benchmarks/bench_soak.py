@@ -1,0 +1,113 @@
+"""Soak and fault benchmark: the MPC loop over Zenoh with and without a hostile flood
+beside it, alternated (run: ``make soak``; prints figures, not part of the test run).
+
+Each run is the paper's scenario (or ``--days`` of it) as an emulator and a bidder
+process in lockstep; the flooded runs add ``benchmarks/flood.py``, a third process that
+answers the market's latest state with garbage, oversized payloads and valid-looking but
+hostile bids as fast as Zenoh takes them, for the whole run. Printed per run: intervals
+per second, state-to-bid p99, what the market received, rejected and shed, and whether
+``intervals.csv`` equals the clean run's. Targets: under the flood the loop keeps
+>= 50 % of its clean rate, ``violations_after_shield`` stays 0, ``intervals.csv`` equals
+the clean run's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from datetime import datetime, timedelta
+from pathlib import Path
+
+import msgspec
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from foundation.config import load_config  # noqa: E402
+from gateway.session import free_tcp_port  # noqa: E402
+
+ENV = dict(os.environ, PYTHONPATH=str(REPO))
+
+
+def _cli(*args: str) -> list[str]:
+    return [sys.executable, "-m", "pricemaker.cli", *args]
+
+
+def one_run(config: Path, out: Path, flood: bool) -> dict:
+    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    emu = subprocess.Popen(_cli("emulator", "--config", str(config), "--out", str(out),
+                                "--no-figures", "--listen", ep, "--overwrite"),
+                           cwd=REPO, env=ENV, stdout=subprocess.DEVNULL,
+                           stderr=subprocess.DEVNULL)
+    flooder = None
+    count = out.with_suffix(".flood")
+    if flood:
+        flooder = subprocess.Popen([sys.executable, str(REPO / "benchmarks" / "flood.py"), ep,
+                                    "3600", str(count)], cwd=REPO, env=ENV)
+        time.sleep(2.0)  # flooding before the loop starts
+    bidder = subprocess.Popen(_cli("bidder", "--config", str(config), "--connect", ep,
+                                   "--exit-on-finish"), cwd=REPO, env=ENV,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    emu.wait(3600)
+    bidder.wait(120)
+    sent = None
+    if flooder is not None:
+        flooder.terminate()
+        flooder.wait(60)
+        sent = int(count.read_text()) if count.exists() else None
+    s = json.loads((out / "summary.json").read_text())
+    svc = s["service"]
+    return {"rate": svc["intervals_per_s"], "p99": svc["state_to_bid_ms"].get("p99"),
+            "received": svc["bids_received"], "rejected": svc["bids_rejected_total"],
+            "shed": sum(svc["samples_shed"].values()), "sent": sent,
+            "violations": s["violations_after_shield"],
+            "without_bid": svc["intervals_without_bid"],
+            "csv": (out / "intervals.csv").read_bytes()}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--config", type=Path, default=REPO / "configs" / "paper.yaml")
+    ap.add_argument("--days", type=float, default=None, help="only the first N days")
+    ap.add_argument("--repeats", type=int, default=2)
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory() as d:
+        config = args.config
+        if args.days:
+            cfg = load_config(config)
+            raw = msgspec.to_builtins(cfg, builtin_types=(datetime,))
+            raw["data"]["end"] = cfg.data.start + timedelta(days=args.days)
+            config = Path(d) / "soak.yaml"
+            config.write_bytes(msgspec.yaml.encode(raw))
+        rows: dict[bool, list[dict]] = {False: [], True: []}
+        clean_csv = None
+        print("soak: the MPC loop over Zenoh, clean and under a hostile flood, alternated")
+        for i in range(args.repeats):
+            for flood in (False, True):
+                r = one_run(config, Path(d) / f"run-{i}-{int(flood)}", flood)
+                if not flood and clean_csv is None:
+                    clean_csv = r["csv"]
+                same = r["csv"] == clean_csv
+                rows[flood].append(r)
+                print(f"  {'flood' if flood else 'clean'} {i + 1}: {r['rate']:7.1f} intervals/s, "
+                      f"state-to-bid p99 {r['p99']:.2f} ms; flood sent "
+                      f"{r['sent'] if r['sent'] is not None else '-'}, market received "
+                      f"{r['received']}, rejected {r['rejected']}, shed {r['shed']}; "
+                      f"violations after shield {r['violations']}, intervals without bid "
+                      f"{r['without_bid']}; intervals.csv {'= clean' if same else 'DIFFERS'}")
+        clean = float(np.median([r["rate"] for r in rows[False]]))
+        flooded = float(np.median([r["rate"] for r in rows[True]]))
+        print(f"  median: clean {clean:.1f}, flooded {flooded:.1f} intervals/s = "
+              f"{flooded / clean:.0%} of clean (target >= 50 %); every flooded intervals.csv "
+              f"= clean: {all(r['csv'] == clean_csv for r in rows[True])}; violations after "
+              f"shield: {max(r['violations'] for r in rows[True])} (target 0)")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,68 @@
+"""A hostile peer for the soak benchmark: floods the market's bid keys until told to stop.
+
+    python benchmarks/flood.py ENDPOINT SECONDS COUNT_FILE
+
+Each round it answers the market's latest state with garbage bytes, an oversized payload,
+bids for the wrong epoch, for another agent, with a negative or impossible sequence, and
+of 1e308 MW (valid JSON, infeasible), as fast as Zenoh takes them. Writes how many it
+sent to COUNT_FILE when it stops (SIGTERM, or after SECONDS).
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from gateway.keys import Keys  # noqa: E402
+from gateway.messages import MarketState, decode  # noqa: E402
+from gateway.session import QOS, ZenohConfig, open_session  # noqa: E402
+
+
+def main() -> None:
+    endpoint, seconds, count_file = sys.argv[1], float(sys.argv[2]), Path(sys.argv[3])
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    keys = Keys()
+    latest: list[MarketState | None] = [None]
+    sent = 0
+    with open_session(ZenohConfig(connect=(endpoint,))) as session:
+        def on_state(sample) -> None:
+            try:
+                latest[0] = decode(sample.payload.to_bytes(), MarketState)
+            except Exception:  # noqa: BLE001 - a flood tool: ignore what it cannot read
+                pass
+
+        session.declare_subscriber(keys.state, on_state)
+        ours = session.declare_publisher(keys.bid("battery"), **QOS["bid"].publisher_kwargs())
+        other = session.declare_publisher(keys.bid("intruder"), **QOS["bid"].publisher_kwargs())
+        big = b"x" * 100_000
+        deadline = time.monotonic() + seconds
+        while not stop.is_set() and time.monotonic() < deadline:
+            st = latest[0]
+            t, e = (st.interval_id, st.epoch) if st else (0, "")
+
+            def bid(**f) -> bytes:
+                base = {"agent_id": "battery", "interval_id": t, "price_aud_per_mwh": 50.0,
+                        "power_mw": 10.0, "sequence": t * 1000 + 999, "epoch": e}
+                base.update(f)
+                return json.dumps(base).encode()
+
+            for pub, payload in ((ours, b"\xff\x00 not json"), (ours, big),
+                                 (ours, bid(epoch="not-this-one")),
+                                 (other, bid(agent_id="intruder")),
+                                 (ours, bid(sequence=-1)), (ours, bid(sequence=(t + 5) * 1000)),
+                                 (ours, bid(power_mw=1e308)), (ours, bid(price_aud_per_mwh=1e308))):
+                pub.put(payload)
+                sent += 1
+    count_file.write_text(str(sent))
+
+
+if __name__ == "__main__":
+    main()
