@@ -39,7 +39,7 @@ def _cli(*args: str) -> list[str]:
     return [sys.executable, "-m", "pricemaker.cli", *args]
 
 
-def one_run(config: Path, out: Path, flood: bool) -> dict:
+def one_run(config: Path, out: Path, flood: str) -> dict:
     ep = f"tcp/127.0.0.1:{free_tcp_port()}"
     emu = subprocess.Popen(_cli("emulator", "--config", str(config), "--out", str(out),
                                 "--no-figures", "--listen", ep, "--overwrite"),
@@ -49,7 +49,7 @@ def one_run(config: Path, out: Path, flood: bool) -> dict:
     count = out.with_suffix(".flood")
     if flood:
         flooder = subprocess.Popen([sys.executable, str(REPO / "benchmarks" / "flood.py"), ep,
-                                    "3600", str(count)], cwd=REPO, env=ENV)
+                                    "3600", str(count), flood], cwd=REPO, env=ENV)
         time.sleep(2.0)  # flooding before the loop starts
     bidder = subprocess.Popen(_cli("bidder", "--config", str(config), "--connect", ep,
                                    "--exit-on-finish"), cwd=REPO, env=ENV,
@@ -64,6 +64,7 @@ def one_run(config: Path, out: Path, flood: bool) -> dict:
     s = json.loads((out / "summary.json").read_text())
     svc = s["service"]
     return {"rate": svc["intervals_per_s"], "p99": svc["state_to_bid_ms"].get("p99"),
+            "seconds": s["intervals"] / svc["intervals_per_s"],
             "received": svc["bids_received"], "rejected": svc["bids_rejected_total"],
             "shed": sum(svc["samples_shed"].values()), "sent": sent,
             "violations": s["violations_after_shield"],
@@ -85,29 +86,31 @@ def main() -> None:
             raw["data"]["end"] = cfg.data.start + timedelta(days=args.days)
             config = Path(d) / "soak.yaml"
             config.write_bytes(msgspec.yaml.encode(raw))
-        rows: dict[bool, list[dict]] = {False: [], True: []}
+        kinds = ("", "mixed", "small")  # clean, then the two floods
+        rows: dict[str, list[dict]] = {k: [] for k in kinds}
         clean_csv = None
-        print("soak: the MPC loop over Zenoh, clean and under a hostile flood, alternated")
+        print("soak: the MPC loop over Zenoh, clean and under a hostile flood (mixed: with "
+              "32 KB and 1 MB payloads; small: small messages only), alternated")
         for i in range(args.repeats):
-            for flood in (False, True):
-                r = one_run(config, Path(d) / f"run-{i}-{int(flood)}", flood)
+            for flood in kinds:
+                r = one_run(config, Path(d) / f"run-{i}-{flood or 'clean'}", flood)
                 if not flood and clean_csv is None:
                     clean_csv = r["csv"]
                 same = r["csv"] == clean_csv
                 rows[flood].append(r)
-                print(f"  {'flood' if flood else 'clean'} {i + 1}: {r['rate']:7.1f} intervals/s, "
-                      f"state-to-bid p99 {r['p99']:.2f} ms; flood sent "
-                      f"{r['sent'] if r['sent'] is not None else '-'}, market received "
-                      f"{r['received']}, rejected {r['rejected']}, shed {r['shed']}; "
+                rate = (f"{r['sent'] / r['seconds']:,.0f}/s" if r["sent"] else "-")
+                print(f"  {flood or 'clean'} {i + 1}: {r['rate']:7.1f} intervals/s, state-to-bid "
+                      f"p99 {r['p99']:.2f} ms; flood sent {r['sent'] or '-'} ({rate}), market "
+                      f"received {r['received']}, rejected {r['rejected']}, shed {r['shed']}; "
                       f"violations after shield {r['violations']}, intervals without bid "
                       f"{r['without_bid']}; intervals.csv {'= clean' if same else 'DIFFERS'}")
-        clean = float(np.median([r["rate"] for r in rows[False]]))
-        flooded = float(np.median([r["rate"] for r in rows[True]]))
-        print(f"  median: clean {clean:.1f}, flooded {flooded:.1f} intervals/s = "
-              f"{flooded / clean:.0%} of clean (target >= 50 %); every flooded intervals.csv "
-              f"= clean: {all(r['csv'] == clean_csv for r in rows[True])}; violations after "
-              f"shield: {max(r['violations'] for r in rows[True])} (target 0)")
-
+        clean = float(np.median([r["rate"] for r in rows[""]]))
+        for flood in kinds[1:]:
+            rate = float(np.median([r["rate"] for r in rows[flood]]))
+            print(f"  median, {flood} flood: {rate:.1f} intervals/s = {rate / clean:.0%} of the "
+                  f"clean {clean:.1f} (target >= 50 %); intervals.csv = clean in every run: "
+                  f"{all(r['csv'] == clean_csv for r in rows[flood])}; violations after "
+                  f"shield: {max(r['violations'] for r in rows[flood])} (target 0)")
 
 if __name__ == "__main__":
     main()

@@ -1,10 +1,12 @@
 """A hostile peer for the soak benchmark: floods the market's bid keys until told to stop.
 
-    python benchmarks/flood.py ENDPOINT SECONDS COUNT_FILE
+    python benchmarks/flood.py ENDPOINT SECONDS COUNT_FILE [mixed|small]
 
-Each round it answers the market's latest state with garbage bytes, an oversized payload,
+Each round it answers the market's latest state with garbage bytes, oversized payloads,
 bids for the wrong epoch, for another agent, with a negative or impossible sequence, and
-of 1e308 MW (valid JSON, infeasible), as fast as Zenoh takes them. Writes how many it
+of 1e308 MW (valid JSON, infeasible), and (``mixed``, the default) payloads of 32 KB and
+1 MB, as fast as Zenoh takes them; ``small`` sends no large payload, so many more
+messages a second (the harder case for a receiver that reads each). Writes how many it
 sent to COUNT_FILE when it stops (SIGTERM, or after SECONDS).
 """
 
@@ -27,6 +29,7 @@ from gateway.session import QOS, ZenohConfig, open_session  # noqa: E402
 
 def main() -> None:
     endpoint, seconds, count_file = sys.argv[1], float(sys.argv[2]), Path(sys.argv[3])
+    small = len(sys.argv) > 4 and sys.argv[4] == "small"
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     keys = Keys()
@@ -42,7 +45,8 @@ def main() -> None:
         session.declare_subscriber(keys.state, on_state)
         ours = session.declare_publisher(keys.bid("battery"), **QOS["bid"].publisher_kwargs())
         other = session.declare_publisher(keys.bid("intruder"), **QOS["bid"].publisher_kwargs())
-        big = b"x" * 100_000
+        big = b"x" * 32_000  # over a Bid's 16 KiB: read, counted as oversize
+        huge = b"x" * 1_000_000  # over the market's 64 KiB: Zenoh drops it unassembled
         deadline = time.monotonic() + seconds
         while not stop.is_set() and time.monotonic() < deadline:
             st = latest[0]
@@ -54,7 +58,8 @@ def main() -> None:
                 base.update(f)
                 return json.dumps(base).encode()
 
-            for pub, payload in ((ours, b"\xff\x00 not json"), (ours, big),
+            sizeable = () if small else ((ours, big), (ours, huge))
+            for pub, payload in ((ours, b"\xff\x00 not json"), *sizeable,
                                  (ours, bid(epoch="not-this-one")),
                                  (other, bid(agent_id="intruder")),
                                  (ours, bid(sequence=-1)), (ours, bid(sequence=(t + 5) * 1000)),

@@ -401,6 +401,7 @@ class BidderService:
             # Subscribed (and in strict mode holding weights) first, then announced: the
             # emulator waits for this token before its first interval.
             token = session.liveliness().declare_token(k.alive("bidder", agent))
+            self._query(session, k.status, "status")  # a market still waiting for us
             self._query(session, k.telemetry(agent), "telemetry")
             self._query(session, k.state, "state")
             log.info("bidder %s up (market %s)", agent, k.market_id)

@@ -51,6 +51,9 @@ class ZenohConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fiel
     """Router or listening peer: the ``user:password`` file it authenticates others with."""
     lease_ms: Annotated[int, Meta(ge=500)] | None = None
     """Transport lease: how soon a dead peer is noticed (Zenoh's default is 10 s)."""
+    max_message_bytes: Annotated[int, Meta(ge=1024)] | None = None
+    """The largest message this process takes in: Zenoh drops a larger one before it
+    is reassembled (uncounted: Zenoh does not report it). None: Zenoh's default (1 GiB)."""
 
     def __post_init__(self) -> None:
         if (self.user is None) != (self.password is None):
@@ -103,6 +106,8 @@ def zenoh_config(cfg: ZenohConfig):  # -> zenoh.Config (imported lazily)
                         json.dumps(str(Path(cfg.credentials_file).resolve())))
     if cfg.lease_ms is not None:
         zc.insert_json5("transport/link/tx/lease", json.dumps(cfg.lease_ms))
+    if cfg.max_message_bytes is not None:
+        zc.insert_json5("transport/link/rx/max_message_size", json.dumps(cfg.max_message_bytes))
     return zc
 
 

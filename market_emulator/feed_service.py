@@ -517,8 +517,8 @@ class FeedService(EmulatorService):
             },
             "service": {
                 "epoch": self.epoch,
-                "bids_received": self.bids_received,
-                "bids_rejected": dict(sorted(self.rejected.items())),
+                "bids_received": self.bids_received + sum(self._early.values()),
+                "bids_rejected": dict(sorted((self.rejected + self._early).items())),
                 "samples_shed": dict(self.shed),
                 "error_reports_suppressed": self.error_reports_suppressed,
             },

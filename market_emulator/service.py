@@ -43,8 +43,10 @@ import time
 import uuid
 from collections import Counter
 from collections.abc import Callable
+from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import msgspec
 import numpy as np
@@ -83,6 +85,8 @@ __all__ = ["EmulatorResult", "EmulatorService", "new_epoch"]
 log = logging.getLogger(__name__)
 
 _QUEUE_SIZE = 10_000
+MAX_RX_BYTES = 64 * 1024
+"""The largest message the market's Zenoh session reassembles (its inputs are bids)."""
 ERROR_REPORTS_PER_S = 50.0
 """Error reports per second per sender (a burst of as many); beyond, counted only."""
 _QUOTE_CHARS = 40
@@ -127,8 +131,7 @@ class EmulatorResult:
     complete: bool
 
 
-@dataclass(frozen=True)
-class _BidSample:
+class _BidSample(NamedTuple):
     key: str
     payload: bytes
     oversize: str | None = None
@@ -158,6 +161,10 @@ class EmulatorService:
         """Why the run stopped early on its own (a journal it cannot write)."""
         svc = config.services
         self.zenoh = zenoh or svc.zenoh
+        if self.zenoh.max_message_bytes is None:
+            # It takes in bids and liveliness only: a flood of large payloads is dropped
+            # by Zenoh before it is reassembled (from 16 KiB to this, counted as oversize).
+            self.zenoh = msgspec.structs.replace(self.zenoh, max_message_bytes=MAX_RX_BYTES)
         self.keys = Keys(svc.prefix, svc.market_id)
         self.agent_id = svc.agent_id
         self.clock_cfg = svc.clock
@@ -165,7 +172,11 @@ class EmulatorService:
         self.stop = stop or threading.Event()
         self._now = clock
         self._wall = wall_clock
-        self._inbox: queue.Queue[_BidSample | _Alive] = queue.Queue(_QUEUE_SIZE)
+        # A deque and an event rather than a Queue: under a flood the per-sample cost of
+        # the hand-over (a lock and a notify each way) was much of the market's time.
+        self._inbox: deque[_BidSample] = deque()
+        self._wake = threading.Event()
+        self._alive_events: queue.SimpleQueue[_Alive] = queue.SimpleQueue()
         self._alive: set[str] = set()
         self._latest: dict[str, bytes] = {}
         self._latest_lock = threading.Lock()
@@ -193,28 +204,56 @@ class EmulatorService:
         self._shed_lock = threading.Lock()
         self.shed: Counter[str] = Counter()
         """Samples dropped in the callback, unread (``inbox_full``)."""
+        self._early: Counter[str] = Counter()
+        """Rejections decided in the callback from the key alone (merged into the counts)."""
+        self._own_bid_key = self.keys.bid(self.agent_id)
+        self._foreign = _RateLimit(ERROR_REPORTS_PER_S, clock)
 
     # ------------------------------------------------------------ zenoh callbacks
     # Short: hand the sample to the worker (the loop below), never work here.
     def _on_bid(self, sample) -> None:
         key = str(sample.key_expr)
+        if key != self._own_bid_key:
+            # Another agent's key: no battery here, whatever it says. Read and answered at
+            # the error reports' rate; beyond it counted unread (a flood on made-up agents
+            # costs the loop nothing).
+            with self._shed_lock:
+                if not self._foreign.allow(key):
+                    self._early["unknown_agent"] += 1
+                    return
         big = too_large(len(sample.payload), Bid)
         item = _BidSample(key, b"", big) if big else _BidSample(key, sample.payload.to_bytes())
         self._offer(item)
 
-    def _offer(self, item: _BidSample | _Alive) -> None:
+    def _offer(self, item: _BidSample) -> None:
         """Queue without blocking Zenoh's thread: a full inbox sheds (counted)."""
-        try:
-            self._inbox.put_nowait(item)
-        except queue.Full:
+        if len(self._inbox) >= _QUEUE_SIZE:
             with self._shed_lock:
                 self.shed["inbox_full"] += 1
+            return
+        self._inbox.append(item)
+        if not self._wake.is_set():
+            self._wake.set()
+
+    def _next(self, timeout: float) -> _BidSample | None:
+        """The oldest queued sample, waiting up to ``timeout`` (None: none came)."""
+        try:
+            return self._inbox.popleft()
+        except IndexError:
+            pass
+        self._wake.clear()
+        if not self._inbox:  # (one may have come between popleft and clear)
+            self._wake.wait(timeout)
+        try:
+            return self._inbox.popleft()
+        except IndexError:
+            return None
 
     def _on_alive(self, sample) -> None:
         import zenoh
 
         agent = str(sample.key_expr).rsplit("/", 1)[-1]
-        self._offer(_Alive(agent, sample.kind == zenoh.SampleKind.PUT))
+        self._alive_events.put(_Alive(agent, sample.kind == zenoh.SampleKind.PUT))
 
     def _on_query(self, query) -> None:
         key = str(query.key_expr)
@@ -340,13 +379,10 @@ class EmulatorService:
             remaining = deadline - self._now()
             if remaining <= 0 or (until is not None and until()):
                 break
-            try:
-                item = self._inbox.get(timeout=min(remaining, 0.1 if until is None else 0.02))
-            except queue.Empty:
+            item = self._next(min(remaining, 0.1 if until is None else 0.02))
+            if item is None:
                 continue
-            if isinstance(item, _Alive):
-                self._set_alive(item)
-                continue
+            self._drain_alive()
             bid = self._validate(session, item, t)
             if bid is not None:
                 if chosen is None:
@@ -364,19 +400,10 @@ class EmulatorService:
             log.info("bidder %s is %s", item.agent_id, "alive" if item.alive else "gone")
 
     def _drain_alive(self) -> None:
-        """Apply liveliness changes queued so far (bids stay queued, in order)."""
-        keep = []
-        while True:
-            try:
-                item = self._inbox.get_nowait()
-            except queue.Empty:
-                break
-            if isinstance(item, _Alive):
-                self._set_alive(item)
-            else:
-                keep.append(item)
-        for item in keep:
-            self._inbox.put(item)
+        """Apply the liveliness changes that came so far (their own queue: a flood of bids
+        can neither shed nor delay them)."""
+        while not self._alive_events.empty():
+            self._set_alive(self._alive_events.get_nowait())
 
     def _wait_for_bidder(self, timeout_s: float) -> bool:
         deadline = self._now() + timeout_s
@@ -556,9 +583,10 @@ class EmulatorService:
                 "clock": self.clock_cfg.mode,
                 "market_id": k.market_id,
                 "agent_id": agent,
-                "bids_received": self.bids_received,
-                "bids_rejected": dict(sorted(self.rejected.items())),
-                "bids_rejected_total": int(sum(self.rejected.values())),
+                "bids_received": self.bids_received + sum(self._early.values()),
+                "bids_rejected": dict(sorted((self.rejected + self._early).items())),
+                "bids_rejected_total": int(sum(self.rejected.values())
+                                           + sum(self._early.values())),
                 "samples_shed": dict(self.shed),
                 "error_reports_suppressed": self.error_reports_suppressed,
                 "duplicate_bidder_intervals": self.duplicate_bidder_intervals,
@@ -581,13 +609,8 @@ class EmulatorService:
         return EmulatorResult(scenario, records, summary, complete)
 
     def _drain_late(self, session, next_interval: int) -> None:
-        while True:
-            try:
-                item = self._inbox.get_nowait()
-            except queue.Empty:
-                return
-            if isinstance(item, _BidSample):
-                self._validate(session, item, next_interval)
+        while self._inbox:
+            self._validate(session, self._inbox.popleft(), next_interval)
 
 
 def _percentiles(values_s: list[float]) -> dict[str, float]:

@@ -106,7 +106,8 @@ def write_report(config: ScenarioConfig, out_dir: Path, controllers: list[str], 
         entry.update({k: s.get("risk", {}).get(k) for k in _RISK})
         # A ratio to a revenue that is not positive says nothing.
         entry["ratio_to_mpc"] = s["revenue_per_day_aud"] / mpc if mpc and mpc > 0 else None
-        entry["ratio_to_oracle"] = s["revenue_per_day_aud"] / oracle.revenue_per_day_aud
+        best = oracle.revenue_per_day_aud  # 0 on a span too short to trade in
+        entry["ratio_to_oracle"] = s["revenue_per_day_aud"] / best if best > 0 else None
         entry.update(_kind(c))
         sup = entry["supervisor"]
         entry["ratio_to_supervisor"] = (
@@ -261,8 +262,9 @@ def _markdown(config: ScenarioConfig, comparison: dict, summaries: dict) -> str:
     ]
     if "mpc" in comparison and "supervised_ac" in comparison:
         sac = comparison["supervised_ac"]
-        lines += ["", f"The learned bidder earns {sac['ratio_to_mpc']:.2f} x the MPC's revenue "
-                  f"(the paper reports 3.4 x) and {sac['ratio_to_oracle']:.1%} of the oracle's "
+        lines += ["", f"The learned bidder earns {_cell(sac['ratio_to_mpc'], '.2f')} x the MPC's "
+                  f"revenue (the paper reports 3.4 x) and {_cell(sac['ratio_to_oracle'], '.1%')} "
+                  "of the oracle's "
                   f"(perfect foresight, state-of-energy grid {oracle['soe_step_mwh']:.3f} MWh; "
                   f"twice that step gives {oracle['grid_change_from_twice_the_step']:.2%} "
                   "less)."]
@@ -274,11 +276,14 @@ def _markdown(config: ScenarioConfig, comparison: dict, summaries: dict) -> str:
                      "its price response learned online from its own dispatch and prices")
                   + f") earns {e['revenue_per_day_aud']:,.0f} AUD/day: "
                   + (f"{e['ratio_to_mpc']:.2f} x the price-taker MPC, " if e["ratio_to_mpc"]
-                     else "") + f"{e['ratio_to_oracle']:.1%} of the oracle."]
+                     else "") + f"{_cell(e['ratio_to_oracle'], '.1%')} of the oracle."]
     for learner in ("supervised_ac", "supervised_ac_pm"):
         if learner in comparison and pm:
             best = max(pm, key=lambda c: comparison[c]["revenue_per_day_aud"])
-            r = comparison[learner]["revenue_per_day_aud"] / comparison[best]["revenue_per_day_aud"]
+            top = comparison[best]["revenue_per_day_aud"]
+            if top <= 0:
+                continue  # a ratio to a revenue that is not positive says nothing
+            r = comparison[learner]["revenue_per_day_aud"] / top
             lines += ["", f"`{learner}` earns {r:.2f} x `{best}`: the learner "
                       + ("still beats" if r > 1 else "does not beat")
                       + " a supervisor that knows its own price impact."]

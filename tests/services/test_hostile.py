@@ -27,9 +27,10 @@ def test_hostile_bids_are_refused_and_the_real_ones_count(tmp_path) -> None:
     sequence (it raised KeyError in the emulator before the first valid bid), a sequence
     of 10^30 and one from an earlier interval (either made every later real bid stale),
     bids of 1e308 MW or $/MWh (they passed the gate, closed it, and counted as
-    violations after the shield), and a 10 MB agent id (echoed back in full). The market
-    survives, every one is a counted, named rejection, no report is longer than a short
-    prefix, and every interval clears the real bid."""
+    violations after the shield), and agent ids of 100 KB and 10 MB (echoed back in full).
+    The market survives; every one is a counted, named rejection, except the 10 MB one,
+    which the market's Zenoh session drops before reassembling it (over its 64 KiB); no
+    report is longer than a short prefix; every interval clears the real bid."""
     cfg = write_config(tmp_path, end="2018-06-02T06:00:00",
                        clock={"gate_timeout_s": 5.0, "start_timeout_s": 30.0})
     ep = f"tcp/127.0.0.1:{free_tcp_port()}"
@@ -54,7 +55,8 @@ def test_hostile_bids_are_refused_and_the_real_ones_count(tmp_path) -> None:
                 _raw_bid(t, e, sequence=t * 1000 + 999, price="1e308"),
                 _raw_bid(t, e, sequence=t * 1000 + 999, power="1e308"),
                 _raw_bid(t, e, sequence=t * 1000 + 999, power="-1e308"),
-                _raw_bid(t, e, sequence=t * 1000 + 999, agent="x" * 10_000_000),
+                _raw_bid(t, e, sequence=t * 1000 + 999, agent="x" * 100_000),  # read: oversize
+                _raw_bid(t, e, sequence=t * 1000 + 999, agent="x" * 10_000_000),  # Zenoh drops
             ]
             if t > 0:
                 hostile.append(_raw_bid(t, e, sequence=(t + 1) * 1000))  # next interval's
@@ -73,9 +75,12 @@ def test_hostile_bids_are_refused_and_the_real_ones_count(tmp_path) -> None:
     assert summary["complete"] is True and summary["violations_after_shield"] == 0
     svc = summary["service"]
     assert svc["intervals_without_bid"] == 0
-    assert svc["bids_rejected"] == {"decode": 2 * INTERVALS, "infeasible": 3 * INTERVALS,
-                                    "oversize": INTERVALS,
-                                    "sequence_out_of_range": INTERVALS - 1}
+    rejected = dict(svc["bids_rejected"])
+    # The 10 MB ones: dropped by Zenoh before reassembly, or read as far as their size and
+    # counted; neither has any effect.
+    assert INTERVALS <= rejected.pop("oversize") <= 2 * INTERVALS
+    assert rejected == {"decode": 2 * INTERVALS, "infeasible": 3 * INTERVALS,
+                        "sequence_out_of_range": INTERVALS - 1}
     rows = read_rows(tmp_path / "out" / "intervals.csv")
     assert [float(r["bid_power_mw"]) for r in rows] == real
     # Rejections are answered up to the rate limit (the rest counted), and briefly.

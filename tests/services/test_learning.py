@@ -150,13 +150,20 @@ def test_bad_weights_are_rejected_by_a_running_bidder(tmp_path) -> None:
 
     sac = load_config(cfg).supervised_ac
     good = policy_tensors(*(lambda a: (a.norm, a.actor_net))(SupervisedAC(sac, seed=5)))
+    # Weights a trainer really made (a valid checksum), to replay with another version: it
+    # was accepted, and every later real update refused as stale (the checksum did not
+    # cover the version).
+    from trainer.weights import encode_weights
+
+    genuine = [encode_weights(SupervisedAC(sac, seed=5), "battery", "x")]
     with open_session(ZenohConfig(listen=(own,), connect=(emu_ep,))) as session:
         states: queue.Queue = queue.Queue()
         session.declare_subscriber(KEYS.state, lambda s: states.put(s.payload.to_bytes()))
         # Blocking, like the trainer's: the default (drop) loses large samples under load.
         pub = session.declare_publisher(KEYS.policy("battery"), **QOS["weights"].publisher_kwargs())
         done = threading.Event()
-        sent = {"non_finite": 0, "shape": 0, "checksum": 0, "unreadable": 0, "stale": 0}
+        sent = {"non_finite": 0, "shape": 0, "checksum": 0, "unreadable": 0, "stale": 0,
+                "replayed": 0}
 
         def payload(tensors, version, sha=None) -> bytes:
             from trainer.weights import weights_digest
@@ -185,6 +192,11 @@ def test_bad_weights_are_rejected_by_a_running_bidder(tmp_path) -> None:
                                 ("stale", payload(good, 1))):
                     pub.put(p)
                     sent[kind] += 1
+                if genuine:
+                    import msgspec
+
+                    pub.put(encode(msgspec.structs.replace(genuine[-1], version=10**6)))
+                    sent["replayed"] += 1
 
         worker = threading.Thread(target=attack, daemon=True)
         worker.start()
@@ -199,8 +211,11 @@ def test_bad_weights_are_rejected_by_a_running_bidder(tmp_path) -> None:
     out = bidder.output()
     rejected = re.search(r"rejected (\{.*?\})", out.split("transitions sent")[-1]).group(1)
     counts = eval(rejected)  # noqa: S307 - the bidder printed a dict of str -> int
-    for kind in ("non_finite", "shape", "checksum", "unreadable", "stale"):
+    for kind in ("non_finite", "shape", "unreadable", "stale"):
         assert counts.get(kind, 0) == sent[kind] == 46, (kind, counts, sent)
+    # A replayed genuine payload fails the checksum, which covers the version.
+    assert sent["replayed"] == 46
+    assert counts.get("checksum", 0) == sent["checksum"] + sent["replayed"], (counts, sent)
     assert (tmp_path / "out" / "intervals.csv").read_text() == \
         simulate_csv_controller(cfg, tmp_path / "sim", "supervised_ac")
 

@@ -119,3 +119,26 @@ def test_cli_mistakes_are_one_line_errors(tmp_path) -> None:
                            capture_output=True, text=True, timeout=120)
         assert r.returncode == 2 and says in r.stderr, (argv, r.stderr)
         assert "Traceback" not in r.stderr, (argv, r.stderr)
+
+
+def test_run_refuses_an_earlier_run_and_overwrite_leaves_nothing_of_it(tmp_path) -> None:
+    """Re-running into an --out kept the old figures/ and an old controller's directory
+    beside the new comparison: now it is refused, and --overwrite removes all of it."""
+    cfg = write_config(tmp_path, end="2018-06-02T02:00:00",
+                       clock={"gate_timeout_s": 0.5})
+    out = tmp_path / "o"
+    for stale in ("mpc/intervals.csv", "figures/cumulative_revenue.png", "comparison.json"):
+        (out / stale).parent.mkdir(parents=True, exist_ok=True)
+        (out / stale).write_text("from an earlier run")
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    argv = [sys.executable, "-m", "pricemaker.cli", "run", "--config", str(cfg),
+            "--controllers", "mpc_dp_known", "--out", str(out), "--no-view", "--no-figures"]
+    r = subprocess.run(argv, cwd=REPO, env=env, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "holds an earlier run" in r.stderr and "--overwrite" in r.stderr
+    r = subprocess.run([*argv, "--overwrite"], cwd=REPO, env=env, capture_output=True,
+                       text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert not (out / "mpc").exists()  # the earlier run's controller is gone
+    assert (out / "mpc_dp_known" / "intervals.csv").exists()
+    for path in out.rglob("*"):  # and nothing it wrote is left anywhere
+        assert not path.is_file() or b"from an earlier run" not in path.read_bytes(), path
