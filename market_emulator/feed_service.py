@@ -1,9 +1,9 @@
 """The feed adapter (``pricemaker feed``): the real market, on the emulator's keys.
 
 To the bidder this is the emulator: the same MarketState, Telemetry, Clearing, Dispatch
-and MarketStatus on the same keys, the same bid rule and rejections (it reuses
-:class:`~market_emulator.service.EmulatorService`'s gate). What differs is where prices
-come from, and that AEMO accepts no bids from us:
+and MarketStatus on the same keys, the same bid rule and rejections (the emulator's
+:class:`~market_emulator.gate.BidGate`). What differs is where prices come from, and
+that AEMO accepts no bids from us:
 
 - prices and demand are AEMO's, read from reports (:mod:`market_emulator.nemweb`: a
   NEMWEB directory polled live, or a directory of archived reports replayed);
@@ -184,7 +184,6 @@ class FeedService(EmulatorService):
     # ------------------------------------------------------------ run
     def run(self) -> FeedSummary:  # noqa: C901 - the loop reads best in one piece
         cfg, k, agent = self.config, self.keys, self.agent_id
-        self._energy_hours = self.hours
         self.out_dir.mkdir(parents=True, exist_ok=True)
         state = self._load_state()
         plant = BatteryPlant.from_config(cfg.battery, self.hours)
@@ -271,7 +270,7 @@ class FeedService(EmulatorService):
 
             status("waiting")
             if self.clock_cfg.start_timeout_s > 0:
-                self._wait_for_bidder(self.clock_cfg.start_timeout_s)
+                self.gate.wait_for_bidder(self.clock_cfg.start_timeout_s)
             status("running")
             t0 = self._now()
             published = 0
@@ -316,27 +315,26 @@ class FeedService(EmulatorService):
                 tel = telemetry(t - 1)
                 self._publish(pubs["telemetry"], k.telemetry(agent), tel)
                 self._publish(pubs["state"], k.state, st)
-                self._published_at = self._now()
-                self._gate = (st, tel)
-                n_timed = len(self.state_to_bid_s)
+                self.gate.open(st, tel, self.hours)
+                timed = self.gate.state_to_bid_s
+                n_timed = len(timed)
                 have = bool(ready) and ready[0].interval_end <= end
                 if self.live and not have:
                     # At the live edge: bids are taken until the interval's report arrives.
                     def arrived() -> bool:
                         take(0.0)
                         return bool(ready) and ready[0].interval_end >= end or ended
-                    bid = self._collect(session, t, self._now() + self.feed_cfg.live_gate_s,
-                                        False, until=arrived)
+                    bid = self.gate.collect(session, t, self._now() + self.feed_cfg.live_gate_s,
+                                            False, until=arrived)
                 elif lockstep or self.live:
-                    bid = self._collect(session, t, self._now() + self.clock_cfg.gate_timeout_s,
-                                        True)
+                    bid = self.gate.collect(session, t,
+                                            self._now() + self.clock_cfg.gate_timeout_s, True)
                 else:
-                    bid = self._collect(session, t, t0 + (published + 1) * window_s, False)
+                    bid = self.gate.collect(session, t, t0 + (published + 1) * window_s, False)
                 published += 1
                 if not ready:
                     take(0.0 if self.live else 5.0)
-                bid_ms = (self.state_to_bid_s[-1] * 1e3
-                          if len(self.state_to_bid_s) > n_timed and bid is not None else None)
+                bid_ms = timed[-1] * 1e3 if len(timed) > n_timed and bid is not None else None
                 if not ready or ready[0].interval_end > end:
                     # No report for this interval (a gap, or the feed ended): nothing settles.
                     reason = "no price for this interval: missing from the feed"
@@ -401,7 +399,7 @@ class FeedService(EmulatorService):
                         self.stop.wait(pause)
             self._publish(pubs["telemetry"], k.telemetry(agent), telemetry(next_t - 1))
             status("finished" if not self.stop.is_set() else "failed")
-            self._drain_late(session, next_t)
+            self.gate.drain_late(session, next_t)
             self._leave(declared)
         self.stop.set()  # the source thread ends with us
         csv_file.close()
@@ -517,10 +515,7 @@ class FeedService(EmulatorService):
             },
             "service": {
                 "epoch": self.epoch,
-                "bids_received": self.bids_received + sum(self._early.values()),
-                "bids_rejected": dict(sorted((self.rejected + self._early).items())),
-                "samples_shed": dict(self.shed),
-                "error_reports_suppressed": self.error_reports_suppressed,
+                **self.gate.counts(),
             },
             "wall_time_s": wall_s,
         }
