@@ -98,7 +98,7 @@ class BidderService:
                  exit_on_finish: bool = False, telemetry_wait_s: float = 1.0,
                  learning: str = "strict", weights_timeout_s: float = 30.0,
                  resend_s: float = 5.0, outbox_drain_s: float = 60.0,
-                 no_market_s: float = 30.0):
+                 no_market_s: float = 120.0):
         self.config = config
         self.controller_name = controller
         svc = config.services

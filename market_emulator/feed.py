@@ -35,6 +35,7 @@ __all__ = [
     "intervals_of_report",
     "parse_mms_time",
     "shadow_settle",
+    "why_no_interval",
 ]
 
 
@@ -67,9 +68,23 @@ def parse_mms_time(value: str) -> datetime:
 
 # (table key, resolution) -> the table holding demand when it is not the price table.
 _PRICE_TABLES: dict[int, tuple[tuple[str, str | None], ...]] = {
-    5: (("DREGION", None), ("DISPATCH.PRICE", "DISPATCH.REGIONSUM")),
+    5: (("DREGION", None), ("DISPATCH.PRICE", "DISPATCH.REGIONSUM"),
+        ("TRADING.PRICE", "TRADING.REGIONSUM")),
     30: (("TREGION", None), ("TRADING.PRICE", "TRADING.REGIONSUM")),
 }
+READ_TABLES = ("DREGION", "DISPATCH.PRICE", "DISPATCH.REGIONSUM", "TREGION", "TRADING.PRICE",
+               "TRADING.REGIONSUM")
+"""Every table the adapter reads; a report with none of them yields nothing."""
+FIVE_MINUTE_SETTLEMENT = datetime(2021, 10, 1, 0, 5)
+"""The first interval of five-minute settlement (NEM time): from it on, TRADING.PRICE (the
+trading price, in TRADINGIS) is five-minute data, as DISPATCH's is."""
+
+
+def _resolution_of(price_key: str, end: datetime) -> int:
+    """The length in minutes of a price table's interval ending ``end``."""
+    if price_key.startswith("TRADING"):
+        return 5 if end >= FIVE_MINUTE_SETTLEMENT else 30
+    return 30 if price_key == "TREGION" else 5
 
 
 def _rows(table: MmsTable, region: str, value: str, source: str,
@@ -89,7 +104,7 @@ def _rows(table: MmsTable, region: str, value: str, source: str,
             continue
         if iv is not None and row[iv].strip() != "0":
             continue  # an intervention run's price is not the market price
-        line = table.first_line + n + 1  # approximate: tables are contiguous in a report
+        line = table.lines[n] if n < len(table.lines) else None
         try:
             end = parse_mms_time(row[cols[0]])
             v = float(row[cols[2]])
@@ -112,6 +127,10 @@ def intervals_of_report(report: MmsReport, region: str, resolution_min: int
         if price_key not in have:
             continue
         price = _rows(report.table(price_key), region, "RRP", report.source, rejected)
+        price = {end: p for end, p in price.items()
+                 if _resolution_of(price_key, end) == resolution_min}
+        if price and demand_key is not None and demand_key not in have:
+            continue  # no demand in this report: why_no_interval says so
         if demand_key is None:
             demand = _rows(report.table(price_key), region, "TOTALDEMAND", report.source,
                            rejected)
@@ -128,6 +147,41 @@ def intervals_of_report(report: MmsReport, region: str, resolution_min: int
                 continue
             out.append(FeedInterval(end, region, p, d, resolution_min, report.source))
     return out, rejected
+
+
+def why_no_interval(report: MmsReport, region: str, resolution_min: int) -> str:
+    """Why a report yields no interval for ``region`` at ``resolution_min``: the reason
+    its file is rejected with (a report that yields none is never silently "read")."""
+    have = {t.key for t in report.tables}
+    tables = ", ".join(sorted(f"{t.key} v{t.version}" for t in report.tables)) or "none"
+    if not report.complete:
+        cut = ('no "END OF REPORT" footer' if report.footer_line_count is None else
+               f"its footer declares {report.footer_line_count} lines, it has "
+               f"{report.line_count}")
+        return f"truncated ({cut}): nothing of it is published"
+    read = [k for k in READ_TABLES if k in have]
+    if not read:
+        return (f"no table this adapter reads (it has {tables}; the adapter reads "
+                f"{', '.join(READ_TABLES)})")
+    for price_key, demand_key in _PRICE_TABLES[resolution_min]:
+        if price_key in have and demand_key is not None and demand_key not in have:
+            rows = _rows(report.table(price_key), region, "RRP", report.source, [])
+            if any(_resolution_of(price_key, e) == resolution_min for e in rows):
+                return (f"{price_key} has {region}'s {resolution_min}-minute price but the "
+                        f"report carries no regional demand (no {demand_key}; TRADINGIS "
+                        "has none since five-minute settlement): follow DISPATCHIS "
+                        "(DISPATCH.REGIONSUM) or PUBLIC_PRICES (DREGION), which have both")
+    other = 30 if resolution_min == 5 else 5
+    for price_key, _ in _PRICE_TABLES[other]:
+        if price_key in have:
+            rows = _rows(report.table(price_key), region, "RRP", report.source, [])
+            if any(_resolution_of(price_key, e) == other for e in rows):
+                why = (" (TRADING.PRICE has been five-minute data since five-minute "
+                       "settlement began on 1 October 2021)" if price_key.startswith("TRADING")
+                       else "")
+                return (f"{price_key} here is {other}-minute data{why}; the adapter runs at "
+                        f"{resolution_min} minutes (data.resolution_min)")
+    return f"no {resolution_min}-minute interval for {region} in it (it has {tables})"
 
 
 @dataclass

@@ -60,6 +60,7 @@ from market_emulator.feed import (
     IntervalSequencer,
     intervals_of_report,
     shadow_settle,
+    why_no_interval,
 )
 from market_emulator.forecast import Forecaster, make_forecaster
 from market_emulator.mms import MmsFormatError, reports_from_bytes
@@ -152,6 +153,10 @@ class FeedService(EmulatorService):
                 continue
 
     def _parse(self, name: str, data: bytes) -> tuple[str, list[FeedInterval], list]:
+        """A file's intervals and what was rejected: ``("row", reason)`` for a row,
+        ``("file", reason)`` for a file that yields no interval (every such file is
+        counted and named: none is silently "read"). A truncated file publishes nothing:
+        it is kept aside, and read again if its source can fetch it again."""
         try:
             reports = reports_from_bytes(name, data)
         except MmsFormatError as exc:
@@ -159,9 +164,18 @@ class FeedService(EmulatorService):
         items: list[FeedInterval] = []
         rejected: list = []
         for r in reports:
+            if not r.complete:
+                again = getattr(self.source, "retry", lambda _name: False)(name)
+                why = why_no_interval(r, self.region, self.resolution_min)
+                return name, [], [("file", f"{r.source}: {why}" + (
+                    "; kept aside, fetched again" if again else ""))]
             got, bad = intervals_of_report(r, self.region, self.resolution_min)
             items += got
-            rejected += [("row", f"{b.source} line {b.line}: {b.reason}") for b in bad]
+            rejected += [("row", f"{b.source}" + (f" line {b.line}" if b.line else "")
+                          + f": {b.reason}") for b in bad]
+            if not got:
+                rejected.append(("file", f"{r.source}: "
+                                 f"{why_no_interval(r, self.region, self.resolution_min)}"))
         return name, items, rejected
 
     # ------------------------------------------------------------ state file

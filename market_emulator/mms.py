@@ -63,6 +63,9 @@ class MmsTable:
     rows: list[tuple[str, ...]] = field(default_factory=list)
     first_line: int = 0
     """Line number (1-based) of this table's ``I`` row in its source file."""
+    lines: list[int] = field(default_factory=list)
+    """The line number (1-based) of each row in ``rows``: exact, whatever was rejected
+    or interleaved before it."""
 
     @property
     def key(self) -> str:
@@ -94,6 +97,14 @@ class MmsReport:
     problems: list[RowProblem]
     footer_line_count: int | None
     """The line count the footer declares (None when the footer is missing)."""
+    line_count: int = 0
+    """Lines the file holds."""
+
+    @property
+    def complete(self) -> bool:
+        """The file ends with its ``END OF REPORT`` footer and holds the lines it
+        declares: a file cut short (a partial download, a copy interrupted) is not."""
+        return self.footer_line_count is not None and self.footer_line_count == self.line_count
 
     def versions(self, key: str) -> list[MmsTable]:
         """Every version of the table ``key`` (``NAME`` or ``NAME.SUB``), oldest first."""
@@ -170,6 +181,7 @@ def _parse_lines(text: str, source: str, strict: bool) -> MmsReport:
                 )
                 continue
             table.rows.append(values)
+            table.lines.append(line_no)
         else:
             problem(line_no, f"unknown row kind {kind!r}")
 
@@ -179,7 +191,7 @@ def _parse_lines(text: str, source: str, strict: bool) -> MmsReport:
         problem(n_lines, f"footer declares {footer} lines, the file has {n_lines}: truncated or altered")
     if not header and not tables:
         raise MmsFormatError(f"{source}: not an MMS C/I/D report (no C header, no I row)")
-    return MmsReport(source, header, tables, problems, footer)
+    return MmsReport(source, header, tables, problems, footer, n_lines)
 
 
 def _decode(data: bytes) -> str:

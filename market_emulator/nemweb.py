@@ -55,9 +55,12 @@ class FetchError(RuntimeError):
 
 
 class ReportSource(Protocol):
-    """Report files, oldest first; ``poll`` returns the ones not handed out before."""
+    """Report files, oldest first; ``poll`` returns the ones not handed out before;
+    ``retry`` asks for one again (a file that came truncated), True when it will be."""
 
     def poll(self) -> list[tuple[str, bytes]]: ...
+
+    def retry(self, name: str) -> bool: ...
 
 
 def parse_listing(html: str, prefix: str) -> list[str]:
@@ -95,6 +98,10 @@ class DirectorySource:
             self.done.add(p.name)
         return out
 
+    def retry(self, name: str) -> bool:  # noqa: ARG002 - a directory's files do not change
+        """An archive is read once: a truncated file in it stays rejected."""
+        return False
+
 
 @dataclass
 class NemwebClient:
@@ -124,6 +131,18 @@ class NemwebClient:
     def __post_init__(self) -> None:
         self._rng = random.Random(self.seed)
         self._polled = False
+        self._refetched: Counter = Counter()
+
+    def retry(self, name: str) -> bool:
+        """Fetch ``name`` again at the next poll (it came truncated: a copy still being
+        written, say), up to ``attempts`` times; then it is given up."""
+        if self._refetched[name] >= self.attempts:
+            self.failed[name] = "truncated every time it was fetched"
+            return False
+        self._refetched[name] += 1
+        self.errors["truncated_report"] += 1
+        self.done.discard(name)
+        return True
 
     @property
     def directory_url(self) -> str:

@@ -41,7 +41,7 @@ def register(sub) -> None:
     bid.add_argument("--weights-timeout-s", type=float, default=30.0)
     bid.add_argument("--resend-s", type=float, default=5.0,
                      help="resend a transition the trainer has not acknowledged after this long")
-    bid.add_argument("--no-market-s", type=float, default=30.0,
+    bid.add_argument("--no-market-s", type=float, default=120.0,
                      help="warn when no market is heard for this long (with --exit-on-finish: "
                           "give up and exit 1)")
     bid.set_defaults(func=bidder_command)

@@ -123,3 +123,33 @@ def test_directory_source_hands_out_each_report_once(tmp_path):
     src = DirectorySource(tmp_path)
     assert [n for n, _ in src.poll()] == DAYS[:2]
     assert src.poll() == []
+
+
+def test_a_report_that_came_truncated_is_fetched_again_when_asked(server):
+    """A zip that is intact but holds a CSV cut short (AEMO still writing it, say): the
+    feed asks for it again; the next poll fetches the copy now there, up to ``attempts``
+    times, then it is given up with the reason."""
+    import io
+    import zipfile
+
+    name = "PUBLIC_DISPATCHIS_202512270010_0000000495867999.zip"
+    text = (REPORTS / "PUBLIC_DISPATCHIS_202512270005_0000000495867501.CSV").read_bytes()
+
+    def zipped(csv: bytes) -> bytes:
+        buf = io.BytesIO()
+        with zipfile.ZipFile(buf, "w") as z:  # a fixed time: the same bytes every time
+            z.writestr(zipfile.ZipInfo(name.replace(".zip", ".CSV"), (2025, 12, 27, 0, 5, 0)),
+                       csv)
+        return buf.getvalue()
+
+    c, _ = client(server, prefix="PUBLIC_DISPATCHIS_")
+    server.publish(DIS, name, zipped(text[:5000]))
+    first = dict(c.poll())
+    assert name in first
+    assert c.retry(name) is True
+    server.publish(DIS, name, zipped(text))  # the complete copy
+    again = dict(c.poll())
+    assert again[name] == zipped(text) and c.errors["truncated_report"] == 1
+    for _ in range(c.attempts - 1):
+        assert c.retry(name) is True
+    assert c.retry(name) is False and "truncated" in c.failed[name]

@@ -258,3 +258,36 @@ def test_a_missing_day_is_a_reported_gap_never_filled(tmp_path) -> None:
     gaps = summary["feed"]["gaps"]
     assert len(gaps) == 1 and gaps[0]["missing_intervals"] == PER_DAY
     assert summary["feed"]["filled_intervals"] == 0
+
+
+def test_todays_reports_of_other_kinds_are_counted_and_named(tmp_path) -> None:
+    """Real 2024 NEMWEB files the adapter does not take (TradingIS without demand, IRSR,
+    rooftop PV, network outages) replayed with a 2024 DISPATCH report: the summary used to
+    say 0 rejected; now each file is a rejection with its name and reason, and the
+    DISPATCH report's interval is read."""
+    from tests.market_emulator.test_feed_reports import (
+        DISPATCH,
+        IRSR,
+        NETWORK,
+        ROOFTOP,
+        TRADINGIS,
+    )
+
+    src = tmp_path / "reports"
+    src.mkdir()
+    for n in (TRADINGIS, IRSR, ROOFTOP, NETWORK, DISPATCH):
+        (src / n).write_bytes((REPORTS / n).read_bytes())
+    cfg = feed_config(tmp_path, resolution_min=5, clock={"start_timeout_s": 0})
+    out = tmp_path / "feed"
+    feed = start("feed", tmp_path, "feed", "--config", str(cfg), "--source", str(src),
+                 "--out", str(out), "--listen", f"tcp/127.0.0.1:{free_tcp_port()}")
+    assert feed.wait(120) == 0, feed.output()[-3000:]
+    summary = json.loads((out / "summary.json").read_text())
+    f = summary["feed"]
+    assert f["files_read"] == 5
+    assert sorted(f["files_rejected"]) == sorted((TRADINGIS, IRSR, ROOFTOP, NETWORK))
+    assert "no regional demand" in f["files_rejected"][TRADINGIS]
+    assert all("no table this adapter reads" in f["files_rejected"][n]
+               for n in (IRSR, ROOFTOP, NETWORK))
+    assert f["rows_rejected"] == {"file": 4}
+    assert summary["observed_only_intervals"] == 1  # the DISPATCH report's interval

@@ -115,7 +115,7 @@ def test_a_bidder_of_another_battery_is_refused_and_two_bidders_are_reported(tmp
     emu = start("emulator", tmp_path, "emulator", "--config", str(cfg), "--out",
                 str(tmp_path / "out"), "--no-figures", "--listen", ep)
     wrong = start("wrong", tmp_path, "bidder", "--config", str(other), "--connect", ep,
-                  "--exit-on-finish")
+                  "--exit-on-finish", "--no-market-s", "300")
     assert emu.wait(120) == 0, emu.output()
     assert wrong.wait(60) == 0, wrong.output()
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
@@ -126,19 +126,23 @@ def test_a_bidder_of_another_battery_is_refused_and_two_bidders_are_reported(tmp
     assert "3000MWh/900MW/900MW" in wrong.output() and "1029MWh/300MW/300MW" in wrong.output()
     assert "participant_mismatch" in wrong.output()
 
-    # Both bidders up before the market starts, so that both bid from its first interval.
+    # Both bidders up before the market starts; real time (0.2 s an interval), so that
+    # both are connected while it runs, however loaded the machine.
     ep2 = f"tcp/127.0.0.1:{free_tcp_port()}"
     own = f"tcp/127.0.0.1:{free_tcp_port()}"
+    patient = ("--exit-on-finish", "--no-market-s", "300")
     one = start("one", tmp_path, "bidder", "--config", str(cfg), "--connect", ep2,
-                "--listen", own, "--exit-on-finish")
+                "--listen", own, *patient)
     two = start("two", tmp_path, "bidder", "--config", str(cfg), "--connect", ep2,
-                "--connect", own, "--exit-on-finish")
+                "--connect", own, *patient)
     for b in (one, two):
-        wait_for(lambda b=b: "bidder battery up" in b.output(), 60, f"bidder {b.name}")
+        wait_for(lambda b=b: "bidder battery up" in b.output(), 120, f"bidder {b.name}")
     emu = start("emulator2", tmp_path, "emulator", "--config", str(cfg), "--out",
-                str(tmp_path / "out2"), "--no-figures", "--listen", ep2)
+                str(tmp_path / "out2"), "--no-figures", "--listen", ep2,
+                "--clock", "realtime", "--speed", str(1800 / 0.2))
     assert emu.wait(120) == 0, emu.output()
-    assert one.wait(60) == 0 and two.wait(60) == 0
+    assert one.wait(60) == 0, one.output()
+    assert two.wait(60) == 0, two.output()
     summary = json.loads((tmp_path / "out2" / "summary.json").read_text())
     assert summary["service"]["duplicate_bidder_intervals"] > 0
     assert "two bidder processes bid as battery" in emu.output()
