@@ -79,13 +79,21 @@ class Service:
                 self.popen.wait()
 
 
+def as_at_a_terminal() -> None:
+    """In the child before exec: Ctrl-C's default action, as at a terminal. A test run
+    started in the background by a shell (``make test &``) inherits SIGINT ignored,
+    and so would every command it starts: the tests of Ctrl-C would test nothing."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def start(name: str, tmp_path: Path, *args: str) -> Service:
     """``pricemaker <args>`` in a fresh interpreter, its output in ``tmp_path/<name>.log``."""
     log = tmp_path / f"{name}.log"
     env = dict(os.environ, PYTHONPATH=str(REPO))
     f = log.open("ab")
     p = subprocess.Popen([sys.executable, "-m", "pricemaker.cli", "-v", *args],
-                         stdout=f, stderr=subprocess.STDOUT, cwd=REPO, env=env)
+                         stdout=f, stderr=subprocess.STDOUT, cwd=REPO, env=env,
+                         preexec_fn=as_at_a_terminal)
     f.close()
     return Service(name, p, log)
 

@@ -15,6 +15,7 @@ from gateway.messages import Bid, Dispatch, MarketState, encode
 from gateway.session import QOS, ZenohConfig, free_tcp_port, open_session
 from tests.services.helpers import (
     Observer,
+    as_at_a_terminal,
     drain,
     read_rows,
     simulate_csv,
@@ -384,7 +385,8 @@ def test_run_interrupted(tmp_path) -> None:
     p = subprocess.Popen([sys.executable, "-m", "pricemaker.cli", "-v", "run", "--config",
                           str(cfg), "--out", str(tmp_path / "o"), "--no-figures"],
                          stdout=log, stderr=subprocess.STDOUT, cwd=REPO, start_new_session=True,
-                         env=dict(os.environ, PYTHONPATH=str(REPO)))
+                         env=dict(os.environ, PYTHONPATH=str(REPO)),
+                         preexec_fn=as_at_a_terminal)
     wait_for(lambda: "bidder battery is alive" in (tmp_path / "run.log").read_text(), 60,
              "the loop running")
     time.sleep(0.5)
