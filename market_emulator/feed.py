@@ -72,8 +72,8 @@ _PRICE_TABLES: dict[int, tuple[tuple[str, str | None], ...]] = {
         ("TRADING.PRICE", "TRADING.REGIONSUM")),
     30: (("TREGION", None), ("TRADING.PRICE", "TRADING.REGIONSUM")),
 }
-READ_TABLES = ("DREGION", "DISPATCH.PRICE", "DISPATCH.REGIONSUM", "TREGION", "TRADING.PRICE",
-               "TRADING.REGIONSUM")
+READ_TABLES = tuple(dict.fromkeys(key for pairs in _PRICE_TABLES.values() for pair in pairs
+                                  for key in pair if key is not None))
 """Every table the adapter reads; a report with none of them yields nothing."""
 FIVE_MINUTE_SETTLEMENT = datetime(2021, 10, 1, 0, 5)
 """The first interval of five-minute settlement (NEM time): from it on, TRADING.PRICE (the
@@ -104,7 +104,7 @@ def _rows(table: MmsTable, region: str, value: str, source: str,
             continue
         if iv is not None and row[iv].strip() != "0":
             continue  # an intervention run's price is not the market price
-        line = table.lines[n] if n < len(table.lines) else None
+        line = table.lines[n]
         try:
             end = parse_mms_time(row[cols[0]])
             v = float(row[cols[2]])

@@ -165,7 +165,7 @@ class FeedService(EmulatorService):
         rejected: list = []
         for r in reports:
             if not r.complete:
-                again = getattr(self.source, "retry", lambda _name: False)(name)
+                again = self.source.retry(name)
                 why = why_no_interval(r, self.region, self.resolution_min)
                 return name, [], [("file", f"{r.source}: {why}" + (
                     "; kept aside, fetched again" if again else ""))]

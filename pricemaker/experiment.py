@@ -15,10 +15,24 @@ from pathlib import Path
 
 import msgspec
 
+from bidder.registry import CONTROLLERS
 from foundation.config import load_config
 from pricemaker.launch import run_loop
 
-__all__ = ["Experiment", "ExperimentResult", "run_experiment"]
+__all__ = ["RUN_FILES", "Experiment", "ExperimentResult", "run_experiment", "run_outputs"]
+
+RUN_FILES = ("comparison.json", "report.md", "figures", "oracle.csv", "oracle_gap.csv")
+"""What a run writes at the top of its directory besides a directory per controller or
+seed and the live view's recordings."""
+
+
+def run_outputs(out: Path) -> list[str]:
+    """The entries of ``out`` an earlier run wrote (``--overwrite`` removes them all, so
+    no stale figure, oracle or controller directory stays beside the new results)."""
+    if not out.is_dir():
+        return []
+    return sorted(p.name for p in out.iterdir() if p.name in RUN_FILES or p.name in CONTROLLERS
+                  or p.name.startswith(("seed-", "recording")))
 
 log = logging.getLogger(__name__)
 

@@ -50,15 +50,11 @@ def run_command(args: argparse.Namespace) -> int:
     from pricemaker.report import comparison_table
     from viewer.sink import RerunTarget, TargetError
 
+    from pricemaker.experiment import run_outputs
     from pricemaker.outputs import prepare_out
 
     load_config(args.config)  # fail here, with the reason, before any process starts
-    # What a run writes into --out: removed as a whole with --overwrite, so no output of
-    # an earlier run (a controller's directory, figures, a seed) stays beside the new.
-    earlier = [p.name for p in args.out.glob("*") if p.name in CONTROLLERS or p.name in (
-        "comparison.json", "report.md", "figures", "seeds.json") or p.name.startswith(
-        ("seed-", "recording"))] if args.out.is_dir() else []
-    prepare_out(args.out, outputs=earlier, overwrite=args.overwrite)
+    prepare_out(args.out, outputs=run_outputs(args.out), overwrite=args.overwrite)
     terminate_on_sigterm()  # SIGTERM unwinds like Ctrl-C: every child is stopped
     service_args: list[str] = []
     if args.accounting:

@@ -127,7 +127,8 @@ def test_run_refuses_an_earlier_run_and_overwrite_leaves_nothing_of_it(tmp_path)
     cfg = write_config(tmp_path, end="2018-06-02T02:00:00",
                        clock={"gate_timeout_s": 0.5})
     out = tmp_path / "o"
-    for stale in ("mpc/intervals.csv", "figures/cumulative_revenue.png", "comparison.json"):
+    for stale in ("mpc/intervals.csv", "figures/cumulative_revenue.png", "comparison.json",
+                  "oracle_gap.csv"):
         (out / stale).parent.mkdir(parents=True, exist_ok=True)
         (out / stale).write_text("from an earlier run")
     env = dict(os.environ, PYTHONPATH=str(REPO))
@@ -142,3 +143,8 @@ def test_run_refuses_an_earlier_run_and_overwrite_leaves_nothing_of_it(tmp_path)
     assert (out / "mpc_dp_known" / "intervals.csv").exists()
     for path in out.rglob("*"):  # and nothing it wrote is left anywhere
         assert not path.is_file() or b"from an earlier run" not in path.read_bytes(), path
+    # Everything a run writes is known to --overwrite (oracle.csv and oracle_gap.csv were
+    # not, and a --no-report run would have kept an earlier run's beside its own).
+    from pricemaker.experiment import run_outputs
+
+    assert run_outputs(out) == sorted(p.name for p in out.iterdir())
