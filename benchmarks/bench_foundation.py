@@ -3,17 +3,19 @@
 1. Clearing time per interval, ours and nempy's, on the same stacks (the paper's 32
    offers plus the battery, at the paper run's demands).
 2. MPC solve time (median, p99) at horizons 48 (30-minute, the paper) and 288 (5-minute
-   data, 24 h), proxsuite and the exact HiGHS MILP, with the objective gap.
+   data, 24 h), with each solver (``mpc.solver``: proxsuite dense, PIQP banded) and the
+   exact HiGHS MILP, with the objective gap.
 3. The whole paper MPC run's wall time (no outputs written, and with outputs).
 4. The exact price-maker MPC (``mpc_dp_*``): its plan time per interval in the closed
    loop of the paper run at H=48, on the known and on the learned stack, and the residual
    learner's update time (one transition: store, then a batched critic and actor step).
 
 Targets on the 2-core machine: clearing >= 1,000x faster than nempy; MPC median <= 1 ms
-at H=48 and <= 10 ms at H=288; the paper MPC run <= 10 s; the exact MPC <= 5 ms per
+at H=48; at H=288 median <= 5 ms and p99 <= 10 ms (the five-minute configs' solver,
+PIQP); the paper MPC run <= 10 s; the exact MPC <= 5 ms per
 interval at H=48. Section 2 runs twice: with the
-portable proxsuite build the project uses (bit-reproducible) and with proxsuite's
-vectorised build.
+portable solver builds the project uses (bit-reproducible) and with the solvers'
+vectorised builds.
 """
 
 from __future__ import annotations
@@ -75,7 +77,8 @@ def bench_clearing(paper, n_ours: int, n_nempy: int) -> None:
           f"{theirs / batched:.0f}x batched   (target >= 1,000x)")
 
 
-def bench_mpc(config, horizon: int, windows: int, milp_windows: int, label: str) -> None:
+def bench_mpc(config, horizon: int, windows: int, milp_windows: int, label: str,
+              target: str = "") -> None:
     s = build_scenario(config)
     b = config.battery
     mpc = PriceTakerMPC(b, s.energy_hours, config.mpc)
@@ -95,24 +98,34 @@ def bench_mpc(config, horizon: int, windows: int, milp_windows: int, label: str)
         soe = min(max(soe_after(b, soe, plan.first_power_mw, s.energy_hours), b.soe_min_mwh),
                   b.energy_capacity_mwh)
     tm, tq = np.array(times[1:]) * 1e3, np.array(milp_times) * 1e3
-    print(f"   H={horizon:3d} {label}: proxsuite median {np.median(tm):6.3f} ms, "
+    print(f"   H={horizon:3d} {label} {config.mpc.solver:9s}: median {np.median(tm):6.3f} ms, "
           f"p99 {np.percentile(tm, 99):6.2f} ms, iterations median {np.median(iters):.0f} "
-          f"({windows} windows)")
+          f"({windows} windows){target}")
     print(f"          HiGHS MILP median {np.median(tq):6.2f} ms, p99 {np.percentile(tq, 99):6.2f} ms; "
           f"objective gap max {np.max(gaps):.2e}, mean {np.mean(gaps):.2e} ({milp_windows} windows)")
 
 
 def bench_mpc_both(paper, q: bool) -> None:
+    from bidder._piqp import BUILD as PIQP_BUILD
     from bidder._proxsuite import BUILD
 
-    print(f"2. MPC solve (both first-interval modes decided; proxsuite dense, warm-started; "
-          f"build {BUILD})")
-    bench_mpc(paper, 48, 500 if q else 5000, 100 if q else 1000, "paper, 30 min")
+    print(f"2. MPC solve (both first-interval modes decided; proxsuite dense, warm-started, "
+          f"build {BUILD}; PIQP banded, build {PIQP_BUILD})")
+
+    def solver(config, name):
+        return msgspec.structs.replace(config, mpc=msgspec.structs.replace(config.mpc,
+                                                                          solver=name))
     five = msgspec.structs.replace(
         paper, data=msgspec.structs.replace(paper.data, resolution_min=5,
                                             end=datetime(2018, 6, 12, 0, 0)),
         mpc=msgspec.structs.replace(paper.mpc, horizon=288))
-    bench_mpc(five, 288, 300 if q else 2000, 50 if q else 300, "SA1 5 min   ")
+    for name in ("proxsuite", "piqp"):
+        bench_mpc(solver(paper, name), 48, 500 if q else 5000, 100 if q else 1000,
+                  "paper, 30 min", "   (target median <= 1 ms)" if name == "proxsuite" else "")
+    for name in ("proxsuite", "piqp"):
+        bench_mpc(solver(five, name), 288, 300 if q else 2000, 50 if q else 300,
+                  "SA1 5 min    ",
+                  "   (target median <= 5 ms, p99 <= 10 ms)" if name == "piqp" else "")
 
 
 def main() -> None:
@@ -131,13 +144,14 @@ def main() -> None:
         return
     bench_clearing(paper, 2000 if q else 20000, 10 if q else 50)
     bench_mpc_both(paper, q)
-    # The same with proxsuite's vectorised build (faster; not bit-reproducible across
-    # processes, see bidder/_proxsuite.py): a build is chosen once per process.
+    # The same with the solvers' vectorised builds (not bit-reproducible across
+    # processes, see bidder/_proxsuite.py, bidder/_piqp.py): chosen once per process.
     import os
     import subprocess
 
     subprocess.run([sys.executable, __file__, "--mpc-only", *(["--quick"] if q else [])],
-                   env=dict(os.environ, PRICEMAKER_PROXSUITE_NATIVE="1"), check=True)
+                   env=dict(os.environ, PRICEMAKER_PROXSUITE_NATIVE="1",
+                            PRICEMAKER_PIQP_NATIVE="1"), check=True)
 
     print("3. paper MPC run (5,809 intervals)")
     scenario = build_scenario(paper)

@@ -9,7 +9,7 @@ charge l_t >= 0 (MW) to
                soe_min <= soe_t <= soe_max                             (9)
 
 where h is the energy hours of one interval (the interval length). The binaries m_t are
-handled as the issue asks: the mode of the first interval (the only one applied) is
+handled so: the mode of the first interval (the only one applied) is
 fixed by one QP per mode (discharge-first: l_0 = 0; charge-first: g_0 = 0) and the
 better plan is kept; later intervals are relaxed (0 <= g_t <= P_g, 0 <= l_t <= P_l).
 
@@ -22,7 +22,18 @@ changes neither revenue nor energy), which halves its size.
 
 Each QP is scaled (power / max power, energy / energy range, price / max |price| of the
 window) and made strictly convex by a small quadratic term (``MPCConfig.regularization``).
-A proxsuite dense problem object is built once per (form, mode) and warm-started every
+Two solvers (``MPCConfig.solver``) take the same QP:
+
+``piqp`` (the five-minute configs): PIQP's sparse interior-point method on the banded
+form, the states of energy kept as variables joined by one equality per step
+(e_t = e_{t-1} - g_t h / eta_d + l_t h eta_c), so its KKT system is banded and each
+iteration costs O(H): 0.9 ms a plan at H = 288, against 17 ms for the dense form. It is
+not warm-started, so each plan is a function of its inputs alone (a resumed run plans
+as the uninterrupted one did).
+
+``proxsuite`` (the default; the paper's runs): the condensed form (states of energy
+eliminated, a dense lower-triangular constraint matrix; O(H^3) per factorisation, fine at
+H = 48). A proxsuite dense problem object is built once per (form, mode) and warm-started every
 interval from its previous solution shifted by one step. proxsuite's defaults suit these
 LP-like QPs badly: with ``rho`` = 1e-6 it reports "solved" on wrong answers. ``rho`` =
 1e-4 with ``mu_in`` = 1 is correct (within 1e-5 of the MILP on the paper run) and takes
@@ -44,6 +55,9 @@ from typing import Literal
 
 import numpy as np
 
+import scipy.sparse as sp
+
+from bidder._piqp import piqp
 from bidder._proxsuite import proxsuite
 from foundation.battery import SOE_TOLERANCE_MWH
 from foundation.config import BatteryConfig, MPCConfig
@@ -59,6 +73,13 @@ _FIRST_STEP_TOL_MW = 1e-2
 anything larger is a solver failure, not noise."""
 _SNAP = 1e-5
 """Scaled distance within which a planned power is snapped onto a bound or zero."""
+
+_PIQP_EPS = 1e-9
+"""PIQP's residual and duality-gap tolerance (scaled units). Where prices are flat many
+plans earn the same and only the small regularization picks one; an interior point
+approaches it slowly, so its tolerance is tighter than proxsuite's: at 1e-9 a plan's
+powers are within 0.05 % of the maximum power of that choice (1e-6 left 2 %), for about
+two more iterations."""
 
 
 class MPCError(RuntimeError):
@@ -98,6 +119,8 @@ class _Form:
     n: int
     C: np.ndarray
     H: np.ndarray
+    A_banded: sp.csc_matrix
+    """The banded form's equalities (piqp): e_t - e_{t-1} - k . x_t = 0 over [x, e]."""
     problems: dict[str, _Problem] = field(default_factory=dict)
 
 
@@ -129,14 +152,17 @@ class PriceTakerMPC:
         a = self.p_scale * self.energy_hours / self.e_range  # scaled energy per scaled power
         lower = np.tril(np.ones((horizon, horizon)))
         if self.net:
-            soe_rows = -a * lower
+            step = np.array([-a])  # scaled energy per scaled power, per variable block
         else:
-            soe_rows = np.hstack([-(a / b.discharge_efficiency) * lower,
-                                  (a * b.charge_efficiency) * lower])
+            step = np.array([-a / b.discharge_efficiency, a * b.charge_efficiency])
+        soe_rows = np.hstack([k * lower for k in step])
         n = soe_rows.shape[1]
         C = np.vstack([soe_rows, np.eye(n)])
         reg = np.full(n, self.config.regularization)
-        form = _Form(horizon=horizon, net=self.net, n=n, C=C, H=np.diag(reg))
+        A_banded = sp.hstack([*(-k * sp.eye(horizon) for k in step),
+                              sp.eye(horizon) - sp.eye(horizon, k=-1)], format="csc")
+        form = _Form(horizon=horizon, net=self.net, n=n, C=C, H=np.diag(reg),
+                     A_banded=A_banded)
         self._forms[horizon] = form
         return form
 
@@ -156,7 +182,7 @@ class PriceTakerMPC:
         s.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START
         return qp
 
-    def _bounds(self, form: _Form, s0: float, mode: Mode) -> tuple[np.ndarray, np.ndarray]:
+    def _power_bounds(self, form: _Form, mode: Mode) -> tuple[np.ndarray, np.ndarray]:
         h = form.horizon
         gmax = self.battery.max_discharge_mw / self.p_scale
         lmax = self.battery.max_charge_mw / self.p_scale
@@ -173,6 +199,11 @@ class PriceTakerMPC:
                 ub[h] = 0.0
             elif mode == "charge":
                 ub[0] = 0.0
+        return lb, ub
+
+    def _bounds(self, form: _Form, s0: float, mode: Mode) -> tuple[np.ndarray, np.ndarray]:
+        h = form.horizon
+        lb, ub = self._power_bounds(form, mode)
         lo = np.concatenate([np.full(h, -s0), lb])
         hi = np.concatenate([np.full(h, 1.0 - s0), ub])
         return lo, hi
@@ -181,6 +212,8 @@ class PriceTakerMPC:
     def _solve(self, form: _Form, mode: Mode, cost: np.ndarray, s0: float,
                start: tuple[np.ndarray, np.ndarray] | None,
                H: np.ndarray | None = None) -> tuple[np.ndarray, int]:
+        if self.config.solver == "piqp":
+            return self._solve_banded(form, mode, cost, s0, H)
         prob = form.problems.get(mode)
         lo, hi = self._bounds(form, s0, mode)
         if prob is None:
@@ -224,6 +257,51 @@ class PriceTakerMPC:
         prob.x = np.array(res.x)
         prob.z = np.array(res.z)
         return prob.x, iters
+
+    def _new_piqp(self) -> object:
+        solver = piqp.SparseSolver()
+        s = solver.settings
+        s.eps_abs = _PIQP_EPS
+        s.eps_rel = 0.0
+        s.eps_duality_gap_abs = _PIQP_EPS
+        s.eps_duality_gap_rel = 0.0
+        s.max_iter = 250
+        s.num_threads = 1
+        s.verbose = False
+        return solver
+
+    def _solve_banded(self, form: _Form, mode: Mode, cost: np.ndarray, s0: float,
+                      H: np.ndarray | None) -> tuple[np.ndarray, int]:
+        """The banded form with PIQP: variables [x, e], e_t the scaled state of energy
+        after step t, in [0, 1]; the Hessian is x's diagonal (e has none)."""
+        h, n = form.horizon, form.n
+        diag = np.diag(form.H if H is None else H)
+        # Every diagonal entry stored, zeros too, so the pattern never changes between
+        # updates (PIQP's update keeps the pattern of its setup).
+        m = n + h
+        P = sp.csc_matrix((np.concatenate([diag, np.zeros(h)]), np.arange(m),
+                           np.arange(m + 1)), shape=(m, m))
+        c = np.concatenate([cost, np.zeros(h)])
+        b = np.zeros(h)
+        b[0] = s0
+        lb, ub = self._power_bounds(form, mode)
+        x_l = np.concatenate([lb, np.zeros(h)])
+        x_u = np.concatenate([ub, np.ones(h)])
+        prob = form.problems.get(mode)
+        if prob is None:
+            prob = _Problem(self._new_piqp())
+            prob.qp.setup(P, c, form.A_banded, b, None, None, None, x_l, x_u)
+            form.problems[mode] = prob
+        elif H is not None:
+            prob.qp.update(P=P, c=c, b=b, x_l=x_l, x_u=x_u)
+        else:
+            prob.qp.update(c=c, b=b, x_l=x_l, x_u=x_u)
+        status = prob.qp.solve()
+        iters = int(prob.qp.result.info.iter)
+        if status != piqp.PIQP_SOLVED:
+            form.problems.pop(mode, None)
+            raise MPCError(f"PIQP did not solve the {mode} QP: {status}")
+        return np.array(prob.qp.result.x[:n]), iters
 
     @staticmethod
     def _shift(v: np.ndarray | None, form: _Form) -> np.ndarray | None:
@@ -278,7 +356,7 @@ class PriceTakerMPC:
         else:
             x, iters = self._solve(form, "relaxed", cost, s0, None, H)
             solves = 1
-            start = (x, form.problems["relaxed"].z)
+            start = (x, form.problems["relaxed"].z) if self.config.solver == "proxsuite" else None
         if x is None or (not form.net and min(x[0], x[h]) > _SNAP):
             # Relaxed first step both charges and discharges: fix each mode, keep the better.
             candidates = []

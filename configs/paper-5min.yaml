@@ -1,8 +1,9 @@
 # The paper's scenario at the NEM's settlement interval since 1 October 2021: five
 # minutes. Everything else is the paper's (configs/paper.yaml): SA1 2018 demand (AEMO's
 # 5-minute DREGION TOTALDEMAND), 32 fixed offers, a 1,029 MWh / 300 MW battery; the MPC
-# plans 24 h ahead (288 intervals). The learner's k schedule counts intervals, so its
-# hold (400) is 33 hours here instead of 8 days.
+# plans 24 h ahead (288 intervals) with PIQP on the banded form (bidder/mpc.py). The
+# learner's k schedule counts intervals, so its hold (400) is 33 hours here instead of
+# 8 days.
 name: paper-5min
 seed: 0
 accounting: corrected        # or faithful: the authors' code's accounting (see README)
@@ -70,3 +71,4 @@ supervised_ac:
 mpc:
   horizon: 288                 # 24 h of 5-minute intervals
   forecast: no_battery_clearing_price
+  solver: piqp                 # banded QP, O(H) per iteration: ~1 ms a plan at H = 288

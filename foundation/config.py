@@ -207,8 +207,16 @@ class MPCConfig(_Section):
     (power / max power, price / max |price| of the window); small enough that the plan's
     revenue stays within 1e-5 (relative) of the exact MILP optimum on the paper run
     (measured: at most 2.5e-6; ``make bench``)."""
+    solver: Literal["proxsuite", "piqp"] = "proxsuite"
+    """The price-taker MPC's QP solver (:mod:`bidder.mpc`): ``proxsuite``, dense and
+    warm-started on the condensed form (the paper's runs; O(H^3) per factorisation, 0.4
+    ms a plan at H = 48 but 17 ms at H = 288); ``piqp``, PIQP's sparse interior point on
+    the banded form (O(H) per iteration: 0.9 ms at H = 288; the five-minute configs).
+    Both agree with the exact MILP within 1e-5; their plans differ in the last digits,
+    so a run's figures depend on the choice (``make bench`` prints both)."""
     tolerance: Annotated[float, Meta(gt=0, le=1e-3)] = 1e-6
-    """proxsuite's absolute residual tolerance, in the same scaled units."""
+    """proxsuite's absolute residual tolerance, in the same scaled units (PIQP's is fixed
+    tighter, :data:`bidder.mpc._PIQP_EPS`)."""
     grid_cells: Annotated[int, Meta(ge=10, le=5000)] = 200
     """The exact price-maker MPC (``mpc_dp_*``): cells of its state-of-energy grid over
     the battery's range (200: 5.1 MWh for the paper's 1,029 MWh)."""

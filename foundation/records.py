@@ -212,7 +212,7 @@ def write_intervals_csv(path: Path, records: list[IntervalRecord]) -> None:
 
 def package_versions() -> dict[str, str]:
     out = {"python": platform.python_version()}
-    for name in ("pricemaker", "numpy", "scipy", "pandas", "proxsuite", "gymnasium",
+    for name in ("pricemaker", "numpy", "scipy", "pandas", "proxsuite", "piqp", "gymnasium",
                  "msgspec", "matplotlib"):
         try:
             out[name] = metadata.version(name)
