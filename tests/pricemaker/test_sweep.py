@@ -54,3 +54,29 @@ def test_sweep_grid_csv_and_plots(paper_config, tmp_path):
     small = {r["controller"]: r for r in rows if r["power_mw"] == 50.0}
     # A bigger battery moves the price more when the price-taker dispatches it.
     assert big["mpc"]["price_impact_aud_per_mwh"] > small["mpc"]["price_impact_aud_per_mwh"]
+
+
+def test_sweep_on_the_five_minute_scenario(tmp_path):
+    """configs/paper-5min.yaml (H = 288, PIQP) in the sweep, on its first day: the
+    paper's battery's MPC row is the in-process run's revenue, and the exact MPC beats it
+    under the oracle's ceiling."""
+    import json
+
+    from foundation.config import load_config
+    from pricemaker.simulate import simulate
+    from tests.conftest import REPO
+
+    five = load_config(REPO / "configs" / "paper-5min.yaml")
+    five = msgspec.structs.replace(five, data=msgspec.structs.replace(
+        five.data, end=datetime(2018, 6, 3)))
+    rows = sweep(five, tmp_path / "sweep", regions=("SA1",), powers_mw=(300.0,),
+                 durations_h=(1029.0 / 300.0,), controllers=("mpc", "mpc_dp_learned"),
+                 workers=2, seeds=1)
+    at = {r["controller"]: r for r in rows}
+    simulate(five, "mpc", tmp_path / "sim", figures=False)
+    alone = json.loads((tmp_path / "sim" / "summary.json").read_text())
+    assert alone["intervals"] == 289
+    assert at["mpc"]["revenue_per_day_aud"] == pytest.approx(alone["revenue_per_day_aud"],
+                                                             rel=1e-12)
+    assert at["mpc"]["revenue_per_day_aud"] < at["mpc_dp_learned"]["revenue_per_day_aud"] \
+        <= at["oracle"]["revenue_per_day_aud"] * 1.01
