@@ -189,6 +189,39 @@ class FeedService(EmulatorService):
             raise RuntimeError(f"{path}: unreadable feed state ({exc}); move it away to "
                                "start afresh") from exc
 
+    @staticmethod
+    def _reconcile(state: dict, csv_path: Path) -> dict:
+        """The state file, brought up to date with intervals.csv, which is the record: a
+        kill between writing an interval's row and saving the state leaves the row (and
+        the interval's Dispatch already published) ahead of the state. Such rows count
+        as settled, so the interval is not published or written twice; a row cut short by
+        the kill is not settled and is removed."""
+        if not csv_path.exists():
+            return state
+        data = csv_path.read_bytes()
+        if data and not data.endswith(b"\n"):
+            with csv_path.open("r+b") as f:
+                f.truncate(data.rfind(b"\n") + 1)
+            log.warning("feed: %s ended in a row cut short; removed", csv_path)
+        with csv_path.open(newline="") as f:
+            rows = list(csv.DictReader(f))
+        last = datetime.fromisoformat(state["last_end"])
+        state = dict(state)
+        for r in rows:
+            if datetime.fromisoformat(r["interval_end"]) <= last:
+                continue
+            log.warning("feed: interval %s is in %s but not in the state: taken as settled",
+                        r["interval_end"], csv_path.name)
+            state["last_end"] = r["interval_end"]
+            state["soe_mwh"] = float(r["soe_mwh"])
+            state["shadow_revenue_aud"] = float(state["shadow_revenue_aud"]) + \
+                float(r["shadow_revenue_aud"])
+            state["intervals"] = int(state.get("intervals", 0)) + 1
+            state["cleared"] = int(state.get("cleared", 0)) + \
+                (float(r["shadow_dispatched_power_mw"]) != 0.0)
+            state["bids"] = int(state.get("bids", 0)) + (r["bid_price_aud_per_mwh"] != "")
+        return state
+
     def _save_state(self, state: dict) -> None:
         path = self.out_dir / STATE_FILE
         tmp = path.with_suffix(".tmp")
@@ -200,6 +233,8 @@ class FeedService(EmulatorService):
         cfg, k, agent = self.config, self.keys, self.agent_id
         self.out_dir.mkdir(parents=True, exist_ok=True)
         state = self._load_state()
+        if state is not None:
+            state = self._reconcile(state, self.out_dir / "intervals.csv")
         plant = BatteryPlant.from_config(cfg.battery, self.hours)
         first_end: datetime | None = None
         last: datetime | None = None
@@ -472,7 +507,8 @@ class FeedService(EmulatorService):
         res = shadow_settle(it.price_aud_per_mwh, offer.price_aud_per_mwh if offer else None,
                             offer.power_mw if offer else 0.0, self.hours,
                             impact_aud_per_mwh_per_mw=self.feed_cfg.impact_aud_per_mwh_per_mw,
-                            floor_aud_per_mwh=floor, cap_aud_per_mwh=cap)
+                            floor_aud_per_mwh=floor, cap_aud_per_mwh=cap,
+                            bands=offer.bands if offer else None)
         plant.apply(res.dispatched_power_mw)
         return res, None
 

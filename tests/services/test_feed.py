@@ -291,3 +291,35 @@ def test_todays_reports_of_other_kinds_are_counted_and_named(tmp_path) -> None:
                for n in (IRSR, ROOFTOP, NETWORK))
     assert f["rows_rejected"] == {"file": 4}
     assert summary["observed_only_intervals"] == 1  # the DISPATCH report's interval
+
+
+def test_a_row_written_before_the_state_was_saved_counts_as_settled(tmp_path) -> None:
+    """The window a kill -9 can hit (seen once in a loaded test run): an interval's row is
+    in intervals.csv but the state file still names the interval before. On restart the
+    row is taken as settled (state of energy, revenue, counts), so the interval is not
+    published or written again; a row cut short by the kill is removed."""
+    from market_emulator.feed_service import COLUMNS, FeedService
+
+    path = tmp_path / "intervals.csv"
+
+    def row(i: int, end: str, soe: float, revenue: float, mw: float) -> dict:
+        r = dict.fromkeys(COLUMNS, "")
+        r.update(interval_id=i, interval_end=end, soe_mwh=soe, shadow_revenue_aud=revenue,
+                 shadow_dispatched_power_mw=mw, bid_price_aud_per_mwh=55.5)
+        return r
+
+    with path.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=COLUMNS)
+        w.writeheader()
+        w.writerow(row(1, "2024-06-01T04:05:00", 10.0, 100.0, 120.0))
+        w.writerow(row(2, "2024-06-01T04:10:00", 0.1 + 0.2, -12.5, -60.0))  # not in the state
+    with path.open("a") as f:
+        f.write("3,2024-06-01T04:15:00,55.1")  # cut by the kill
+    state = {"first_end": "2024-06-01T04:05:00", "last_end": "2024-06-01T04:05:00",
+             "soe_mwh": 10.0, "shadow_revenue_aud": 100.0, "intervals": 1, "cleared": 1,
+             "bids": 1}
+    got = FeedService._reconcile(state, path)
+    assert got == {**state, "last_end": "2024-06-01T04:10:00", "soe_mwh": 0.1 + 0.2,
+                   "shadow_revenue_aud": 87.5, "intervals": 2, "cleared": 2, "bids": 2}
+    assert path.read_text().splitlines()[-1].startswith("2,2024-06-01T04:10:00")
+    assert FeedService._reconcile(got, path) == got  # nothing more to take
