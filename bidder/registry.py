@@ -19,14 +19,16 @@ __all__ = ["CONTROLLERS", "ControllerInfo", "INFO", "LEARNED_CONTROLLERS", "PAPE
            "describe", "make_controller", "supervisor_for", "with_supervisors"]
 
 CONTROLLERS = ("mpc", "supervised_ac", "mpc_pm_known", "mpc_pm_learned", "supervised_ac_pm",
-               "mpc_dp_known", "mpc_dp_learned", "residual_ac")
+               "mpc_dp_known", "mpc_dp_learned", "mpc_dp_bands", "residual_ac")
 """``mpc``: the paper's price-taker MPC. ``supervised_ac``: the paper's learner.
 ``mpc_pm_known`` / ``mpc_pm_learned``: the price-maker-aware MPC with the emulator's
 stack known, or its price response learned online (:mod:`bidder.price_maker`).
 ``supervised_ac_pm``: the paper's learner supervised by ``mpc_pm_learned``.
 ``mpc_dp_known`` / ``mpc_dp_learned``: the exact price-maker MPC (dynamic programming on
 the merit order's steps, :mod:`bidder.dp_mpc`) on the emulator's stack, or on the stack
-it learns online. ``residual_ac``: a residual learner on ``mpc_dp_learned`` that acts
+it learns online. ``mpc_dp_bands``: ``mpc_dp_learned`` bidding as the NEM takes it, an
+offer curve in ten bands priced for the trading day (:mod:`bidder.bands`).
+``residual_ac``: a residual learner on ``mpc_dp_learned`` that acts
 only while it beats it (:mod:`bidder.residual`)."""
 LEARNED_CONTROLLERS = ("supervised_ac", "supervised_ac_pm", "residual_ac")
 """The controllers with a policy learner (a trainer in the distributed run)."""
@@ -56,6 +58,7 @@ INFO = {
     "supervised_ac_pm": ControllerInfo("policy", "mpc_pm_learned"),
     "mpc_dp_known": ControllerInfo("none", knows_offers=True),
     "mpc_dp_learned": ControllerInfo("model"),
+    "mpc_dp_bands": ControllerInfo("model"),
     "residual_ac": ControllerInfo("policy", "mpc_dp_learned"),
 }
 
@@ -130,6 +133,12 @@ def make_controller(name: str, cfg: ScenarioConfig, *, record: bool = False,
             response = LearnedCurve()
         return PriceMakerMPCController(cfg.battery, hours, cfg.mpc, agent_id=agent,
                                        record=record, response=response, name=name)
+    if name == "mpc_dp_bands":
+        from bidder.bands import BandedDPMPC
+
+        inner = make_controller("mpc_dp_learned", cfg, record=record)
+        inner.name = name  # type: ignore[attr-defined]
+        return BandedDPMPC(inner, name=name)  # type: ignore[arg-type]
     if name in ("mpc_dp_known", "mpc_dp_learned"):
         from bidder.dp_mpc import DPMPCController
         from bidder.response import AnchoredStack, KnownStack, LearnedImpact, LearnedStack

@@ -5,7 +5,10 @@ A bid is *feasible* when its price and power are finite, its power is within the
 battery's limits (paper eqs. 7-8), its price within the market floor and the cap in
 force for the interval, and the state of energy stays within its limits (eq. 9) if the
 *whole* offer is dispatched (a partly dispatched offer then stays within them too: the
-state moves monotonically with the dispatched MW). No bid is always feasible.
+state moves monotonically with the dispatched MW). No bid is always feasible. A band bid
+(``Bid.bands``) is feasible when the whole of each side is: the most it can sell and the
+most it can buy (its bands capped by their maximum), every band price within the limits;
+the NEM's own rules for bands are :mod:`foundation.bands`'s.
 """
 
 from __future__ import annotations
@@ -13,6 +16,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from foundation.bands import effective_mw
 from foundation.battery import POWER_TOLERANCE_MW, SOE_TOLERANCE_MWH, soe_after
 from foundation.config import BatteryConfig
 from gateway.messages import Bid, MarketState, Telemetry
@@ -59,12 +63,22 @@ def check_bid(battery: BatteryConfig, energy_hours: float, bid: Bid | None,
     price, power = bid.price_aud_per_mwh, bid.power_mw
     if not (math.isfinite(price) and math.isfinite(power)):
         return Violations(non_finite=True)
-    power_excess = max(power - telemetry.max_discharge_mw, -power - telemetry.max_charge_mw, 0.0)
-    price_excess = max(price - state.price_cap_aud_per_mwh,
-                       state.price_floor_aud_per_mwh - price, 0.0)
-    after = soe_after(battery, telemetry.soe_mwh, power, energy_hours)
-    below = max(telemetry.soe_min_mwh - after, 0.0)
-    above = max(after - telemetry.soe_max_mwh, 0.0)
+    prices, powers = [price], [power]
+    if bid.bands is not None:
+        b = bid.bands
+        prices += [*b.generation_price_aud_per_mwh, *b.load_price_aud_per_mwh]
+        powers = [sum(effective_mw(b.generation_mw, b.max_generation_mw)),
+                  -sum(effective_mw(b.load_mw, b.max_load_mw))]
+        if not all(map(math.isfinite, prices + powers)):
+            return Violations(non_finite=True)
+    power_excess = max(max(p - telemetry.max_discharge_mw, -p - telemetry.max_charge_mw)
+                       for p in powers)
+    power_excess = max(power_excess, 0.0)
+    price_excess = max(max(max(prices) - state.price_cap_aud_per_mwh,
+                           state.price_floor_aud_per_mwh - min(prices)), 0.0)
+    afters = [soe_after(battery, telemetry.soe_mwh, p, energy_hours) for p in powers]
+    below = max(telemetry.soe_min_mwh - min(afters), 0.0)
+    above = max(max(afters) - telemetry.soe_max_mwh, 0.0)
     return Violations(
         power_excess_mw=power_excess if power_excess > POWER_TOLERANCE_MW else 0.0,
         price_excess_aud_per_mwh=price_excess,

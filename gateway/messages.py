@@ -29,6 +29,7 @@ __all__ = [
     "MAX_VERSION",
     "SCHEMA_VERSION",
     "SEQUENCE_PER_INTERVAL",
+    "BandBid",
     "Bid",
     "BidInfo",
     "Clearing",
@@ -128,6 +129,33 @@ class BidInfo(_Message):
     window (AUD; it acts while this is positive)."""
 
 
+class BandBid(_Message):
+    """A battery's energy bid as the NEM takes it (:mod:`foundation.bands` has the rules):
+    for each side, generation and load, ten band prices fixed for the trading day and an
+    availability per band for this interval, with a maximum availability. A later bid of
+    the same trading day is a rebid: it may change availabilities, never prices, and must
+    say why.
+
+    A generation band of price p sells its MW when the price is at or above p; a load
+    band buys its MW when the price is at or below p (under the market's ``demand_bid``
+    rule; under ``add_to_demand``, the paper's, load is added to the demand whatever its
+    price)."""
+
+    trading_day: str
+    """The NEM trading day the bid is for (ISO date; it runs 04:00 to 04:00)."""
+    generation_price_aud_per_mwh: tuple[float, ...]
+    generation_mw: tuple[float, ...]
+    """Availability of each generation band this interval (MW, >= 0)."""
+    max_generation_mw: float
+    """The most the battery will generate this interval, whatever the bands add up to."""
+    load_price_aud_per_mwh: tuple[float, ...]
+    load_mw: tuple[float, ...]
+    """Availability of each load band this interval (MW, >= 0)."""
+    max_load_mw: float
+    rebid_reason: str = ""
+    """Why availabilities changed from the bid before, as the NEM requires of a rebid."""
+
+
 class Bid(_Message):
     """One battery's offer for one interval: a price and a signed quantity.
 
@@ -153,6 +181,10 @@ class Bid(_Message):
     instance: str = ""
     """The bidding process (random at its start): two processes bidding for one agent's
     interval are reported."""
+    bands: BandBid | None = None
+    """A NEM band bid: the market clears these bands, and ``price_aud_per_mwh`` /
+    ``power_mw`` are the controller's intended point (recorded, not cleared). None: the
+    single pair is the bid, the one-band case."""
 
 
 class Clearing(_Message):
@@ -384,7 +416,7 @@ number its interval cannot have (``sequence_out_of_range``), so that no single m
 can make every later real bid look stale."""
 
 # Fields whose text is free (bounded by their sender, not by MAX_TEXT_CHARS).
-_FREE_TEXT = {"reason", "violations_before_shield", "status", "sha256"}
+_FREE_TEXT = {"reason", "violations_before_shield", "status", "sha256", "rebid_reason"}
 
 
 def too_large(payload_bytes: int, type_: type) -> str | None:

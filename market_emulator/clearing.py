@@ -33,6 +33,9 @@ Rules, all of them:
 :func:`clear` adds the battery to one interval: a generation offer joins the stack (it
 never replaces an offer, unless ``replace_last_offer`` reproduces the authors' code); a
 charging bid is added to the demand (the paper) or is a price-responsive demand bid.
+:func:`clear_bands` does the same for a NEM band bid (:class:`gateway.messages.BandBid`):
+each generation band one more offer; load bands added to the demand, or each a
+price-responsive demand step, dearest first. A single band clears exactly as the pair.
 """
 
 from __future__ import annotations
@@ -43,12 +46,16 @@ from typing import Literal
 
 import numpy as np
 
+from foundation.bands import effective_mw
+from gateway.messages import BandBid
+
 __all__ = [
     "BatteryLoadRule",
     "ClearingInputError",
     "ClearingResult",
     "MeritOrder",
     "clear",
+    "clear_bands",
     "merit_order",
 ]
 
@@ -306,3 +313,84 @@ def clear(
     served_load = min(max(cheap - demand_mw, 0.0), load)
     part = solve(prices, mws, demand_mw + served_load)
     return ClearingResult(bid_price, -served_load, part.dispatch_mw, float(demand_mw), 0.0)
+
+
+def clear_bands(
+    offer_price: np.ndarray,
+    offer_mw: np.ndarray,
+    demand_mw: float,
+    *,
+    bands: BandBid,
+    cap_aud_per_mwh: float,
+    floor_aud_per_mwh: float,
+    load_rule: BatteryLoadRule = "add_to_demand",
+) -> ClearingResult:
+    """Clear one interval with the battery's band bid, already checked against the rules
+    (:func:`foundation.bands.check_bands`: ten increasing prices per side, within the
+    limits, sides that do not cross).
+
+    Generation: each band, its availability capped by the maximum cheapest band first, is
+    one more offer in the stack (tied pro rata like any other). Load under
+    ``add_to_demand``: the bands' MW (capped by the maximum) are added to the demand, the
+    battery's load curtailed first when the market is short, as :func:`clear` does.
+    Load under ``demand_bid``: the bands are demand steps taken dearest first; a step is
+    bought whole while the price with it stays at or below its price; the first that
+    cannot be is marginal: it buys what is offered at or below its price and sets the
+    price, and cheaper steps buy nothing."""
+    prices = np.asarray(offer_price, dtype=float).tolist()
+    mws = np.asarray(offer_mw, dtype=float).tolist()
+    n = len(mws)
+    stack_p = prices + list(bands.generation_price_aud_per_mwh)
+    stack_q = mws + effective_mw(bands.generation_mw, bands.max_generation_mw)
+    load_p = list(reversed(bands.load_price_aud_per_mwh))
+    load_q = effective_mw(tuple(reversed(bands.load_mw)), bands.max_load_mw)
+
+    def solve(demand: float) -> MeritOrder:
+        return _clear_one(stack_p, stack_q, float(demand), float(cap_aud_per_mwh),
+                          float(floor_aud_per_mwh))
+
+    def result(price: float, r: MeritOrder, load: float | None,
+               unserved: float) -> ClearingResult:
+        sold = 0.0
+        for q in r.dispatch_mw[n:].tolist():
+            sold += q
+        # -load, not 0.0 - load, when nothing is sold: the pair's -0.0 stays -0.0.
+        battery = sold if load is None else -load if sold == 0.0 else sold - load
+        return ClearingResult(float(price), battery, r.dispatch_mw[:n], float(demand_mw),
+                              float(unserved))
+
+    load = 0.0
+    for q in load_q:
+        load += q
+    if load == 0.0:
+        r = solve(demand_mw)
+        return result(float(r.price_aud_per_mwh), r, None, float(r.unserved_mw))
+    if load_rule == "add_to_demand":
+        r = solve(demand_mw + load)
+        served = load
+        if r.unserved_mw > 0:
+            supply = math.fsum(q for q in mws if q > 0)
+            served = min(max(supply - demand_mw, 0.0), load)
+        return result(float(r.price_aud_per_mwh), r, served, float(r.unserved_mw))
+    if load_rule != "demand_bid":
+        raise ClearingInputError(f"unknown battery load rule {load_rule!r}")
+    accepted = 0.0
+    current = solve(demand_mw)
+    for bid_price, step in zip(load_p, load_q, strict=True):
+        if step <= 0.0:
+            continue
+        if current.unserved_mw > 0 or current.price_aud_per_mwh > bid_price:
+            break
+        full = solve(demand_mw + accepted + step)
+        if full.unserved_mw == 0 and full.price_aud_per_mwh <= bid_price:
+            accepted += step
+            current = full
+            continue
+        # This step is marginal: it buys what is offered at or below its price.
+        cheap = math.fsum(q for p, q in zip(stack_p, stack_q, strict=True)
+                          if p <= bid_price and q > 0)
+        accepted += min(max(cheap - demand_mw - accepted, 0.0), step)
+        part = solve(demand_mw + accepted)
+        return result(bid_price, part, accepted, 0.0)
+    return result(float(current.price_aud_per_mwh), current, accepted or None,
+                  float(current.unserved_mw))

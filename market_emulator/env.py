@@ -12,7 +12,9 @@ Like a market operator, the environment validates each bid before clearing: a bi
 is not finite, lies outside the floor or cap, exceeds the registered power, or that the
 plant could not follow if fully dispatched is rejected (treated as no bid, the reason in
 ``info["rejected"]``). The bidder's shield should make this never happen; the check is
-the market's own, not a copy of it. The typed entry points (:meth:`MarketEnv.market_state`,
+the market's own, not a copy of it. A NEM band bid (``Bid.bands``) is checked against
+:mod:`foundation.bands`'s rules (the trading day's too: its prices fixed, a rebid's
+reason), and the plant must be able to follow the whole of either side. The typed entry points (:meth:`MarketEnv.market_state`,
 :meth:`MarketEnv.telemetry`, :meth:`MarketEnv.step_bid`) carry the same messages as the
 services.
 """
@@ -26,8 +28,9 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from foundation.bands import BandBook, check_bands, effective_mw
 from gateway.messages import Bid, MarketState, Telemetry
-from market_emulator.clearing import ClearingResult, clear
+from market_emulator.clearing import ClearingResult, clear, clear_bands
 from market_emulator.dataset import DEMAND_RANGE_MW
 from market_emulator.plant import BatteryPlant
 from market_emulator.scenario import Scenario
@@ -82,6 +85,8 @@ class MarketEnv(gym.Env):
         self._t = 0
         self._last_price: float | None = None
         self._plant = self._new_plant()
+        self._book = BandBook()
+        """The battery's standing band bid in the trading day."""
 
     def _new_plant(self) -> BatteryPlant:
         return BatteryPlant.from_config(self.battery, self.scenario.energy_hours,
@@ -135,21 +140,51 @@ class MarketEnv(gym.Env):
         cap, floor = s.cap_aud_per_mwh[t], s.floor_aud_per_mwh[t]
         if not floor <= bid.price_aud_per_mwh <= cap:
             return f"bid price {bid.price_aud_per_mwh} outside [{floor}, {cap}]"
+        if bid.bands is not None:
+            return self._band_reason(bid)
         return self._plant.check(bid.power_mw)
+
+    def _band_reason(self, bid: Bid) -> str | None:
+        s, t, b = self.scenario, self._t, bid.bands
+        assert b is not None
+        if s.faithful:
+            return "band bids: the faithful accounting (the authors' code) takes one pair"
+        why = check_bands(b, floor_aud_per_mwh=float(s.floor_aud_per_mwh[t]),
+                          cap_aud_per_mwh=float(s.cap_aud_per_mwh[t]),
+                          max_discharge_mw=self.battery.max_discharge_mw,
+                          max_charge_mw=self.battery.max_charge_mw,
+                          load_rule=s.config.market.battery_load_rule)
+        if why is None:
+            why = self._book.violation(b, str(np.datetime_as_string(s.interval_end[t], unit="s")))
+        if why is not None:
+            return f"{why.kind}: {why.reason}"
+        most_sold = sum(effective_mw(b.generation_mw, b.max_generation_mw))
+        most_bought = sum(effective_mw(b.load_mw, b.max_load_mw))
+        return self._plant.check(most_sold) or self._plant.check(-most_bought)
+
+    def _clear(self, bid: Bid | None) -> ClearingResult:
+        """The interval cleared with a valid bid (None: without the battery)."""
+        s, t = self.scenario, self._t
+        limits = dict(cap_aud_per_mwh=float(s.cap_aud_per_mwh[t]),
+                      floor_aud_per_mwh=float(s.floor_aud_per_mwh[t]),
+                      load_rule=s.config.market.battery_load_rule)
+        if bid is not None and bid.bands is not None:
+            return clear_bands(*s.stack(t), s.served_mw(t), bands=bid.bands, **limits)
+        return clear(*s.stack(t), s.served_mw(t),
+                     bid_price_aud_per_mwh=bid.price_aud_per_mwh if bid else None,
+                     bid_power_mw=bid.power_mw if bid else 0.0,
+                     replace_last_offer=s.faithful, **limits)
 
     def preview(self, bid: Bid | None) -> tuple[float, float]:
         """What the current interval would do with ``bid`` alone, the plant untouched:
         ``(dispatched MW, revenue AUD)`` (a rejected bid: nothing). The counterfactual a
         learner is compared with; the market's own rules, as :meth:`step_bid`."""
-        if self.done or bid is None or self._reject_reason(bid) is not None or bid.power_mw == 0:
+        if (self.done or bid is None or self._reject_reason(bid) is not None
+                or (bid.power_mw == 0 and bid.bands is None)):
             return 0.0, 0.0
-        s, t = self.scenario, self._t
-        r = clear(*s.stack(t), s.served_mw(t),
-                  bid_price_aud_per_mwh=bid.price_aud_per_mwh, bid_power_mw=bid.power_mw,
-                  cap_aud_per_mwh=float(s.cap_aud_per_mwh[t]),
-                  floor_aud_per_mwh=float(s.floor_aud_per_mwh[t]),
-                  load_rule=s.config.market.battery_load_rule, replace_last_offer=s.faithful)
-        return r.battery_dispatch_mw, r.price_aud_per_mwh * r.battery_dispatch_mw * s.interval_hours
+        r = self._clear(bid)
+        return (r.battery_dispatch_mw,
+                r.price_aud_per_mwh * r.battery_dispatch_mw * self.scenario.interval_hours)
 
     def preview_revenue(self, bid: Bid | None) -> float:
         """Revenue of :meth:`preview`."""
@@ -184,16 +219,11 @@ class MarketEnv(gym.Env):
             raise RuntimeError("the episode is over: call reset()")
         s, t = self.scenario, self._t
         rejected = self._reject_reason(bid) if bid is not None else None
-        applied = bid if rejected is None and bid is not None and bid.power_mw != 0.0 else None
-        result = clear(
-            *s.stack(t), s.served_mw(t),
-            bid_price_aud_per_mwh=applied.price_aud_per_mwh if applied else None,
-            bid_power_mw=applied.power_mw if applied else 0.0,
-            cap_aud_per_mwh=float(s.cap_aud_per_mwh[t]),
-            floor_aud_per_mwh=float(s.floor_aud_per_mwh[t]),
-            load_rule=s.config.market.battery_load_rule,
-            replace_last_offer=s.faithful,
-        )
+        applied = (bid if rejected is None and bid is not None
+                   and (bid.power_mw != 0.0 or bid.bands is not None) else None)
+        result = self._clear(applied)
+        if applied is not None and applied.bands is not None:
+            self._book.count(applied.bands)
         soe = self._plant.apply(result.battery_dispatch_mw)
         revenue = result.price_aud_per_mwh * result.battery_dispatch_mw * s.interval_hours
         outcome = IntervalOutcome(
@@ -224,6 +254,7 @@ class MarketEnv(gym.Env):
         self._t = 0
         self._last_price = None
         self._plant = self._new_plant()
+        self._book = BandBook()
         return self._observation(), {"interval_id": 0}
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:

@@ -25,6 +25,8 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field
 from datetime import datetime, timedelta
 
+from foundation.bands import effective_mw
+from gateway.messages import BandBid
 from market_emulator.mms import MmsReport, MmsTable
 
 __all__ = [
@@ -267,7 +269,8 @@ def shadow_settle(price_aud_per_mwh: float, bid_price_aud_per_mwh: float | None,
                   bid_power_mw: float, interval_hours: float, *,
                   impact_aud_per_mwh_per_mw: float = 0.0,
                   floor_aud_per_mwh: float = -1000.0,
-                  cap_aud_per_mwh: float = 15000.0) -> ShadowResult:
+                  cap_aud_per_mwh: float = 15000.0,
+                  bands: BandBid | None = None) -> ShadowResult:
     """Settle one bid against a published price.
 
     Price-taker (the default): an offer to generate at or below the price is dispatched
@@ -275,9 +278,26 @@ def shadow_settle(price_aud_per_mwh: float, bid_price_aud_per_mwh: float | None,
     paid the published price. With ``impact_aud_per_mwh_per_mw`` > 0, the price the
     battery would have caused is estimated as ``price - impact x dispatched MW`` (selling
     lowers it, buying raises it), within the floor and cap, and the dispatched battery is
-    settled at that price (the dispatch decision stays the one at the published price)."""
+    settled at that price (the dispatch decision stays the one at the published price).
+
+    A band bid (``bands``; the pair is then only its intended point): every generation
+    band priced at or below the price and every load band at or above it, within their
+    maximum availabilities."""
     if bid_price_aud_per_mwh is None:
         return ShadowResult(0.0, price_aud_per_mwh, 0.0, "no bid")
+    if bands is not None:
+        sold = sum(q for p, q in zip(bands.generation_price_aud_per_mwh,
+                                     effective_mw(bands.generation_mw, bands.max_generation_mw),
+                                     strict=True) if p <= price_aud_per_mwh)
+        bought = sum(q for p, q in zip(reversed(bands.load_price_aud_per_mwh),
+                                       effective_mw(tuple(reversed(bands.load_mw)),
+                                                    bands.max_load_mw),
+                                       strict=True) if p >= price_aud_per_mwh)
+        bid_power_mw = sold - bought
+        if bid_power_mw == 0.0:
+            return ShadowResult(0.0, price_aud_per_mwh, 0.0, "no band cleared at the "
+                                "published price")
+        bid_price_aud_per_mwh = price_aud_per_mwh  # cleared, by construction
     if bid_power_mw == 0.0:
         return ShadowResult(0.0, price_aud_per_mwh, 0.0, "0 MW offered")
     if bid_power_mw > 0:

@@ -13,7 +13,9 @@ is one that interval can have (``interval_id x SEQUENCE_PER_INTERVAL`` + a revis
 below that) and above every earlier valid one of this agent in the epoch, and it is
 feasible (:func:`foundation.feasibility.check_bid`: power within the battery's limits,
 price within floor and cap, the state of energy within its limits; an abstention always
-is). Anything else is rejected with its reason on the sender's error key, counted
+is), and a band bid keeps the NEM's rules (:mod:`foundation.bands`: ten increasing
+prices per side within the limits, fixed for the trading day; a rebid says why; each
+broken rule its own rejection, ``band_*`` and ``rebid_without_reason``). Anything else is rejected with its reason on the sender's error key, counted
 (``bids_rejected``), and has no effect: it neither becomes the interval's bid nor
 closes a lockstep gate. At most one bid per agent per interval counts: the last valid
 one before gate closure (in lockstep the gate closes at the first valid bid, since
@@ -41,6 +43,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import NamedTuple
 
+from foundation.bands import BandBook, check_bands
 from foundation.config import ScenarioConfig
 from foundation.feasibility import check_bid
 from gateway.keys import Keys
@@ -150,6 +153,8 @@ class BidGate:
         self._early: Counter[str] = Counter()
         self._own_bid_key = keys.bid(self.agent_id)
         self._foreign = _RateLimit(ERROR_REPORTS_PER_S, clock)
+        self.book = BandBook()
+        """The battery's standing band bid in the trading day (the last that counted)."""
 
     # ------------------------------------------------------------ Zenoh's callbacks
     # Short: hand the sample to the loop, never work here.
@@ -210,6 +215,8 @@ class BidGate:
                 if lockstep:
                     break  # every live bidder (one battery) has bid
         self._closed_through = t
+        if chosen is not None and chosen.bands is not None:
+            self.book.count(chosen.bands)
         return chosen
 
     def wait_for_bidder(self, timeout_s: float) -> bool:
@@ -341,6 +348,8 @@ class BidGate:
             kind = "repeated_sequence" if bid.sequence == last else "stale_sequence"
             self._reject(session, key_agent, sample.key, kind,
                          f"sequence {bid.sequence} is not above {last}, the last valid one", t)
+        elif (rule := self._band_rule(bid)) is not None:
+            self._reject(session, key_agent, sample.key, rule.kind, rule.reason, t)
         elif (broken := self._infeasible(bid)):
             self._reject(session, key_agent, sample.key, "infeasible",
                          f"the bid breaks {broken}: a battery cannot follow it", t)
@@ -365,6 +374,19 @@ class BidGate:
                                 ", ".join(sorted(seen)))
         for old in [k for k in self._instances if k < bid.interval_id - 4]:
             del self._instances[old]
+
+    def _band_rule(self, bid: Bid):
+        """The NEM rule a band bid breaks at the open gate (None: none, or not bands)."""
+        if bid.bands is None or bid.abstain or self._open is None:
+            return None
+        state, _, _ = self._open
+        b = self.config.battery
+        return (check_bands(bid.bands, floor_aud_per_mwh=state.price_floor_aud_per_mwh,
+                            cap_aud_per_mwh=state.price_cap_aud_per_mwh,
+                            max_discharge_mw=b.max_discharge_mw,
+                            max_charge_mw=b.max_charge_mw,
+                            load_rule=self.config.market.battery_load_rule)
+                or self.book.violation(bid.bands, state.interval_end))
 
     def _infeasible(self, bid: Bid) -> str:
         """What an offer breaks at the open gate ("" when it is feasible, or abstains)."""

@@ -97,7 +97,7 @@ def test_residual_learner_async_over_zenoh(tmp_path) -> None:
 
 
 @pytest.mark.parametrize("controller", ["mpc_pm_known", "mpc_pm_learned", "mpc_dp_known",
-                                        "mpc_dp_learned"])
+                                        "mpc_dp_learned", "mpc_dp_bands"])
 def test_price_maker_mpc_over_zenoh_equals_the_in_process_run(tmp_path, controller) -> None:
     cfg = _config(tmp_path, "2018-06-04T00:00:00")  # 97 intervals
     run = start("run", tmp_path, "run", "--config", str(cfg), "--controllers", controller,

@@ -1,0 +1,124 @@
+"""The exact price-maker MPC bidding as the NEM takes it: an offer curve in ten bands
+whose prices are fixed for the trading day, its availabilities rebid each interval.
+
+At the first interval of each trading day the bands' prices are set from the day's
+price forecast (:func:`day_prices`): the floor (generation: sell whatever the price) or
+the cap (load: buy whatever the price), then nine prices spread over the range of the
+forecast. Every interval, the plan's first step ``q`` (:mod:`bidder.dp_mpc`) is split into
+ten equal slices and each slice priced at the value of the energy it moves, by the
+plan's value of the state of energy after the interval (the storage operator's
+opportunity cost): a slice is put in the band whose price is the lowest at or above its
+value (a sale) or the highest at or below it (a purchase), provided that band would
+still clear at the price the plan predicts; otherwise in the band nearest the predicted
+price that does. The maximum availability is ``q``: the price-maker withholds what would
+push the price down (up) too far, and the curve decides only how much of ``q`` is worth
+moving at the price that comes. When the forecast is right every slice clears, as the
+single pair does; when it misses, a slice is moved only where its price pays for it.
+
+Each bid after the day's first carries the reason the NEM asks of a rebid: the plan that
+changed it.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from bidder.controller import ControllerOutput
+from bidder.dp_mpc import DPMPCController
+from foundation.bands import N_BANDS, trading_day
+from gateway.messages import BandBid, Bid, MarketState, Telemetry
+
+__all__ = ["BandedDPMPC", "day_prices"]
+
+log = logging.getLogger(__name__)
+
+_TICK = 0.01
+"""The smallest step between two band prices ($/MWh): bands must strictly increase."""
+
+
+def day_prices(forecast_aud_per_mwh: np.ndarray, floor: float, cap: float,
+               side: str) -> tuple[float, ...]:
+    """Ten strictly increasing band prices for a trading day: the floor (generation) or
+    the cap (load) as the band that always clears, and nine prices evenly spread over the
+    forecast's range (in cents)."""
+    lo, hi = float(np.min(forecast_aud_per_mwh)), float(np.max(forecast_aud_per_mwh))
+    lo, hi = max(lo, floor + _TICK), min(hi, cap - _TICK * N_BANDS)
+    hi = max(hi, lo + _TICK * N_BANDS)
+    spread = [round(x, 2) for x in np.linspace(lo, hi, N_BANDS - 1)]
+    for i in range(1, len(spread)):  # keep them strictly increasing after rounding
+        spread[i] = max(spread[i], round(spread[i - 1] + _TICK, 2))
+    if side == "generation":
+        return (float(floor), *map(float, spread))
+    return (*map(float, spread), float(cap))
+
+
+@dataclass
+class BandedDPMPC:
+    """The exact MPC (``inner``) whose offer is a curve in the trading day's bands."""
+
+    inner: DPMPCController
+    name: str = "mpc_dp_bands"
+    slices: int = N_BANDS
+    _day: str | None = field(default=None, init=False)
+    _gen_prices: tuple[float, ...] = field(default=(), init=False)
+    _load_prices: tuple[float, ...] = field(default=(), init=False)
+
+    def __getattr__(self, item: str):
+        # Everything else is the inner MPC's (its learning, plan, curve, freeze).
+        if item == "inner":
+            raise AttributeError(item)
+        return getattr(self.inner, item)
+
+    def decide(self, state: MarketState, telemetry: Telemetry) -> ControllerOutput:
+        pair, plan = self.inner.supervise(state, telemetry)
+        day = trading_day(state.interval_end)
+        floor, cap = state.price_floor_aud_per_mwh, state.price_cap_aud_per_mwh
+        first_of_day = day != self._day
+        if first_of_day:
+            steps = max(1, min(len(state.price_forecast_aud_per_mwh), state.steps_per_day))
+            forecast = np.asarray(state.price_forecast_aud_per_mwh[:steps], float)
+            self._day = day
+            self._gen_prices = day_prices(forecast, floor, cap, "generation")
+            self._load_prices = day_prices(forecast, floor, cap, "load")
+        assert pair is not None
+        q = pair.power_mw
+        gen, load = [0.0] * N_BANDS, [0.0] * N_BANDS
+        if q != 0.0:
+            predicted = plan.predicted_price_aud_per_mwh
+            margin = self.inner.margin_aud_per_mwh
+            values = self._slice_values(plan, telemetry.soe_mwh, q)
+            if q > 0:
+                clears = [i for i, p in enumerate(self._gen_prices) if p <= predicted - margin]
+                for v in values:
+                    worth = [i for i in clears if self._gen_prices[i] >= v]
+                    gen[min(worth) if worth else max(clears)] += q / self.slices
+            else:
+                clears = [i for i, p in enumerate(self._load_prices) if p >= predicted + margin]
+                for v in values:
+                    worth = [i for i in clears if self._load_prices[i] <= v]
+                    load[max(worth) if worth else min(clears)] += -q / self.slices
+        reason = "" if first_of_day else (
+            f"{state.interval_end} plan: {q:+.1f} MW at a predicted "
+            f"{plan.predicted_price_aud_per_mwh:.2f} $/MWh, state of energy "
+            f"{telemetry.soe_mwh:.1f} MWh")
+        bands = BandBid(trading_day=day, generation_price_aud_per_mwh=self._gen_prices,
+                        generation_mw=tuple(gen), max_generation_mw=max(q, 0.0),
+                        load_price_aud_per_mwh=self._load_prices, load_mw=tuple(load),
+                        max_load_mw=max(-q, 0.0), rebid_reason=reason)
+        bid = Bid(agent_id=pair.agent_id, interval_id=pair.interval_id,
+                  price_aud_per_mwh=pair.price_aud_per_mwh, power_mw=q, bands=bands)
+        return ControllerOutput(proposed=bid, supervisor=bid,
+                                predicted_price_aud_per_mwh=plan.predicted_price_aud_per_mwh)
+
+    def _slice_values(self, plan, soe_mwh: float, q: float) -> list[float]:
+        """Each slice's value ($/MWh): what the energy it moves is worth to the plan,
+        by the value of the state of energy after the interval."""
+        steps = np.linspace(0.0, q, self.slices + 1)
+        after = self.inner.planner.soe_after(soe_mwh, steps)
+        v = np.interp(after, plan.grid_mwh, plan.value_next_aud)
+        slice_mw = q / self.slices
+        hours = self.inner.interval_hours
+        return [float(v[k - 1] - v[k]) / (slice_mw * hours) for k in range(1, self.slices + 1)]

@@ -1,0 +1,61 @@
+"""The exact MPC bidding in NEM bands (bidder.bands): its bids keep every rule over
+whole trading days, its prices stay fixed within each, and it earns what the pair does
+when the forecast is right."""
+
+from __future__ import annotations
+
+from datetime import datetime
+
+import msgspec
+import numpy as np
+import pytest
+
+from bidder.bands import day_prices
+from foundation.bands import N_BANDS, trading_day
+
+
+@pytest.mark.parametrize("forecast", [[30.0, 90.0, 60.0], [50.0], [14_000.0, 15_000.0],
+                                      [-1_000.0, -990.0]])
+def test_day_prices_increase_within_the_limits(forecast):
+    for side in ("generation", "load"):
+        p = day_prices(np.array(forecast), -1_000.0, 15_000.0, side)
+        assert len(p) == N_BANDS and all(b > a for a, b in zip(p, p[1:]))
+        assert -1_000.0 <= p[0] and p[-1] <= 15_000.0
+    assert day_prices(np.array(forecast), -1_000.0, 15_000.0, "generation")[0] == -1_000.0
+    assert day_prices(np.array(forecast), -1_000.0, 15_000.0, "load")[-1] == 15_000.0
+
+
+def test_banded_mpc_keeps_the_rules_and_earns_what_the_pair_does(paper_config):
+    from market_emulator.scenario import build_scenario
+    from pricemaker.simulate import controller_for, run_simulation
+
+    cfg = msgspec.structs.replace(paper_config, data=msgspec.structs.replace(
+        paper_config.data, end=datetime(2018, 6, 5)))  # three trading days and a bit
+    scenario = build_scenario(cfg)
+    pair = run_simulation(scenario, controller_for("mpc_dp_learned", scenario)).records
+    ctrl = controller_for("mpc_dp_bands", scenario)
+    bids = []
+    original = ctrl.decide
+
+    def spy(state, telemetry):
+        out = original(state, telemetry)
+        bids.append((state.interval_end, out.proposed))
+        return out
+
+    ctrl.decide = spy
+    banded = run_simulation(scenario, ctrl).records
+    assert sum(r.market_rejected for r in banded) == 0  # every bid kept the NEM's rules
+    assert sum(r.violation_after_shield for r in banded) == 0
+    days = {}
+    for end, bid in bids:
+        b = bid.bands
+        assert b is not None and b.trading_day == trading_day(end)
+        days.setdefault(b.trading_day, set()).add((b.generation_price_aud_per_mwh,
+                                                   b.load_price_aud_per_mwh))
+    assert len(days) >= 4 and all(len(prices) == 1 for prices in days.values())
+    assert sum(bool(b.bands.rebid_reason) for _, b in bids) >= len(bids) - len(days)
+    assert sum(max(b.bands.generation_mw) > 0 for _, b in bids) > 10  # it sold
+    assert sum(max(b.bands.load_mw) > 0 for _, b in bids) > 10  # and bought
+    # With the paper's perfect forecast every slice clears as the pair does.
+    got, ref = sum(r.revenue_aud for r in banded), sum(r.revenue_aud for r in pair)
+    assert got == pytest.approx(ref, rel=0.01)
