@@ -7,13 +7,18 @@ the cap (load: buy whatever the price), then nine prices spread over the range o
 forecast. Every interval, the plan's first step ``q`` (:mod:`bidder.dp_mpc`) is split into
 ten equal slices and each slice priced at the value of the energy it moves, by the
 plan's value of the state of energy after the interval (the storage operator's
-opportunity cost): a slice is put in the band whose price is the lowest at or above its
-value (a sale) or the highest at or below it (a purchase), provided that band would
-still clear at the price the plan predicts; otherwise in the band nearest the predicted
-price that does. The maximum availability is ``q``: the price-maker withholds what would
-push the price down (up) too far, and the curve decides only how much of ``q`` is worth
-moving at the price that comes. When the forecast is right every slice clears, as the
-single pair does; when it misses, a slice is moved only where its price pays for it.
+opportunity cost) and put in a band (``placement``, :attr:`MPCConfig.band_placement`):
+
+- ``value`` (the default): the cheapest band priced at or above the slice's value (a
+  sale; the dearest at or below it, a purchase): energy moves only where the price pays
+  for it, at the cost of slices that a coarse band set prices above the predicted price;
+- ``nearest``: among the bands worth it, one that clears at the predicted price; if none,
+  the one nearest the predicted price that clears (possibly the floor's or the cap's,
+  which move the slice whatever the price).
+
+The maximum availability is ``q``: the price-maker still withholds what would push the
+price against it; the curve decides how much of ``q`` is worth moving at the price that
+comes.
 
 Each bid after the day's first carries the reason the NEM asks of a rebid: the plan that
 changed it.
@@ -23,6 +28,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 
@@ -62,6 +68,8 @@ class BandedDPMPC:
     inner: DPMPCController
     name: str = "mpc_dp_bands"
     slices: int = N_BANDS
+    placement: Literal["value", "nearest"] = "value"
+    """:attr:`foundation.config.MPCConfig.band_placement`."""
     _day: str | None = field(default=None, init=False)
     _gen_prices: tuple[float, ...] = field(default=(), init=False)
     _load_prices: tuple[float, ...] = field(default=(), init=False)
@@ -91,15 +99,15 @@ class BandedDPMPC:
             margin = self.inner.margin_aud_per_mwh
             values = self._slice_values(plan, telemetry.soe_mwh, q)
             if q > 0:
-                clears = [i for i, p in enumerate(self._gen_prices) if p <= predicted - margin]
                 for v in values:
-                    worth = [i for i in clears if self._gen_prices[i] >= v]
-                    gen[min(worth) if worth else max(clears)] += q / self.slices
+                    i = self._sale_band(v, predicted - margin)
+                    if i is not None:
+                        gen[i] += q / self.slices
             else:
-                clears = [i for i, p in enumerate(self._load_prices) if p >= predicted + margin]
                 for v in values:
-                    worth = [i for i in clears if self._load_prices[i] <= v]
-                    load[max(worth) if worth else min(clears)] += -q / self.slices
+                    i = self._purchase_band(v, predicted + margin)
+                    if i is not None:
+                        load[i] += -q / self.slices
         reason = "" if first_of_day else (
             f"{state.interval_end} plan: {q:+.1f} MW at a predicted "
             f"{plan.predicted_price_aud_per_mwh:.2f} $/MWh, state of energy "
@@ -112,6 +120,27 @@ class BandedDPMPC:
                   price_aud_per_mwh=pair.price_aud_per_mwh, power_mw=q, bands=bands)
         return ControllerOutput(proposed=bid, supervisor=bid,
                                 predicted_price_aud_per_mwh=plan.predicted_price_aud_per_mwh)
+
+    def _sale_band(self, value: float, clears_below: float) -> int | None:
+        """The band of a slice to sell: the cheapest priced at or above its value (it is
+        sold only where the price pays for it), and among those one at or below the price
+        the plan predicts when there is one (it clears as planned)."""
+        p = self._gen_prices
+        worth = [i for i in range(N_BANDS) if p[i] >= value]
+        if self.placement == "nearest":
+            clears = [i for i in range(N_BANDS) if p[i] <= clears_below]
+            both = [i for i in worth if i in clears]
+            return min(both) if both else max(clears) if clears else None
+        return min(worth) if worth else None
+
+    def _purchase_band(self, value: float, clears_above: float) -> int | None:
+        p = self._load_prices
+        worth = [i for i in range(N_BANDS) if p[i] <= value]
+        if self.placement == "nearest":
+            clears = [i for i in range(N_BANDS) if p[i] >= clears_above]
+            both = [i for i in worth if i in clears]
+            return max(both) if both else min(clears) if clears else None
+        return max(worth) if worth else None
 
     def _slice_values(self, plan, soe_mwh: float, q: float) -> list[float]:
         """Each slice's value ($/MWh): what the energy it moves is worth to the plan,

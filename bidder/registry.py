@@ -138,7 +138,8 @@ def make_controller(name: str, cfg: ScenarioConfig, *, record: bool = False,
 
         inner = make_controller("mpc_dp_learned", cfg, record=record)
         inner.name = name  # type: ignore[attr-defined]
-        return BandedDPMPC(inner, name=name)  # type: ignore[arg-type]
+        return BandedDPMPC(inner, name=name,  # type: ignore[arg-type]
+                           placement=cfg.mpc.band_placement)
     if name in ("mpc_dp_known", "mpc_dp_learned"):
         from bidder.dp_mpc import DPMPCController
         from bidder.response import AnchoredStack, KnownStack, LearnedImpact, LearnedStack

@@ -231,6 +231,13 @@ class MPCConfig(_Section):
     whenever the price pays for the energy, whatever the forecast said)."""
     offer_margin_aud_per_mwh: Annotated[float, Meta(gt=0)] = 0.01
     """``step`` pricing's distance from the predicted price."""
+    band_placement: Literal["value", "nearest"] = "value"
+    """``mpc_dp_bands`` (:mod:`bidder.bands`): where a slice of the offer goes among the
+    trading day's bands. ``value``: the cheapest band at or above the slice's value (a
+    sale; the dearest at or below it for a purchase): energy moves only where the price
+    pays for it. ``nearest``: a band that clears at the predicted price when one is worth
+    it, else the one nearest the predicted price that clears (possibly the floor's or the
+    cap's, which clear whatever the price)."""
     response: Literal["stack", "anchored"] = "stack"
     """How the price-maker MPCs model the market's response to their MW: ``stack``, one
     merit order in the MW the others serve (a market whose other players keep their offers:
