@@ -66,3 +66,21 @@ def test_banded_mpc_keeps_the_rules_and_what_it_earns(paper_config):
     nearest = sum(r.revenue_aud for r in run_simulation(scenario, near).records)
     assert nearest == pytest.approx(ref, rel=0.01)
     assert 0.95 * ref < valued < ref
+
+
+def test_banded_mpc_against_a_banded_fleet():
+    """The other players banded too (configs/fleet.yaml: the real fleet's bid stack): the
+    band bids clear against it, keep every rule, and the plant never breaks a limit."""
+    from foundation.config import load_config
+    from market_emulator.scenario import build_scenario
+    from pricemaker.simulate import controller_for, run_simulation
+    from tests.conftest import REPO
+
+    cfg = load_config(REPO / "configs" / "fleet.yaml")
+    cfg = msgspec.structs.replace(cfg, data=msgspec.structs.replace(
+        cfg.data, end=cfg.data.start.replace(day=cfg.data.start.day + 2)))
+    scenario = build_scenario(cfg)
+    records = run_simulation(scenario, controller_for("mpc_dp_bands", scenario)).records
+    assert sum(r.market_rejected for r in records) == 0
+    assert sum(r.violation_after_shield for r in records) == 0
+    assert sum(r.dispatched_power_mw != 0 for r in records) > 10
