@@ -6,7 +6,8 @@ config's start to ``split``) learning as usual; freeze (the learner: its actor's
 no exploration, no updates, the risk factor it ended with; the learned price response:
 as learned); run the test span (after ``split`` to the config's end) with a fresh plant.
 The non-learning controllers run on both spans for reference, and the perfect-foresight
-oracle gives each span's ceiling. Runs go to a pool of spawned processes (one per core).
+oracle gives each span's ceiling. Each run is one task of an executor
+(:mod:`pricemaker.executor`: a local pool of spawned processes, one per core, or Ray).
 
 Writes ``heldout.json`` and ``heldout.md``: per controller and span, revenue per day
 (mean, standard deviation, min, max over seeds; a deterministic controller has spread
@@ -17,16 +18,14 @@ from __future__ import annotations
 
 import json
 import logging
-import os
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from datetime import datetime, timedelta
-from multiprocessing import get_context
 from pathlib import Path
 
 import msgspec
 
 from foundation.config import ConfigError, ScenarioConfig
+from pricemaker.executor import Executor, LocalExecutor, Progress, TasksFailed, split_failures
 from pricemaker.report import spread
 
 __all__ = ["heldout", "split_config"]
@@ -84,7 +83,8 @@ def _run(job: _Job) -> dict:
 
 def heldout(config: ScenarioConfig, split: datetime, out_dir: Path, *,
             controllers: tuple[str, ...] = LEARNING + REFERENCE, seeds: int = 3,
-            workers: int | None = None) -> dict:
+            workers: int | None = None, executor: Executor | None = None,
+            progress: Progress | None = None) -> dict:
     from market_emulator.oracle import solve_oracle
     from market_emulator.scenario import build_scenario
 
@@ -95,10 +95,14 @@ def heldout(config: ScenarioConfig, split: datetime, out_dir: Path, *,
     controllers = with_supervisors(controllers)
     jobs = [_Job(config, c, config.seed + s, split) for c in controllers
             for s in range(seeds if c in POLICY else 1)]
-    workers = workers or min(len(jobs), os.cpu_count() or 1)
-    # spawn: no torch or solver state crosses a fork.
-    with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
-        results = list(pool.map(_run, jobs))
+    # Each controller and seed one task (a local pool of spawned processes by default: no
+    # torch or solver state crosses a fork). A failed one is named, after the others ran;
+    # nothing is written then, since every figure compares the runs.
+    labels = [f"{j.controller} seed {j.seed}" for j in jobs]
+    results, failures = split_failures(
+        (executor or LocalExecutor(workers)).run(_run, jobs, labels, progress))
+    if failures:
+        raise TasksFailed(failures, results)
     oracle = {span: solve_oracle(build_scenario(c)).revenue_per_day_aud
               for span, c in (("train", train_cfg), ("test", test_cfg))}
     out: dict[str, object] = {

@@ -23,16 +23,14 @@ from __future__ import annotations
 import csv
 import dataclasses
 import logging
-import os
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
-from multiprocessing import get_context
 from pathlib import Path
 
 import msgspec
 import numpy as np
 
 from foundation.config import ScenarioConfig
+from pricemaker.executor import Executor, LocalExecutor, Progress, TasksFailed, split_failures
 
 __all__ = ["COLUMNS", "sized", "sweep", "sweep_table"]
 
@@ -147,19 +145,24 @@ _RISK = ("worst_day_aud", "daily_revenue_p10_aud", "bought_above_tenth_cap_share
 def sweep(config: ScenarioConfig, out_dir: Path, *, regions: tuple[str, ...],
           powers_mw: tuple[float, ...], durations_h: tuple[float, ...],
           controllers: tuple[str, ...], workers: int | None = None,
-          seeds: int = 1, forecasts: tuple[str, ...] | None = None) -> list[dict]:
-    """Every grid point (its controllers, each learner's supervisor added) in a pool of
-    spawned processes; ``seeds`` runs of each policy learner; ``forecasts``, an axis of
-    ``mpc.forecast`` (None: the config's)."""
+          seeds: int = 1, forecasts: tuple[str, ...] | None = None,
+          executor: Executor | None = None, progress: Progress | None = None) -> list[dict]:
+    """Every grid point (its controllers, each learner's supervisor added) one task of
+    ``executor`` (default: a local pool of ``workers`` spawned processes); ``seeds`` runs
+    of each policy learner; ``forecasts``, an axis of ``mpc.forecast`` (None: the
+    config's). A point that fails is left out of sweep.csv and reported: after writing
+    the rest, :class:`~pricemaker.executor.TasksFailed` names it."""
     from bidder.registry import with_supervisors
 
     out_dir.mkdir(parents=True, exist_ok=True)
     controllers = with_supervisors(controllers)
     points = [_Point(config, r, p, d, controllers, seeds, f) for r in regions
               for f in (forecasts or (None,)) for p in powers_mw for d in durations_h]
-    workers = workers or min(len(points), os.cpu_count() or 1)
-    with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
-        rows = [row for point in pool.map(_run_point, points) for row in point]
+    labels = [f"{p.region}{f' {p.forecast}' if p.forecast else ''} {p.power_mw:g} MW x "
+              f"{p.duration_h:g} h" for p in points]
+    results = (executor or LocalExecutor(workers)).run(_run_point, points, labels, progress)
+    done, failures = split_failures(results)
+    rows = [row for point in done for row in point]
     with (out_dir / "sweep.csv").open("w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=COLUMNS)
         w.writeheader()
@@ -169,8 +172,11 @@ def sweep(config: ScenarioConfig, out_dir: Path, *, regions: tuple[str, ...],
         for f in axis:  # one figure per forecast when there are several
             mine = [r for r in rows if r["region"] == region and (f is None or r["forecast"] == f)]
             name = f"sweep-{region}.png" if len(axis) == 1 else f"sweep-{region}-{f}.png"
-            _plot(out_dir / name, region if len(axis) == 1 else f"{region}, forecast {f}", mine,
-                  durations_h)
+            if mine:
+                _plot(out_dir / name, region if len(axis) == 1 else f"{region}, forecast {f}",
+                      mine, durations_h)
+    if failures:
+        raise TasksFailed(failures, rows)
     return rows
 
 

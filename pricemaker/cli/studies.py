@@ -8,6 +8,7 @@ its files are."""
 from __future__ import annotations
 
 import argparse
+import sys
 from datetime import datetime
 from pathlib import Path
 
@@ -29,6 +30,7 @@ def register(sub) -> None:
                     choices=CONTROLLERS)
     ho.add_argument("--seeds", type=positive_int, default=3, help="seeds per learned controller")
     ho.add_argument("--workers", type=positive_int, default=None, help="processes (default: cores)")
+    _executor_args(ho)
     ho.add_argument("--out", required=True, type=Path)
     ho.set_defaults(func=heldout_command)
 
@@ -47,6 +49,7 @@ def register(sub) -> None:
                              "seasonal_week", "learned"),
                     help="mpc.forecast at every point (default: the config's)")
     sw.add_argument("--workers", type=positive_int, default=None, help="processes (default: cores)")
+    _executor_args(sw)
     sw.add_argument("--out", required=True, type=Path)
     sw.set_defaults(func=sweep_command)
 
@@ -85,13 +88,63 @@ def register(sub) -> None:
     im.set_defaults(func=impact_command)
 
 
+def _executor_args(p) -> None:
+    from pricemaker.executor import EXECUTORS
+
+    p.add_argument("--executor", choices=EXECUTORS, default="local",
+                   help="where the tasks run: local (a pool of processes here) or ray")
+    p.add_argument("--ray-address", default=None, metavar="ADDR",
+                   help="join the Ray cluster at ADDR (host:port; default: a local Ray "
+                        "started for this command)")
+
+
+def _executor(args: argparse.Namespace):
+    from pricemaker.executor import make_executor
+
+    if args.ray_address and args.executor != "ray":
+        print("pricemaker: error: --ray-address needs --executor ray", file=sys.stderr)
+        return None
+    return make_executor(args.executor, workers=args.workers, ray_address=args.ray_address)
+
+
+def _progress(done: int, total: int, label: str, failure) -> None:
+    what = f"FAILED: {failure.error}" if failure is not None else "done"
+    print(f"[{done}/{total}] {label}: {what}", file=sys.stderr, flush=True)
+
+
+def _run_tasks(command, *args, **kwargs) -> int | object:
+    """Run a batch command; its failed tasks named, one line each (exit 1)."""
+    from pricemaker.executor import ExecutorError, TasksFailed
+
+    try:
+        return command(*args, **kwargs)
+    except ExecutorError as exc:
+        print(f"pricemaker: error: {exc}", file=sys.stderr)
+        return 2
+    except TasksFailed as exc:
+        for f in exc.failures:
+            print(f"pricemaker: task {f.label} failed: {f.error}", file=sys.stderr)
+        return exc
+
+
 def heldout_command(args: argparse.Namespace) -> int:
     from foundation.config import load_config
+    from pricemaker.executor import TasksFailed
     from pricemaker.heldout import heldout
 
     config = load_config(args.config)
-    out = heldout(config, args.split, args.out, controllers=tuple(args.controllers),
-                  seeds=args.seeds, workers=args.workers)
+    executor = _executor(args)
+    if executor is None:
+        return 2
+    out = _run_tasks(heldout, config, args.split, args.out,
+                     controllers=tuple(args.controllers), seeds=args.seeds,
+                     workers=args.workers, executor=executor, progress=_progress)
+    if isinstance(out, int):
+        return out
+    if isinstance(out, TasksFailed):
+        print("pricemaker heldout: nothing written: every figure compares the runs",
+              file=sys.stderr)
+        return 1
     print((args.out / "heldout.md").read_text())
     print(f"heldout.json and heldout.md in {args.out.resolve()}")
     return 0 if out else 1
@@ -101,14 +154,28 @@ def sweep_command(args: argparse.Namespace) -> int:
     from foundation.config import load_config
     from pricemaker.sweep import sweep, sweep_table
 
+    from pricemaker.executor import TasksFailed
+
     config = load_config(args.config)
-    rows = sweep(config, args.out, regions=tuple(args.regions), powers_mw=tuple(args.power_mw),
-                 durations_h=tuple(args.duration_h), controllers=tuple(args.controllers),
-                 workers=args.workers, seeds=args.seeds,
-                 forecasts=tuple(args.forecasts) if args.forecasts else None)
-    print(sweep_table(rows))
-    print(f"sweep.csv and sweep-<region>.png in {args.out.resolve()}")
-    return 0
+    executor = _executor(args)
+    if executor is None:
+        return 2
+    rows = _run_tasks(sweep, config, args.out, regions=tuple(args.regions),
+                      powers_mw=tuple(args.power_mw), durations_h=tuple(args.duration_h),
+                      controllers=tuple(args.controllers), workers=args.workers,
+                      seeds=args.seeds,
+                      forecasts=tuple(args.forecasts) if args.forecasts else None,
+                      executor=executor, progress=_progress)
+    if isinstance(rows, int):
+        return rows
+    failed = isinstance(rows, TasksFailed)
+    if failed:
+        rows = rows.results
+    if rows:
+        print(sweep_table(rows))
+    print(f"sweep.csv and sweep-<region>.png in {args.out.resolve()}"
+          f"{' (without the failed points)' if failed else ''}")
+    return 1 if failed else 0
 
 
 def decompose_command(args: argparse.Namespace) -> int:

@@ -86,12 +86,14 @@ def as_at_a_terminal() -> None:
     signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
-def start(name: str, tmp_path: Path, *args: str) -> Service:
-    """``pricemaker <args>`` in a fresh interpreter, its output in ``tmp_path/<name>.log``."""
+def start(name: str, tmp_path: Path, *args: str, netns: str | None = None) -> Service:
+    """``pricemaker <args>`` in a fresh interpreter, its output in ``tmp_path/<name>.log``
+    (``netns``: inside that network namespace, ``ip netns exec``)."""
     log = tmp_path / f"{name}.log"
     env = dict(os.environ, PYTHONPATH=str(REPO))
     f = log.open("ab")
-    p = subprocess.Popen([sys.executable, "-m", "pricemaker.cli", "-v", *args],
+    prefix = ["ip", "netns", "exec", netns] if netns else []
+    p = subprocess.Popen([*prefix, sys.executable, "-m", "pricemaker.cli", "-v", *args],
                          stdout=f, stderr=subprocess.STDOUT, cwd=REPO, env=env,
                          preexec_fn=as_at_a_terminal)
     f.close()
