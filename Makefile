@@ -7,7 +7,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 RUN_DIR ?= runs/paper
 
-.PHONY: run test test-browser test-slow bench soak beyond uncertainty data clean
+.PHONY: run test test-browser test-slow bench soak scale beyond uncertainty data clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -45,6 +45,10 @@ bench: $(STAMP)
 # A hostile flood beside the running loop, alternated with clean runs (a few minutes).
 soak: $(STAMP)
 	$(BIN)/python benchmarks/bench_soak.py
+
+# N batteries on N markets streaming to one trainer, N = 1, 2, 4, 8 (a few minutes).
+scale: $(STAMP)
+	$(BIN)/python benchmarks/bench_scale.py
 
 # Beyond the paper (README, docs/beyond.md): the decomposition from the secant MPC to the
 # oracle, every controller over 3 seeds with the report (three processes each), the
