@@ -179,3 +179,15 @@ def test_a_trading_day_of_band_bids_in_the_market(paper_config):
     messy = msgspec.structs.replace(more, generation_price_aud_per_mwh=(0, 20, 10) + prices[3:])
     assert step(messy).rejected.startswith("band_prices_not_increasing")
     assert env.plant.soe_mwh == 200.0 and cap > 5000
+
+
+def test_maximum_load_availability_caps_the_dearest_bands_first():
+    # Load 40 MW up to $80 and 80 MW up to $40, at most 60 MW: the $80 band keeps its 40,
+    # the $40 band 20. Demand 40 MW ($10): 40 + 40 = 80 MW at $10 <= 80: bought; + 20 at
+    # $40: 100 MW, still $10 (the $10 offer's 100 MW exactly used up): bought. 60 MW.
+    b = bands(load=tuple(np.add(band(4, 40), band(2, 80))), max_load=60.0)
+    r = run(b, 40.0)
+    assert r.battery_dispatch_mw == pytest.approx(-60.0)
+    assert r.price_aud_per_mwh == 10.0
+    # Under the paper's rule the same 60 MW are added to the demand.
+    assert run(b, 40.0, rule="add_to_demand").battery_dispatch_mw == pytest.approx(-60.0)
