@@ -38,10 +38,12 @@ from datetime import datetime, timedelta
 from typing import Literal, NamedTuple
 
 from foundation.battery import POWER_TOLERANCE_MW
+from foundation.config import BatteryConfig
 from gateway.messages import BandBid
 
 __all__ = ["BAND_REJECTIONS", "N_BANDS", "BandBook", "Rejection", "check_bands",
-           "effective_mw", "pair_as_bands", "trading_day"]
+           "effective_mw", "generation_steps", "load_steps", "most_bought", "most_sold",
+           "pair_as_bands", "trading_day"]
 
 N_BANDS = 10
 """Price bands per side, as in the NEM."""
@@ -79,6 +81,31 @@ def effective_mw(mw: tuple[float, ...], max_mw: float) -> list[float]:
     return out
 
 
+def generation_steps(bands: BandBid) -> list[tuple[float, float]]:
+    """(price, MW) of each generation band in dispatch order, cheapest first, its
+    availability capped by the maximum."""
+    return list(zip(bands.generation_price_aud_per_mwh,
+                    effective_mw(bands.generation_mw, bands.max_generation_mw), strict=True))
+
+
+def load_steps(bands: BandBid) -> list[tuple[float, float]]:
+    """(price, MW) of each load band in dispatch order, dearest first, its availability
+    capped by the maximum."""
+    return list(zip(reversed(bands.load_price_aud_per_mwh),
+                    effective_mw(tuple(reversed(bands.load_mw)), bands.max_load_mw),
+                    strict=True))
+
+
+def most_sold(bands: BandBid) -> float:
+    """The most the bid can generate (MW): every generation band dispatched."""
+    return sum(q for _, q in generation_steps(bands))
+
+
+def most_bought(bands: BandBid) -> float:
+    """The most the bid can consume (MW): every load band dispatched."""
+    return sum(q for _, q in load_steps(bands))
+
+
 def check_bands(bands: BandBid, *, floor_aud_per_mwh: float, cap_aud_per_mwh: float,
                 max_discharge_mw: float, max_charge_mw: float,
                 load_rule: Literal["add_to_demand", "demand_bid"]) -> Rejection | None:
@@ -111,12 +138,8 @@ def check_bands(bands: BandBid, *, floor_aud_per_mwh: float, cap_aud_per_mwh: fl
             return Rejection("max_availability_above_capacity",
                              f"{side}: maximum availability {max_mw} MW is above the "
                              f"battery's {limit} MW")
-    gen = [p for p, q in zip(bands.generation_price_aud_per_mwh,
-                             effective_mw(bands.generation_mw, bands.max_generation_mw),
-                             strict=True) if q > 0]
-    load = [p for p, q in zip(reversed(bands.load_price_aud_per_mwh),
-                              effective_mw(tuple(reversed(bands.load_mw)), bands.max_load_mw),
-                              strict=True) if q > 0]
+    gen = [p for p, q in generation_steps(bands) if q > 0]
+    load = [p for p, q in load_steps(bands) if q > 0]
     if gen and load:
         if load_rule == "add_to_demand":
             return Rejection("band_both_sides",
@@ -143,6 +166,17 @@ class BandBook:
     generation_price_aud_per_mwh: tuple[float, ...] = ()
     load_price_aud_per_mwh: tuple[float, ...] = ()
     last: tuple | None = None
+
+    def check(self, bands: BandBid, interval_end: datetime | str, *,
+              floor_aud_per_mwh: float, cap_aud_per_mwh: float, battery: BatteryConfig,
+              load_rule: Literal["add_to_demand", "demand_bid"]) -> Rejection | None:
+        """Every rule, in :data:`BAND_REJECTIONS`' order: the bid's own
+        (:func:`check_bands`), then the trading day's (:meth:`violation`)."""
+        return (check_bands(bands, floor_aud_per_mwh=floor_aud_per_mwh,
+                            cap_aud_per_mwh=cap_aud_per_mwh,
+                            max_discharge_mw=battery.max_discharge_mw,
+                            max_charge_mw=battery.max_charge_mw, load_rule=load_rule)
+                or self.violation(bands, interval_end))
 
     def violation(self, bands: BandBid, interval_end: datetime | str) -> Rejection | None:
         """The trading day's rules (no change to the book)."""

@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from foundation.bands import effective_mw
+from foundation.bands import most_bought, most_sold
 from foundation.battery import POWER_TOLERANCE_MW, SOE_TOLERANCE_MWH, soe_after
 from foundation.config import BatteryConfig
 from gateway.messages import Bid, MarketState, Telemetry
@@ -67,8 +67,7 @@ def check_bid(battery: BatteryConfig, energy_hours: float, bid: Bid | None,
     if bid.bands is not None:
         b = bid.bands
         prices += [*b.generation_price_aud_per_mwh, *b.load_price_aud_per_mwh]
-        powers = [sum(effective_mw(b.generation_mw, b.max_generation_mw)),
-                  -sum(effective_mw(b.load_mw, b.max_load_mw))]
+        powers = [most_sold(b), -most_bought(b)]
         if not all(map(math.isfinite, prices + powers)):
             return Violations(non_finite=True)
     power_excess = max(max(p - telemetry.max_discharge_mw, -p - telemetry.max_charge_mw)

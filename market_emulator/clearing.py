@@ -46,7 +46,7 @@ from typing import Literal
 
 import numpy as np
 
-from foundation.bands import effective_mw
+from foundation.bands import generation_steps, load_steps
 from gateway.messages import BandBid
 
 __all__ = [
@@ -340,10 +340,10 @@ def clear_bands(
     prices = np.asarray(offer_price, dtype=float).tolist()
     mws = np.asarray(offer_mw, dtype=float).tolist()
     n = len(mws)
-    stack_p = prices + list(bands.generation_price_aud_per_mwh)
-    stack_q = mws + effective_mw(bands.generation_mw, bands.max_generation_mw)
-    load_p = list(reversed(bands.load_price_aud_per_mwh))
-    load_q = effective_mw(tuple(reversed(bands.load_mw)), bands.max_load_mw)
+    gen = generation_steps(bands)
+    stack_p = prices + [p for p, _ in gen]
+    stack_q = mws + [q for _, q in gen]
+    steps = load_steps(bands)
 
     def solve(demand: float) -> MeritOrder:
         return _clear_one(stack_p, stack_q, float(demand), float(cap_aud_per_mwh),
@@ -351,17 +351,13 @@ def clear_bands(
 
     def result(price: float, r: MeritOrder, load: float | None,
                unserved: float) -> ClearingResult:
-        sold = 0.0
-        for q in r.dispatch_mw[n:].tolist():
-            sold += q
+        sold = sum(r.dispatch_mw[n:].tolist())
         # -load, not 0.0 - load, when nothing is sold: the pair's -0.0 stays -0.0.
         battery = sold if load is None else -load if sold == 0.0 else sold - load
         return ClearingResult(float(price), battery, r.dispatch_mw[:n], float(demand_mw),
                               float(unserved))
 
-    load = 0.0
-    for q in load_q:
-        load += q
+    load = sum(q for _, q in steps)
     if load == 0.0:
         r = solve(demand_mw)
         return result(float(r.price_aud_per_mwh), r, None, float(r.unserved_mw))
@@ -376,7 +372,7 @@ def clear_bands(
         raise ClearingInputError(f"unknown battery load rule {load_rule!r}")
     accepted = 0.0
     current = solve(demand_mw)
-    for bid_price, step in zip(load_p, load_q, strict=True):
+    for bid_price, step in steps:
         if step <= 0.0:
             continue
         if current.unserved_mw > 0 or current.price_aud_per_mwh > bid_price:

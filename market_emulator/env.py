@@ -14,7 +14,8 @@ plant could not follow if fully dispatched is rejected (treated as no bid, the r
 ``info["rejected"]``). The bidder's shield should make this never happen; the check is
 the market's own, not a copy of it. A NEM band bid (``Bid.bands``) is checked against
 :mod:`foundation.bands`'s rules (the trading day's too: its prices fixed, a rebid's
-reason), and the plant must be able to follow the whole of either side. The typed entry points (:meth:`MarketEnv.market_state`,
+reason), and the plant must be able to follow the whole of either side. The typed
+entry points (:meth:`MarketEnv.market_state`,
 :meth:`MarketEnv.telemetry`, :meth:`MarketEnv.step_bid`) carry the same messages as the
 services.
 """
@@ -28,7 +29,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from foundation.bands import BandBook, check_bands, effective_mw
+from foundation.bands import BandBook, most_bought, most_sold
 from gateway.messages import Bid, MarketState, Telemetry
 from market_emulator.clearing import ClearingResult, clear, clear_bands
 from market_emulator.dataset import DEMAND_RANGE_MW
@@ -149,18 +150,14 @@ class MarketEnv(gym.Env):
         assert b is not None
         if s.faithful:
             return "band bids: the faithful accounting (the authors' code) takes one pair"
-        why = check_bands(b, floor_aud_per_mwh=float(s.floor_aud_per_mwh[t]),
-                          cap_aud_per_mwh=float(s.cap_aud_per_mwh[t]),
-                          max_discharge_mw=self.battery.max_discharge_mw,
-                          max_charge_mw=self.battery.max_charge_mw,
-                          load_rule=s.config.market.battery_load_rule)
-        if why is None:
-            why = self._book.violation(b, str(np.datetime_as_string(s.interval_end[t], unit="s")))
+        why = self._book.check(b, str(np.datetime_as_string(s.interval_end[t], unit="s")),
+                               floor_aud_per_mwh=float(s.floor_aud_per_mwh[t]),
+                               cap_aud_per_mwh=float(s.cap_aud_per_mwh[t]),
+                               battery=self.battery,
+                               load_rule=s.config.market.battery_load_rule)
         if why is not None:
             return f"{why.kind}: {why.reason}"
-        most_sold = sum(effective_mw(b.generation_mw, b.max_generation_mw))
-        most_bought = sum(effective_mw(b.load_mw, b.max_load_mw))
-        return self._plant.check(most_sold) or self._plant.check(-most_bought)
+        return self._plant.check(most_sold(b)) or self._plant.check(-most_bought(b))
 
     def _clear(self, bid: Bid | None) -> ClearingResult:
         """The interval cleared with a valid bid (None: without the battery)."""

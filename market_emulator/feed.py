@@ -25,7 +25,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field
 from datetime import datetime, timedelta
 
-from foundation.bands import effective_mw
+from foundation.bands import generation_steps, load_steps
 from gateway.messages import BandBid
 from market_emulator.mms import MmsReport, MmsTable
 
@@ -286,13 +286,8 @@ def shadow_settle(price_aud_per_mwh: float, bid_price_aud_per_mwh: float | None,
     if bid_price_aud_per_mwh is None:
         return ShadowResult(0.0, price_aud_per_mwh, 0.0, "no bid")
     if bands is not None:
-        sold = sum(q for p, q in zip(bands.generation_price_aud_per_mwh,
-                                     effective_mw(bands.generation_mw, bands.max_generation_mw),
-                                     strict=True) if p <= price_aud_per_mwh)
-        bought = sum(q for p, q in zip(reversed(bands.load_price_aud_per_mwh),
-                                       effective_mw(tuple(reversed(bands.load_mw)),
-                                                    bands.max_load_mw),
-                                       strict=True) if p >= price_aud_per_mwh)
+        sold = sum(q for p, q in generation_steps(bands) if p <= price_aud_per_mwh)
+        bought = sum(q for p, q in load_steps(bands) if p >= price_aud_per_mwh)
         bid_power_mw = sold - bought
         if bid_power_mw == 0.0:
             return ShadowResult(0.0, price_aud_per_mwh, 0.0, "no band cleared at the "

@@ -15,7 +15,8 @@ feasible (:func:`foundation.feasibility.check_bid`: power within the battery's l
 price within floor and cap, the state of energy within its limits; an abstention always
 is), and a band bid keeps the NEM's rules (:mod:`foundation.bands`: ten increasing
 prices per side within the limits, fixed for the trading day; a rebid says why; each
-broken rule its own rejection, ``band_*`` and ``rebid_without_reason``). Anything else is rejected with its reason on the sender's error key, counted
+broken rule its own rejection, ``band_*`` and ``rebid_without_reason``). Anything else
+is rejected with its reason on the sender's error key, counted
 (``bids_rejected``), and has no effect: it neither becomes the interval's bid nor
 closes a lockstep gate. At most one bid per agent per interval counts: the last valid
 one before gate closure (in lockstep the gate closes at the first valid bid, since
@@ -43,7 +44,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from foundation.bands import BandBook, check_bands
+from foundation.bands import BandBook
 from foundation.config import ScenarioConfig
 from foundation.feasibility import check_bid
 from gateway.keys import Keys
@@ -380,13 +381,11 @@ class BidGate:
         if bid.bands is None or bid.abstain or self._open is None:
             return None
         state, _, _ = self._open
-        b = self.config.battery
-        return (check_bands(bid.bands, floor_aud_per_mwh=state.price_floor_aud_per_mwh,
-                            cap_aud_per_mwh=state.price_cap_aud_per_mwh,
-                            max_discharge_mw=b.max_discharge_mw,
-                            max_charge_mw=b.max_charge_mw,
-                            load_rule=self.config.market.battery_load_rule)
-                or self.book.violation(bid.bands, state.interval_end))
+        return self.book.check(bid.bands, state.interval_end,
+                               floor_aud_per_mwh=state.price_floor_aud_per_mwh,
+                               cap_aud_per_mwh=state.price_cap_aud_per_mwh,
+                               battery=self.config.battery,
+                               load_rule=self.config.market.battery_load_rule)
 
     def _infeasible(self, bid: Bid) -> str:
         """What an offer breaks at the open gate ("" when it is feasible, or abstains)."""
