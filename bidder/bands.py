@@ -26,7 +26,6 @@ changed it.
 
 from __future__ import annotations
 
-import logging
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -38,8 +37,6 @@ from foundation.bands import N_BANDS, trading_day
 from gateway.messages import BandBid, Bid, MarketState, Telemetry
 
 __all__ = ["BandedDPMPC", "day_prices"]
-
-log = logging.getLogger(__name__)
 
 _TICK = 0.01
 """The smallest step between two band prices ($/MWh): bands must strictly increase."""
@@ -98,16 +95,13 @@ class BandedDPMPC:
             predicted = plan.predicted_price_aud_per_mwh
             margin = self.inner.margin_aud_per_mwh
             values = self._slice_values(plan, telemetry.soe_mwh, q)
-            if q > 0:
-                for v in values:
-                    i = self._sale_band(v, predicted - margin)
-                    if i is not None:
-                        gen[i] += q / self.slices
-            else:
-                for v in values:
-                    i = self._purchase_band(v, predicted + margin)
-                    if i is not None:
-                        load[i] += -q / self.slices
+            sell = q > 0
+            prices, bands = (self._gen_prices, gen) if sell else (self._load_prices, load)
+            limit = predicted - margin if sell else predicted + margin
+            for v in values:
+                i = self._band_for(prices, v, limit, sell)
+                if i is not None:
+                    bands[i] += abs(q) / self.slices
         reason = "" if first_of_day else (
             f"{state.interval_end} plan: {q:+.1f} MW at a predicted "
             f"{plan.predicted_price_aud_per_mwh:.2f} $/MWh, state of energy "
@@ -121,26 +115,23 @@ class BandedDPMPC:
         return ControllerOutput(proposed=bid, supervisor=bid,
                                 predicted_price_aud_per_mwh=plan.predicted_price_aud_per_mwh)
 
-    def _sale_band(self, value: float, clears_below: float) -> int | None:
-        """The band of a slice to sell: the cheapest priced at or above its value (it is
-        sold only where the price pays for it), and among those one at or below the price
-        the plan predicts when there is one (it clears as planned)."""
-        p = self._gen_prices
-        worth = [i for i in range(N_BANDS) if p[i] >= value]
-        if self.placement == "nearest":
-            clears = [i for i in range(N_BANDS) if p[i] <= clears_below]
-            both = [i for i in worth if i in clears]
-            return min(both) if both else max(clears) if clears else None
-        return min(worth) if worth else None
+    def _band_for(self, prices: tuple[float, ...], value: float, limit: float,
+                  sell: bool) -> int | None:
+        """The band of one slice (None: no band is worth it). A sale is worth it in a band
+        priced at or above the slice's value, a purchase at or below; ``value`` takes the
+        cheapest such band for a sale, the dearest for a purchase. ``nearest`` takes, among
+        those, one that clears at the predicted price (at or below ``limit`` for a sale, at
+        or above for a purchase), else the band nearest ``limit`` that clears."""
+        def beyond(p: float, x: float) -> bool:  # p on the far side of x from the buyer
+            return p >= x if sell else p <= x
 
-    def _purchase_band(self, value: float, clears_above: float) -> int | None:
-        p = self._load_prices
-        worth = [i for i in range(N_BANDS) if p[i] <= value]
+        pick, fallback = (min, max) if sell else (max, min)
+        worth = [i for i in range(N_BANDS) if beyond(prices[i], value)]
         if self.placement == "nearest":
-            clears = [i for i in range(N_BANDS) if p[i] >= clears_above]
+            clears = [i for i in range(N_BANDS) if beyond(limit, prices[i])]
             both = [i for i in worth if i in clears]
-            return max(both) if both else min(clears) if clears else None
-        return max(worth) if worth else None
+            return pick(both) if both else fallback(clears) if clears else None
+        return pick(worth) if worth else None
 
     def _slice_values(self, plan, soe_mwh: float, q: float) -> list[float]:
         """Each slice's value ($/MWh): what the energy it moves is worth to the plan,

@@ -27,14 +27,14 @@ Two solvers (``MPCConfig.solver``) take the same QP:
 ``piqp`` (the five-minute configs): PIQP's sparse interior-point method on the banded
 form, the states of energy kept as variables joined by one equality per step
 (e_t = e_{t-1} - g_t h / eta_d + l_t h eta_c), so its KKT system is banded and each
-iteration costs O(H): 0.9 ms a plan at H = 288, against 17 ms for the dense form. It is
+iteration costs O(H): 1.1 ms a plan at H = 288, against 18 ms for the dense form. It is
 not warm-started, so each plan is a function of its inputs alone (a resumed run plans
 as the uninterrupted one did).
 
 ``proxsuite`` (the default; the paper's runs): the condensed form (states of energy
 eliminated, a dense lower-triangular constraint matrix; O(H^3) per factorisation, fine at
-H = 48). A proxsuite dense problem object is built once per (form, mode) and warm-started every
-interval from its previous solution shifted by one step. proxsuite's defaults suit these
+H = 48). A proxsuite dense problem object is built once per (form, mode) and
+warm-started every interval from its previous solution shifted by one step. proxsuite's defaults suit these
 LP-like QPs badly: with ``rho`` = 1e-6 it reports "solved" on wrong answers. ``rho`` =
 1e-4 with ``mu_in`` = 1 is correct (within 1e-5 of the MILP on the paper run) and takes
 ~10 iterations per interval in the closed loop, against ~18 for ``rho`` = 1e-3 with
@@ -54,7 +54,6 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
-
 import scipy.sparse as sp
 
 from bidder._piqp import piqp
@@ -275,12 +274,15 @@ class PriceTakerMPC:
         """The banded form with PIQP: variables [x, e], e_t the scaled state of energy
         after step t, in [0, 1]; the Hessian is x's diagonal (e has none)."""
         h, n = form.horizon, form.n
-        diag = np.diag(form.H if H is None else H)
-        # Every diagonal entry stored, zeros too, so the pattern never changes between
-        # updates (PIQP's update keeps the pattern of its setup).
-        m = n + h
-        P = sp.csc_matrix((np.concatenate([diag, np.zeros(h)]), np.arange(m),
-                           np.arange(m + 1)), shape=(m, m))
+
+        def hessian() -> sp.csc_matrix:
+            # Every diagonal entry stored, zeros too, so the pattern never changes between
+            # updates (PIQP's update keeps the pattern of its setup).
+            diag = np.diag(form.H if H is None else H)
+            m = n + h
+            return sp.csc_matrix((np.concatenate([diag, np.zeros(h)]), np.arange(m),
+                                  np.arange(m + 1)), shape=(m, m))
+
         c = np.concatenate([cost, np.zeros(h)])
         b = np.zeros(h)
         b[0] = s0
@@ -290,10 +292,10 @@ class PriceTakerMPC:
         prob = form.problems.get(mode)
         if prob is None:
             prob = _Problem(self._new_piqp())
-            prob.qp.setup(P, c, form.A_banded, b, None, None, None, x_l, x_u)
+            prob.qp.setup(hessian(), c, form.A_banded, b, None, None, None, x_l, x_u)
             form.problems[mode] = prob
-        elif H is not None:
-            prob.qp.update(P=P, c=c, b=b, x_l=x_l, x_u=x_u)
+        elif H is not None:  # the price-maker's slopes change the Hessian every plan
+            prob.qp.update(P=hessian(), c=c, b=b, x_l=x_l, x_u=x_u)
         else:
             prob.qp.update(c=c, b=b, x_l=x_l, x_u=x_u)
         status = prob.qp.solve()

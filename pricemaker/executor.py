@@ -37,7 +37,8 @@ EXECUTORS = ("local", "ray")
 
 
 class ExecutorError(RuntimeError):
-    """The executor cannot run (Ray not installed, no cluster at the address)."""
+    """The executor cannot run (Ray not installed, no cluster at the address, an address
+    without Ray)."""
 
 
 @dataclass(frozen=True)
@@ -218,6 +219,8 @@ class RayExecutor:
 def make_executor(kind: Literal["local", "ray"], *, workers: int | None = None,
                   ray_address: str | None = None) -> Executor:
     if kind == "local":
+        if ray_address:
+            raise ExecutorError("--ray-address needs --executor ray")
         return LocalExecutor(workers)
     if kind == "ray":
         return RayExecutor(ray_address)

@@ -67,10 +67,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     from foundation.config import ConfigError
     from gateway.session import SessionError
     from market_emulator.dataset import DatasetError
+    from pricemaker.executor import ExecutorError
 
     try:
         return int(args.func(args))
-    except (ConfigError, DatasetError, SessionError) as exc:
+    except (ConfigError, DatasetError, SessionError, ExecutorError) as exc:
         print(f"pricemaker: error: {exc}", file=sys.stderr)
         return 2
     except BrokenPipeError:  # output piped into `head` and the like: not an error

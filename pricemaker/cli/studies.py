@@ -101,9 +101,6 @@ def _executor_args(p) -> None:
 def _executor(args: argparse.Namespace):
     from pricemaker.executor import make_executor
 
-    if args.ray_address and args.executor != "ray":
-        print("pricemaker: error: --ray-address needs --executor ray", file=sys.stderr)
-        return None
     return make_executor(args.executor, workers=args.workers, ray_address=args.ray_address)
 
 
@@ -112,65 +109,47 @@ def _progress(done: int, total: int, label: str, failure) -> None:
     print(f"[{done}/{total}] {label}: {what}", file=sys.stderr, flush=True)
 
 
-def _run_tasks(command, *args, **kwargs) -> int | object:
-    """Run a batch command; its failed tasks named, one line each (exit 1)."""
-    from pricemaker.executor import ExecutorError, TasksFailed
+def _run_tasks(args: argparse.Namespace, command, *pos, **kwargs) -> tuple[object, bool]:
+    """A batch command on the executor ``args`` name: its result and whether tasks
+    failed (each named, one line; the result is then the other tasks')."""
+    from pricemaker.executor import TasksFailed
 
     try:
-        return command(*args, **kwargs)
-    except ExecutorError as exc:
-        print(f"pricemaker: error: {exc}", file=sys.stderr)
-        return 2
+        return command(*pos, executor=_executor(args), progress=_progress, **kwargs), False
     except TasksFailed as exc:
         for f in exc.failures:
             print(f"pricemaker: task {f.label} failed: {f.error}", file=sys.stderr)
-        return exc
+        return exc.results, True
 
 
 def heldout_command(args: argparse.Namespace) -> int:
     from foundation.config import load_config
-    from pricemaker.executor import TasksFailed
     from pricemaker.heldout import heldout
 
     config = load_config(args.config)
-    executor = _executor(args)
-    if executor is None:
-        return 2
-    out = _run_tasks(heldout, config, args.split, args.out,
-                     controllers=tuple(args.controllers), seeds=args.seeds,
-                     workers=args.workers, executor=executor, progress=_progress)
-    if isinstance(out, int):
-        return out
-    if isinstance(out, TasksFailed):
+    _, failed = _run_tasks(args, heldout, config, args.split, args.out,
+                           controllers=tuple(args.controllers), seeds=args.seeds,
+                           workers=args.workers)
+    if failed:
         print("pricemaker heldout: nothing written: every figure compares the runs",
               file=sys.stderr)
         return 1
     print((args.out / "heldout.md").read_text())
     print(f"heldout.json and heldout.md in {args.out.resolve()}")
-    return 0 if out else 1
+    return 0
 
 
 def sweep_command(args: argparse.Namespace) -> int:
     from foundation.config import load_config
     from pricemaker.sweep import sweep, sweep_table
 
-    from pricemaker.executor import TasksFailed
-
     config = load_config(args.config)
-    executor = _executor(args)
-    if executor is None:
-        return 2
-    rows = _run_tasks(sweep, config, args.out, regions=tuple(args.regions),
-                      powers_mw=tuple(args.power_mw), durations_h=tuple(args.duration_h),
-                      controllers=tuple(args.controllers), workers=args.workers,
-                      seeds=args.seeds,
-                      forecasts=tuple(args.forecasts) if args.forecasts else None,
-                      executor=executor, progress=_progress)
-    if isinstance(rows, int):
-        return rows
-    failed = isinstance(rows, TasksFailed)
-    if failed:
-        rows = rows.results
+    rows, failed = _run_tasks(args, sweep, config, args.out, regions=tuple(args.regions),
+                              powers_mw=tuple(args.power_mw),
+                              durations_h=tuple(args.duration_h),
+                              controllers=tuple(args.controllers), workers=args.workers,
+                              seeds=args.seeds,
+                              forecasts=tuple(args.forecasts) if args.forecasts else None)
     if rows:
         print(sweep_table(rows))
     print(f"sweep.csv and sweep-<region>.png in {args.out.resolve()}"

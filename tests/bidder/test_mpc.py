@@ -4,6 +4,9 @@ exact MILP (HiGHS) on real 2018 prices with efficiency 0.9 and negative prices."
 
 from __future__ import annotations
 
+from datetime import datetime
+
+import msgspec
 import numpy as np
 import pytest
 
@@ -109,51 +112,44 @@ def test_qp_within_0_1_percent_of_milp_on_real_prices_eta_0_9(solver, resolution
     assert worst <= REL_GAP
 
 
-def test_plans_depend_on_their_inputs_alone(paper_config):
-    """Two fresh controllers in one process, with different heap histories in between,
-    make bit-identical plans over a week of the paper run (with proxsuite's vectorised
-    builds they drift apart within a few dozen intervals: bidder/_proxsuite.py)."""
-    from bidder._proxsuite import BUILD
+def _two_fresh_runs(cfg) -> tuple[list, list]:
+    """The MPC run twice on ``cfg``, with fresh controllers and a different heap between."""
     from market_emulator.scenario import build_scenario
     from pricemaker.simulate import controller_for, run_simulation
 
-    assert BUILD == "proxsuite_pywrap"
-    from datetime import datetime
-
-    import msgspec
-
-    cfg = msgspec.structs.replace(paper_config, data=msgspec.structs.replace(
-        paper_config.data, end=datetime(2018, 6, 9)))
     scenario = build_scenario(cfg)
     first = run_simulation(scenario, controller_for("mpc", scenario, record=True)).records
     clutter = [np.random.default_rng(i).random(97 + i) for i in range(300)]  # move the heap
     second = run_simulation(scenario, controller_for("mpc", scenario)).records
     del clutter
+    return first, second
+
+
+def _until(cfg, end: datetime):
+    return msgspec.structs.replace(cfg, data=msgspec.structs.replace(cfg.data, end=end))
+
+
+def test_plans_depend_on_their_inputs_alone(paper_config):
+    """Two fresh controllers in one process, with different heap histories in between,
+    make bit-identical plans over a week of the paper run (with proxsuite's vectorised
+    builds they drift apart within a few dozen intervals: bidder/_proxsuite.py)."""
+    from bidder._proxsuite import BUILD
+
+    assert BUILD == "proxsuite_pywrap"
+    first, second = _two_fresh_runs(_until(paper_config, datetime(2018, 6, 9)))
     assert first == second
 
 
 def test_banded_plans_depend_on_their_inputs_alone():
     """PIQP's portable build (bidder/_piqp.py): two fresh controllers with different heap
     histories make bit-identical plans over a day of the five-minute scenario (H = 288)."""
-    from datetime import datetime
-
-    import msgspec
-
     from bidder._piqp import BUILD
     from foundation.config import load_config
-    from market_emulator.scenario import build_scenario
-    from pricemaker.simulate import controller_for, run_simulation
     from tests.conftest import REPO
 
     assert BUILD == "piqp_python"
     cfg = load_config(REPO / "configs" / "paper-5min.yaml")
     assert cfg.mpc.solver == "piqp" and cfg.mpc.horizon == 288
-    cfg = msgspec.structs.replace(cfg, data=msgspec.structs.replace(
-        cfg.data, end=datetime(2018, 6, 3, 12)))
-    scenario = build_scenario(cfg)
-    first = run_simulation(scenario, controller_for("mpc", scenario, record=True)).records
-    clutter = [np.random.default_rng(i).random(97 + i) for i in range(300)]  # move the heap
-    second = run_simulation(scenario, controller_for("mpc", scenario)).records
-    del clutter
+    first, second = _two_fresh_runs(_until(cfg, datetime(2018, 6, 3, 12)))
     assert first == second
     assert any(r.dispatched_power_mw != 0 for r in first)  # the plans did something

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 from datetime import datetime
+from pathlib import Path
 
 import msgspec
 import numpy as np
@@ -20,14 +21,23 @@ FIVE = REPO / "configs" / "paper-5min.yaml"
 KEYS = Keys()
 
 
+def _five(tmp_path, end: datetime, clock: dict | None = None, **sac) -> Path:
+    """configs/paper-5min.yaml ending at ``end``, with clock and learner settings."""
+    raw = msgspec.to_builtins(load_config(FIVE), builtin_types=(datetime,))
+    raw["data"]["end"] = end
+    raw["services"]["clock"].update(clock or {})
+    raw["supervised_ac"].update(sac)
+    cfg = tmp_path / "five.yaml"
+    cfg.write_bytes(msgspec.yaml.encode(raw))
+    load_config(cfg)
+    return cfg
+
+
 def test_the_five_minute_scenario_runs_as_services_bit_for_bit(tmp_path) -> None:
     """Its first twelve hours (145 five-minute intervals, a 288-interval plan each):
     `pricemaker run` (emulator and bidder processes, lockstep) writes the in-process
     run's intervals.csv, bit for bit."""
-    raw = msgspec.to_builtins(load_config(FIVE), builtin_types=(datetime,))
-    raw["data"]["end"] = datetime(2018, 6, 2, 12, 0)
-    cfg = tmp_path / "five.yaml"
-    cfg.write_bytes(msgspec.yaml.encode(raw))
+    cfg = _five(tmp_path, datetime(2018, 6, 2, 12, 0))
     config = msgspec.yaml.decode(cfg.read_bytes(), type=ScenarioConfig)
     assert (config.data.resolution_min, config.mpc.horizon) == (5, 288)
     run = start("run", tmp_path, "run", "--config", str(cfg), "--controllers", "mpc",
@@ -39,17 +49,6 @@ def test_the_five_minute_scenario_runs_as_services_bit_for_bit(tmp_path) -> None
     assert (tmp_path / "run" / "mpc" / "intervals.csv").read_text() == \
         simulate_csv(cfg, tmp_path / "sim")
     assert summary["intervals_charging"] + summary["intervals_generating"] > 0
-
-
-def _five(tmp_path, end: datetime, clock: dict | None = None, **sac) -> object:
-    raw = msgspec.to_builtins(load_config(FIVE), builtin_types=(datetime,))
-    raw["data"]["end"] = end
-    raw["services"]["clock"].update(clock or {})
-    raw["supervised_ac"].update(sac)
-    cfg = tmp_path / "five.yaml"
-    cfg.write_bytes(msgspec.yaml.encode(raw))
-    load_config(cfg)
-    return cfg
 
 
 def test_the_five_minute_learner_with_its_trainer_and_view(tmp_path) -> None:

@@ -13,10 +13,9 @@ import subprocess
 
 import pytest
 
-from tests.conftest import REPO
 from tests.services.helpers import simulate_csv, start, wait_for, write_config
-
-ZENOH = REPO / "configs" / "zenoh"
+from tests.services.test_access_control import ZENOH_DIR as ZENOH
+from tests.services.test_access_control import _password_file
 
 
 def _ip(*args: str) -> str:
@@ -65,13 +64,6 @@ def three_hosts():
             subprocess.run(["ip", "netns", "del", name], capture_output=True)
 
 
-def _password_file(tmp_path, user: str):
-    creds = dict(line.split(":", 1) for line in (ZENOH / "credentials.txt").read_text().split())
-    path = tmp_path / f"{user}.password"
-    path.write_text(creds[user] + "\n")
-    return str(path)
-
-
 @pytest.mark.skipif(bool(WHY_NOT), reason=WHY_NOT or "runs")
 def test_the_loop_across_three_network_namespaces(tmp_path, three_hosts) -> None:
     ns = three_hosts
@@ -88,11 +80,11 @@ def test_the_loop_across_three_network_namespaces(tmp_path, three_hosts) -> None
         emu = start("emulator", tmp_path, "emulator", "--config", str(cfg), "--out",
                     str(tmp_path / "out"), "--no-figures", "--mode", "client", "--connect",
                     "tcp/10.77.1.1:7447", "--user", "emulator", "--password-file",
-                    _password_file(tmp_path, "emulator"), netns=ns["market"])
+                    str(_password_file(tmp_path, "emulator")), netns=ns["market"])
         bidder = start("bidder", tmp_path, "bidder", "--config", str(cfg), "--exit-on-finish",
                        "--mode", "client", "--connect", "tcp/10.77.2.1:7447", "--user",
                        "bidder-battery", "--password-file",
-                       _password_file(tmp_path, "bidder-battery"), netns=ns["battery"])
+                       str(_password_file(tmp_path, "bidder-battery")), netns=ns["battery"])
         try:
             assert emu.wait(180) == 0, emu.output()[-3000:]
             assert bidder.wait(60) == 0, bidder.output()[-3000:]
