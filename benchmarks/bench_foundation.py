@@ -9,11 +9,13 @@
 4. The exact price-maker MPC (``mpc_dp_*``): its plan time per interval in the closed
    loop of the paper run at H=48, on the known and on the learned stack, and the residual
    learner's update time (one transition: store, then a batched critic and actor step).
+   The paper learner's update (``supervised_ac``, one transition: four batch-1 steps), and
+   the same through the TensorDict modules and torch.optim it replaced, alternated.
 
 Targets on the 2-core machine: clearing >= 1,000x faster than nempy; MPC median <= 1 ms
 at H=48; at H=288 median <= 5 ms and p99 <= 10 ms (the five-minute configs' solver,
 PIQP); the paper MPC run <= 10 s; the exact MPC <= 5 ms per
-interval at H=48. Section 2 runs twice: with the
+interval at H=48; the paper learner's update <= 1 ms. Section 2 runs twice: with the
 portable solver builds the project uses (bit-reproducible) and with the solvers'
 vectorised builds.
 """
@@ -133,6 +135,7 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="fewer samples")
     ap.add_argument("--mpc-only", action="store_true", help="only section 2")
     ap.add_argument("--exact-only", action="store_true", help="only section 4")
+    ap.add_argument("--learner-only", action="store_true", help="only the paper learner's update")
     args = ap.parse_args()
     q = args.quick
     paper = load_config(REPO / "configs" / "paper.yaml")
@@ -141,6 +144,9 @@ def main() -> None:
         return
     if args.exact_only:
         bench_exact_mpc(paper, q)
+        return
+    if args.learner_only:
+        bench_supervised_ac(paper, q)
         return
     bench_clearing(paper, 2000 if q else 20000, 10 if q else 50)
     bench_mpc_both(paper, q)
@@ -165,6 +171,7 @@ def main() -> None:
     print(f"   simulation loop : {loop:6.2f} s ({r.summary['intervals']} intervals)")
     print(f"   with data load, scenario, CSV, JSON and figures : {full:6.2f} s   (target <= 10 s)")
     bench_exact_mpc(paper, q)
+    bench_supervised_ac(paper, q)
 
 
 def bench_exact_mpc(paper, q: bool) -> None:
@@ -204,6 +211,43 @@ def bench_exact_mpc(paper, q: bool) -> None:
     ms = np.array(times[paper.residual.warmup:]) * 1e3
     print(f"   residual learner, one transition (batch {paper.residual.batch_size}): median "
           f"{np.median(ms):5.2f} ms, p99 {np.percentile(ms, 99):5.2f} ms")
+
+
+def bench_supervised_ac(paper, q: bool) -> None:
+    """The paper's learner, one transition (its four batch-1 steps), as the trainer runs it
+    and through the TensorDict modules and torch.optim it replaced, alternated in blocks."""
+    import torch
+
+    from tests.reference.supervised_ac import ModuleLearner
+    from tests.trainer.test_supervised_ac import random_transitions
+    from trainer.supervised_ac import SupervisedAC
+
+    torch.set_num_threads(1)
+    ours = SupervisedAC(paper.supervised_ac, seed=0)
+    ref = ModuleLearner(ours)
+    tds = list(random_transitions(300 if q else 1000))
+    args = [(td["observation"], td["supervisor_action"], td["actor_action"],
+             td["next", "observation"], td["next", "reward"], td["next", "terminated"])
+            for td in tds]
+    times: dict[str, list[float]] = {"ours": [], "modules": []}
+    for block in range(0, len(tds), 100):
+        for i in range(block, block + 100):
+            t0 = time.perf_counter()
+            ours.learn_tensors(*args[i])
+            times["ours"].append(time.perf_counter() - t0)
+        for i in range(block, block + 100):
+            t0 = time.perf_counter()
+            ref.learn(tds[i])
+            times["modules"].append(time.perf_counter() - t0)
+    same = all(torch.equal(a, b) for a, b in zip(
+        [*ours.actor_net.parameters(), *ours.critic_net.parameters(), *ours.norm.buffers()],
+        ref.tensors(), strict=True))
+    a, b = (np.array(times[k][50:]) * 1e3 for k in ("ours", "modules"))
+    print(f"   supervised_ac, one transition (four batch-1 steps): median {np.median(a):.2f} ms, "
+          f"p99 {np.percentile(a, 99):.2f} ms (target <= 1 ms: "
+          f"{'met' if np.median(a) <= 1.0 else 'NOT MET'}); through the TensorDict modules and "
+          f"torch.optim: median {np.median(b):.2f} ms; the same weights after "
+          f"{len(tds)} updates: {'yes, bit for bit' if same else 'NO'}")
 
 
 if __name__ == "__main__":

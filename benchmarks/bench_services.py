@@ -1,17 +1,22 @@
-"""Benchmark of the distributed loop: prints figures, asserts nothing (run: ``make bench``).
+"""Benchmark of the distributed loop: prints figures beside targets, asserts nothing
+(run: ``make bench``).
 
 1. Zenoh loopback round trip between two processes (for scale).
-2. The paper's MPC run as two processes in lockstep (``pricemaker run``): intervals per
-   second, and the state-to-bid latency across processes (p50, p99), measured by the
-   emulator from publishing MarketState to receiving the Bid; without the live view and
-   with it (saving a recording), alternated, so the view's cost is seen.
+2. The paper's MPC run as two processes in lockstep (``pricemaker run``), with the
+   paper's solver (proxsuite, the default) and with PIQP (``mpc.solver: piqp``), each
+   without the live view and with it (saving a recording), all alternated in one run:
+   intervals per second, the state-to-bid latency across processes (p50, p99, measured by
+   the emulator from publishing MarketState to receiving the Bid) and the view's cost.
 3. The full paper span checked against ``pricemaker simulate``: intervals.csv identical.
-
 4. The paper's span with the learned bidder (emulator, bidder and trainer, strict mode):
-   wall time, trainer updates per second, and each process's peak resident memory.
+   intervals per second, the same intervals.csv as the in-process run, trainer updates,
+   each process's peak resident memory.
+5. Where each loop's time goes: a py-spy profile of each run above, its top entries.
 
-Targets on the 2-core machine: >= 500 intervals per second; p99 state-to-bid <= 5 ms at
-horizon 48; the learned run <= 120 s; bidder <= 500 MB and trainer <= 1 GB resident.
+Targets (issue 16, on the 2-core machine): the MPC loop >= 1,000 intervals/s with state
+to bid p99 <= 2 ms; the learner's three processes >= 300 intervals/s (the paper span in
+<= 20 s) and bit for bit the in-process run; the view <= 3 % of the loop's rate; peak
+memory bidder <= 400 MB, trainer <= 500 MB.
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ import argparse
 import json
 import os
 import queue
+import re
 import subprocess
 import sys
 import tempfile
@@ -31,6 +37,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from benchmarks.profiles import print_profile, profile  # noqa: E402
 from gateway.session import (  # noqa: E402
     QOS,
     ZenohConfig,
@@ -66,86 +73,125 @@ def bench_rtt(n: int) -> None:
           f"p50 {np.median(r):.3f} ms, p99 {np.percentile(r, 99):.3f} ms")
 
 
-def bench_loop(config: Path, repeats: int) -> None:
-    """The MPC run without and with the live view (saving a recording), alternated."""
-    import re
+def piqp_config(config: Path, out: Path) -> Path:
+    """``config`` with ``mpc.solver: piqp`` (the banded interior point)."""
+    text = config.read_text()
+    if "\nmpc:\n" not in text:
+        raise SystemExit(f"{config} has no mpc section to set the solver in")
+    path = out / f"{config.stem}-piqp.yaml"
+    path.write_text(text.replace("\nmpc:\n", "\nmpc:\n  solver: piqp\n", 1))
+    return path
 
-    print("2. paper MPC run as two processes, lockstep: without / with the live view")
-    figures: dict[bool, list[tuple[float, float, float]]] = {False: [], True: []}
-    for i in range(repeats):
-        for view in (False, True):
-            with tempfile.TemporaryDirectory() as d:
-                out = Path(d)
-                t0 = time.perf_counter()
-                p = subprocess.run([
-                    sys.executable, "-m", "pricemaker.cli", "run", "--config", str(config),
-                    "--controllers", "mpc", "--out", str(out / "run"), "--no-figures",
-                    "--no-report", *(["--rerun", "save", str(out / "live.rrd")] if view
-                                     else ["--no-view"])],
-                    cwd=REPO, check=True, capture_output=True, text=True)
-                total = time.perf_counter() - t0
-                s = json.loads((out / "run" / "mpc" / "summary.json").read_text())
-                svc = s["service"]
-                lat = svc["state_to_bid_ms"]
-                figures[view].append((svc["intervals_per_s"], lat["p50"], lat["p99"]))
-                line = (f"   {'with' if view else 'without':7s} view, run {i + 1}: "
-                        f"{svc['intervals_per_s']:6.1f} intervals/s, state-to-bid p50 "
-                        f"{lat['p50']:.3f} ms p99 {lat['p99']:.3f} ms; wall {total:.1f} s")
-                if view:
-                    m = re.search(r"^view: (.*)$", p.stdout, re.M)
-                    size = (out / "live.rrd").stat().st_size / 1e6
-                    line += f"\n      view: {m.group(1) if m else '?'}; recording {size:.1f} MB"
-                print(line)
-    for view in (False, True):
-        a = np.asarray(figures[view])
-        print(f"   {'with' if view else 'without':7s} view, median of {repeats}: "
-              f"{np.median(a[:, 0]):6.1f} intervals/s (target >= 500), p99 state-to-bid "
-              f"{np.median(a[:, 2]):.3f} ms (target <= 5 ms)")
+
+def _run(config: Path, controller: str, out: Path, *extra: str) -> tuple[dict, str, float]:
+    t0 = time.perf_counter()
+    p = subprocess.run([sys.executable, "-m", "pricemaker.cli", "run", "--config", str(config),
+                        "--controllers", controller, "--out", str(out), "--no-figures",
+                        "--no-report", *extra], cwd=REPO, check=True, capture_output=True,
+                       text=True)
+    total = time.perf_counter() - t0
+    return json.loads((out / controller / "summary.json").read_text()), p.stdout, total
+
+
+def bench_loop(config: Path, repeats: int) -> None:
+    """The MPC run, both solvers, without and with the live view, all alternated."""
+    print("2. paper MPC run as two processes, lockstep (target >= 1,000 intervals/s, state "
+          "to bid p99 <= 2 ms; the view <= 3 %)")
+    with tempfile.TemporaryDirectory() as tmp:
+        configs = {"proxsuite (default)": config, "piqp": piqp_config(config, Path(tmp))}
+        figures: dict[tuple[str, bool], list[tuple[float, float, float]]] = {}
+        for i in range(repeats):
+            for solver, cfg in configs.items():
+                for view in (False, True):
+                    out = Path(tmp) / f"run-{i}-{view}"
+                    extra = ["--rerun", "save", str(out / "live.rrd")] if view else ["--no-view"]
+                    s, stdout, total = _run(cfg, "mpc", out, *extra)
+                    svc = s["service"]
+                    lat = svc["state_to_bid_ms"]
+                    figures.setdefault((solver, view), []).append(
+                        (svc["intervals_per_s"], lat["p50"], lat["p99"]))
+                    line = (f"   {solver:19s} {'with' if view else 'without':7s} view, run "
+                            f"{i + 1}: {svc['intervals_per_s']:6.1f} intervals/s, state to bid "
+                            f"p50 {lat['p50']:.3f} ms p99 {lat['p99']:.3f} ms; wall {total:.1f} s")
+                    if view:
+                        m = re.search(r"^view: (.*)$", stdout, re.M)
+                        size = (out / "live.rrd").stat().st_size / 1e6
+                        line += f"\n      view: {m.group(1) if m else '?'}; recording {size:.1f} MB"
+                    print(line)
+                    subprocess.run(["rm", "-rf", str(out)], check=False)
+        for solver in configs:
+            rates = {}
+            for view in (False, True):
+                a = np.asarray(figures[(solver, view)])
+                rates[view] = float(np.median(a[:, 0]))
+                p99 = float(np.median(a[:, 2]))
+                print(f"   {solver:19s} {'with' if view else 'without':7s} view, median of "
+                      f"{repeats}: {rates[view]:6.1f} intervals/s (target >= 1,000: "
+                      f"{'met' if rates[view] >= 1000 else 'NOT MET'}), p99 state to bid "
+                      f"{p99:.3f} ms (target <= 2 ms: {'met' if p99 <= 2 else 'NOT MET'})")
+            cost = 100.0 * (1.0 - rates[True] / rates[False])
+            print(f"   {solver:19s} the view costs the loop {cost:.1f} % (target <= 3 %: "
+                  f"{'met' if cost <= 3 else 'NOT MET'})")
+
 
 def bench_same(config: Path) -> None:
     with tempfile.TemporaryDirectory() as d:
         out = Path(d)
-        subprocess.run([sys.executable, "-m", "pricemaker.cli", "run", "--config", str(config),
-                        "--controllers", "mpc", "--out", str(out / "run"), "--no-figures",
-                        "--no-report"], cwd=REPO, check=True, stdout=subprocess.DEVNULL)
-        s = json.loads((out / "run" / "mpc" / "summary.json").read_text())
+        s, _, _ = _run(config, "mpc", out / "run", "--no-view")
         subprocess.run([sys.executable, "-m", "pricemaker.cli", "simulate", "--config",
                         str(config), "--controller", "mpc", "--out", str(out / "sim"),
                         "--no-figures", "--no-progress"], cwd=REPO, check=True,
                        stdout=subprocess.DEVNULL)
         same = (out / "run" / "mpc" / "intervals.csv").read_bytes() == \
             (out / "sim" / "intervals.csv").read_bytes()
-        print(f"3. intervals.csv of the distributed run (with its view) equals the "
-              f"in-process run's: "
+        print(f"3. intervals.csv of the distributed MPC run equals the in-process run's: "
               f"{'yes, bit for bit' if same else 'NO'} ({s['intervals']} rows)")
 
 
 def bench_learning(config: Path) -> None:
     """The paper's span with the learned bidder: emulator, bidder and trainer, strict."""
-    import re
-
     with tempfile.TemporaryDirectory() as d:
         out = Path(d)
-        t0 = time.perf_counter()
-        p = subprocess.run([sys.executable, "-m", "pricemaker.cli", "run", "--config", str(config),
-                            "--controllers", "supervised_ac", "--out", str(out / "run"),
-                            "--no-figures", "--no-report"], cwd=REPO, check=True,
-                           capture_output=True, text=True)
-        total = time.perf_counter() - t0
-        s = json.loads((out / "run" / "supervised_ac" / "summary.json").read_text())
-        text = p.stdout
+        s, text, total = _run(config, "supervised_ac", out / "run", "--no-view")
+        subprocess.run([sys.executable, "-m", "pricemaker.cli", "simulate", "--config",
+                        str(config), "--controller", "supervised_ac", "--out", str(out / "sim"),
+                        "--no-figures", "--no-progress"], cwd=REPO, check=True,
+                       stdout=subprocess.DEVNULL)
+        same = (out / "run" / "supervised_ac" / "intervals.csv").read_bytes() == \
+            (out / "sim" / "intervals.csv").read_bytes()
+        svc = s["service"]
         rss = {m.group(1): float(m.group(2)) for m in re.finditer(
             r"^(\w+): .*?peak RSS (\d+) MB", text, re.M)}
         ups = re.search(r"(\d+) updates/s of learning", text)
         upd = re.search(r"update p50 ([\d.]+) ms", text)
-        print(f"4. paper span, learned bidder, three processes, strict ({s['intervals']} intervals)")
-        print(f"   wall time : {total:.1f} s (loop {s['wall_time_s']:.1f} s)   (target <= 120 s)")
+        rate = svc["intervals_per_s"]
+        loop_s = s["intervals"] / rate if rate else float("nan")
+        print(f"4. paper span, learned bidder (supervised_ac), three processes, strict "
+              f"({s['intervals']} intervals)")
+        print(f"   loop      : {rate:.1f} intervals/s, {loop_s:.1f} s (target >= 300 /s, "
+              f"<= 20 s: {'met' if rate >= 300 else 'NOT MET'}); {total:.1f} s with start-up; "
+              f"state to bid p50 {svc['state_to_bid_ms']['p50']:.2f} ms")
+        print(f"   intervals.csv equals the in-process run's: {'yes, bit for bit' if same else 'NO'}")
         print(f"   trainer   : {ups.group(1) if ups else '?'} updates/s while learning "
-              f"(update p50 {upd.group(1) if upd else '?'} ms)")
-        print(f"   peak RSS  : bidder {rss.get('bidder', float('nan')):.0f} MB (target <= 500), "
-              f"trainer {rss.get('trainer', float('nan')):.0f} MB (target <= 1,000), "
-              f"emulator {rss.get('emulator', float('nan')):.0f} MB, "
-              f"view {rss.get('view', float('nan')):.0f} MB")
+              f"(update p50 {upd.group(1) if upd else '?'} ms in the service)")
+        b, t = rss.get("bidder", float("nan")), rss.get("trainer", float("nan"))
+        print(f"   peak RSS  : bidder {b:.0f} MB (target <= 400: {'met' if b <= 400 else 'NOT MET'}), "
+              f"trainer {t:.0f} MB (target <= 500: {'met' if t <= 500 else 'NOT MET'}), "
+              f"emulator {rss.get('emulator', float('nan')):.0f} MB")
+
+
+def bench_profiles(config: Path) -> None:
+    print("5. where the time goes")
+    base = [sys.executable, "-m", "pricemaker.cli", "run", "--config", str(config),
+            "--no-figures", "--no-report"]
+    with tempfile.TemporaryDirectory() as d:
+        print_profile("MPC loop, proxsuite", profile(
+            [*base, "--controllers", "mpc", "--out", f"{d}/a", "--no-view"], REPO))
+        print_profile("MPC loop with the view", profile(
+            [*base, "--controllers", "mpc", "--out", f"{d}/b", "--rerun", "save",
+             f"{d}/live.rrd"], REPO))
+        print_profile("learner loop, strict", profile(
+            [*base, "--controllers", "supervised_ac", "--out", f"{d}/c", "--no-view"], REPO))
 
 
 def main() -> None:
@@ -157,6 +203,7 @@ def main() -> None:
     bench_loop(args.config, 2 if args.quick else 3)
     bench_same(args.config)
     bench_learning(args.config)
+    bench_profiles(args.config)
 
 
 if __name__ == "__main__":

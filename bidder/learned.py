@@ -31,8 +31,8 @@ from bidder.shield import ShieldDecision, Violations
 from foundation.config import BatteryConfig, MPCConfig, SupervisedACConfig
 from gateway.messages import Bid, MarketState, Telemetry, Transition
 
-__all__ = ["Policy", "RiskSchedule", "SupervisedACController", "TransitionSink", "observation",
-           "penalty_aud"]
+__all__ = ["Policy", "RiskSchedule", "SupervisedACController", "TransitionSink", "await_policy",
+           "observation", "penalty_aud"]
 
 log = logging.getLogger(__name__)
 
@@ -98,7 +98,10 @@ class _Pending:
 
 
 class Policy(Protocol):
-    """What acting needs: the actor's mean and the version of the weights."""
+    """What acting needs: the actor's mean and the version of the weights. A policy may
+    also have ``ready()``, called after the supervisor has planned and before the weights
+    are used: the bidder service's strict mode waits there for the weights that include
+    the transition just sent, so the trainer learns while the supervisor plans."""
 
     version: int
 
@@ -106,6 +109,13 @@ class Policy(Protocol):
 
 
 TransitionSink = Callable[[Transition], None]
+
+
+def await_policy(policy: object) -> None:
+    """The policy's ``ready()``, if it has one (:class:`Policy`)."""
+    ready = getattr(policy, "ready", None)
+    if ready is not None:
+        ready()
 
 
 @dataclass
@@ -187,6 +197,7 @@ class SupervisedACController:
         self._emit_pending(obs)  # the last interval's transition: learn before acting
         sup, _ = self.supervisor.supervise(state, telemetry)
         assert self.policy is not None
+        await_policy(self.policy)
         version = self.policy.version
         if sup is None:
             self.failures += 1

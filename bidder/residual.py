@@ -43,6 +43,7 @@ import torch
 
 from bidder.controller import ControllerOutput
 from bidder.dp_mpc import DPMPCController
+from bidder.learned import await_policy
 from bidder.planner import DPPlan
 from bidder.shield import ShieldDecision
 from foundation.config import BatteryConfig, ResidualConfig
@@ -114,7 +115,7 @@ class ResidualController:
 
     # ------------------------------------------------------------------ features
     def features(self, state: MarketState, telemetry: Telemetry, sup: Bid, plan: DPPlan) -> np.ndarray:
-        from trainer.residual import scaled
+        from trainer.networks import scaled
 
         c, b = self.config, self.battery
         d = float(state.demand_forecast_mw[0])
@@ -157,6 +158,7 @@ class ResidualController:
     def decide(self, state: MarketState, telemetry: Telemetry) -> ControllerOutput:
         sup, plan = self.supervisor.supervise(state, telemetry)
         assert self.policy is not None
+        await_policy(self.policy)  # (the trainer learned while the supervisor planned)
         version = int(self.policy.version)
         obs = self.features(state, telemetry, sup, plan)
         if getattr(self.policy, "has_weights", True):

@@ -90,6 +90,26 @@ class BidderStats:
     """Per bid: time from the state's arrival in this process to the bid's publication."""
 
 
+class _AwaitedPolicy:
+    """The trainer's weights as a learned controller sees them: ``ready()`` (called once
+    its supervisor has planned) waits for the weights that include the last transition."""
+
+    def __init__(self, holder, ready):
+        self._holder = holder
+        self.ready = ready
+
+    @property
+    def version(self) -> int:
+        return self._holder.version
+
+    @property
+    def has_weights(self) -> bool:
+        return self._holder.has_weights
+
+    def actor_mean(self, observation):
+        return self._holder.actor_mean(observation)
+
+
 class BidderService:
     """One battery's bidder. :meth:`run` blocks until stopped (or the market finishes)."""
 
@@ -132,6 +152,8 @@ class BidderService:
         self._last_dispatch = -1
         self._outbox: dict[tuple[str, int], tuple[bytes, float]] = {}
         self._holder = None
+        self._awaited: tuple[int, int] | None = None
+        """Strict mode: (interval, weights version) the next act waits for."""
         if controller in LEARNED_CONTROLLERS:
             from trainer.weights import PolicyHolder
 
@@ -145,8 +167,8 @@ class BidderService:
                                         else config.supervised_ac, self.agent_id)
 
     def _new_core(self) -> BidderCore:
-        learner = ({"policy": self._holder, "sink": self._send_transition}
-                   if self._holder is not None else {})
+        learner = ({"policy": _AwaitedPolicy(self._holder, self._await_weights),
+                    "sink": self._send_transition} if self._holder is not None else {})
         ctrl = make_controller(self.controller_name, self.config, **learner)
         return BidderCore(ctrl, Shield(self.config.battery, self.config.energy_hours),
                           self.agent_id)
@@ -250,6 +272,7 @@ class BidderService:
         self._last_dispatch = -1
         self._revenue.clear()
         self._pending = None
+        self._awaited = None
         self.stats.finished = False
 
     def _drain(self, timeout: float) -> None:
@@ -266,22 +289,28 @@ class BidderService:
             self._handle(*item)
 
     def _send_transition(self, msg: Transition) -> None:
-        """The sink of the learned controller: publish, keep until acknowledged, and in
-        strict mode wait for the weights that include it."""
+        """The sink of the learned controller: publish and keep until acknowledged. In
+        strict mode the weights that include it are awaited in :meth:`_await_weights`,
+        once the supervisor has planned (the trainer learns meanwhile)."""
         payload = encode(msg)
         self._transition_pub.put(payload)
         self._outbox[(msg.epoch, msg.interval_id)] = (payload, time.monotonic())
         self.stats.transitions_sent += 1
-        if self.learning != "strict" or self._holder is None:
+        if self.learning == "strict":
+            self._awaited = (msg.interval_id + 1, msg.policy_version + 1)
+
+    def _await_weights(self) -> None:
+        """Strict mode, before the policy acts: the weights that include the transition
+        last sent (or, after ``weights_timeout_s``, the last good ones, counted)."""
+        if self._awaited is None or self._holder is None:
             return
-        want = msg.policy_version + 1
+        (interval, want), self._awaited = self._awaited, None
         deadline = time.monotonic() + self.weights_timeout_s
         while self._holder.version < want and not self.stop.is_set():
             if time.monotonic() >= deadline:
                 self.stats.weights_timeouts += 1
                 log.warning("interval %d: no weights version %d after %.1f s: acting on %d",
-                            msg.interval_id + 1, want, self.weights_timeout_s,
-                            self._holder.version)
+                            interval, want, self.weights_timeout_s, self._holder.version)
                 return
             self._drain(0.01)
             self._resend()

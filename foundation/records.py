@@ -45,7 +45,9 @@ class JournalError(ValueError):
 
 def append_record(f, record: IntervalRecord) -> None:
     """One journal line (floats exactly, NaN as NaN), flushed to the OS."""
-    row = dataclasses.asdict(record)
+    # (A shallow dict: the fields are numbers, strings and one tuple of strings;
+    # dataclasses.asdict's deep copy was most of this hot path's time.)
+    row = {f.name: getattr(record, f.name) for f in dataclasses.fields(record)}
     row["violation_kinds"] = list(record.violation_kinds)
     f.write(json.dumps(row) + "\n")
     f.flush()

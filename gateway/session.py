@@ -171,10 +171,11 @@ QOS: dict[str, Qos] = {
     "market": Qos("DATA_HIGH", "BLOCK", express=True),
     # Bids are small and on the critical path: interactive priority, sent at once.
     "bid": Qos("INTERACTIVE_HIGH", "BLOCK", express=True),
-    # Learning streams: transitions are acknowledged (the bidder resends); weights are
-    # large and off the control path; metrics may drop.
-    "transition": Qos("DATA", "BLOCK"),
-    "weights": Qos("DATA_LOW", "BLOCK"),
+    # Learning streams: transitions are acknowledged (the bidder resends); metrics may
+    # drop. In strict mode a transition and the weights it gives are on the loop's
+    # critical path (the bidder waits for them): sent at once, not batched.
+    "transition": Qos("DATA", "BLOCK", express=True),
+    "weights": Qos("DATA_LOW", "BLOCK", express=True),
     "metrics": Qos("DATA_LOW", "DROP"),
     # What only the live view reads (the merit order): never worth blocking the market.
     "view": Qos("DATA_LOW", "DROP"),

@@ -7,8 +7,9 @@ Outputs: ``state``, ``status``, ``clearing``, ``dispatch/<agent>`` (market keys)
          sample, or just started, asks).
 
 Each interval: publish the plant's Telemetry (state of energy after the last interval),
-then MarketState; collect bids until gate closure; clear; publish Clearing and Dispatch;
-record the row. The rows and the summary are those of ``pricemaker simulate`` (the same
+then MarketState; collect bids until gate closure; clear; record the row; publish
+Dispatch. Clearing and MeritOrder, which no bidder waits for, follow in lockstep once
+the next interval's state is out (off the loop's critical path), in real time at once. The rows and the summary are those of ``pricemaker simulate`` (the same
 :func:`foundation.records.interval_record`), plus the service's counts. A bid that asks
 for a shadow clearing (``BidInfo.shadow_*``: a learner's counterfactual) gets it in its
 Dispatch: that second bid cleared alone on the same interval, never applied.
@@ -20,6 +21,7 @@ the interval's Dispatch goes out), and resumes a run from it.
 
 from __future__ import annotations
 
+import functools
 import logging
 import threading
 import time
@@ -41,7 +43,7 @@ from foundation.records import (
     summarize,
 )
 from gateway.keys import Keys
-from gateway.messages import Clearing, Dispatch, MarketStatus, MeritOrder, encode
+from gateway.messages import Bid, Clearing, Dispatch, MarketStatus, MeritOrder, encode
 from gateway.session import QOS, ZenohConfig, open_session
 from market_emulator.env import MarketEnv
 from market_emulator.gate import BidGate
@@ -140,6 +142,28 @@ class EmulatorService:
             self._latest[key] = payload
         pub.put(payload)
 
+    def _publish_clearing(self, pubs: dict, t: int, interval_end: str, outcome,
+                          battery: Bid | None, bid_ms: float | None,
+                          scenario: Scenario) -> None:
+        """Interval ``t``'s Clearing and MeritOrder (market-wide, for the view and others)."""
+        k, c = self.keys, outcome.clearing
+        self._publish(pubs["clearing"], k.clearing, Clearing(
+            market_id=k.market_id, epoch=self.epoch, interval_id=t, interval_end=interval_end,
+            clearing_price_aud_per_mwh=c.price_aud_per_mwh, demand_mw=outcome.demand_mw,
+            dispatched_total_mw=float(c.offer_dispatch_mw.sum()) + max(c.battery_dispatch_mw, 0.0),
+            unserved_mw=c.unserved_mw, state_to_bid_ms=bid_ms))
+        offer_prices, offer_mws = scenario.stack(t)
+        self._publish(pubs["merit_order"], k.merit_order, MeritOrder(
+            market_id=k.market_id, epoch=self.epoch, interval_id=t, interval_end=interval_end,
+            offer_price_aud_per_mwh=tuple(np.asarray(offer_prices, float).tolist()),
+            offer_mw=tuple(np.asarray(offer_mws, float).tolist()),
+            offer_dispatched_mw=tuple(c.offer_dispatch_mw.tolist()),
+            demand_mw=scenario.served_mw(t),
+            clearing_price_aud_per_mwh=c.price_aud_per_mwh,
+            battery_price_aud_per_mwh=battery.price_aud_per_mwh if battery else None,
+            battery_power_mw=battery.power_mw if battery else 0.0,
+            battery_dispatched_mw=c.battery_dispatch_mw))
+
     def run(self) -> EmulatorResult:
         cfg = self.config
         scenario = build_scenario(cfg)
@@ -184,6 +208,7 @@ class EmulatorService:
             status("running")
             t0 = self._now()
             gate_closed_at = t0
+            after_state: Callable[[], None] | None = None
             while not env.done and not self.stop.is_set():
                 t = env.interval_id
                 telemetry = msgspec.structs.replace(env.telemetry(), epoch=self.epoch)
@@ -197,6 +222,9 @@ class EmulatorService:
                 self._publish(pubs["telemetry"], k.telemetry(agent), telemetry)
                 self._publish(pubs["state"], k.state, state)
                 self.gate.open(state, telemetry, scenario.energy_hours)
+                if after_state is not None:  # the last interval's clearing, for the view
+                    after_state()
+                    after_state = None
                 if len(records) > resumed:
                     self.gate_to_state_s.append(self._now() - gate_closed_at)
                 timed = self.gate.state_to_bid_s
@@ -220,25 +248,6 @@ class EmulatorService:
                         log.error("emulator: %s: stopping", self.failure)
                         self.stop.set()
                 c = outcome.clearing
-                self._publish(pubs["clearing"], k.clearing, Clearing(
-                    market_id=k.market_id, epoch=self.epoch, interval_id=t,
-                    interval_end=records[-1].interval_end,
-                    clearing_price_aud_per_mwh=c.price_aud_per_mwh, demand_mw=outcome.demand_mw,
-                    dispatched_total_mw=float(c.offer_dispatch_mw.sum()) + max(c.battery_dispatch_mw, 0.0),
-                    unserved_mw=c.unserved_mw, state_to_bid_ms=bid_ms))
-                battery = offer if outcome.bid is not None and offer is not None else None
-                offer_prices, offer_mws = scenario.stack(t)
-                self._publish(pubs["merit_order"], k.merit_order, MeritOrder(
-                    market_id=k.market_id, epoch=self.epoch, interval_id=t,
-                    interval_end=records[-1].interval_end,
-                    offer_price_aud_per_mwh=tuple(np.asarray(offer_prices, float).tolist()),
-                    offer_mw=tuple(np.asarray(offer_mws, float).tolist()),
-                    offer_dispatched_mw=tuple(c.offer_dispatch_mw.tolist()),
-                    demand_mw=scenario.served_mw(t),
-                    clearing_price_aud_per_mwh=c.price_aud_per_mwh,
-                    battery_price_aud_per_mwh=battery.price_aud_per_mwh if battery else None,
-                    battery_power_mw=battery.power_mw if battery else 0.0,
-                    battery_dispatched_mw=c.battery_dispatch_mw))
                 reason = ("no bid" if bid is None else "abstained" if bid.abstain
                           else outcome.rejected or "")
                 self._publish(pubs["dispatch"], k.dispatch(agent), Dispatch(
@@ -248,10 +257,20 @@ class EmulatorService:
                     revenue_aud=outcome.revenue_aud, accepted=not reason, reason=reason,
                     shadow_dispatched_mw=shadow[0] if shadow else None,
                     shadow_revenue_aud=shadow[1] if shadow else None))
+                # What no bidder waits for (the clearing and the merit order, read by the
+                # view) goes out after the next state: off the loop's critical path.
+                after_state = functools.partial(
+                    self._publish_clearing, pubs, t, records[-1].interval_end, outcome,
+                    offer if outcome.bid is not None else None, bid_ms, scenario)
+                if not lockstep:  # real time: nothing is waiting on this interval's state
+                    after_state()
+                    after_state = None
                 if not lockstep and not env.done:  # real time: wait for the next window
                     pause = t0 + (len(records) - resumed) * window_s - self._now()
                     if pause > 0:
                         self.stop.wait(pause)
+            if after_state is not None:
+                after_state()
             complete = env.done
             if journal is not None:
                 try:

@@ -6,7 +6,7 @@ from __future__ import annotations
 from foundation.config import ResidualConfig, ScenarioConfig, SupervisedACConfig
 from gateway.messages import Transition
 from trainer.residual import ResidualLearner
-from trainer.supervised_ac import SupervisedAC, transition_tensordict
+from trainer.supervised_ac import SupervisedAC, transition_tensors
 
 __all__ = ["Learner", "learn", "learner_for", "make_learner"]
 
@@ -33,6 +33,6 @@ def learn(learner: Learner, msg: Transition) -> dict[str, float | None]:
         r = learner.learn(msg.observation, msg.actor_action, msg.reward)
         return {"supervised_loss": None, "critic_loss": r.critic_loss, "delta": None,
                 "value": None, "actor_loss": r.actor_loss or 0.0, "advantage": r.advantage}
-    u = learner.learn(transition_tensordict(msg))
+    u = learner.learn_tensors(*transition_tensors(msg))
     return {"supervised_loss": u.supervised_loss, "critic_loss": u.critic_loss,
             "delta": u.delta, "value": u.value, "actor_loss": -u.delta * u.log_prob}

@@ -39,7 +39,6 @@ generator.
 from __future__ import annotations
 
 import logging
-import math
 from dataclasses import dataclass
 
 import torch
@@ -49,38 +48,19 @@ from torch import nn
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 
 from foundation.config import ResidualConfig
+from trainer.networks import RESIDUAL_ACT_DIM as ACT_DIM
+from trainer.networks import RESIDUAL_OBS_DIM as OBS_DIM
+from trainer.networks import residual_actor, residual_mlp
 
 __all__ = ["ACT_DIM", "OBS_DIM", "ResidualLearner", "ResidualStats", "residual_actor"]
 
 # torchrl announces every storage it initialises at INFO: not news for our users.
 logging.getLogger("torchrl").setLevel(logging.WARNING)
 
-OBS_DIM = 9
-ACT_DIM = 2
-
-
-def _mlp(n_in: int, hidden: tuple[int, ...], n_out: int) -> nn.Sequential:
-    layers: list[nn.Module] = []
-    for width in hidden:
-        layers += [nn.Linear(n_in, width), nn.ReLU()]
-        n_in = width
-    layers.append(nn.Linear(n_in, n_out))
-    return nn.Sequential(*layers)
-
-
-def residual_actor(config: ResidualConfig) -> nn.Sequential:
-    """observation -> correction in [-1, 1]^2 (MW, price; times their largest size). The
-    last layer starts at zero: the first policy corrects nothing (the supervisor's bid)."""
-    net = _mlp(OBS_DIM, config.hidden, ACT_DIM)
-    nn.init.zeros_(net[-1].weight)
-    nn.init.zeros_(net[-1].bias)
-    return nn.Sequential(*net, nn.Tanh())
-
-
 class _Critic(nn.Module):
     def __init__(self, config: ResidualConfig):
         super().__init__()
-        self.net = _mlp(OBS_DIM + ACT_DIM, config.hidden, 1)
+        self.net = residual_mlp(OBS_DIM + ACT_DIM, config.hidden, 1)
 
     def forward(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         return self.net(torch.cat([observation, action], dim=-1))
@@ -186,7 +166,3 @@ class ResidualLearner:
         self.generator.set_state(tensors["rng"])
 
 
-def scaled(x: float, scale: float) -> float:
-    """A feature: ``x / scale`` clipped to [-5, 5] (NaN: 0)."""
-    v = x / scale
-    return 0.0 if math.isnan(v) else max(-5.0, min(5.0, v))

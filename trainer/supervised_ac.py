@@ -19,11 +19,16 @@ normalised: power / ``power_scale_mw`` (+ generate, - charge), price /
 The updates of one transition t (Algorithm 1 of the paper), in :meth:`SupervisedAC.learn`:
 
 1. supervised:      theta <- theta - beta_1 grad 1/2 |loc(s_t) - a_S,t|^2
-2. TD error:        delta = r_t + gamma V(s_t+1) - V(s_t)        (torchrl's TD0Estimator)
+2. TD error:        delta = r_t + gamma V(s_t+1) - V(s_t)        (torchrl's TD(0))
 3. policy gradient: theta <- theta + beta_2 delta grad ln pi(x_t | s_t), x_t = a_A + a_E
 4. critic:          omega <- omega - alpha grad 1/2 delta^2       (semi-gradient)
 
-each with its own Adagrad optimiser, gradients zeroed before every step. Algorithm 1
+each with its own Adagrad optimiser, on fresh gradients every step. The modules above
+are the contract (acting, :meth:`SupervisedAC.value`, the tests' reference); the
+updates themselves run on plain tensors (the layers called as functions,
+:class:`trainer.optim.FlatAdagrad`, TD0Estimator's expression written out), which gives
+the same weights bit for bit (tested against the modules, TD0Estimator and
+``torch.optim.Adagrad``) in a quarter of the time. Algorithm 1
 takes step 1 just before acting at t; here it is taken with the others once t's outcome
 is known, so that the bidder never learns (it only acts on published weights) and the
 distributed run can equal the in-process one. The running normaliser takes s_t in at
@@ -33,79 +38,28 @@ the same time: the policy acting at t has seen s_0..s_t-1.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
+from torch.nn import functional as F
 
 from foundation.config import SupervisedACConfig
+from trainer.networks import (
+    ACT_DIM,
+    OBS_DIM,
+    RunningNorm,
+    actor_mean,
+    actor_network,
+    mlp,
+)
+from trainer.optim import FlatAdagrad, flatten_parameters
 
 __all__ = ["OBS_DIM", "ACT_DIM", "RunningNorm", "SupervisedAC", "UpdateStats", "actor_mean",
-           "actor_network", "transition_tensordict"]
-
-OBS_DIM = 5
-ACT_DIM = 2
-
-_ACTIVATIONS = {"leaky_relu": nn.LeakyReLU, "relu": nn.ReLU, "tanh": nn.Tanh}
-
-
-class RunningNorm(nn.Module):
-    """Online mean and variance (Welford), in float64 buffers: part of the weights.
-
-    The normalised value is clipped to [-``clip``, ``clip``]: in the first intervals the
-    statistics rest on a sample or two (at the first, none: the raw MW and MWh went
-    through, and the actor's MW reached -4e6, its loss -1e11), and no input should be
-    more than a few standard deviations out anyway."""
-
-    def __init__(self, dim: int, eps: float = 1e-8, clip: float = 5.0):
-        super().__init__()
-        self.eps = eps
-        self.clip = clip
-        self.register_buffer("count", torch.zeros((), dtype=torch.float64))
-        self.register_buffer("mean", torch.zeros(dim, dtype=torch.float64))
-        self.register_buffer("m2", torch.zeros(dim, dtype=torch.float64))
-
-    @torch.no_grad()
-    def update(self, x: torch.Tensor) -> None:
-        x = x.detach().to(torch.float64).reshape(-1, self.mean.numel())
-        for row in x:
-            self.count += 1
-            d = row - self.mean
-            self.mean += d / self.count
-            self.m2 += d * (row - self.mean)
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        if self.count < 2:
-            std = torch.ones_like(self.mean)
-        else:
-            std = torch.sqrt(self.m2 / (self.count - 1)).clamp_min(math.sqrt(self.eps))
-        mean = self.mean if self.count >= 1 else torch.zeros_like(self.mean)
-        z = (x.to(torch.float64) - mean) / std
-        return z.clamp(-self.clip, self.clip).to(torch.float32)
-
-
-@torch.no_grad()
-def actor_mean(norm: RunningNorm, net: nn.Module, observation: torch.Tensor) -> torch.Tensor:
-    """The actor's mean for one raw observation: one function for the learner and for the
-    bidder's copy of the policy, so that both compute it bit for bit alike."""
-    return net(norm(observation.reshape(1, OBS_DIM).float()))[0]
-
-
-def actor_network(config: SupervisedACConfig) -> nn.Sequential:
-    return _mlp(config.actor_hidden, ACT_DIM, config.activation)
-
-
-def _mlp(sizes: tuple[int, ...], out: int, activation: str) -> nn.Sequential:
-    layers: list[nn.Module] = []
-    prev = OBS_DIM
-    for width in sizes:
-        layers += [nn.Linear(prev, width), _ACTIVATIONS[activation]()]
-        prev = width
-    layers.append(nn.Linear(prev, out))
-    return nn.Sequential(*layers)
-
+           "actor_network", "transition_tensordict", "transition_tensors"]
 
 class _LocScale(nn.Module):
     """The actor head: the MLP's output is the mean; the scale is the fixed sigma."""
@@ -147,6 +101,17 @@ def transition_tensordict(msg) -> TensorDict:
     }, batch_size=[1])
 
 
+def transition_tensors(msg) -> tuple[torch.Tensor, ...]:
+    """A :class:`gateway.messages.Transition` as :meth:`SupervisedAC.learn_tensors` takes
+    it (the tensors of :func:`transition_tensordict`, without the TensorDict)."""
+    f32 = torch.float32
+    return (torch.tensor([msg.observation], dtype=f32),
+            torch.tensor([msg.supervisor_action], dtype=f32),
+            torch.tensor([msg.actor_action], dtype=f32),
+            torch.tensor([msg.next_observation], dtype=f32),
+            torch.tensor([[msg.reward]], dtype=f32), torch.tensor([[msg.terminal]]))
+
+
 class SupervisedAC:
     """Networks, optimisers and the updates. Deterministic given ``seed``."""
 
@@ -160,7 +125,7 @@ class SupervisedAC:
         normalise = TensorDictModule(self.norm, in_keys=["observation"],
                                      out_keys=["observation_norm"])
         self.actor_net = actor_network(config)
-        self.critic_net = _mlp(config.critic_hidden, 1, config.activation)
+        self.critic_net = mlp(config.critic_hidden, 1, config.activation)
         head = TensorDictModule(_LocScale(self.actor_net, config.exploration_sigma),
                                 in_keys=["observation_norm"], out_keys=["loc", "scale"])
         self.actor = ProbabilisticActor(
@@ -169,10 +134,17 @@ class SupervisedAC:
         self.critic = TensorDictSequential(normalise, ValueOperator(
             self.critic_net, in_keys=["observation_norm"], out_keys=["state_value"]))
         self.td0 = TD0Estimator(gamma=config.gamma, value_network=self.critic)
-        opt = torch.optim.Adagrad
-        self.opt_supervised = opt(self.actor_net.parameters(), lr=config.supervised_lr)
-        self.opt_policy = opt(self.actor_net.parameters(), lr=config.policy_gradient_lr)
-        self.opt_critic = opt(self.critic_net.parameters(), lr=config.critic_lr)
+        self._gamma = self.td0.gamma
+        self._actor_layers, self._critic_layers = _layers(self.actor_net), _layers(self.critic_net)
+        self._actor_params = tuple(self.actor_net.parameters())
+        self._critic_params = tuple(self.critic_net.parameters())
+        self._sigma = head.module.sigma
+        # Adagrad, each step in three tensor operations (trainer.optim: torch's arithmetic).
+        actor_flat = flatten_parameters(self.actor_net)
+        critic_flat = flatten_parameters(self.critic_net)
+        self.opt_supervised = FlatAdagrad(self.actor_net, actor_flat, lr=config.supervised_lr)
+        self.opt_policy = FlatAdagrad(self.actor_net, actor_flat, lr=config.policy_gradient_lr)
+        self.opt_critic = FlatAdagrad(self.critic_net, critic_flat, lr=config.critic_lr)
         self.version = 0
         """Number of transitions learned from: the policy version."""
 
@@ -190,48 +162,119 @@ class SupervisedAC:
     def learn(self, transition: TensorDict) -> UpdateStats:
         """Steps 1-4 above on one transition (batch size 1). Keys: ``observation``,
         ``supervisor_action``, ``actor_action`` (x_t), ``("next", "observation")``,
-        ``("next", "reward")``, ``("next", "done")``, ``("next", "terminated")``."""
-        td = transition.clone(False)
-        self.norm.update(td["observation"])
-        supervised = self.supervised_step(td)
-        delta, target = self.td_error(td)
-        log_prob = self.policy_gradient_step(td, delta)
-        critic, value = self.critic_step(td, target)
+        ``("next", "reward")``, ``("next", "terminated")``."""
+        return self.learn_tensors(
+            transition["observation"], transition["supervisor_action"],
+            transition["actor_action"], transition["next", "observation"],
+            transition["next", "reward"], transition["next", "terminated"])
+
+    def learn_tensors(self, observation: torch.Tensor, supervisor_action: torch.Tensor,
+                      actor_action: torch.Tensor, next_observation: torch.Tensor,
+                      reward: torch.Tensor, terminated: torch.Tensor) -> UpdateStats:
+        """:meth:`learn` on the tensors themselves (shapes [1, 5], [1, 2], [1, 2], [1, 5],
+        [1, 1], [1, 1] bool): the trainer's path, with no TensorDict built per update.
+
+        Plain modules and tensors rather than the TensorDict modules (the same arithmetic:
+        the results equal theirs bit for bit, tested): those cost about 4 ms an update
+        on these small networks, this about 1. The normalised state is computed once, since
+        no step changes the normaliser; each step's forward pass is its own, since each
+        step moves the weights the next one uses."""
+        self.norm.update(observation)
+        both = self.norm(torch.stack([observation, next_observation]))  # (element-wise)
+        z = both[0]
+        supervised = self._supervised(z, supervisor_action)
+        delta, target = self._td(both, reward, terminated)
+        log_prob = self._policy_gradient(z, actor_action, delta)
+        critic, value = self._critic(z, target)
         self.version += 1
         return UpdateStats(supervised_loss=supervised, critic_loss=critic,
                            delta=float(delta.sum()), value=value, log_prob=log_prob)
 
     def supervised_step(self, td: TensorDict) -> float:
         """1. theta <- theta - beta_1 grad 1/2 |a_A(s) - a_S|^2."""
-        self.opt_supervised.zero_grad(set_to_none=True)
-        loc = self.actor.module[0](td.select("observation").clone())["loc"]
-        loss = 0.5 * (loc - td["supervisor_action"]).pow(2).sum()
-        loss.backward()
-        self.opt_supervised.step()
-        return float(loss.detach())
+        return self._supervised(self.norm(td["observation"]), td["supervisor_action"])
 
     def td_error(self, td: TensorDict) -> tuple[torch.Tensor, torch.Tensor]:
-        """2. delta = r + gamma V(s') - V(s) (torchrl's TD(0) estimator), and the target."""
-        work = td.select("observation", ("next", "observation"), ("next", "reward"),
-                         ("next", "done"), ("next", "terminated")).clone()
-        with torch.no_grad():
-            self.td0(work)
-        return work["advantage"].detach(), work["value_target"].detach()
+        """2. delta = r + gamma V(s') - V(s), and the target r + gamma V(s')."""
+        both = self.norm(torch.stack([td["observation"], td["next", "observation"]]))
+        return self._td(both, td["next", "reward"], td["next", "terminated"])
 
     def policy_gradient_step(self, td: TensorDict, delta: torch.Tensor) -> float:
         """3. theta <- theta + beta_2 delta grad ln pi(x | s) (x = the actor's action)."""
-        self.opt_policy.zero_grad(set_to_none=True)
-        dist = self.actor.get_dist(td.select("observation").clone())
-        log_prob = dist.log_prob(td["actor_action"]).sum(-1, keepdim=True)
-        (-(delta * log_prob).sum()).backward()
-        self.opt_policy.step()
-        return float(log_prob.detach().sum())
+        return self._policy_gradient(self.norm(td["observation"]), td["actor_action"], delta)
 
     def critic_step(self, td: TensorDict, target: torch.Tensor) -> tuple[float, float]:
         """4. omega <- omega - alpha grad 1/2 (V(s) - target)^2 (semi-gradient: 1/2 delta^2)."""
-        self.opt_critic.zero_grad(set_to_none=True)
-        value = self.critic(td.select("observation").clone())["state_value"]
+        return self._critic(self.norm(td["observation"]), target)
+
+    # ------------------------------------------------------------------ the four steps
+    # Each: its forward pass through the network's layers called as functions (what
+    # nn.Sequential calls, without its per-module dispatch), its gradients from
+    # torch.autograd.grad, its optimiser step.
+    def _supervised(self, z: torch.Tensor, supervisor_action: torch.Tensor) -> float:
+        loss = 0.5 * (_forward(self._actor_layers, z) - supervisor_action).pow(2).sum()
+        self.opt_supervised.step(torch.autograd.grad(loss, self._actor_params))
+        return float(loss.detach())
+
+    @torch.no_grad()
+    def _td(self, both: torch.Tensor, reward: torch.Tensor,
+            terminated: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        # torchrl's TD0Estimator, written out: s and s' (normalised, ``both``) as one batch
+        # of two through the critic, the target r + gamma (1 - terminated) V(s')
+        # (td0_return_estimate's expression and dtypes), the advantage target - V(s).
+        values = _forward(self._critic_layers, both)
+        target = reward + self._gamma * (~terminated).int() * values[1]
+        return target - values[0], target
+
+    def _policy_gradient(self, z: torch.Tensor, actor_action: torch.Tensor,
+                         delta: torch.Tensor) -> float:
+        loc = _forward(self._actor_layers, z)
+        # torch.distributions.Normal(loc, sigma).log_prob, its expression written out
+        scale = torch.full_like(loc, self._sigma)
+        log_prob = (-((actor_action - loc) ** 2) / (2 * scale**2) - scale.log()
+                    - _LOG_SQRT_2PI).sum(-1, keepdim=True)
+        loss = -(delta * log_prob).sum()
+        self.opt_policy.step(torch.autograd.grad(loss, self._actor_params))
+        return float(log_prob.detach().sum())
+
+    def _critic(self, z: torch.Tensor, target: torch.Tensor) -> tuple[float, float]:
+        value = _forward(self._critic_layers, z)
         loss = 0.5 * (value - target).pow(2).sum()
-        loss.backward()
-        self.opt_critic.step()
+        self.opt_critic.step(torch.autograd.grad(loss, self._critic_params))
         return float(loss.detach()), float(value.detach().sum())
+
+
+_LOG_SQRT_2PI = math.log(math.sqrt(2 * math.pi))
+"""As torch.distributions.Normal.log_prob computes it."""
+
+_Layer = tuple[torch.Tensor, torch.Tensor, Callable[[torch.Tensor], torch.Tensor] | None]
+
+
+def _layers(net: nn.Sequential) -> list[_Layer]:
+    """``net`` (Linear, activation, ..., Linear) as (weight, bias, activation) triples."""
+    mods = list(net)
+    out: list[_Layer] = []
+    for i, m in enumerate(mods):
+        if isinstance(m, nn.Linear):
+            act = mods[i + 1] if i + 1 < len(mods) else None
+            out.append((m.weight, m.bias, _activation(act) if act is not None else None))
+    return out
+
+
+def _activation(m: nn.Module) -> Callable[[torch.Tensor], torch.Tensor]:
+    if isinstance(m, nn.LeakyReLU):
+        slope = m.negative_slope
+        return lambda x: F.leaky_relu(x, slope)
+    if isinstance(m, nn.ReLU):
+        return F.relu
+    if isinstance(m, nn.Tanh):
+        return torch.tanh
+    raise TypeError(f"no functional form for {type(m).__name__}")
+
+
+def _forward(layers: list[_Layer], x: torch.Tensor) -> torch.Tensor:
+    for weight, bias, act in layers:
+        x = F.linear(x, weight, bias)
+        if act is not None:
+            x = act(x)
+    return x

@@ -15,6 +15,10 @@ this agent, and its version is newer than the one held. Anything else raises
 from __future__ import annotations
 
 import hashlib
+import json
+import struct
+import weakref
+from typing import TYPE_CHECKING
 
 import torch
 from safetensors import SafetensorError
@@ -23,14 +27,11 @@ from safetensors.torch import save as st_save
 
 from foundation.config import ResidualConfig, SupervisedACConfig
 from gateway.messages import PolicyWeights
-from trainer.residual import ResidualLearner, residual_actor
-from trainer.supervised_ac import (
-    OBS_DIM,
-    RunningNorm,
-    SupervisedAC,
-    actor_mean,
-    actor_network,
-)
+from trainer.networks import OBS_DIM, RunningNorm, actor_mean, actor_network, residual_actor
+
+if TYPE_CHECKING:  # the learners import torchrl and tensordict, which a bidder need not
+    from trainer.residual import ResidualLearner
+    from trainer.supervised_ac import SupervisedAC
 
 __all__ = ["PolicyHolder", "WeightsError", "encode_weights", "learner_policy_tensors",
            "policy_tensors", "weights_digest"]
@@ -54,10 +55,16 @@ def policy_tensors(norm: RunningNorm, actor_net: torch.nn.Module) -> dict[str, t
 def learner_policy_tensors(learner: SupervisedAC | ResidualLearner) -> dict[str, torch.Tensor]:
     """What a bidder needs of ``learner`` to act (the supervised_ac actor and normaliser;
     the residual learner's actor)."""
-    if isinstance(learner, ResidualLearner):
+    if _is_residual(learner):
         return {f"actor.{k}": v.detach().clone().contiguous()
                 for k, v in learner.actor_net.state_dict().items()}
     return policy_tensors(learner.norm, learner.actor_net)
+
+
+def _is_residual(learner: object) -> bool:
+    from trainer.residual import ResidualLearner
+
+    return isinstance(learner, ResidualLearner)
 
 
 def weights_digest(agent_id: str, version: int, epoch: str, sharing_agents: int,
@@ -68,9 +75,60 @@ def weights_digest(agent_id: str, version: int, epoch: str, sharing_agents: int,
     return h.hexdigest()
 
 
+class _Template:
+    """A learner's safetensors payload, laid out once by safetensors itself (header and
+    offsets depend only on names, shapes and dtypes), then refilled in place with the
+    tensors' current bytes: the same bytes as ``safetensors.torch.save`` (tested), in a
+    tenth of its time (it was most of a publication's cost, once per update)."""
+
+    def __init__(self, tensors: dict[str, torch.Tensor]):
+        self.blob = bytearray(st_save(tensors))
+        (header_len,) = struct.unpack("<Q", self.blob[:8])
+        header = json.loads(self.blob[8:8 + header_len])
+        start = 8 + header_len
+        self.layout = {name: (tuple(tensors[name].shape), tensors[name].dtype,
+                              start + info["data_offsets"][0], start + info["data_offsets"][1])
+                       for name, info in header.items() if name != "__metadata__"}
+
+    def fill(self, tensors: dict[str, torch.Tensor]) -> bytes | None:
+        """The payload of ``tensors``, or None if their names, shapes or dtypes changed."""
+        if tensors.keys() != self.layout.keys():
+            return None
+        for name, t in tensors.items():
+            shape, dtype, begin, end = self.layout[name]
+            if tuple(t.shape) != shape or t.dtype != dtype:
+                return None
+            self.blob[begin:end] = t.detach().contiguous().numpy().tobytes()
+        return bytes(self.blob)
+
+
+_TEMPLATES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+"""Each learner's template (dropped with the learner)."""
+
+
+def _policy_tensor_views(learner: SupervisedAC | ResidualLearner) -> dict[str, torch.Tensor]:
+    """:func:`learner_policy_tensors` without the copies (only read here)."""
+    out = {f"actor.{k}": v for k, v in learner.actor_net.state_dict().items()}
+    if not _is_residual(learner):
+        out.update({f"norm.{k}": v for k, v in learner.norm.state_dict().items()})
+    return out
+
+
+def policy_blob(learner: SupervisedAC | ResidualLearner) -> bytes:
+    """The safetensors bytes of what a bidder needs of ``learner`` (as
+    ``safetensors.torch.save(learner_policy_tensors(learner))``)."""
+    tensors = _policy_tensor_views(learner)
+    template = _TEMPLATES.get(learner)
+    blob = template.fill(tensors) if template is not None else None
+    if blob is None:
+        template = _TEMPLATES[learner] = _Template(learner_policy_tensors(learner))
+        blob = bytes(template.blob)
+    return blob
+
+
 def encode_weights(learner: SupervisedAC | ResidualLearner, agent_id: str,
                    epoch: str, sharing_agents: int = 1) -> PolicyWeights:
-    blob = st_save(learner_policy_tensors(learner))
+    blob = policy_blob(learner)
     return PolicyWeights(agent_id=agent_id, version=learner.version, epoch=epoch,
                          safetensors=blob, sharing_agents=sharing_agents,
                          sha256=weights_digest(agent_id, learner.version, epoch,
@@ -95,6 +153,11 @@ class PolicyHolder:
             self.actor_net = actor_network(config)  # type: ignore[arg-type]
             spec = policy_tensors(self.norm, self.actor_net)
         self._spec = {k: (tuple(v.shape), v.dtype) for k, v in spec.items()}
+        # Where each named tensor goes: the module's own parameters and buffers (state_dict
+        # shares their storage), written in place once a payload has passed every check.
+        self._slots = {f"actor.{k}": v for k, v in self.actor_net.state_dict().items()}
+        if self.norm is not None:
+            self._slots.update({f"norm.{k}": v for k, v in self.norm.state_dict().items()})
         self.version = 0
         self.has_weights = False
 
@@ -128,12 +191,16 @@ class PolicyHolder:
             if tuple(t.shape) != shape or t.dtype != dtype:
                 raise WeightsError("shape", f"{name}: {tuple(t.shape)} {t.dtype}, "
                                             f"expected {shape} {dtype}")
-            if not torch.isfinite(t).all():
-                raise WeightsError("non_finite", f"{name} holds NaN or infinity")
-        self.actor_net.load_state_dict({k[6:]: v for k, v in tensors.items()
-                                        if k.startswith("actor.")})
-        if self.norm is not None:
-            self.norm.load_state_dict({k[5:]: v for k, v in tensors.items()
-                                       if k.startswith("norm.")})
+        # One finiteness check per dtype over every tensor (each on its own cost more
+        # than the rest of the load); only then is anything written.
+        by_dtype: dict[torch.dtype, list[torch.Tensor]] = {}
+        for t in tensors.values():
+            by_dtype.setdefault(t.dtype, []).append(t.reshape(-1))
+        if not all(bool(torch.isfinite(torch.cat(ts)).all()) for ts in by_dtype.values()):
+            bad = next(n for n, t in tensors.items() if not torch.isfinite(t).all())
+            raise WeightsError("non_finite", f"{bad} holds NaN or infinity")
+        with torch.no_grad():
+            for name, t in tensors.items():
+                self._slots[name].copy_(t)
         self.version = msg.version
         self.has_weights = True

@@ -121,3 +121,33 @@ def test_same_seed_same_networks() -> None:
     for x, y in zip(params(a.actor_net) + params(a.critic_net),
                     params(b.actor_net) + params(b.critic_net), strict=True):
         assert torch.equal(x, y)
+
+
+def random_transitions(n: int, seed: int = 5):
+    gen = torch.Generator().manual_seed(seed)
+    scale = torch.tensor([30.0, 30.0, 100.0, 5.0, 300.0])
+    for i in range(n):
+        end = torch.tensor([[i % 50 == 49]])
+        yield TensorDict({
+            "observation": S + torch.randn(1, 5, generator=gen) * scale,
+            "supervisor_action": torch.randn(1, 2, generator=gen),
+            "actor_action": torch.randn(1, 2, generator=gen),
+            "next": {"observation": S_NEXT + torch.randn(1, 5, generator=gen) * scale,
+                     "reward": torch.randn(1, 1, generator=gen) * 3, "done": end,
+                     "terminated": end}}, batch_size=[1])
+
+
+def test_updates_equal_the_torchrl_modules_and_torch_optim_bit_for_bit() -> None:
+    """The learner's updates run on plain tensors (trainer.optim, functional layers); the
+    reference is what they replaced: the TensorDict modules (ProbabilisticActor,
+    torchrl's TD0Estimator) with torch.optim.Adagrad, step by step (terminal steps too)."""
+    from tests.reference.supervised_ac import ModuleLearner
+
+    ac = SupervisedAC(CFG, seed=11)
+    ref = ModuleLearner(ac)
+    for td in random_transitions(200):
+        got = ac.learn(td)
+        assert (got.supervised_loss, got.critic_loss, got.delta, got.value,
+                got.log_prob) == ref.learn(td)
+    ours = [*ac.actor_net.parameters(), *ac.critic_net.parameters(), *ac.norm.buffers()]
+    assert all(torch.equal(a, b) for a, b in zip(ours, ref.tensors(), strict=True))

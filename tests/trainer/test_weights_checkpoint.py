@@ -143,3 +143,47 @@ def test_checkpoint_of_another_config_is_refused(tmp_path) -> None:
     (tmp_path / "bad.ckpt").write_bytes(b"garbage")
     with pytest.raises(CheckpointError, match="unreadable"):
         load_checkpoint(tmp_path / "bad.ckpt", other)
+
+
+@pytest.mark.parametrize("kind", ["supervised_ac", "residual_ac"])
+def test_published_bytes_are_safetensors_own_after_every_update(kind) -> None:
+    """The payload is refilled in place each update: it must stay what safetensors itself
+    writes for the tensors of the moment, and load in the bidder to those tensors."""
+    from foundation.config import ResidualConfig
+    from trainer.residual import ResidualLearner
+    from trainer.weights import learner_policy_tensors, policy_blob
+
+    if kind == "residual_ac":
+        lrn = ResidualLearner(ResidualConfig(batch_size=4, warmup=2), seed=2)
+        step = lambda: lrn.learn([0.1] * 9, [0.2, -0.3], 1.5)  # noqa: E731
+        holder = PolicyHolder(ResidualConfig(batch_size=4, warmup=2), "battery")
+    else:
+        lrn = SupervisedAC(CFG, seed=2)
+        step = lambda: lrn.learn(transition(1.0))  # noqa: E731
+        holder = PolicyHolder(CFG, "battery")
+    for _ in range(6):
+        blob = policy_blob(lrn)
+        assert blob == st_save(learner_policy_tensors(lrn))
+        step()
+    holder.load(encode_weights(lrn, "battery", "e"))
+    want = learner_policy_tensors(lrn)
+    got = {f"actor.{k}": v for k, v in holder.actor_net.state_dict().items()}
+    if holder.norm is not None:
+        got.update({f"norm.{k}": v for k, v in holder.norm.state_dict().items()})
+    assert want.keys() == got.keys() and all(torch.equal(want[k], got[k]) for k in want)
+
+
+def test_a_bidder_acts_on_weights_without_torchrl_or_tensordict() -> None:
+    """The bidder's side of the policy (holder, networks) imports neither: a learned
+    bidder's process stays about a third smaller."""
+    import subprocess
+    import sys
+
+    code = ("import sys, bidder.service, bidder.learned, bidder.residual, trainer.weights; "
+            "from trainer.weights import PolicyHolder; "
+            "from foundation.config import SupervisedACConfig, ResidualConfig; "
+            "PolicyHolder(SupervisedACConfig(), 'a'); PolicyHolder(ResidualConfig(), 'a'); "
+            "print(sorted(m for m in ('torchrl', 'tensordict') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout.strip()
+    assert out == "[]"

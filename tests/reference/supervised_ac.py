@@ -1,0 +1,59 @@
+"""The paper learner's updates through torchrl's TensorDict modules, TD0Estimator and
+``torch.optim.Adagrad``: what ``trainer.supervised_ac`` ran before its updates went to
+plain tensors. The tests check the two bit for bit; ``make bench`` times both."""
+
+from __future__ import annotations
+
+import copy
+
+import torch
+from tensordict import TensorDict
+from torchrl.objectives.value import TD0Estimator
+
+from trainer.supervised_ac import SupervisedAC
+
+__all__ = ["ModuleLearner"]
+
+
+class ModuleLearner:
+    """A copy of ``learner`` (its weights and normaliser as they are now) that learns
+    through the modules."""
+
+    def __init__(self, learner: SupervisedAC):
+        self.ref = ref = copy.deepcopy(learner)
+        cfg = learner.config
+        self.opt_sup = torch.optim.Adagrad(ref.actor_net.parameters(), lr=cfg.supervised_lr)
+        self.opt_pg = torch.optim.Adagrad(ref.actor_net.parameters(), lr=cfg.policy_gradient_lr)
+        self.opt_critic = torch.optim.Adagrad(ref.critic_net.parameters(), lr=cfg.critic_lr)
+        self.td0 = TD0Estimator(gamma=cfg.gamma, value_network=ref.critic)
+
+    def learn(self, td: TensorDict) -> tuple[float, float, float, float, float]:
+        """(supervised loss, critic loss, delta, value, log prob), as UpdateStats has them."""
+        ref = self.ref
+        ref.norm.update(td["observation"])
+        self.opt_sup.zero_grad(set_to_none=True)
+        loc = ref.actor.module[0](td.select("observation").clone())["loc"]
+        sup_loss = 0.5 * (loc - td["supervisor_action"]).pow(2).sum()
+        sup_loss.backward()
+        self.opt_sup.step()
+        work = td.select("observation", ("next", "observation"), ("next", "reward"),
+                         ("next", "done"), ("next", "terminated")).clone()
+        with torch.no_grad():
+            self.td0(work)
+        delta, target = work["advantage"], work["value_target"]
+        self.opt_pg.zero_grad(set_to_none=True)
+        log_prob = ref.actor.get_dist(td.select("observation").clone()).log_prob(
+            td["actor_action"]).sum(-1, keepdim=True)
+        (-(delta * log_prob).sum()).backward()
+        self.opt_pg.step()
+        self.opt_critic.zero_grad(set_to_none=True)
+        value = ref.critic(td.select("observation").clone())["state_value"]
+        critic_loss = 0.5 * (value - target).pow(2).sum()
+        critic_loss.backward()
+        self.opt_critic.step()
+        return (float(sup_loss.detach()), float(critic_loss.detach()), float(delta.sum()),
+                float(value.detach().sum()), float(log_prob.detach().sum()))
+
+    def tensors(self) -> list[torch.Tensor]:
+        r = self.ref
+        return [*r.actor_net.parameters(), *r.critic_net.parameters(), *r.norm.buffers()]
