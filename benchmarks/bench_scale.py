@@ -85,7 +85,7 @@ def run_once(n: int, end: datetime, work: Path) -> dict:
         intervals += s["intervals"]
     log = (work / "trainer.log").read_text(errors="replace")
     learned = re.search(r"(\d+) transitions learned", log)
-    ups = re.search(r"update p50 ([\d.]+) ms; (\d+) updates/s", log)
+    ups = re.search(r"update p50 ([\d.]+) ms.*?; (\d+) updates/s", log)
     unacknowledged = 0
     for i in range(1, n + 1):
         m = re.search(r"(\d+) transitions sent \((\d+) acknowledged",

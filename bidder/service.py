@@ -17,11 +17,10 @@ the emulator's queryables for the latest telemetry and state, so it resumes at o
 from __future__ import annotations
 
 import logging
-import queue
 import threading
 import time
 import uuid
-from collections import Counter
+from collections import Counter, deque
 from dataclasses import dataclass, field
 
 import msgspec
@@ -134,7 +133,10 @@ class BidderService:
         ``stats.bad_input`` at the end)."""
         self._participant = config.participant
         self._instance = uuid.uuid4().hex[:12]
-        self._inbox: queue.Queue[tuple[str, bytes, float]] = queue.Queue(_QUEUE_SIZE)
+        # A deque and an event, as the market's gate has them: queue.Queue's lock and
+        # condition on each side of the hand-over cost the loop's wake-up.
+        self._inbox: deque[tuple[str, bytes, float]] = deque()
+        self._wake = threading.Event()
         self._epoch: str | None = None
         self._core: BidderCore | None = None
         self._telemetry: Telemetry | None = None
@@ -181,10 +183,12 @@ class BidderService:
             if big:
                 self._shed[f"{stream}_oversize"] += 1
                 return
-            try:
-                self._inbox.put_nowait((stream, sample.payload.to_bytes(), time.perf_counter()))
-            except queue.Full:
+            if len(self._inbox) >= _QUEUE_SIZE:
                 self._shed[f"{stream}_inbox_full"] += 1
+                return
+            self._inbox.append((stream, sample.payload.to_bytes(), time.perf_counter()))
+            if not self._wake.is_set():
+                self._wake.set()
         return put
 
     # ------------------------------------------------------------ handling
@@ -276,15 +280,15 @@ class BidderService:
         self.stats.finished = False
 
     def _drain(self, timeout: float) -> None:
-        try:
-            item = self._inbox.get(timeout=timeout)
-        except queue.Empty:
-            return
-        self._handle(*item)
+        """Handle what has arrived, waiting up to ``timeout`` for the first of it."""
+        if not self._inbox:
+            self._wake.clear()
+            if not self._inbox:  # (one may have come between the check and the clear)
+                self._wake.wait(timeout)
         while True:
             try:
-                item = self._inbox.get_nowait()
-            except queue.Empty:
+                item = self._inbox.popleft()
+            except IndexError:
                 return
             self._handle(*item)
 

@@ -3,6 +3,8 @@ two calls for the trainer service and for a controller learning in one process."
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 from foundation.config import ResidualConfig, ScenarioConfig, SupervisedACConfig
 from gateway.messages import Transition
 from trainer.residual import ResidualLearner
@@ -27,12 +29,17 @@ def make_learner(controller: str, config: ScenarioConfig) -> Learner:
     return learner_for(section, config.seed)
 
 
-def learn(learner: Learner, msg: Transition) -> dict[str, float | None]:
-    """One transition learned; the training metrics it gives (TrainingMetrics fields)."""
+def learn(learner: Learner, msg: Transition, *,
+          policy_ready: Callable[[], None] | None = None) -> dict[str, float | None]:
+    """One transition learned; the training metrics it gives (TrainingMetrics fields).
+    ``policy_ready`` is called as soon as the policy a bidder acts on is final (for the
+    paper's learner before its critic step, otherwise at the end)."""
     if isinstance(learner, ResidualLearner):
         r = learner.learn(msg.observation, msg.actor_action, msg.reward)
+        if policy_ready is not None:
+            policy_ready()
         return {"supervised_loss": None, "critic_loss": r.critic_loss, "delta": None,
                 "value": None, "actor_loss": r.actor_loss or 0.0, "advantage": r.advantage}
-    u = learner.learn_tensors(*transition_tensors(msg))
+    u = learner.learn_tensors(*transition_tensors(msg), policy_ready=policy_ready)
     return {"supervised_loss": u.supervised_loss, "critic_loss": u.critic_loss,
             "delta": u.delta, "value": u.value, "actor_loss": -u.delta * u.log_prob}

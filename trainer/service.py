@@ -56,6 +56,9 @@ class TrainerStats:
     rejected: Counter[str] = field(default_factory=Counter)
     resumed_version: int | None = None
     update_s: list[float] = field(default_factory=list)
+    """Per transition: the learning (publication excluded)."""
+    publish_s: list[float] = field(default_factory=list)
+    """Per publication: encoding the weights and handing them to Zenoh."""
     checkpoint_errors: int = 0
 
 
@@ -220,14 +223,22 @@ class TrainerService:
                            (agent, msg.epoch, msg.interval_id) for m in pol.unacked):
                         ack(pol, [msg])  # already durable: the ack was lost
                     continue
+                def ready(pol: _Policy = pol, epoch: str = msg.epoch) -> None:
+                    # The policy is final: out to the bidder at once (strict mode waits
+                    # for it), the rest of the update and the bookkeeping after.
+                    pol.epoch = epoch
+                    if pol.learner.version % self.publish_every == 0:
+                        t = time.perf_counter()
+                        publish(pol)
+                        self.stats.publish_s.append(time.perf_counter() - t)
+
+                published = len(self.stats.publish_s)
                 t0 = time.perf_counter()
-                u = learn(pol.learner, msg)
-                self.stats.update_s.append(time.perf_counter() - t0)
+                u = learn(pol.learner, msg, policy_ready=ready)
+                self.stats.update_s.append(time.perf_counter() - t0 - sum(
+                    self.stats.publish_s[published:]))  # (the learning alone)
                 pol.learned.add(key)
-                pol.epoch = msg.epoch
                 self.stats.learned += 1
-                if pol.learner.version % self.publish_every == 0:
-                    publish(pol)
                 elapsed = time.perf_counter() - started
                 pubs[agent][2].put(encode(TrainingMetrics(
                     agent_id=agent, version=pol.learner.version, k=msg.k, reward=msg.reward,

@@ -170,9 +170,13 @@ class SupervisedAC:
 
     def learn_tensors(self, observation: torch.Tensor, supervisor_action: torch.Tensor,
                       actor_action: torch.Tensor, next_observation: torch.Tensor,
-                      reward: torch.Tensor, terminated: torch.Tensor) -> UpdateStats:
+                      reward: torch.Tensor, terminated: torch.Tensor, *,
+                      policy_ready: Callable[[], None] | None = None) -> UpdateStats:
         """:meth:`learn` on the tensors themselves (shapes [1, 5], [1, 2], [1, 2], [1, 5],
         [1, 1], [1, 1] bool): the trainer's path, with no TensorDict built per update.
+        ``policy_ready`` is called once the policy is final (after step 3, the version
+        counted): the critic's step 4 changes nothing a bidder acts on, so the trainer
+        publishes the weights before it.
 
         Plain modules and tensors rather than the TensorDict modules (the same arithmetic:
         the results equal theirs bit for bit, tested): those cost about 4 ms an update
@@ -185,8 +189,10 @@ class SupervisedAC:
         supervised = self._supervised(z, supervisor_action)
         delta, target = self._td(both, reward, terminated)
         log_prob = self._policy_gradient(z, actor_action, delta)
-        critic, value = self._critic(z, target)
         self.version += 1
+        if policy_ready is not None:
+            policy_ready()
+        critic, value = self._critic(z, target)
         return UpdateStats(supervised_loss=supervised, critic_loss=critic,
                            delta=float(delta.sum()), value=value, log_prob=log_prob)
 

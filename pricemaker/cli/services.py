@@ -192,6 +192,8 @@ def trainer_command(args: argparse.Namespace) -> int:
                            controller=args.controller).run()
     ms = np.asarray(stats.update_s) * 1e3
     timing = f"; update p50 {np.median(ms):.2f} ms" if ms.size else ""
+    if stats.publish_s:
+        timing += f", weights out p50 {np.median(stats.publish_s) * 1e3:.2f} ms"
     print(f"trainer: {stats.learned} transitions learned, {stats.duplicates} duplicates, "
           f"rejected {dict(stats.rejected)}, resumed at {stats.resumed_version}{timing}; "
           f"{stats.learned / max(sum(stats.update_s), 1e-9):.0f} updates/s of learning; "
