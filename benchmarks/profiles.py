@@ -2,9 +2,10 @@
 
 ``profile(cmd)`` runs ``cmd`` under ``py-spy record --subprocesses`` and returns, for each
 service process (emulator, bidder, trainer, view), where its main loop spends its
-samples: the callees of the service's ``run`` method, by share of that method's samples
-(waiting for input included: ``BidGate.collect``, ``BidderService._drain``...). Used by
-``make bench`` to print the top entries beside each figure.
+samples: the functions below the service's ``run`` method by inclusive share of that
+method's samples (start-up and waiting for input included: ``build_scenario``,
+``BidGate.collect``, ``BidderService._drain``...). Used by ``make bench`` to print the
+top entries beside each figure.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-__all__ = ["available", "profile", "print_profile"]
+__all__ = ["available", "print_profile", "profile", "summarise"]
 
 _LOOPS = {
     "emulator": "EmulatorService.run",
@@ -47,26 +48,37 @@ def profile(cmd: list[str], cwd: Path, rate: int = 200) -> dict[str, list[tuple[
                         "-o", str(raw), "--", *cmd], cwd=cwd, check=True,
                        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         lines = raw.read_text().splitlines()
-    callees: dict[str, collections.Counter[str]] = collections.defaultdict(collections.Counter)
+    return summarise(lines)
+
+
+def summarise(lines: list[str]) -> dict[str, list[tuple[float, str]]]:
+    """py-spy's raw (collapsed) lines -> :func:`profile`'s summary: the functions below
+    each service's loop by inclusive share of the loop's samples, largest first; of a
+    chain of wrappers with the same share only the outermost is kept."""
+    incl: dict[str, collections.Counter[str]] = collections.defaultdict(collections.Counter)
     totals: collections.Counter[str] = collections.Counter()
     for line in lines:
         stack, _, n = line.rpartition(" ")
         frames = stack.split(";")
         procs = [f for f in frames if f.startswith("process ")]
         m = re.search(r"pricemaker\.cli (\w+)", procs[-1]) if procs else None
-        role = m.group(1) if m else None
-        loop = _LOOPS.get(role or "")
-        names = [re.sub(r" \((.*?):\d+\)$", r" (\1)", f) for f in frames
-                 if not f.startswith(("process ", "thread "))]
-        at = next((i for i, f in enumerate(names) if f.startswith(loop + " ")), None) \
-            if loop else None
-        if at is None:
+        role = m.group(1) if m else ""
+        loop = _LOOPS.get(role)
+        names = [f.split(" (")[0] for f in frames if not f.startswith(("process ", "thread "))]
+        if loop not in names:
             continue
         totals[role] += int(n)
-        callees[role][names[at + 1].split(" (")[0] if at + 1 < len(names) else "(its own code)"] \
-            += int(n)
-    return {role: [(100.0 * c / totals[role], name) for name, c in callees[role].most_common()]
-            for role in totals}
+        for name in dict.fromkeys(names[names.index(loop) + 1:]):
+            incl[role][name] += int(n)
+    out: dict[str, list[tuple[float, str]]] = {}
+    for role, total in totals.items():
+        kept: list[tuple[float, str]] = []
+        for name, c in incl[role].most_common():
+            share = 100.0 * c / total
+            if all(abs(share - other) >= 0.5 for other, _ in kept):
+                kept.append((share, name))
+        out[role] = kept
+    return out
 
 
 def print_profile(title: str, prof: dict[str, list[tuple[float, str]]], top: int = 5) -> None:
