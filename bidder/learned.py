@@ -197,18 +197,20 @@ class SupervisedACController:
         self._emit_pending(obs)  # the last interval's transition: learn before acting
         sup, _ = self.supervisor.supervise(state, telemetry)
         assert self.policy is not None
+        t = state.interval_id
+        # What does not depend on the weights is done before waiting for them.
+        noise = self._exploration(t) if self.frozen_k is None and sup is not None else None
         await_policy(self.policy)
         version = self.policy.version
         if sup is None:
             self.failures += 1
             return ControllerOutput(None, None, policy_version=version)
-        t = state.interval_id
         a_s = np.array([sup.power_mw, sup.price_aud_per_mwh]) / self.scales
         loc = self.policy.actor_mean(torch.as_tensor(obs)).double().numpy()
-        if self.frozen_k is not None:  # held-out evaluation: the policy as trained
+        if noise is None:  # held-out evaluation: the policy as trained
             x, k = loc, self.frozen_k
         else:
-            x = loc + self._exploration(t)
+            x = loc + noise
             k = self.risk.at(t)
             self._last_k = k
         if getattr(self.policy, "has_weights", True) is False:

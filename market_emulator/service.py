@@ -7,9 +7,10 @@ Outputs: ``state``, ``status``, ``clearing``, ``dispatch/<agent>`` (market keys)
          sample, or just started, asks).
 
 Each interval: publish the plant's Telemetry (state of energy after the last interval),
-then MarketState; collect bids until gate closure; clear; record the row; publish
-Dispatch. Clearing and MeritOrder, which no bidder waits for, follow in lockstep once
-the next interval's state is out (off the loop's critical path), in real time at once. The rows and the summary are those of ``pricemaker simulate`` (the same
+then MarketState; collect bids until gate closure; clear; record the row (journal);
+publish Dispatch, Clearing and MeritOrder. In lockstep the next interval's Telemetry and
+MarketState go out as soon as this one is cleared, before its record and messages, so
+that the bidder plans while the market does its bookkeeping. The rows and the summary are those of ``pricemaker simulate`` (the same
 :func:`foundation.records.interval_record`), plus the service's counts. A bid that asks
 for a shadow clearing (``BidInfo.shadow_*``: a learner's counterfactual) gets it in its
 Dispatch: that second bid cleared alone on the same interval, never applied.
@@ -21,7 +22,6 @@ the interval's Dispatch goes out), and resumes a run from it.
 
 from __future__ import annotations
 
-import functools
 import logging
 import threading
 import time
@@ -208,9 +208,9 @@ class EmulatorService:
             status("running")
             t0 = self._now()
             gate_closed_at = t0
-            after_state: Callable[[], None] | None = None
-            while not env.done and not self.stop.is_set():
-                t = env.interval_id
+
+            def open_gate() -> tuple[int, object, object, float]:
+                """The next interval's Telemetry and MarketState out, its gate open."""
                 telemetry = msgspec.structs.replace(env.telemetry(), epoch=self.epoch)
                 if lockstep:
                     deadline, gate_unix = self._now() + self.clock_cfg.gate_timeout_s, None
@@ -222,11 +222,14 @@ class EmulatorService:
                 self._publish(pubs["telemetry"], k.telemetry(agent), telemetry)
                 self._publish(pubs["state"], k.state, state)
                 self.gate.open(state, telemetry, scenario.energy_hours)
-                if after_state is not None:  # the last interval's clearing, for the view
-                    after_state()
-                    after_state = None
                 if len(records) > resumed:
                     self.gate_to_state_s.append(self._now() - gate_closed_at)
+                return env.interval_id, state, telemetry, deadline
+
+            opened = None
+            while not env.done and not self.stop.is_set():
+                t, state, telemetry, deadline = opened or open_gate()
+                opened = None
                 timed = self.gate.state_to_bid_s
                 n_timed = len(timed)
                 bid = self.gate.collect(session, t, deadline, lockstep)
@@ -239,6 +242,10 @@ class EmulatorService:
                 after = check_bid(cfg.battery, scenario.energy_hours, offer, state, telemetry)
                 shadow = env.shadow(bid) if bid is not None else None  # cleared alone, not applied
                 outcome = env.step_bid(offer)
+                if lockstep and not env.done and not self.stop.is_set():
+                    # The next state first: the bidder plans while this interval is
+                    # recorded, journaled and published (off the loop's critical path).
+                    opened = open_gate()
                 records.append(interval_record(outcome, bid, violation_after_shield=after.any))
                 if journal is not None:
                     try:
@@ -257,20 +264,13 @@ class EmulatorService:
                     revenue_aud=outcome.revenue_aud, accepted=not reason, reason=reason,
                     shadow_dispatched_mw=shadow[0] if shadow else None,
                     shadow_revenue_aud=shadow[1] if shadow else None))
-                # What no bidder waits for (the clearing and the merit order, read by the
-                # view) goes out after the next state: off the loop's critical path.
-                after_state = functools.partial(
-                    self._publish_clearing, pubs, t, records[-1].interval_end, outcome,
-                    offer if outcome.bid is not None else None, bid_ms, scenario)
-                if not lockstep:  # real time: nothing is waiting on this interval's state
-                    after_state()
-                    after_state = None
+                self._publish_clearing(pubs, t, records[-1].interval_end, outcome,
+                                       offer if outcome.bid is not None else None, bid_ms,
+                                       scenario)
                 if not lockstep and not env.done:  # real time: wait for the next window
                     pause = t0 + (len(records) - resumed) * window_s - self._now()
                     if pause > 0:
                         self.stop.wait(pause)
-            if after_state is not None:
-                after_state()
             complete = env.done
             if journal is not None:
                 try:
