@@ -8,6 +8,7 @@
 | ``<p>/market/<m>/clearing``           | Clearing      | emulator / feed  |
 | ``<p>/market/<m>/dispatch/<agent>``   | Dispatch      | emulator / feed  |
 | ``<p>/market/<m>/merit_order``        | MeritOrder    | emulator         |
+| ``<p>/market/<m>/recap``              | IntervalRecap | emulator / feed  |
 | ``<p>/asset/<agent>/telemetry``       | Telemetry     | plant            |
 | ``<p>/agent/<agent>/transition``      | Transition    | bidder           |
 | ``<p>/agent/<agent>/transition_ack``  | TransitionAck | trainer          |
@@ -82,6 +83,11 @@ class Keys:
     @property
     def merit_order(self) -> str:
         return f"{self._m}/merit_order"
+
+    @property
+    def recap(self) -> str:
+        """Each cleared interval for watchers (:class:`gateway.messages.IntervalRecap`)."""
+        return f"{self._m}/recap"
 
     def dispatch(self, agent_id: str) -> str:
         return f"{self._m}/dispatch/{validate_id('agent id', agent_id)}"

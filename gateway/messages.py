@@ -35,6 +35,7 @@ __all__ = [
     "Clearing",
     "Dispatch",
     "ErrorReport",
+    "IntervalRecap",
     "MarketState",
     "MarketStatus",
     "MeritOrder",
@@ -371,6 +372,20 @@ class ResponseCurve(_Message):
     """Observations the curve is fitted to."""
 
 
+class IntervalRecap(_Message):
+    """One cleared interval, for watchers (the live view): the state its gate opened with,
+    the bid that counted (None: none did), its Dispatch and the plant's Telemetry after it
+    (what the next gate reports). The market sends it once the interval is recorded, on a
+    key no bidder reads, best effort: a watcher of it adds nothing to the loop's own keys
+    (each subscriber of those is one more copy of every message on the loop's critical
+    path)."""
+
+    state: MarketState
+    bid: Bid | None
+    dispatch: Dispatch
+    telemetry: Telemetry
+
+
 class ErrorReport(_Message):
     """An input that was rejected, with its reason (published on an error key)."""
 
@@ -397,6 +412,7 @@ MAX_PAYLOAD_BYTES: dict[type, int] = {
     Transition: 64 * 1024,
     MeritOrder: 4 * 1024 * 1024,  # a history market's fleet has thousands of steps
     PolicyWeights: 64 * 1024 * 1024,
+    IntervalRecap: 512 * 1024,  # a market state with its forecasts, and the rest
 }
 """The largest payload of each type a receiver decodes (larger ones are shed unread:
 :func:`too_large`); a type not named here: :data:`DEFAULT_MAX_PAYLOAD_BYTES`."""
@@ -454,7 +470,14 @@ def _check_values(msg: msgspec.Struct, where: str = "") -> None:
 
 def _check_ranges(msg: _Message) -> None:
     """What each type's fields may be beyond finite: one place per message type."""
-    if isinstance(msg, Bid):
+    if isinstance(msg, IntervalRecap):  # each part by its own rules
+        for part in (msg.state, msg.bid, msg.dispatch, msg.telemetry):
+            if part is not None:
+                if part.schema_version != SCHEMA_VERSION:
+                    raise MessageError(f"{type(part).__name__} schema_version "
+                                       f"{part.schema_version}, this build speaks {SCHEMA_VERSION}")
+                _check_ranges(part)
+    elif isinstance(msg, Bid):
         if msg.interval_id < 0:
             raise MessageError(f"interval_id {msg.interval_id} is negative")
         if msg.sequence < 0:

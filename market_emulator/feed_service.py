@@ -49,6 +49,7 @@ from gateway.messages import (
     Clearing,
     Dispatch,
     ErrorReport,
+    IntervalRecap,
     MarketState,
     MarketStatus,
     Telemetry,
@@ -387,10 +388,13 @@ class FeedService(EmulatorService):
                 if not ready or ready[0].interval_end > end:
                     # No report for this interval (a gap, or the feed ended): nothing settles.
                     reason = "no price for this interval: missing from the feed"
-                    self._publish(pubs["dispatch"], k.dispatch(agent), Dispatch(
+                    gap = Dispatch(
                         market_id=k.market_id, epoch=self.epoch, agent_id=agent,
                         interval_id=t, dispatched_power_mw=0.0, clearing_price_aud_per_mwh=0.0,
-                        revenue_aud=0.0, accepted=False, reason=reason))
+                        revenue_aud=0.0, accepted=False, reason=reason)
+                    self._publish(pubs["dispatch"], k.dispatch(agent), gap)
+                    pubs["recap"].put(encode(IntervalRecap(state=st, bid=bid, dispatch=gap,
+                                                           telemetry=telemetry(t))))
                     self._error(session, "gap", f"interval {t} ({end}) {reason}", t)
                     if ready:
                         next_t = interval_id(ready[0].interval_end)
@@ -412,14 +416,17 @@ class FeedService(EmulatorService):
                 self._clearing(pubs, it, t, bid_ms)
                 reason = "no bid" if bid is None else "abstained" if bid.abstain else \
                     rejected or res.reason
-                self._publish(pubs["dispatch"], k.dispatch(agent), Dispatch(
+                settled = Dispatch(
                     market_id=k.market_id, epoch=self.epoch, agent_id=agent, interval_id=t,
                     dispatched_power_mw=res.dispatched_power_mw,
                     clearing_price_aud_per_mwh=res.settlement_price_aud_per_mwh,
                     revenue_aud=res.revenue_aud, accepted=res.dispatched_power_mw != 0.0,
                     reason="" if res.dispatched_power_mw != 0.0 else reason,
                     shadow_dispatched_mw=other.dispatched_power_mw if other else None,
-                    shadow_revenue_aud=other.revenue_aud if other else None))
+                    shadow_revenue_aud=other.revenue_aud if other else None)
+                self._publish(pubs["dispatch"], k.dispatch(agent), settled)
+                pubs["recap"].put(encode(IntervalRecap(state=st, bid=bid, dispatch=settled,
+                                                       telemetry=telemetry(t))))
                 writer.writerow({
                     "interval_id": t, "interval_end": it.interval_end.isoformat(),
                     "price_aud_per_mwh": it.price_aud_per_mwh, "demand_mw": it.demand_mw,

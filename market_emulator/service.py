@@ -1,7 +1,8 @@
 """The emulator service: the market's clock, clearing and the battery plant, on Zenoh.
 
 Inputs:  ``<p>/market/<m>/bid/*`` (Bid), liveliness of ``<p>/alive/bidder/<m>/*``.
-Outputs: ``state``, ``status``, ``clearing``, ``dispatch/<agent>`` (market keys),
+Outputs: ``state``, ``status``, ``clearing``, ``dispatch/<agent>``, ``merit_order`` and
+         ``recap`` (IntervalRecap, for watchers) (market keys),
          ``<p>/asset/<agent>/telemetry``, ``error/<agent>`` (rejections); queryables on
          ``state`` and ``telemetry`` answer the latest of each (a bidder that missed a
          sample, or just started, asks).
@@ -43,7 +44,15 @@ from foundation.records import (
     summarize,
 )
 from gateway.keys import Keys
-from gateway.messages import Bid, Clearing, Dispatch, MarketStatus, MeritOrder, encode
+from gateway.messages import (
+    Bid,
+    Clearing,
+    Dispatch,
+    IntervalRecap,
+    MarketStatus,
+    MeritOrder,
+    encode,
+)
 from gateway.session import QOS, ZenohConfig, open_session
 from market_emulator.env import MarketEnv
 from market_emulator.gate import BidGate
@@ -123,6 +132,7 @@ class EmulatorService:
         pubs = {name: session.declare_publisher(key, **market) for name, key in (
             ("state", k.state), ("status", k.status), ("clearing", k.clearing),
             ("dispatch", k.dispatch(agent)), ("telemetry", k.telemetry(agent)))}
+        pubs["recap"] = session.declare_publisher(k.recap, **QOS["view"].publisher_kwargs())
         subs = [session.declare_subscriber(k.bids, self.gate.on_bid),
                 session.liveliness().declare_subscriber(k.alive_all("bidder"), self.gate.on_alive,
                                                         history=True)]
@@ -257,16 +267,20 @@ class EmulatorService:
                 c = outcome.clearing
                 reason = ("no bid" if bid is None else "abstained" if bid.abstain
                           else outcome.rejected or "")
-                self._publish(pubs["dispatch"], k.dispatch(agent), Dispatch(
+                dispatch = Dispatch(
                     market_id=k.market_id, epoch=self.epoch, agent_id=agent, interval_id=t,
                     dispatched_power_mw=c.battery_dispatch_mw,
                     clearing_price_aud_per_mwh=c.price_aud_per_mwh,
                     revenue_aud=outcome.revenue_aud, accepted=not reason, reason=reason,
                     shadow_dispatched_mw=shadow[0] if shadow else None,
-                    shadow_revenue_aud=shadow[1] if shadow else None))
+                    shadow_revenue_aud=shadow[1] if shadow else None)
+                self._publish(pubs["dispatch"], k.dispatch(agent), dispatch)
                 self._publish_clearing(pubs, t, records[-1].interval_end, outcome,
                                        offer if outcome.bid is not None else None, bid_ms,
                                        scenario)
+                pubs["recap"].put(encode(IntervalRecap(
+                    state=state, bid=bid, dispatch=dispatch,
+                    telemetry=msgspec.structs.replace(env.telemetry(), epoch=self.epoch))))
                 if not lockstep and not env.done:  # real time: wait for the next window
                     pause = t0 + (len(records) - resumed) * window_s - self._now()
                     if pause > 0:

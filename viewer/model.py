@@ -7,7 +7,9 @@ without either.
 
 Entity paths mirror the Zenoh keys: the field ``clearing_price_aud_per_mwh`` of the
 message on ``pm/market/emulated/clearing`` is the entity
-``pm/market/emulated/clearing/clearing_price_aud_per_mwh``. Derived series live under the
+``pm/market/emulated/clearing/clearing_price_aud_per_mwh``. A market's recap of an
+interval (``.../recap``: its state, bid, dispatch and telemetry) is drawn under those four
+messages' own keys, as if each had come on its key. Derived series live under the
 key they are derived from (``.../dispatch/<agent>/cumulative_revenue_aud/<label>``).
 Every row is placed on two timelines: the market interval (``interval``, a sequence) and
 NEM time (``nem_time``: the interval's end on the NEM's clock, UTC+10 all year). Rerun
@@ -38,6 +40,7 @@ from gateway.messages import (
     Clearing,
     Dispatch,
     ErrorReport,
+    IntervalRecap,
     MarketState,
     MarketStatus,
     MeritOrder,
@@ -172,7 +175,14 @@ class ViewModel:
         self.stats.samples += 1
         kind = self._kind(key)
         try:
-            if kind == "state":
+            if kind == "recap":  # one interval's four messages, drawn as on their keys
+                r = decode(payload, IntervalRecap)
+                self._state(self.keys.state, r.state)
+                if r.bid is not None:
+                    self._bid(self.keys.bid(r.bid.agent_id), r.bid)
+                self._dispatch(self.keys.dispatch(r.dispatch.agent_id), r.dispatch)
+                self._telemetry(self.keys.telemetry(r.telemetry.agent_id), r.telemetry)
+            elif kind == "state":
                 self._state(key, decode(payload, MarketState))
             elif kind == "clearing":
                 self._clearing(key, decode(payload, Clearing))
@@ -255,6 +265,8 @@ class ViewModel:
     # ------------------------------------------------------------------ handlers
     def _kind(self, key: str) -> str:
         p, m = self.keys.prefix, self._m
+        if key == self.keys.recap:
+            return "recap"
         if key == self.keys.state:
             return "state"
         if key == self.keys.clearing:

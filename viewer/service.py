@@ -1,9 +1,12 @@
 """The live-view process (``pricemaker view``): gateway keys in, Rerun out.
 
-Inputs (subscriptions, read-only): ``state``, ``status``, ``clearing``, ``merit_order``,
-``bid/*``, ``dispatch/*``, ``error/*`` of the market; ``asset/*/telemetry``;
-``agent/*/metrics``, ``agent/*/policy``; liveliness ``alive/**``. Outputs: one Rerun
-recording (see :mod:`viewer.sink` for where it goes). Publishes nothing.
+Inputs (subscriptions, read-only): ``recap`` (each interval's state, bid, dispatch and
+telemetry, :class:`gateway.messages.IntervalRecap`), ``status``, ``clearing``,
+``merit_order``, ``error/*`` of the market; ``agent/*/metrics``, ``agent/*/policy``,
+``agent/*/response``; liveliness ``alive/**``. Not the keys the loop waits on (state,
+bids, dispatch, telemetry): a subscriber of those would be on the loop's critical path.
+Outputs: one Rerun recording (see :mod:`viewer.sink` for where it goes). Publishes
+nothing.
 
 Never in the way: every subscription is a Zenoh ring buffer, so Zenoh's receiving thread
 hands a sample over without ever waiting for Python; when the view falls behind, the
@@ -79,11 +82,14 @@ class ViewService:
         self.summary = ViewSummary(target=" ".join(target.words()))
 
     def _keys(self) -> list[str]:
+        # The market's recap of each interval (its state, bid, dispatch and telemetry),
+        # not those keys themselves: each subscriber of a key the loop waits on is one
+        # more copy of every such message on its critical path (the view cost the MPC
+        # loop 22 % that way, 0-7 % on the recap and the keys only it reads).
         k, p = self.keys, self.keys.prefix
         m = f"{p}/market/{k.market_id}"
-        return [k.state, k.status, k.clearing, k.merit_order, k.bids, f"{m}/dispatch/*",
-                f"{m}/error/*", f"{p}/asset/*/telemetry", f"{p}/agent/*/metrics",
-                f"{p}/agent/*/policy", f"{p}/agent/*/response"]
+        return [k.recap, k.status, k.clearing, k.merit_order, f"{m}/error/*",
+                f"{p}/agent/*/metrics", f"{p}/agent/*/policy", f"{p}/agent/*/response"]
 
     def run(self) -> ViewSummary:
         import zenoh

@@ -236,3 +236,43 @@ def test_the_learners_model_and_trust_become_series_and_a_curve():
     assert values(rows, "pm/agent/battery/response/points") == [(4, 123.0)]
     snap = m.take_curve()
     assert snap is not None and snap.curve == curve and m.take_curve() is None
+
+
+def test_a_recap_draws_what_its_four_messages_draw_on_their_keys():
+    """The view reads the market's recap of each interval instead of the loop's keys:
+    every row must be the one the state, bid, dispatch and telemetry would have made."""
+    import msgspec
+
+    from gateway.messages import Bid, BidInfo, Dispatch, IntervalRecap, MarketState, decode
+
+    def parts(t: int):
+        tel = Telemetry(agent_id="battery", interval_id=t, soe_mwh=50.0 + t, soe_min_mwh=0.0,
+                        soe_max_mwh=1029.0, max_discharge_mw=300, max_charge_mw=300, epoch="e1")
+        bid = Bid(agent_id="battery", interval_id=t, price_aud_per_mwh=61.0 + t,
+                  power_mw=-20.0 * t, sequence=t * 1000, epoch="e1",
+                  info=BidInfo(supervisor_bid_power_mw=-10.0, k=0.5, policy_version=t,
+                               shield_fired=t == 1))
+        return (decode(state(t), MarketState), bid, decode(dispatch(t, 100.0 * t), Dispatch),
+                tel)
+
+    direct = ViewModel(K, label="mpc")
+    via_recap = ViewModel(K, label="mpc")
+    for t in range(3):
+        st, bid, d, tel = parts(t)
+        for key, msg in ((K.state, st), (K.bid("battery"), bid), (K.dispatch("battery"), d),
+                         (K.telemetry("battery"), tel)):
+            direct.ingest(key, encode(msg))
+        via_recap.ingest(K.recap, encode(IntervalRecap(state=st, bid=bid, dispatch=d,
+                                                       telemetry=tel)))
+    a, _, _ = direct.take()
+    b, _, _ = via_recap.take()
+    assert a.keys() == b.keys() and all(a[p] == b[p] for p in a)
+    assert f"{M}/bid/battery/shield_fired" in b and len(b[f"{M}/dispatch/battery/revenue_aud"]) == 3
+    # A recap without a bid (none counted) draws the rest; a malformed one is counted.
+    st, _, d, tel = parts(3)
+    via_recap.ingest(K.recap, encode(IntervalRecap(state=st, bid=None, dispatch=d, telemetry=tel)))
+    rows, _, _ = via_recap.take()
+    assert f"{M}/bid/battery/power_mw" not in rows and f"{M}/dispatch/battery/revenue_aud" in rows
+    bad = msgspec.json.encode({"state": {}, "bid": None})
+    via_recap.ingest(K.recap, bad)
+    assert via_recap.stats.rejected["recap"] == 1
