@@ -12,18 +12,21 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
+from typing import TYPE_CHECKING, Union
 
 import msgspec
 import torch
 from safetensors import safe_open
 from safetensors.torch import save_file
 
-from trainer.residual import ResidualLearner
 from trainer.supervised_ac import SupervisedAC
+
+if TYPE_CHECKING:  # (torchrl's replay buffer: imported only by a residual trainer)
+    from trainer.residual import ResidualLearner
 
 __all__ = ["CheckpointError", "load_checkpoint", "save_checkpoint"]
 
-Learner = SupervisedAC | ResidualLearner  # (trainer.learners.Learner: the same)
+Learner = Union[SupervisedAC, "ResidualLearner"]  # (trainer.learners.Learner: the same)
 
 
 class CheckpointError(RuntimeError):
@@ -35,14 +38,14 @@ def _fingerprint(learner: Learner) -> str:
 
 
 def _optimisers(learner: Learner) -> dict[str, torch.optim.Optimizer]:
-    if isinstance(learner, ResidualLearner):
+    if not isinstance(learner, SupervisedAC):  # the residual learner
         return {"actor": learner.opt_actor, "critic": learner.opt_critic}
     return {"supervised": learner.opt_supervised, "policy": learner.opt_policy,
             "critic": learner.opt_critic}
 
 
 def _modules(learner: Learner) -> tuple[tuple[str, torch.nn.Module], ...]:
-    if isinstance(learner, ResidualLearner):
+    if not isinstance(learner, SupervisedAC):  # the residual learner
         return (("actor", learner.actor_net), ("critic", learner.critic_net))
     return (("actor", learner.actor_net), ("critic", learner.critic_net), ("norm", learner.norm))
 
@@ -52,7 +55,7 @@ def save_checkpoint(path: Path, learner: Learner, learned: set[tuple[str, int]])
     for prefix, module in _modules(learner):
         for k, v in module.state_dict().items():
             tensors[f"{prefix}.{k}"] = v.detach().clone().contiguous()
-    if isinstance(learner, ResidualLearner):  # the replay buffer and its sampler
+    if not isinstance(learner, SupervisedAC):  # the residual learner's replay buffer
         tensors.update({f"buffer.{k}": v for k, v in learner.buffer_tensors().items()})
     for name, opt in _optimisers(learner).items():
         for idx, state in opt.state_dict()["state"].items():
@@ -79,7 +82,7 @@ def load_checkpoint(path: Path, learner: Learner) -> set[tuple[str, int]]:
     for prefix, module in _modules(learner):
         module.load_state_dict({k[len(prefix) + 1:]: v for k, v in tensors.items()
                                 if k.startswith(prefix + ".")})
-    if isinstance(learner, ResidualLearner):
+    if not isinstance(learner, SupervisedAC):  # the residual learner
         learner.load_buffer_tensors({k[7:]: v for k, v in tensors.items()
                                      if k.startswith("buffer.")})
     for name, opt in _optimisers(learner).items():

@@ -4,20 +4,25 @@ two calls for the trainer service and for a controller learning in one process."
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import TYPE_CHECKING, Union
 
 from foundation.config import ResidualConfig, ScenarioConfig, SupervisedACConfig
 from gateway.messages import Transition
-from trainer.residual import ResidualLearner
 from trainer.supervised_ac import SupervisedAC, transition_tensors
+
+if TYPE_CHECKING:  # imported when used: its replay buffer is torchrl's, the paper's is not
+    from trainer.residual import ResidualLearner
 
 __all__ = ["Learner", "learn", "learner_for", "make_learner"]
 
-Learner = SupervisedAC | ResidualLearner
+Learner = Union[SupervisedAC, "ResidualLearner"]
 
 
 def learner_for(section: SupervisedACConfig | ResidualConfig, seed: int) -> Learner:
     """The learner a config section describes (the paper's, or the residual one)."""
     if isinstance(section, ResidualConfig):
+        from trainer.residual import ResidualLearner
+
         return ResidualLearner(section, seed=seed)
     return SupervisedAC(section, seed=seed)
 
@@ -34,7 +39,7 @@ def learn(learner: Learner, msg: Transition, *,
     """One transition learned; the training metrics it gives (TrainingMetrics fields).
     ``policy_ready`` is called as soon as the policy a bidder acts on is final (for the
     paper's learner before its critic step, otherwise at the end)."""
-    if isinstance(learner, ResidualLearner):
+    if not isinstance(learner, SupervisedAC):  # the residual learner
         r = learner.learn(msg.observation, msg.actor_action, msg.reward)
         if policy_ready is not None:
             policy_ready()

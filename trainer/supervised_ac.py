@@ -2,14 +2,12 @@
 
 Not torchrl's ``SACLoss`` (that is the *Soft* Actor-Critic, another algorithm).
 
-Networks (torchrl modules, TensorDict keys as the contract):
+Networks (plain torch, :mod:`trainer.networks`; the bidder holds the same):
 
-- ``observation`` (5 raw features, below) -> :class:`RunningNorm` -> ``observation_norm``;
-- actor: ``observation_norm`` -> MLP (``actor_hidden``, LeakyReLU) -> ``loc`` (normalised
-  [power, price]) with a fixed ``scale`` = sigma: a Gaussian policy pi(a|s) =
-  N(loc(s), sigma^2) (a :class:`torchrl.modules.ProbabilisticActor`);
-- critic: ``observation_norm`` -> MLP (``critic_hidden``) -> ``state_value`` (a
-  :class:`torchrl.modules.ValueOperator`).
+- ``observation`` (5 raw features, below) -> :class:`RunningNorm` -> the normalised state;
+- actor: normalised state -> MLP (``actor_hidden``, LeakyReLU) -> ``loc`` (normalised
+  [power, price]) with a fixed scale sigma: a Gaussian policy pi(a|s) = N(loc(s), sigma^2);
+- critic: normalised state -> MLP (``critic_hidden``) -> V(s).
 
 Observation (the paper's state): [price forecast of the interval $/MWh, last clearing
 price $/MWh, state of energy MWh, step of day, demand forecast MW]. Actions are
@@ -23,12 +21,13 @@ The updates of one transition t (Algorithm 1 of the paper), in :meth:`Supervised
 3. policy gradient: theta <- theta + beta_2 delta grad ln pi(x_t | s_t), x_t = a_A + a_E
 4. critic:          omega <- omega - alpha grad 1/2 delta^2       (semi-gradient)
 
-each with its own Adagrad optimiser, on fresh gradients every step. The modules above
-are the contract (acting, :meth:`SupervisedAC.value`, the tests' reference); the
-updates themselves run on plain tensors (the layers called as functions,
-:class:`trainer.optim.FlatAdagrad`, TD0Estimator's expression written out), which gives
-the same weights bit for bit (tested against the modules, TD0Estimator and
-``torch.optim.Adagrad``) in a quarter of the time. Algorithm 1
+each with its own Adagrad optimiser, on fresh gradients every step. They run on plain
+tensors (the layers called as functions, :class:`trainer.optim.FlatAdagrad`, torchrl's
+TD0Estimator's expression written out). torchrl is the reference they are tested
+against, bit for bit: the same networks as a ``ProbabilisticActor`` and a
+``ValueOperator`` in TensorDict modules, ``TD0Estimator`` and ``torch.optim.Adagrad``
+(``tests/reference/supervised_ac.py``), which took four times as long and made a
+trainer import torchrl and tensordict (a third of its memory). Algorithm 1
 takes step 1 just before acting at t; here it is taken with the others once t's outcome
 is known, so that the bidder never learns (it only acts on published weights) and the
 distributed run can equal the in-process one. The running normaliser takes s_t in at
@@ -41,9 +40,9 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from typing import TYPE_CHECKING
+
 import torch
-from tensordict import TensorDict
-from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
 from torch.nn import functional as F
 
@@ -58,21 +57,11 @@ from trainer.networks import (
 )
 from trainer.optim import FlatAdagrad, flatten_parameters
 
+if TYPE_CHECKING:  # (a mapping of these keys is all the learner reads)
+    from tensordict import TensorDict
+
 __all__ = ["OBS_DIM", "ACT_DIM", "RunningNorm", "SupervisedAC", "UpdateStats", "actor_mean",
-           "actor_network", "transition_tensordict", "transition_tensors"]
-
-class _LocScale(nn.Module):
-    """The actor head: the MLP's output is the mean; the scale is the fixed sigma."""
-
-    def __init__(self, net: nn.Module, sigma: float):
-        super().__init__()
-        self.net = net
-        self.sigma = max(sigma, 1e-6)  # a zero sigma still needs a proper density
-
-    def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        loc = self.net(obs)
-        return loc, torch.full_like(loc, self.sigma)
-
+           "actor_network", "transition_tensors"]
 
 @dataclass(frozen=True)
 class UpdateStats:
@@ -85,25 +74,9 @@ class UpdateStats:
     log_prob: float
 
 
-def transition_tensordict(msg) -> TensorDict:
-    """A :class:`gateway.messages.Transition` as the learner's TensorDict (batch 1)."""
-    f32 = torch.float32
-    return TensorDict({
-        "observation": torch.tensor([msg.observation], dtype=f32),
-        "supervisor_action": torch.tensor([msg.supervisor_action], dtype=f32),
-        "actor_action": torch.tensor([msg.actor_action], dtype=f32),
-        "next": {
-            "observation": torch.tensor([msg.next_observation], dtype=f32),
-            "reward": torch.tensor([[msg.reward]], dtype=f32),
-            "done": torch.tensor([[msg.terminal]]),
-            "terminated": torch.tensor([[msg.terminal]]),
-        },
-    }, batch_size=[1])
-
-
 def transition_tensors(msg) -> tuple[torch.Tensor, ...]:
     """A :class:`gateway.messages.Transition` as :meth:`SupervisedAC.learn_tensors` takes
-    it (the tensors of :func:`transition_tensordict`, without the TensorDict)."""
+    it: observation, supervisor action, actor action, next observation, reward, terminal."""
     f32 = torch.float32
     return (torch.tensor([msg.observation], dtype=f32),
             torch.tensor([msg.supervisor_action], dtype=f32),
@@ -116,29 +89,16 @@ class SupervisedAC:
     """Networks, optimisers and the updates. Deterministic given ``seed``."""
 
     def __init__(self, config: SupervisedACConfig, seed: int = 0):
-        from torchrl.modules import ProbabilisticActor, ValueOperator
-        from torchrl.objectives.value import TD0Estimator
-
         self.config = config
         torch.manual_seed(seed)  # the one seeding point of the networks' initial weights
         self.norm = RunningNorm(OBS_DIM, clip=config.normaliser_clip)
-        normalise = TensorDictModule(self.norm, in_keys=["observation"],
-                                     out_keys=["observation_norm"])
         self.actor_net = actor_network(config)
         self.critic_net = mlp(config.critic_hidden, 1, config.activation)
-        head = TensorDictModule(_LocScale(self.actor_net, config.exploration_sigma),
-                                in_keys=["observation_norm"], out_keys=["loc", "scale"])
-        self.actor = ProbabilisticActor(
-            TensorDictSequential(normalise, head), in_keys=["loc", "scale"],
-            distribution_class=torch.distributions.Normal, return_log_prob=False)
-        self.critic = TensorDictSequential(normalise, ValueOperator(
-            self.critic_net, in_keys=["observation_norm"], out_keys=["state_value"]))
-        self.td0 = TD0Estimator(gamma=config.gamma, value_network=self.critic)
-        self._gamma = self.td0.gamma
+        self._gamma = torch.tensor(config.gamma)  # (as torchrl's TD0Estimator holds it)
+        self._sigma = max(config.exploration_sigma, 1e-6)  # a zero sigma: still a density
         self._actor_layers, self._critic_layers = _layers(self.actor_net), _layers(self.critic_net)
         self._actor_params = tuple(self.actor_net.parameters())
         self._critic_params = tuple(self.critic_net.parameters())
-        self._sigma = head.module.sigma
         # Adagrad, each step in three tensor operations (trainer.optim: torch's arithmetic).
         actor_flat = flatten_parameters(self.actor_net)
         critic_flat = flatten_parameters(self.critic_net)
@@ -155,8 +115,9 @@ class SupervisedAC:
 
     @torch.no_grad()
     def value(self, observation: torch.Tensor) -> float:
-        td = TensorDict({"observation": observation.reshape(1, OBS_DIM).float()}, [1])
-        return float(self.critic(td)["state_value"][0, 0])
+        """V(s): the critic's value of one raw observation."""
+        z = self.norm(observation.reshape(1, OBS_DIM).float())
+        return float(_forward(self._critic_layers, z)[0, 0])
 
     # ------------------------------------------------------------------ learning
     def learn(self, transition: TensorDict) -> UpdateStats:
@@ -178,9 +139,9 @@ class SupervisedAC:
         counted): the critic's step 4 changes nothing a bidder acts on, so the trainer
         publishes the weights before it.
 
-        Plain modules and tensors rather than the TensorDict modules (the same arithmetic:
-        the results equal theirs bit for bit, tested): those cost about 4 ms an update
-        on these small networks, this about 1. The normalised state is computed once, since
+        Plain tensors rather than TensorDict modules (the same arithmetic: the results
+        equal theirs bit for bit, tested): those cost about 4 ms an update on these small
+        networks, this about 1. The normalised state is computed once, since
         no step changes the normaliser; each step's forward pass is its own, since each
         step moves the weights the next one uses."""
         self.norm.update(observation)

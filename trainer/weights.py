@@ -29,8 +29,8 @@ from foundation.config import ResidualConfig, SupervisedACConfig
 from gateway.messages import PolicyWeights
 from trainer.networks import OBS_DIM, RunningNorm, actor_mean, actor_network, residual_actor
 
-if TYPE_CHECKING:  # the learners import torchrl and tensordict, which a bidder need not
-    from trainer.residual import ResidualLearner
+if TYPE_CHECKING:  # the residual learner imports torchrl and tensordict, which a bidder
+    from trainer.residual import ResidualLearner  # need not
     from trainer.supervised_ac import SupervisedAC
 
 __all__ = ["PolicyHolder", "WeightsError", "encode_weights", "learner_policy_tensors",
@@ -62,9 +62,10 @@ def learner_policy_tensors(learner: SupervisedAC | ResidualLearner) -> dict[str,
 
 
 def _is_residual(learner: object) -> bool:
-    from trainer.residual import ResidualLearner
+    # (not an import of trainer.residual: that would load torchrl into the paper's trainer)
+    from trainer.supervised_ac import SupervisedAC
 
-    return isinstance(learner, ResidualLearner)
+    return not isinstance(learner, SupervisedAC)
 
 
 def weights_digest(agent_id: str, version: int, epoch: str, sharing_agents: int,

@@ -8,6 +8,9 @@ import copy
 
 import torch
 from tensordict import TensorDict
+from tensordict.nn import TensorDictModule, TensorDictSequential
+from torch import nn
+from torchrl.modules import ProbabilisticActor, ValueOperator
 from torchrl.objectives.value import TD0Estimator
 
 from trainer.supervised_ac import SupervisedAC
@@ -15,24 +18,48 @@ from trainer.supervised_ac import SupervisedAC
 __all__ = ["ModuleLearner"]
 
 
+class _LocScale(nn.Module):
+    """The actor head: the MLP's output is the mean; the scale is the fixed sigma."""
+
+    def __init__(self, net: nn.Module, sigma: float):
+        super().__init__()
+        self.net = net
+        self.sigma = max(sigma, 1e-6)
+
+    def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        loc = self.net(obs)
+        return loc, torch.full_like(loc, self.sigma)
+
+
 class ModuleLearner:
     """A copy of ``learner`` (its weights and normaliser as they are now) that learns
-    through the modules."""
+    through torchrl's modules: observation -> normaliser -> ``observation_norm`` ->
+    a ``ProbabilisticActor`` (loc, scale: Normal) and a ``ValueOperator``
+    (``state_value``)."""
 
     def __init__(self, learner: SupervisedAC):
         self.ref = ref = copy.deepcopy(learner)
         cfg = learner.config
+        normalise = TensorDictModule(ref.norm, in_keys=["observation"],
+                                     out_keys=["observation_norm"])
+        head = TensorDictModule(_LocScale(ref.actor_net, cfg.exploration_sigma),
+                                in_keys=["observation_norm"], out_keys=["loc", "scale"])
+        self.actor = ProbabilisticActor(
+            TensorDictSequential(normalise, head), in_keys=["loc", "scale"],
+            distribution_class=torch.distributions.Normal, return_log_prob=False)
+        self.critic = TensorDictSequential(normalise, ValueOperator(
+            ref.critic_net, in_keys=["observation_norm"], out_keys=["state_value"]))
         self.opt_sup = torch.optim.Adagrad(ref.actor_net.parameters(), lr=cfg.supervised_lr)
         self.opt_pg = torch.optim.Adagrad(ref.actor_net.parameters(), lr=cfg.policy_gradient_lr)
         self.opt_critic = torch.optim.Adagrad(ref.critic_net.parameters(), lr=cfg.critic_lr)
-        self.td0 = TD0Estimator(gamma=cfg.gamma, value_network=ref.critic)
+        self.td0 = TD0Estimator(gamma=cfg.gamma, value_network=self.critic)
 
     def learn(self, td: TensorDict) -> tuple[float, float, float, float, float]:
         """(supervised loss, critic loss, delta, value, log prob), as UpdateStats has them."""
         ref = self.ref
         ref.norm.update(td["observation"])
         self.opt_sup.zero_grad(set_to_none=True)
-        loc = ref.actor.module[0](td.select("observation").clone())["loc"]
+        loc = self.actor.module[0](td.select("observation").clone())["loc"]
         sup_loss = 0.5 * (loc - td["supervisor_action"]).pow(2).sum()
         sup_loss.backward()
         self.opt_sup.step()
@@ -42,12 +69,12 @@ class ModuleLearner:
             self.td0(work)
         delta, target = work["advantage"], work["value_target"]
         self.opt_pg.zero_grad(set_to_none=True)
-        log_prob = ref.actor.get_dist(td.select("observation").clone()).log_prob(
+        log_prob = self.actor.get_dist(td.select("observation").clone()).log_prob(
             td["actor_action"]).sum(-1, keepdim=True)
         (-(delta * log_prob).sum()).backward()
         self.opt_pg.step()
         self.opt_critic.zero_grad(set_to_none=True)
-        value = ref.critic(td.select("observation").clone())["state_value"]
+        value = self.critic(td.select("observation").clone())["state_value"]
         critic_loss = 0.5 * (value - target).pow(2).sum()
         critic_loss.backward()
         self.opt_critic.step()

@@ -187,3 +187,25 @@ def test_a_bidder_acts_on_weights_without_torchrl_or_tensordict() -> None:
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True).stdout.strip()
     assert out == "[]"
+
+
+def test_the_paper_learners_trainer_needs_neither_torchrl_nor_tensordict(tmp_path) -> None:
+    """Learning, publishing and checkpointing the paper's learner: plain torch (the
+    residual learner's replay buffer is torchrl's, and loads it when used)."""
+    import subprocess
+    import sys
+
+    code = ("import sys, trainer.service; "
+            "from trainer.learners import make_learner, learn; "
+            "from trainer.weights import encode_weights; "
+            "from trainer.checkpoint import save_checkpoint; "
+            "from foundation.config import load_config; "
+            "import torch; S = torch.tensor([[72.0, 61.0, 300.0, 14.0, 1250.0]]); "
+            "l = make_learner('supervised_ac', load_config('configs/paper.yaml')); "
+            "l.learn_tensors(S, S[:, :2], S[:, :2], S, S[:, :1], S[:, :1] > 0); "
+            "encode_weights(l, 'battery', 'e'); "
+            f"save_checkpoint(__import__('pathlib').Path({str(tmp_path / 'c.ckpt')!r}), l, set()); "
+            "print(sorted(m for m in ('torchrl', 'tensordict') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout.strip()
+    assert out == "[]"
