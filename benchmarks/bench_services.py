@@ -134,16 +134,22 @@ def bench_loop(config: Path, repeats: int) -> None:
                   f"{'met' if cost <= 3 else 'NOT MET'})")
 
 
+def _same_as_simulate(config: Path, controller: str, out: Path) -> bool:
+    """Whether ``out/run``'s ``intervals.csv`` of ``controller`` equals, byte for byte, the
+    in-process run's (written to ``out/sim``)."""
+    subprocess.run([sys.executable, "-m", "pricemaker.cli", "simulate", "--config",
+                    str(config), "--controller", controller, "--out", str(out / "sim"),
+                    "--no-figures", "--no-progress"], cwd=REPO, check=True,
+                   stdout=subprocess.DEVNULL)
+    return (out / "run" / controller / "intervals.csv").read_bytes() == \
+        (out / "sim" / "intervals.csv").read_bytes()
+
+
 def bench_same(config: Path) -> None:
     with tempfile.TemporaryDirectory() as d:
         out = Path(d)
         s, _, _ = _run(config, "mpc", out / "run", "--no-view")
-        subprocess.run([sys.executable, "-m", "pricemaker.cli", "simulate", "--config",
-                        str(config), "--controller", "mpc", "--out", str(out / "sim"),
-                        "--no-figures", "--no-progress"], cwd=REPO, check=True,
-                       stdout=subprocess.DEVNULL)
-        same = (out / "run" / "mpc" / "intervals.csv").read_bytes() == \
-            (out / "sim" / "intervals.csv").read_bytes()
+        same = _same_as_simulate(config, "mpc", out)
         print(f"3. intervals.csv of the distributed MPC run equals the in-process run's: "
               f"{'yes, bit for bit' if same else 'NO'} ({s['intervals']} rows)")
 
@@ -153,12 +159,7 @@ def bench_learning(config: Path) -> None:
     with tempfile.TemporaryDirectory() as d:
         out = Path(d)
         s, text, total = _run(config, "supervised_ac", out / "run", "--no-view")
-        subprocess.run([sys.executable, "-m", "pricemaker.cli", "simulate", "--config",
-                        str(config), "--controller", "supervised_ac", "--out", str(out / "sim"),
-                        "--no-figures", "--no-progress"], cwd=REPO, check=True,
-                       stdout=subprocess.DEVNULL)
-        same = (out / "run" / "supervised_ac" / "intervals.csv").read_bytes() == \
-            (out / "sim" / "intervals.csv").read_bytes()
+        same = _same_as_simulate(config, "supervised_ac", out)
         svc = s["service"]
         rss = {m.group(1): float(m.group(2)) for m in re.finditer(
             r"^(\w+): .*?peak RSS (\d+) MB", text, re.M)}

@@ -49,7 +49,6 @@ from gateway.messages import (
     Clearing,
     Dispatch,
     ErrorReport,
-    IntervalRecap,
     MarketState,
     MarketStatus,
     Telemetry,
@@ -393,8 +392,7 @@ class FeedService(EmulatorService):
                         interval_id=t, dispatched_power_mw=0.0, clearing_price_aud_per_mwh=0.0,
                         revenue_aud=0.0, accepted=False, reason=reason)
                     self._publish(pubs["dispatch"], k.dispatch(agent), gap)
-                    pubs["recap"].put(encode(IntervalRecap(state=st, bid=bid, dispatch=gap,
-                                                           telemetry=telemetry(t))))
+                    self._publish_recap(pubs, st, bid, gap, telemetry(t))
                     self._error(session, "gap", f"interval {t} ({end}) {reason}", t)
                     if ready:
                         next_t = interval_id(ready[0].interval_end)
@@ -425,8 +423,7 @@ class FeedService(EmulatorService):
                     shadow_dispatched_mw=other.dispatched_power_mw if other else None,
                     shadow_revenue_aud=other.revenue_aud if other else None)
                 self._publish(pubs["dispatch"], k.dispatch(agent), settled)
-                pubs["recap"].put(encode(IntervalRecap(state=st, bid=bid, dispatch=settled,
-                                                       telemetry=telemetry(t))))
+                self._publish_recap(pubs, st, bid, settled, telemetry(t))
                 writer.writerow({
                     "interval_id": t, "interval_end": it.interval_end.isoformat(),
                     "price_aud_per_mwh": it.price_aud_per_mwh, "demand_mw": it.demand_mw,

@@ -11,8 +11,9 @@ Each interval: publish the plant's Telemetry (state of energy after the last int
 then MarketState; collect bids until gate closure; clear; record the row (journal);
 publish Dispatch, Clearing and MeritOrder. In lockstep the next interval's Telemetry and
 MarketState go out as soon as this one is cleared, before its record and messages, so
-that the bidder plans while the market does its bookkeeping. The rows and the summary are those of ``pricemaker simulate`` (the same
-:func:`foundation.records.interval_record`), plus the service's counts. A bid that asks
+that the bidder plans while the market does its bookkeeping. The rows and the summary
+are those of ``pricemaker simulate`` (the same :func:`foundation.records.interval_record`),
+plus the service's counts. A bid that asks
 for a shadow clearing (``BidInfo.shadow_*``: a learner's counterfactual) gets it in its
 Dispatch: that second bid cleared alone on the same interval, never applied.
 
@@ -49,8 +50,10 @@ from gateway.messages import (
     Clearing,
     Dispatch,
     IntervalRecap,
+    MarketState,
     MarketStatus,
     MeritOrder,
+    Telemetry,
     encode,
 )
 from gateway.session import QOS, ZenohConfig, open_session
@@ -174,6 +177,14 @@ class EmulatorService:
             battery_power_mw=battery.power_mw if battery else 0.0,
             battery_dispatched_mw=c.battery_dispatch_mw))
 
+    @staticmethod
+    def _publish_recap(pubs: dict, state: MarketState, bid: Bid | None, dispatch: Dispatch,
+                       telemetry_after: Telemetry) -> None:
+        """A recorded interval's IntervalRecap, for watchers (best effort, not kept for
+        queries): the emulator's and the feed's."""
+        pubs["recap"].put(encode(IntervalRecap(state=state, bid=bid, dispatch=dispatch,
+                                               telemetry=telemetry_after)))
+
     def run(self) -> EmulatorResult:
         cfg = self.config
         scenario = build_scenario(cfg)
@@ -278,9 +289,8 @@ class EmulatorService:
                 self._publish_clearing(pubs, t, records[-1].interval_end, outcome,
                                        offer if outcome.bid is not None else None, bid_ms,
                                        scenario)
-                pubs["recap"].put(encode(IntervalRecap(
-                    state=state, bid=bid, dispatch=dispatch,
-                    telemetry=msgspec.structs.replace(env.telemetry(), epoch=self.epoch))))
+                self._publish_recap(pubs, state, bid, dispatch, msgspec.structs.replace(
+                    env.telemetry(), epoch=self.epoch))
                 if not lockstep and not env.done:  # real time: wait for the next window
                     pause = t0 + (len(records) - resumed) * window_s - self._now()
                     if pause > 0:

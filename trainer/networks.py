@@ -16,7 +16,7 @@ from torch import nn
 from foundation.config import ResidualConfig, SupervisedACConfig
 
 __all__ = ["ACT_DIM", "OBS_DIM", "RESIDUAL_ACT_DIM", "RESIDUAL_OBS_DIM", "RunningNorm",
-           "actor_mean", "actor_network", "mlp", "residual_actor", "residual_mlp", "scaled"]
+           "actor_mean", "actor_network", "mlp", "residual_actor", "scaled"]
 
 OBS_DIM = 5
 ACT_DIM = 2
@@ -67,16 +67,17 @@ def actor_mean(norm: RunningNorm, net: nn.Module, observation: torch.Tensor) -> 
 
 
 def actor_network(config: SupervisedACConfig) -> nn.Sequential:
-    return mlp(config.actor_hidden, ACT_DIM, config.activation)
+    return mlp(OBS_DIM, config.actor_hidden, ACT_DIM, config.activation)
 
 
-def mlp(sizes: tuple[int, ...], out: int, activation: str) -> nn.Sequential:
+def mlp(n_in: int, hidden: tuple[int, ...], n_out: int, activation: str) -> nn.Sequential:
+    """Linear layers of the ``hidden`` widths, each followed by ``activation``, then a
+    linear output: both learners' networks."""
     layers: list[nn.Module] = []
-    prev = OBS_DIM
-    for width in sizes:
-        layers += [nn.Linear(prev, width), _ACTIVATIONS[activation]()]
-        prev = width
-    layers.append(nn.Linear(prev, out))
+    for width in hidden:
+        layers += [nn.Linear(n_in, width), _ACTIVATIONS[activation]()]
+        n_in = width
+    layers.append(nn.Linear(n_in, n_out))
     return nn.Sequential(*layers)
 
 
@@ -85,19 +86,10 @@ RESIDUAL_OBS_DIM = 9
 RESIDUAL_ACT_DIM = 2
 
 
-def residual_mlp(n_in: int, hidden: tuple[int, ...], n_out: int) -> nn.Sequential:
-    layers: list[nn.Module] = []
-    for width in hidden:
-        layers += [nn.Linear(n_in, width), nn.ReLU()]
-        n_in = width
-    layers.append(nn.Linear(n_in, n_out))
-    return nn.Sequential(*layers)
-
-
 def residual_actor(config: ResidualConfig) -> nn.Sequential:
     """observation -> correction in [-1, 1]^2 (MW, price; times their largest size). The
     last layer starts at zero: the first policy corrects nothing (the supervisor's bid)."""
-    net = residual_mlp(RESIDUAL_OBS_DIM, config.hidden, RESIDUAL_ACT_DIM)
+    net = mlp(RESIDUAL_OBS_DIM, config.hidden, RESIDUAL_ACT_DIM, "relu")
     nn.init.zeros_(net[-1].weight)
     nn.init.zeros_(net[-1].bias)
     return nn.Sequential(*net, nn.Tanh())

@@ -50,7 +50,7 @@ from torchrl.data import LazyTensorStorage, ReplayBuffer
 from foundation.config import ResidualConfig
 from trainer.networks import RESIDUAL_ACT_DIM as ACT_DIM
 from trainer.networks import RESIDUAL_OBS_DIM as OBS_DIM
-from trainer.networks import residual_actor, residual_mlp
+from trainer.networks import mlp, residual_actor
 
 __all__ = ["ACT_DIM", "OBS_DIM", "ResidualLearner", "ResidualStats", "residual_actor"]
 
@@ -60,7 +60,7 @@ logging.getLogger("torchrl").setLevel(logging.WARNING)
 class _Critic(nn.Module):
     def __init__(self, config: ResidualConfig):
         super().__init__()
-        self.net = residual_mlp(OBS_DIM + ACT_DIM, config.hidden, 1)
+        self.net = mlp(OBS_DIM + ACT_DIM, config.hidden, 1, "relu")
 
     def forward(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         return self.net(torch.cat([observation, action], dim=-1))

@@ -223,6 +223,7 @@ class TrainerService:
                            (agent, msg.epoch, msg.interval_id) for m in pol.unacked):
                         ack(pol, [msg])  # already durable: the ack was lost
                     continue
+
                 def ready(pol: _Policy = pol, epoch: str = msg.epoch) -> None:
                     # The policy is final: out to the bidder at once (strict mode waits
                     # for it), the rest of the update and the bookkeeping after.

@@ -63,6 +63,7 @@ if TYPE_CHECKING:  # (a mapping of these keys is all the learner reads)
 __all__ = ["OBS_DIM", "ACT_DIM", "RunningNorm", "SupervisedAC", "UpdateStats", "actor_mean",
            "actor_network", "transition_tensors"]
 
+
 @dataclass(frozen=True)
 class UpdateStats:
     """What one :meth:`SupervisedAC.learn` did (the training metrics)."""
@@ -93,7 +94,7 @@ class SupervisedAC:
         torch.manual_seed(seed)  # the one seeding point of the networks' initial weights
         self.norm = RunningNorm(OBS_DIM, clip=config.normaliser_clip)
         self.actor_net = actor_network(config)
-        self.critic_net = mlp(config.critic_hidden, 1, config.activation)
+        self.critic_net = mlp(OBS_DIM, config.critic_hidden, 1, config.activation)
         self._gamma = torch.tensor(config.gamma)  # (as torchrl's TD0Estimator holds it)
         self._sigma = max(config.exploration_sigma, 1e-6)  # a zero sigma: still a density
         self._actor_layers, self._critic_layers = _layers(self.actor_net), _layers(self.critic_net)

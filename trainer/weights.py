@@ -54,11 +54,16 @@ def policy_tensors(norm: RunningNorm, actor_net: torch.nn.Module) -> dict[str, t
 
 def learner_policy_tensors(learner: SupervisedAC | ResidualLearner) -> dict[str, torch.Tensor]:
     """What a bidder needs of ``learner`` to act (the supervised_ac actor and normaliser;
-    the residual learner's actor)."""
-    if _is_residual(learner):
-        return {f"actor.{k}": v.detach().clone().contiguous()
-                for k, v in learner.actor_net.state_dict().items()}
-    return policy_tensors(learner.norm, learner.actor_net)
+    the residual learner's actor), copied."""
+    return {k: v.detach().clone().contiguous() for k, v in _policy_tensor_views(learner).items()}
+
+
+def _policy_tensor_views(learner: SupervisedAC | ResidualLearner) -> dict[str, torch.Tensor]:
+    """:func:`learner_policy_tensors` without the copies (to be read at once)."""
+    out = {f"actor.{k}": v for k, v in learner.actor_net.state_dict().items()}
+    if not _is_residual(learner):
+        out.update({f"norm.{k}": v for k, v in learner.norm.state_dict().items()})
+    return out
 
 
 def _is_residual(learner: object) -> bool:
@@ -105,14 +110,6 @@ class _Template:
 
 _TEMPLATES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 """Each learner's template (dropped with the learner)."""
-
-
-def _policy_tensor_views(learner: SupervisedAC | ResidualLearner) -> dict[str, torch.Tensor]:
-    """:func:`learner_policy_tensors` without the copies (only read here)."""
-    out = {f"actor.{k}": v for k, v in learner.actor_net.state_dict().items()}
-    if not _is_residual(learner):
-        out.update({f"norm.{k}": v for k, v in learner.norm.state_dict().items()})
-    return out
 
 
 def policy_blob(learner: SupervisedAC | ResidualLearner) -> bytes:
