@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -30,7 +31,13 @@ class RunningNorm(nn.Module):
     The normalised value is clipped to [-``clip``, ``clip``]: in the first intervals the
     statistics rest on a sample or two (at the first, none: the raw MW and MWh went
     through, and the actor's MW reached -4e6, its loss -1e11), and no input should be
-    more than a few standard deviations out anyway."""
+    more than a few standard deviations out anyway.
+
+    The arithmetic runs in numpy on the buffers' memory: five numbers, for which each
+    torch operation costs microseconds and each numpy one a fraction. Both do IEEE
+    float64 element-wise (add, subtract, multiply, divide, square root, each correctly
+    rounded) and the same rounding to float32, so the values are torch's own bit for bit
+    (tested against the torch expressions, ``tests/reference/supervised_ac.py``)."""
 
     def __init__(self, dim: int, eps: float = 1e-8, clip: float = 5.0):
         super().__init__()
@@ -42,21 +49,26 @@ class RunningNorm(nn.Module):
 
     @torch.no_grad()
     def update(self, x: torch.Tensor) -> None:
-        x = x.detach().to(torch.float64).reshape(-1, self.mean.numel())
-        for row in x:
-            self.count += 1
-            d = row - self.mean
-            self.mean += d / self.count
-            self.m2 += d * (row - self.mean)
+        # (the buffers' numpy views are taken afresh: loading a state dict copies into the
+        # buffers, but anything that replaced one would leave an old view stale)
+        count, mean, m2 = self.count.numpy(), self.mean.numpy(), self.m2.numpy()
+        rows = x.detach().numpy().astype(np.float64).reshape(-1, mean.size)
+        for row in rows:
+            count += 1
+            d = row - mean
+            mean += d / count
+            m2 += d * (row - mean)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        if self.count < 2:
-            std = torch.ones_like(self.mean)
+        count, mean = float(self.count), self.mean.numpy()
+        if count < 2:
+            std = np.ones_like(mean)
         else:
-            std = torch.sqrt(self.m2 / (self.count - 1)).clamp_min(math.sqrt(self.eps))
-        mean = self.mean if self.count >= 1 else torch.zeros_like(self.mean)
-        z = (x.to(torch.float64) - mean) / std
-        return z.clamp(-self.clip, self.clip).to(torch.float32)
+            std = np.maximum(np.sqrt(self.m2.numpy() / (count - 1)), math.sqrt(self.eps))
+        if count < 1:
+            mean = np.zeros_like(mean)
+        z = (x.detach().numpy().astype(np.float64) - mean) / std
+        return torch.from_numpy(np.clip(z, -self.clip, self.clip).astype(np.float32))
 
 
 @torch.no_grad()

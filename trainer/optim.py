@@ -53,9 +53,11 @@ class FlatAdagrad:
         self.steps = 0
 
     @torch.no_grad()
-    def step(self, grads: Sequence[torch.Tensor]) -> None:
-        """One step along ``grads``, one per parameter (``torch.autograd.grad``'s order)."""
-        grad = torch.cat([g.reshape(-1) for g in grads])
+    def step(self, grad: torch.Tensor | Sequence[torch.Tensor]) -> None:
+        """One step along ``grad``: flat (in the parameters' order), or one per parameter
+        (``torch.autograd.grad``'s order)."""
+        if not isinstance(grad, torch.Tensor):
+            grad = torch.cat([g.reshape(-1) for g in grad])
         self.steps += 1
         self.sum.addcmul_(grad, grad, value=1)
         std = self.sum.sqrt().add_(self.eps)

@@ -22,11 +22,12 @@ The updates of one transition t (Algorithm 1 of the paper), in :meth:`Supervised
 4. critic:          omega <- omega - alpha grad 1/2 delta^2       (semi-gradient)
 
 each with its own Adagrad optimiser, on fresh gradients every step. They run on plain
-tensors (the layers called as functions, :class:`trainer.optim.FlatAdagrad`, torchrl's
-TD0Estimator's expression written out). torchrl is the reference they are tested
-against, bit for bit: the same networks as a ``ProbabilisticActor`` and a
-``ValueOperator`` in TensorDict modules, ``TD0Estimator`` and ``torch.optim.Adagrad``
-(``tests/reference/supervised_ac.py``), which took four times as long and made a
+tensors (the layers called as functions, the backward pass written out in autograd's
+own kernels, :class:`trainer.optim.FlatAdagrad`, torchrl's TD0Estimator's expression
+written out). torchrl and autograd are the reference they are tested against, bit for
+bit: the same networks as a ``ProbabilisticActor`` and a ``ValueOperator`` in
+TensorDict modules, ``TD0Estimator``, ``backward()`` and ``torch.optim.Adagrad``
+(``tests/reference/supervised_ac.py``), which took six times as long and made a
 trainer import torchrl and tensordict (a third of its memory). Algorithm 1
 takes step 1 just before acting at t; here it is taken with the others once t's outcome
 is known, so that the bidder never learns (it only acts on published weights) and the
@@ -97,12 +98,10 @@ class SupervisedAC:
         self.critic_net = mlp(OBS_DIM, config.critic_hidden, 1, config.activation)
         self._gamma = torch.tensor(config.gamma)  # (as torchrl's TD0Estimator holds it)
         self._sigma = max(config.exploration_sigma, 1e-6)  # a zero sigma: still a density
-        self._actor_layers, self._critic_layers = _layers(self.actor_net), _layers(self.critic_net)
-        self._actor_params = tuple(self.actor_net.parameters())
-        self._critic_params = tuple(self.critic_net.parameters())
         # Adagrad, each step in three tensor operations (trainer.optim: torch's arithmetic).
         actor_flat = flatten_parameters(self.actor_net)
         critic_flat = flatten_parameters(self.critic_net)
+        self._actor, self._critic_mlp = _MLP(self.actor_net), _MLP(self.critic_net)
         self.opt_supervised = FlatAdagrad(self.actor_net, actor_flat, lr=config.supervised_lr)
         self.opt_policy = FlatAdagrad(self.actor_net, actor_flat, lr=config.policy_gradient_lr)
         self.opt_critic = FlatAdagrad(self.critic_net, critic_flat, lr=config.critic_lr)
@@ -118,7 +117,7 @@ class SupervisedAC:
     def value(self, observation: torch.Tensor) -> float:
         """V(s): the critic's value of one raw observation."""
         z = self.norm(observation.reshape(1, OBS_DIM).float())
-        return float(_forward(self._critic_layers, z)[0, 0])
+        return float(self._critic_mlp.forward(z)[0, 0])
 
     # ------------------------------------------------------------------ learning
     def learn(self, transition: TensorDict) -> UpdateStats:
@@ -140,9 +139,9 @@ class SupervisedAC:
         counted): the critic's step 4 changes nothing a bidder acts on, so the trainer
         publishes the weights before it.
 
-        Plain tensors rather than TensorDict modules (the same arithmetic: the results
-        equal theirs bit for bit, tested): those cost about 4 ms an update on these small
-        networks, this about 1. The normalised state is computed once, since
+        Plain tensors rather than TensorDict modules and autograd (the same arithmetic:
+        the results equal theirs bit for bit, tested): those cost about 3.4 ms an update
+        on these small networks, this about 0.55. The normalised state is computed once, since
         no step changes the normaliser; each step's forward pass is its own, since each
         step moves the weights the next one uses."""
         self.norm.update(observation)
@@ -176,13 +175,16 @@ class SupervisedAC:
         return self._critic(self.norm(td["observation"]), target)
 
     # ------------------------------------------------------------------ the four steps
-    # Each: its forward pass through the network's layers called as functions (what
-    # nn.Sequential calls, without its per-module dispatch), its gradients from
-    # torch.autograd.grad, its optimiser step.
+    # Each: its forward pass through the network's layers called as functions, its
+    # gradients by the backward pass written out (:class:`_MLP`: autograd's own backward
+    # kernels in autograd's order, without its graph), its optimiser step.
     def _supervised(self, z: torch.Tensor, supervisor_action: torch.Tensor) -> float:
-        loss = 0.5 * (_forward(self._actor_layers, z) - supervisor_action).pow(2).sum()
-        self.opt_supervised.step(torch.autograd.grad(loss, self._actor_params))
-        return float(loss.detach())
+        loc, saved = self._actor.forward_saving(z)
+        diff = loc - supervisor_action
+        loss = 0.5 * diff.pow(2).sum()
+        # d loss / d loc as autograd computes it: 0.5 * (2 * diff) (pow's backward)
+        self.opt_supervised.step(self._actor.backward(saved, 0.5 * (2.0 * diff)))
+        return float(loss)
 
     @torch.no_grad()
     def _td(self, both: torch.Tensor, reward: torch.Tensor,
@@ -190,59 +192,128 @@ class SupervisedAC:
         # torchrl's TD0Estimator, written out: s and s' (normalised, ``both``) as one batch
         # of two through the critic, the target r + gamma (1 - terminated) V(s')
         # (td0_return_estimate's expression and dtypes), the advantage target - V(s).
-        values = _forward(self._critic_layers, both)
+        values = self._critic_mlp.forward(both)
         target = reward + self._gamma * (~terminated).int() * values[1]
         return target - values[0], target
 
     def _policy_gradient(self, z: torch.Tensor, actor_action: torch.Tensor,
                          delta: torch.Tensor) -> float:
-        loc = _forward(self._actor_layers, z)
+        loc, saved = self._actor.forward_saving(z)
         # torch.distributions.Normal(loc, sigma).log_prob, its expression written out
         scale = torch.full_like(loc, self._sigma)
-        log_prob = (-((actor_action - loc) ** 2) / (2 * scale**2) - scale.log()
-                    - _LOG_SQRT_2PI).sum(-1, keepdim=True)
-        loss = -(delta * log_prob).sum()
-        self.opt_policy.step(torch.autograd.grad(loss, self._actor_params))
-        return float(log_prob.detach().sum())
+        two_var = 2 * scale**2
+        diff = actor_action - loc
+        log_prob = (-(diff ** 2) / two_var - scale.log() - _LOG_SQRT_2PI).sum(-1, keepdim=True)
+        # loss = -(delta log_prob).sum(); d loss / d loc, autograd's chain of backward
+        # steps: -delta through the sum, / two_var (div), negated (neg), times 2 diff
+        # (pow), negated (the subtraction's second operand)
+        grad_sq = -((-delta).expand_as(loc) / two_var)
+        grad_loc = -(grad_sq * (2.0 * diff))
+        self.opt_policy.step(self._actor.backward(saved, grad_loc))
+        return float(log_prob.sum())
 
     def _critic(self, z: torch.Tensor, target: torch.Tensor) -> tuple[float, float]:
-        value = _forward(self._critic_layers, z)
-        loss = 0.5 * (value - target).pow(2).sum()
-        self.opt_critic.step(torch.autograd.grad(loss, self._critic_params))
-        return float(loss.detach()), float(value.detach().sum())
+        value, saved = self._critic_mlp.forward_saving(z)
+        diff = value - target
+        loss = 0.5 * diff.pow(2).sum()
+        self.opt_critic.step(self._critic_mlp.backward(saved, 0.5 * (2.0 * diff)))
+        return float(loss), float(value.sum())
 
 
 _LOG_SQRT_2PI = math.log(math.sqrt(2 * math.pi))
 """As torch.distributions.Normal.log_prob computes it."""
 
-_Layer = tuple[torch.Tensor, torch.Tensor, Callable[[torch.Tensor], torch.Tensor] | None]
+
+class _MLP:
+    """An ``nn.Sequential`` of Linear layers and activations, as functions, with its
+    backward pass for one input row written out.
+
+    Autograd on networks this small spends most of its time building and walking its
+    graph. The backward here calls the kernels autograd's formulas call, in the same
+    order, so the gradients are the same to the bit (tested against autograd through
+    torchrl's modules): per layer from the last, the activation's own backward kernel,
+    the weight's gradient as the outer product g^T x (for one row every element is one
+    product, whatever the matrix routine), the bias's g, and g W for the layer below.
+    The gradients land in one flat buffer in the parameters' order, which
+    :class:`trainer.optim.FlatAdagrad` takes as it is."""
+
+    def __init__(self, net: nn.Sequential):
+        mods = list(net)
+        self.layers: list[tuple[torch.Tensor, torch.Tensor, _Activation | None]] = []
+        for i, m in enumerate(mods):
+            if isinstance(m, nn.Linear):
+                act = _activation(mods[i + 1]) if i + 1 < len(mods) else None
+                self.layers.append((m.weight, m.bias, act))
+        if sum(len(list(m.parameters())) for m in mods) != 2 * len(self.layers):
+            raise TypeError("an MLP of Linear layers and parameter-free activations only")
+        self.grad = torch.zeros(sum(p.numel() for p in net.parameters()))
+        self._grads: list[tuple[torch.Tensor, torch.Tensor]] = []
+        offset = 0
+        for weight, bias, _ in self.layers:
+            views = []
+            for p in (weight, bias):
+                views.append(self.grad[offset:offset + p.numel()].view_as(p))
+                offset += p.numel()
+            self._grads.append((views[0], views[1]))
+
+    @torch.no_grad()
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        for weight, bias, act in self.layers:
+            x = F.linear(x, weight, bias)
+            if act is not None:
+                x = act.forward(x)
+        return x
+
+    @torch.no_grad()
+    def forward_saving(self, x: torch.Tensor) -> tuple[torch.Tensor, list[tuple[torch.Tensor, ...]]]:
+        """The output, and each layer's (input, pre-activation, output) for :meth:`backward`."""
+        if x.shape[0] != 1:
+            raise ValueError(f"the written-out backward takes one row, not {x.shape[0]}")
+        saved = []
+        for weight, bias, act in self.layers:
+            pre = F.linear(x, weight, bias)
+            out = act.forward(pre) if act is not None else pre
+            saved.append((x, pre, out))
+            x = out
+        return x, saved
+
+    @torch.no_grad()
+    def backward(self, saved: list[tuple[torch.Tensor, ...]], grad_out: torch.Tensor) -> torch.Tensor:
+        """The gradient of the loss with respect to every parameter (the flat buffer,
+        overwritten), given its gradient ``grad_out`` with respect to the output."""
+        g = grad_out
+        for i in range(len(self.layers) - 1, -1, -1):
+            weight, _, act = self.layers[i]
+            x, pre, out = saved[i]
+            if act is not None:
+                g = act.backward(g, pre, out)
+            grad_weight, grad_bias = self._grads[i]
+            torch.mul(g.t(), x, out=grad_weight)
+            grad_bias.copy_(g[0])
+            if i:
+                g = torch.mm(g, weight)
+        return self.grad
 
 
-def _layers(net: nn.Sequential) -> list[_Layer]:
-    """``net`` (Linear, activation, ..., Linear) as (weight, bias, activation) triples."""
-    mods = list(net)
-    out: list[_Layer] = []
-    for i, m in enumerate(mods):
-        if isinstance(m, nn.Linear):
-            act = mods[i + 1] if i + 1 < len(mods) else None
-            out.append((m.weight, m.bias, _activation(act) if act is not None else None))
-    return out
+@dataclass(frozen=True)
+class _Activation:
+    """An activation and its backward as autograd computes it (derivatives.yaml)."""
+
+    forward: Callable[[torch.Tensor], torch.Tensor]
+    backward: Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
+    """(grad, pre-activation, output) -> grad of the pre-activation."""
 
 
-def _activation(m: nn.Module) -> Callable[[torch.Tensor], torch.Tensor]:
+_aten = torch.ops.aten
+
+
+def _activation(m: nn.Module) -> _Activation:
     if isinstance(m, nn.LeakyReLU):
         slope = m.negative_slope
-        return lambda x: F.leaky_relu(x, slope)
+        return _Activation(lambda x: F.leaky_relu(x, slope),
+                           lambda g, pre, out: _aten.leaky_relu_backward(g, pre, slope, False))
     if isinstance(m, nn.ReLU):
-        return F.relu
+        return _Activation(F.relu, lambda g, pre, out: _aten.threshold_backward(g, out, 0))
     if isinstance(m, nn.Tanh):
-        return torch.tanh
+        return _Activation(torch.tanh, lambda g, pre, out: _aten.tanh_backward(g, out))
     raise TypeError(f"no functional form for {type(m).__name__}")
-
-
-def _forward(layers: list[_Layer], x: torch.Tensor) -> torch.Tensor:
-    for weight, bias, act in layers:
-        x = F.linear(x, weight, bias)
-        if act is not None:
-            x = act(x)
-    return x

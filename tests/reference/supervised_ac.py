@@ -5,6 +5,7 @@ plain tensors. The tests check the two bit for bit; ``make bench`` times both.""
 from __future__ import annotations
 
 import copy
+import math
 
 import torch
 from tensordict import TensorDict
@@ -15,7 +16,7 @@ from torchrl.objectives.value import TD0Estimator
 
 from trainer.supervised_ac import SupervisedAC
 
-__all__ = ["ModuleLearner"]
+__all__ = ["ModuleLearner", "TorchRunningNorm"]
 
 
 class _LocScale(nn.Module):
@@ -31,6 +32,37 @@ class _LocScale(nn.Module):
         return loc, torch.full_like(loc, self.sigma)
 
 
+class TorchRunningNorm(nn.Module):
+    """``trainer.networks.RunningNorm``'s arithmetic in torch operations (what it ran
+    before it went to numpy), on the same buffers: the reference it is checked against,
+    and the normaliser inside the reference modules (torchrl's value estimator calls the
+    critic through functorch, whose tensors have no numpy view)."""
+
+    def __init__(self, source: nn.Module):
+        super().__init__()
+        self.eps, self.clip = source.eps, source.clip
+        for name, buf in source.named_buffers():
+            self.register_buffer(name, buf.detach().clone())
+
+    @torch.no_grad()
+    def update(self, x: torch.Tensor) -> None:
+        x = x.detach().to(torch.float64).reshape(-1, self.mean.numel())
+        for row in x:
+            self.count += 1
+            d = row - self.mean
+            self.mean += d / self.count
+            self.m2 += d * (row - self.mean)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.count < 2:
+            std = torch.ones_like(self.mean)
+        else:
+            std = torch.sqrt(self.m2 / (self.count - 1)).clamp_min(math.sqrt(self.eps))
+        mean = self.mean if self.count >= 1 else torch.zeros_like(self.mean)
+        z = (x.to(torch.float64) - mean) / std
+        return z.clamp(-self.clip, self.clip).to(torch.float32)
+
+
 class ModuleLearner:
     """A copy of ``learner`` (its weights and normaliser as they are now) that learns
     through torchrl's modules: observation -> normaliser -> ``observation_norm`` ->
@@ -39,6 +71,7 @@ class ModuleLearner:
 
     def __init__(self, learner: SupervisedAC):
         self.ref = ref = copy.deepcopy(learner)
+        ref.norm = TorchRunningNorm(learner.norm)
         cfg = learner.config
         normalise = TensorDictModule(ref.norm, in_keys=["observation"],
                                      out_keys=["observation_norm"])

@@ -12,6 +12,7 @@ import math
 
 import pytest
 import torch
+from msgspec.structs import replace
 from tensordict import TensorDict
 
 from foundation.config import SupervisedACConfig
@@ -137,13 +138,16 @@ def random_transitions(n: int, seed: int = 5):
                      "terminated": end}}, batch_size=[1])
 
 
-def test_updates_equal_the_torchrl_modules_and_torch_optim_bit_for_bit() -> None:
-    """The learner's updates run on plain tensors (trainer.optim, functional layers); the
-    reference is what they replaced: the TensorDict modules (ProbabilisticActor,
-    torchrl's TD0Estimator) with torch.optim.Adagrad, step by step (terminal steps too)."""
+@pytest.mark.parametrize("activation", ["leaky_relu", "relu", "tanh"])
+def test_updates_equal_the_torchrl_modules_and_torch_optim_bit_for_bit(activation) -> None:
+    """The learner's updates run on plain tensors (trainer.optim, functional layers, the
+    backward pass written out, the normaliser in numpy); the reference is what they
+    replaced: the TensorDict modules (ProbabilisticActor, torchrl's TD0Estimator) with
+    autograd, torch.optim.Adagrad and the normaliser in torch, step by step (terminal
+    steps too), for each activation the written-out backward knows."""
     from tests.reference.supervised_ac import ModuleLearner
 
-    ac = SupervisedAC(CFG, seed=11)
+    ac = SupervisedAC(replace(CFG, activation=activation), seed=11)
     ref = ModuleLearner(ac)
     for td in random_transitions(200):
         got = ac.learn(td)
@@ -151,3 +155,24 @@ def test_updates_equal_the_torchrl_modules_and_torch_optim_bit_for_bit() -> None
                 got.log_prob) == ref.learn(td)
     ours = [*ac.actor_net.parameters(), *ac.critic_net.parameters(), *ac.norm.buffers()]
     assert all(torch.equal(a, b) for a, b in zip(ours, ref.tensors(), strict=True))
+
+
+def test_the_numpy_normaliser_equals_its_torch_expressions_bit_for_bit() -> None:
+    """From no sample (raw values through), one (no spread yet) and on, for one row and
+    two, values far out (clipped) included."""
+    from tests.reference.supervised_ac import TorchRunningNorm
+    from trainer.networks import RunningNorm
+
+    gen = torch.Generator().manual_seed(2)
+    ours = RunningNorm(5, clip=3.0)
+    ref = TorchRunningNorm(ours)
+    scale = torch.tensor([30.0, 30.0, 100.0, 5.0, 300.0])
+    for i in range(300):
+        rows = S + torch.randn(2, 5, generator=gen) * scale * (1 + 20 * (i % 7 == 0))
+        for x in (rows[:1], rows):
+            a, b = ours(x), ref(x)
+            assert a.dtype == b.dtype == torch.float32 and torch.equal(a, b)
+        ours.update(rows[:1])
+        ref.update(rows[:1])
+        assert all(torch.equal(a, b) for a, b in zip(ours.buffers(), ref.buffers(), strict=True))
+    assert ours.count.item() == 300
