@@ -30,6 +30,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -199,12 +200,20 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--quick", action="store_true", help="fewer pings")
     ap.add_argument("--config", type=Path, default=REPO / "configs" / "paper.yaml")
+    ap.add_argument("--only", nargs="+", choices=list(SECTIONS), default=list(SECTIONS),
+                    help="run only these sections")
     args = ap.parse_args()
-    bench_rtt(500 if args.quick else 5000)
-    bench_loop(args.config, 2 if args.quick else 3)
-    bench_same(args.config)
-    bench_learning(args.config)
-    bench_profiles(args.config)
+    for name in args.only:
+        SECTIONS[name](args)
+
+
+SECTIONS: dict[str, Callable[[argparse.Namespace], None]] = {
+    "rtt": lambda a: bench_rtt(500 if a.quick else 5000),
+    "loop": lambda a: bench_loop(a.config, 2 if a.quick else 3),
+    "same": lambda a: bench_same(a.config),
+    "learning": lambda a: bench_learning(a.config),
+    "profiles": lambda a: bench_profiles(a.config),
+}
 
 
 if __name__ == "__main__":

@@ -6,6 +6,9 @@ Inputs:  ``<p>/market/<m>/state`` (MarketState), ``<p>/asset/<agent>/telemetry``
 Outputs: ``<p>/market/<m>/bid/<agent>`` (Bid); liveliness ``<p>/alive/bidder/<m>/<agent>``;
          a model-based controller's learned merit order on ``<p>/agent/<agent>/response``
          (ResponseCurve, every ``RESPONSE_EVERY`` intervals, best effort: for the view).
+A learned controller also reads ``<p>/agent/<agent>/policy`` (PolicyWeights),
+``transition_ack`` and, in strict mode, ``action`` (PolicyAction: the trainer's actor
+mean for the state it waits on), and writes ``transition`` (Transition).
 
 It keeps nothing it cannot recompute: the state of energy comes only from Telemetry
 (the one with the same epoch and the interval before the state's), the sequence number
@@ -37,6 +40,7 @@ from gateway.messages import (
     MarketState,
     MarketStatus,
     MessageError,
+    PolicyAction,
     PolicyWeights,
     ResponseCurve,
     Telemetry,
@@ -59,7 +63,7 @@ intervals (half a day at 30 minutes)."""
 _QUEUE_SIZE = 10_000
 _STREAM_TYPES = {"state": MarketState, "telemetry": Telemetry, "dispatch": Dispatch,
                  "status": MarketStatus, "error": ErrorReport, "policy": PolicyWeights,
-                 "ack": TransitionAck}
+                 "ack": TransitionAck, "action": PolicyAction}
 
 
 @dataclass
@@ -85,27 +89,53 @@ class BidderStats:
     weights_timeouts: int = 0
     """Strict mode: intervals where the weights including the last transition did not come
     in time (the bid was made on the last good weights)."""
+    actions_used: int = 0
+    """Strict mode: intervals acted on the trainer's PolicyAction (the rest on weights)."""
+    actions_refused: Counter[str] = field(default_factory=Counter)
+    """PolicyActions not used, by reason (another agent's, older than awaited, for another
+    observation, for no awaited interval); the bidder waits for the weights instead."""
     decide_s: list[float] = field(default_factory=list)
     """Per bid: time from the state's arrival in this process to the bid's publication."""
 
 
-class _AwaitedPolicy:
-    """The trainer's weights as a learned controller sees them: ``ready()`` (called once
-    its supervisor has planned) waits for the weights that include the last transition."""
+@dataclass(frozen=True)
+class _Awaited:
+    """Strict mode: what the next act waits for, once its transition is sent."""
 
-    def __init__(self, holder, ready):
+    interval_id: int
+    version: int
+    """The weights version that includes the transition."""
+    observation: tuple[float, ...]
+    """The state the act is for (the transition's next observation)."""
+
+
+class _AwaitedPolicy:
+    """The trainer's policy as a learned controller sees it: ``ready()`` (called once its
+    supervisor has planned) waits for the weights that include the last transition, or
+    for the trainer's action computed with them (``acting()``: the PolicyAction for this
+    act, or None), and the actor's mean is then that action's, else the weights'."""
+
+    def __init__(self, holder, ready, acting):
         self._holder = holder
         self.ready = ready
+        self._acting = acting
 
     @property
     def version(self) -> int:
-        return self._holder.version
+        a = self._acting()
+        return a.version if a is not None else self._holder.version
 
     @property
     def has_weights(self) -> bool:
-        return self._holder.has_weights
+        return self._acting() is not None or self._holder.has_weights
 
     def actor_mean(self, observation):
+        a = self._acting()
+        if a is not None and a.observation == tuple(observation.tolist()):
+            import torch  # (a learned bidder has it loaded: its weights are torch's)
+
+            # float32 values sent as JSON floats: back to float32 exactly
+            return torch.tensor(a.actor_mean, dtype=torch.float32)
         return self._holder.actor_mean(observation)
 
 
@@ -154,8 +184,12 @@ class BidderService:
         self._last_dispatch = -1
         self._outbox: dict[tuple[str, int], tuple[bytes, float]] = {}
         self._holder = None
-        self._awaited: tuple[int, int] | None = None
-        """Strict mode: (interval, weights version) the next act waits for."""
+        self._awaited: _Awaited | None = None
+        """Strict mode: what the next act waits for."""
+        self._action: PolicyAction | None = None
+        """A usable PolicyAction for ``_awaited`` that has arrived."""
+        self._acting_on: PolicyAction | None = None
+        """The PolicyAction the act in progress uses (None: the weights)."""
         if controller in LEARNED_CONTROLLERS:
             from trainer.weights import PolicyHolder
 
@@ -169,7 +203,8 @@ class BidderService:
                                         else config.supervised_ac, self.agent_id)
 
     def _new_core(self) -> BidderCore:
-        learner = ({"policy": _AwaitedPolicy(self._holder, self._await_weights),
+        learner = ({"policy": _AwaitedPolicy(self._holder, self._await_weights,
+                                             lambda: self._acting_on),
                     "sink": self._send_transition} if self._holder is not None else {})
         ctrl = make_controller(self.controller_name, self.config, **learner)
         return BidderCore(ctrl, Shield(self.config.battery, self.config.energy_hours),
@@ -237,6 +272,10 @@ class BidderService:
                         self.stats.weights_rejected[exc.kind] += 1
                         log.warning("weights version %d rejected (%s): %s", w.version,
                                     exc.kind, exc)
+        elif stream == "action":
+            a = self._decode(stream, payload, PolicyAction)
+            if a is not None:
+                self._on_action(a)
         elif stream == "ack":
             a = self._decode(stream, payload, TransitionAck)
             if a is not None and self._outbox.pop((a.epoch, a.interval_id), None) is not None:
@@ -276,7 +315,7 @@ class BidderService:
         self._last_dispatch = -1
         self._revenue.clear()
         self._pending = None
-        self._awaited = None
+        self._awaited = self._action = self._acting_on = None
         self.stats.finished = False
 
     def _drain(self, timeout: float) -> None:
@@ -301,23 +340,49 @@ class BidderService:
         self._outbox[(msg.epoch, msg.interval_id)] = (payload, time.monotonic())
         self.stats.transitions_sent += 1
         if self.learning == "strict":
-            self._awaited = (msg.interval_id + 1, msg.policy_version + 1)
+            self._awaited = _Awaited(msg.interval_id + 1, msg.policy_version + 1,
+                                     msg.next_observation)
+            self._action = None
+
+    def _on_action(self, a: PolicyAction) -> None:
+        """A PolicyAction is used only for the act awaited, from the version awaited (or
+        newer), for exactly the state acted on; otherwise the weights are awaited."""
+        aw = self._awaited
+        if a.agent_id != self.agent_id:
+            reason = "other_agent"
+        elif aw is None or a.epoch != self._epoch or a.interval_id != aw.interval_id:
+            reason = "not_awaited"  # (late: the act went ahead on the weights)
+        elif a.version < aw.version:
+            reason = "stale"
+        elif a.observation != aw.observation:
+            reason = "observation"
+        else:
+            self._action = a
+            return
+        self.stats.actions_refused[reason] += 1
 
     def _await_weights(self) -> None:
         """Strict mode, before the policy acts: the weights that include the transition
-        last sent (or, after ``weights_timeout_s``, the last good ones, counted)."""
-        if self._awaited is None or self._holder is None:
+        last sent, or the trainer's action computed with them, whichever comes first (or,
+        after ``weights_timeout_s``, the last good weights, counted)."""
+        self._acting_on = None
+        aw = self._awaited
+        if aw is None or self._holder is None:
             return
-        (interval, want), self._awaited = self._awaited, None
         deadline = time.monotonic() + self.weights_timeout_s
-        while self._holder.version < want and not self.stop.is_set():
+        while self._action is None and self._holder.version < aw.version \
+                and not self.stop.is_set():
             if time.monotonic() >= deadline:
                 self.stats.weights_timeouts += 1
                 log.warning("interval %d: no weights version %d after %.1f s: acting on %d",
-                            interval, want, self.weights_timeout_s, self._holder.version)
-                return
+                            aw.interval_id, aw.version, self.weights_timeout_s,
+                            self._holder.version)
+                break
             self._drain(0.01)
             self._resend()
+        self._acting_on, self._action, self._awaited = self._action, None, None
+        if self._acting_on is not None:
+            self.stats.actions_used += 1
 
     def _wait_first_weights(self, session) -> None:
         assert self._holder is not None
@@ -422,6 +487,8 @@ class BidderService:
                        ("error", k.error(agent))]
             if self._holder is not None:
                 streams += [("policy", k.policy(agent)), ("ack", k.transition_ack(agent))]
+                if self.learning == "strict":
+                    streams.append(("action", k.action(agent)))
                 self._transition_pub = session.declare_publisher(
                     k.transition(agent), **QOS["transition"].publisher_kwargs())
             subs = [session.declare_subscriber(key, self._cb(stream)) for stream, key in streams]

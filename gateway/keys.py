@@ -112,6 +112,10 @@ class Keys:
     def policy(self, agent_id: str) -> str:
         return f"{self.prefix}/agent/{validate_id('agent id', agent_id)}/policy"
 
+    def action(self, agent_id: str) -> str:
+        """The trainer's actor mean for the bidder's next state (strict mode)."""
+        return f"{self.prefix}/agent/{validate_id('agent id', agent_id)}/action"
+
     def metrics(self, agent_id: str) -> str:
         return f"{self.prefix}/agent/{validate_id('agent id', agent_id)}/metrics"
 

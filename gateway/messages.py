@@ -40,6 +40,7 @@ __all__ = [
     "MarketStatus",
     "MeritOrder",
     "MessageError",
+    "PolicyAction",
     "PolicyWeights",
     "ResponseCurve",
     "Telemetry",
@@ -332,6 +333,32 @@ class PolicyWeights(_Message):
     this per transition of any one of them)."""
 
 
+class PolicyAction(_Message):
+    """The actor's mean for the bidder's next state, computed by the trainer with the
+    weights of ``version`` the moment they are final (strict mode's fast path).
+
+    In strict mode the bidder's next act waits for the weights that include the
+    transition it just sent, and acts on the actor's mean for the state in that
+    transition (its ``next_observation``). The trainer holds both, so it sends that
+    mean: a few numbers where the weights are tens of kilobytes to encode, send, check
+    and load before the bidder's own forward pass. The same function of the same
+    weights, so the same numbers bit for bit; the weights still follow, and a bidder
+    that gets no usable action waits for them as before."""
+
+    agent_id: str
+    epoch: str
+    """The market epoch of the transition it answers."""
+    interval_id: int
+    """The interval the action is for (the transition's interval + 1)."""
+    version: int
+    """The policy version that computed it (transitions learned from)."""
+    observation: tuple[float, ...]
+    """The raw observation it was computed for: the bidder uses the action only if it is
+    exactly the one it acts on."""
+    actor_mean: tuple[float, ...]
+    """a_A: the actor's mean (normalised [power, price]), float32 values."""
+
+
 class TrainingMetrics(_Message):
     """The trainer after one update (best effort: for the live view)."""
 
@@ -487,6 +514,14 @@ def _check_ranges(msg: _Message) -> None:
             raise MessageError(f"version {msg.version} outside [0, {MAX_VERSION}]")
         if msg.sharing_agents < 1:
             raise MessageError(f"sharing_agents {msg.sharing_agents} is below 1")
+    elif isinstance(msg, PolicyAction):
+        if not 0 <= msg.version <= MAX_VERSION:
+            raise MessageError(f"version {msg.version} outside [0, {MAX_VERSION}]")
+        if msg.interval_id < 0:
+            raise MessageError(f"interval_id {msg.interval_id} is negative")
+        if len(msg.actor_mean) != 2 or len(msg.observation) > 64:
+            raise MessageError(f"actor_mean has {len(msg.actor_mean)} values (2: power, "
+                               f"price), observation {len(msg.observation)}")
     elif isinstance(msg, Telemetry):
         if msg.max_discharge_mw < 0 or msg.max_charge_mw < 0 or msg.soe_min_mwh > msg.soe_max_mwh:
             raise MessageError("telemetry limits are inconsistent (negative power limits, "

@@ -173,8 +173,11 @@ QOS: dict[str, Qos] = {
     "bid": Qos("INTERACTIVE_HIGH", "BLOCK", express=True),
     # Learning streams: transitions are acknowledged (the bidder resends); metrics may
     # drop. In strict mode a transition and the weights it gives are on the loop's
-    # critical path (the bidder waits for them): sent at once, not batched.
+    # critical path (the bidder waits for them): sent at once, not batched. So is the
+    # trainer's action for the next state (PolicyAction), which the bidder waits for
+    # instead of the weights when it comes first.
     "transition": Qos("DATA", "BLOCK", express=True),
+    "action": Qos("DATA", "BLOCK", express=True),
     "weights": Qos("DATA_LOW", "BLOCK", express=True),
     "metrics": Qos("DATA_LOW", "DROP"),
     # What only the live view reads (the merit order): never worth blocking the market.

@@ -6,6 +6,8 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Union
 
+import torch
+
 from foundation.config import ResidualConfig, ScenarioConfig, SupervisedACConfig
 from gateway.messages import Transition
 from trainer.supervised_ac import SupervisedAC, transition_tensors
@@ -13,7 +15,7 @@ from trainer.supervised_ac import SupervisedAC, transition_tensors
 if TYPE_CHECKING:  # imported when used: its replay buffer is torchrl's, the paper's is not
     from trainer.residual import ResidualLearner
 
-__all__ = ["Learner", "learn", "learner_for", "make_learner"]
+__all__ = ["Learner", "learn", "learner_for", "make_learner", "next_action"]
 
 Learner = Union[SupervisedAC, "ResidualLearner"]
 
@@ -48,3 +50,15 @@ def learn(learner: Learner, msg: Transition, *,
     u = learner.learn_tensors(*transition_tensors(msg), policy_ready=policy_ready)
     return {"supervised_loss": u.supervised_loss, "critic_loss": u.critic_loss,
             "delta": u.delta, "value": u.value, "actor_loss": -u.delta * u.log_prob}
+
+
+def next_action(learner: Learner, msg: Transition) -> tuple[float, ...] | None:
+    """The actor's mean for ``msg``'s next state from the policy as it is now: what a
+    bidder acting on that state computes from these weights (the same function,
+    :func:`trainer.networks.actor_mean`, of the same numbers). None for the residual
+    learner (its bidder's features are its own) and after a terminal transition."""
+    if not isinstance(learner, SupervisedAC) or msg.terminal:
+        return None
+    # (float64 as the bidder's observation array is; actor_mean rounds it to float32)
+    return tuple(learner.actor_mean(torch.tensor(msg.next_observation,
+                                                 dtype=torch.float64)).tolist())

@@ -2,12 +2,15 @@
 
 Inputs:  ``<p>/agent/<agent>/transition`` (Transition).
 Outputs: ``<p>/agent/<agent>/policy`` (PolicyWeights; also a queryable answering the
-         latest, for late joiners), ``transition_ack`` (TransitionAck), ``metrics``
-         (TrainingMetrics), liveliness ``<p>/alive/trainer/<m>/<agent>``.
+         latest, for late joiners), ``action`` (PolicyAction: the actor's mean for the
+         transition's next state, the paper learner's), ``transition_ack``
+         (TransitionAck), ``metrics`` (TrainingMetrics), liveliness
+         ``<p>/alive/trainer/<m>/<agent>``.
 
 Each new transition is learned once (deduplicated on (epoch, interval id), across
 restarts too: the set is in the checkpoint) and the weights are published every
-``publish_every`` updates (strict mode: every update, and the bidder waits for them). A
+``publish_every`` updates (strict mode: every update, and the bidder waits for them, or
+for the PolicyAction that goes out just before them, whichever comes first). A
 transition that fails validation is counted and dropped. Checkpoints are written every
 ``checkpoint_every`` updates, at least every ``checkpoint_s`` seconds while learning, and
 on exit; a restarted trainer resumes from the last one. A transition is acknowledged
@@ -32,6 +35,7 @@ from foundation.config import ScenarioConfig
 from gateway.keys import Keys
 from gateway.messages import (
     MessageError,
+    PolicyAction,
     TrainingMetrics,
     Transition,
     TransitionAck,
@@ -41,7 +45,7 @@ from gateway.messages import (
 )
 from gateway.session import QOS, ZenohConfig, open_session
 from trainer.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from trainer.learners import Learner, learn, make_learner
+from trainer.learners import Learner, learn, make_learner, next_action
 from trainer.weights import encode_weights
 
 __all__ = ["TrainerService", "TrainerStats"]
@@ -58,7 +62,8 @@ class TrainerStats:
     update_s: list[float] = field(default_factory=list)
     """Per transition: the learning (publication excluded)."""
     publish_s: list[float] = field(default_factory=list)
-    """Per publication: encoding the weights and handing them to Zenoh."""
+    """Per publication (the next state's action, the weights): computing and encoding it,
+    and handing it to Zenoh."""
     checkpoint_errors: int = 0
 
 
@@ -151,7 +156,9 @@ class TrainerService:
                         session.declare_publisher(k.transition_ack(a),
                                                   **QOS["market"].publisher_kwargs()),
                         session.declare_publisher(k.metrics(a),
-                                                  **QOS["metrics"].publisher_kwargs()))
+                                                  **QOS["metrics"].publisher_kwargs()),
+                        session.declare_publisher(k.action(a),
+                                                  **QOS["action"].publisher_kwargs()))
                     for a in self.agents}
             subs = [session.declare_subscriber(k.transition(a), lambda s, a=a: self._offer(a, s))
                     for a in self.agents]
@@ -187,6 +194,12 @@ class TrainerService:
                 ack(pol, pol.unacked)
                 pol.unacked.clear()
                 pol.last_checkpoint = time.monotonic()
+
+            def publish_due(pol: _Policy) -> None:
+                if pol.learner.version % self.publish_every == 0:
+                    t = time.perf_counter()
+                    publish(pol)
+                    self.stats.publish_s.append(time.perf_counter() - t)
 
             unique = list({id(p): p for p in policies.values()}.values())
             for pol in unique:
@@ -224,20 +237,33 @@ class TrainerService:
                         ack(pol, [msg])  # already durable: the ack was lost
                     continue
 
-                def ready(pol: _Policy = pol, epoch: str = msg.epoch) -> None:
-                    # The policy is final: out to the bidder at once (strict mode waits
-                    # for it), the rest of the update and the bookkeeping after.
-                    pol.epoch = epoch
-                    if pol.learner.version % self.publish_every == 0:
-                        t = time.perf_counter()
-                        publish(pol)
-                        self.stats.publish_s.append(time.perf_counter() - t)
+                deferred: list[_Policy] = []
+
+                def ready(pol: _Policy = pol, msg: Transition = msg) -> None:
+                    # The policy is final. A strict bidder waits on it: the action for its
+                    # next state goes out at once (a few numbers); the weights, which it
+                    # needs only without that action, once the update is done (the
+                    # residual learner has no action: its weights at once).
+                    pol.epoch = msg.epoch
+                    t = time.perf_counter()
+                    mean = next_action(pol.learner, msg)
+                    if mean is None:
+                        publish_due(pol)
+                        return
+                    pubs[msg.agent_id][3].put(encode(PolicyAction(
+                        agent_id=msg.agent_id, epoch=msg.epoch,
+                        interval_id=msg.interval_id + 1, version=pol.learner.version,
+                        observation=msg.next_observation, actor_mean=mean)))
+                    self.stats.publish_s.append(time.perf_counter() - t)
+                    deferred.append(pol)
 
                 published = len(self.stats.publish_s)
                 t0 = time.perf_counter()
                 u = learn(pol.learner, msg, policy_ready=ready)
                 self.stats.update_s.append(time.perf_counter() - t0 - sum(
                     self.stats.publish_s[published:]))  # (the learning alone)
+                for later in deferred:
+                    publish_due(later)
                 pol.learned.add(key)
                 self.stats.learned += 1
                 elapsed = time.perf_counter() - started

@@ -170,7 +170,8 @@ def bidder_command(args: argparse.Namespace) -> int:
         print(f"bidder: {stats.transitions_sent} transitions sent ({stats.transitions_acked} "
               f"acknowledged, {stats.transitions_resent} resent); {stats.weights_loaded} weights "
               f"loaded, rejected {dict(stats.weights_rejected)}, {stats.weights_timeouts} "
-              f"timeouts")
+              f"timeouts; {stats.actions_used} acts on the trainer's action, refused "
+              f"{dict(stats.actions_refused)}")
     if stats.no_market:
         print(f"pricemaker bidder: error: no market heard in {args.no_market_s:.0f} s "
               "(the run may have ended, or nothing listens at the address)", file=sys.stderr)
@@ -193,7 +194,7 @@ def trainer_command(args: argparse.Namespace) -> int:
     ms = np.asarray(stats.update_s) * 1e3
     timing = f"; update p50 {np.median(ms):.2f} ms" if ms.size else ""
     if stats.publish_s:
-        timing += f", weights out p50 {np.median(stats.publish_s) * 1e3:.2f} ms"
+        timing += f", action, weights out p50 each {np.median(stats.publish_s) * 1e3:.2f} ms"
     print(f"trainer: {stats.learned} transitions learned, {stats.duplicates} duplicates, "
           f"rejected {dict(stats.rejected)}, resumed at {stats.resumed_version}{timing}; "
           f"{stats.learned / max(sum(stats.update_s), 1e-9):.0f} updates/s of learning; "

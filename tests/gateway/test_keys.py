@@ -15,6 +15,7 @@ def test_keys_of_the_design() -> None:
     assert k.telemetry("battery") == "pm/asset/battery/telemetry"
     assert k.transition("battery") == "pm/agent/battery/transition"
     assert k.policy("battery") == "pm/agent/battery/policy"
+    assert k.action("battery") == "pm/agent/battery/action"
     assert k.metrics("battery") == "pm/agent/battery/metrics"
     assert k.error("battery") == "pm/market/emulated/error/battery"
     assert k.alive("bidder", "battery") == "pm/alive/bidder/emulated/battery"

@@ -19,6 +19,7 @@ from gateway.messages import (
     MarketState,
     MarketStatus,
     MessageError,
+    PolicyAction,
     Telemetry,
     decode,
     encode,
@@ -47,6 +48,8 @@ EXAMPLES = [
     MarketStatus(market_id="emulated", epoch="e1", status="running", next_interval_id=4,
                  intervals=5809),
     ErrorReport(source_key="pm/market/emulated/bid/battery", kind="decode", reason="bad"),
+    PolicyAction(agent_id="battery", epoch="e1", interval_id=4, version=4,
+                 observation=(72.0, 61.0, 300.0, 14.0, 1250.0), actor_mean=(0.125, -0.5)),
 ]
 
 
@@ -135,3 +138,17 @@ def test_payload_size_limits_are_per_type() -> None:
     assert too_large(1_000, Bid) is None
     assert "more than the 16384 a Bid may have" in too_large(10_000_000, Bid)
     assert too_large(10_000_000, PolicyWeights) is None
+
+
+@pytest.mark.parametrize("fields, match", [
+    ({"actor_mean": (0.1, 0.2, 0.3)}, "actor_mean has 3 values"),
+    ({"actor_mean": (0.1, float("nan"))}, r"got `null` - at `\$.actor_mean\[1\]`"),
+    ({"version": -1}, "version -1 outside"),
+    ({"interval_id": -2}, "interval_id -2 is negative"),
+])
+def test_a_policy_action_no_trainer_could_send_is_refused(fields, match) -> None:
+    import msgspec
+
+    good = next(m for m in EXAMPLES if isinstance(m, PolicyAction))
+    with pytest.raises(MessageError, match=match):
+        decode(encode(msgspec.structs.replace(good, **fields)), PolicyAction)

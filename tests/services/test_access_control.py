@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import queue
+import re
 import threading
 
 import pytest
@@ -133,3 +134,42 @@ def test_without_acl_the_forged_bids_would_count(tmp_path) -> None:
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert summary["service"]["bids_received"] == 7
     assert summary["intervals_charging"] > 0
+
+
+def test_the_learned_loop_and_the_view_keys_pass_the_router(acl_router, tmp_path) -> None:
+    """Emulator, learned bidder and trainer, each as its own user through the router:
+    every key each one publishes is its role's (the trainer's actions and
+    acknowledgements too, the market's recap and merit order to a viewer), so the strict
+    run equals the in-process one and every transition is acknowledged."""
+    from tests.services.helpers import simulate_csv_controller
+
+    cfg = write_config(tmp_path, end="2018-06-03T00:00:00")  # 49 intervals
+    client = ["--mode", "client", "--connect", acl_router]
+
+    def user(name: str) -> list[str]:
+        return ["--user", name, "--password-file", str(_password_file(tmp_path, name))]
+
+    with open_session(_client(acl_router, "viewer")) as session:
+        seen: queue.Queue = queue.Queue()
+        for key in (KEYS.recap, KEYS.merit_order):
+            session.declare_subscriber(key, lambda s: seen.put(str(s.key_expr)))
+        emu = start("emulator", tmp_path, "emulator", "--config", str(cfg), "--out",
+                    str(tmp_path / "out"), "--no-figures", "--controller", "supervised_ac",
+                    *client, *user("emulator"))
+        trainer = start("trainer", tmp_path, "trainer", "--config", str(cfg), *client,
+                        *user("trainer-battery"))
+        bidder = start("bidder", tmp_path, "bidder", "--config", str(cfg), "--controller",
+                       "supervised_ac", "--exit-on-finish", *client, *user("bidder-battery"))
+        assert emu.wait(120) == 0, emu.output()
+        assert bidder.wait(60) == 0, bidder.output()
+        trainer.stop()
+        keys = []
+        while not seen.empty():
+            keys.append(seen.get())
+    out = bidder.output()
+    assert "48 transitions sent (48 acknowledged" in out, out
+    assert int(re.search(r"(\d+) acts on the trainer's action", out).group(1)) > 0, out
+    # (watchers' keys may drop under load, by their QoS; here nearly all of the 49 arrive)
+    assert keys.count(KEYS.recap) > 40 and keys.count(KEYS.merit_order) > 40, keys[-3:]
+    assert (tmp_path / "out" / "intervals.csv").read_text() == \
+        simulate_csv_controller(cfg, tmp_path / "sim", "supervised_ac")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import collections
 import csv
 import io
 import json
@@ -17,7 +18,7 @@ from safetensors.torch import save as st_save
 
 from foundation.config import load_config
 from gateway.keys import Keys
-from gateway.messages import MarketState, PolicyWeights, decode, encode
+from gateway.messages import MarketState, PolicyAction, PolicyWeights, decode, encode
 from gateway.session import QOS, ZenohConfig, free_tcp_port, open_session
 from tests.conftest import REPO
 from tests.services.helpers import (
@@ -64,6 +65,11 @@ def test_strict_mode_equals_the_in_process_learner(tmp_path, controller) -> None
     assert rows[-1].split(",")[-1] == "192"  # the last bid acted on 192 learned transitions
     summary = json.loads((tmp_path / "run" / controller / "summary.json").read_text())
     assert summary["violations_after_shield"] == 0 and summary["controller"] == controller
+    # The paper learner's trainer sends the actor's mean for the bidder's next state,
+    # which the bidder acts on when it comes before the weights (the same numbers): the
+    # equality above holds over both paths. The residual learner sends none.
+    acts = int(re.search(r"(\d+) acts on the trainer's action", run.output()).group(1))
+    assert (acts == 0) if controller == "residual_ac" else (acts > 0), run.output()
     if controller == "residual_ac":  # the trust rule did hand over the battery, and back
         k = [float(r.split(",")[-2]) for r in rows[1:]]
         assert 0 < sum(k) < len(k)
@@ -137,7 +143,9 @@ def test_history_market_with_a_learned_forecast_equals_the_in_process_run(tmp_pa
 def test_bad_weights_are_rejected_by_a_running_bidder(tmp_path) -> None:
     """A publisher on the weights key answers each state with NaN, wrong-shape,
     bad-checksum, unreadable and stale payloads (versions far ahead, except the stale
-    one): the bidder refuses every one, and the run still equals the in-process one."""
+    one), and on the action key with another agent's, a non-finite, a stale one and one
+    for another observation: the bidder refuses every one, and the run still equals the
+    in-process one."""
     cfg = _config(tmp_path, "2018-06-04T00:00:00")  # 97 intervals
     emu_ep, trainer_ep, own = _ep(), _ep(), _ep()
     emu = start("emulator", tmp_path, "emulator", "--config", str(cfg), "--out",
@@ -161,9 +169,10 @@ def test_bad_weights_are_rejected_by_a_running_bidder(tmp_path) -> None:
         session.declare_subscriber(KEYS.state, lambda s: states.put(s.payload.to_bytes()))
         # Blocking, like the trainer's: the default (drop) loses large samples under load.
         pub = session.declare_publisher(KEYS.policy("battery"), **QOS["weights"].publisher_kwargs())
+        act_pub = session.declare_publisher(KEYS.action("battery"),
+                                            **QOS["action"].publisher_kwargs())
         done = threading.Event()
-        sent = {"non_finite": 0, "shape": 0, "checksum": 0, "unreadable": 0, "stale": 0,
-                "replayed": 0}
+        sent = collections.Counter()
 
         def payload(tensors, version, sha=None) -> bytes:
             from trainer.weights import weights_digest
@@ -192,6 +201,18 @@ def test_bad_weights_are_rejected_by_a_running_bidder(tmp_path) -> None:
                                 ("stale", payload(good, 1))):
                     pub.put(p)
                     sent[kind] += 1
+                def action(**fields) -> bytes:
+                    return encode(PolicyAction(**{
+                        "agent_id": "battery", "epoch": st.epoch, "interval_id": st.interval_id,
+                        "version": 10**6, "observation": (1.0, 2.0, 3.0, 4.0, 5.0),
+                        "actor_mean": (5.0, -5.0), **fields}))
+
+                for kind, p in (("other_agent", action(agent_id="intruder")),
+                                ("observation", action()),
+                                ("stale", action(version=0, observation=())),
+                                ("non_finite", action().replace(b"-5.0", b"1e999"))):
+                    act_pub.put(p)
+                    sent[f"action_{kind}"] += 1
                 if genuine:
                     import msgspec
 
@@ -216,6 +237,16 @@ def test_bad_weights_are_rejected_by_a_running_bidder(tmp_path) -> None:
     # A replayed genuine payload fails the checksum, which covers the version.
     assert sent["replayed"] == 46
     assert counts.get("checksum", 0) == sent["checksum"] + sent["replayed"], (counts, sent)
+    # Actions: another agent's refused as such, a non-finite one unreadable; the stale one
+    # and the one for another observation refused for that, or as not awaited when they
+    # came outside the bidder's wait (a genuine action that came after the weights is
+    # counted there too).
+    refused = eval(re.search(r"acts on the trainer's action, refused (\{.*?\})", out).group(1))  # noqa: S307
+    bad = eval(re.search(r"bad input (\{.*?\})", out).group(1))  # noqa: S307
+    assert refused.get("other_agent", 0) == sent["action_other_agent"] == 46, (refused, sent)
+    assert bad.get("action_undecodable", 0) == sent["action_non_finite"] == 46, (bad, sent)
+    assert refused.get("stale", 0) + refused.get("observation", 0) + \
+        refused.get("not_awaited", 0) >= sent["action_stale"] + sent["action_observation"] == 92
     assert (tmp_path / "out" / "intervals.csv").read_text() == \
         simulate_csv_controller(cfg, tmp_path / "sim", "supervised_ac")
 
