@@ -6,16 +6,16 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Union
 
-import torch
-
 from foundation.config import ResidualConfig, ScenarioConfig, SupervisedACConfig
 from gateway.messages import Transition
+from trainer.networks import ACT_DIM, OBS_DIM, RESIDUAL_ACT_DIM, RESIDUAL_OBS_DIM
 from trainer.supervised_ac import SupervisedAC, transition_tensors
 
 if TYPE_CHECKING:  # imported when used: its replay buffer is torchrl's, the paper's is not
     from trainer.residual import ResidualLearner
 
-__all__ = ["Learner", "learn", "learner_for", "make_learner", "next_action"]
+__all__ = ["Learner", "TransitionError", "check_transition", "learn", "learner_for",
+           "make_learner", "next_action"]
 
 Learner = Union[SupervisedAC, "ResidualLearner"]
 
@@ -36,6 +36,24 @@ def make_learner(controller: str, config: ScenarioConfig) -> Learner:
     return learner_for(section, config.seed)
 
 
+class TransitionError(ValueError):
+    """A transition this learner cannot take in (the reason is the text)."""
+
+
+def check_transition(learner: Learner, msg: Transition) -> None:
+    """:class:`TransitionError` unless ``msg``'s vectors have this learner's sizes (a
+    decoded Transition can still carry any number of values)."""
+    if isinstance(learner, SupervisedAC):
+        want = {"observation": OBS_DIM, "supervisor_action": ACT_DIM,
+                "actor_action": ACT_DIM, "next_observation": OBS_DIM}
+    else:
+        want = {"observation": RESIDUAL_OBS_DIM, "actor_action": RESIDUAL_ACT_DIM}
+    for name, n in want.items():
+        got = len(getattr(msg, name))
+        if got != n:
+            raise TransitionError(f"{name} has {got} values, this learner takes {n}")
+
+
 def learn(learner: Learner, msg: Transition, *,
           policy_ready: Callable[[], None] | None = None) -> dict[str, float | None]:
     """One transition learned; the training metrics it gives (TrainingMetrics fields).
@@ -53,12 +71,11 @@ def learn(learner: Learner, msg: Transition, *,
 
 
 def next_action(learner: Learner, msg: Transition) -> tuple[float, ...] | None:
-    """The actor's mean for ``msg``'s next state from the policy as it is now: what a
-    bidder acting on that state computes from these weights (the same function,
-    :func:`trainer.networks.actor_mean`, of the same numbers). None for the residual
-    learner (its bidder's features are its own) and after a terminal transition."""
+    """Inside ``policy_ready`` of ``learn(learner, msg)``: the actor's mean for ``msg``'s
+    next state from the policy as it is now, what a bidder acting on that state computes
+    from these weights (:meth:`SupervisedAC.next_actor_mean`: the same numbers). None for
+    the residual learner (its bidder's features are its own) and after a terminal
+    transition."""
     if not isinstance(learner, SupervisedAC) or msg.terminal:
         return None
-    # (float64 as the bidder's observation array is; actor_mean rounds it to float32)
-    return tuple(learner.actor_mean(torch.tensor(msg.next_observation,
-                                                 dtype=torch.float64)).tolist())
+    return tuple(learner.next_actor_mean().tolist())

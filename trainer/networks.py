@@ -68,7 +68,10 @@ class RunningNorm(nn.Module):
         if count < 1:
             mean = np.zeros_like(mean)
         z = (x.detach().numpy().astype(np.float64) - mean) / std
-        return torch.from_numpy(np.clip(z, -self.clip, self.clip).astype(np.float32))
+        # into torch's own allocation (aligned as every other tensor the layers see)
+        out = torch.empty(z.shape, dtype=torch.float32)
+        np.copyto(out.numpy(), np.clip(z, -self.clip, self.clip), casting="same_kind")
+        return out
 
 
 @torch.no_grad()

@@ -45,7 +45,14 @@ from gateway.messages import (
 )
 from gateway.session import QOS, ZenohConfig, open_session
 from trainer.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from trainer.learners import Learner, learn, make_learner, next_action
+from trainer.learners import (
+    Learner,
+    TransitionError,
+    check_transition,
+    learn,
+    make_learner,
+    next_action,
+)
 from trainer.weights import encode_weights
 
 __all__ = ["TrainerService", "TrainerStats"]
@@ -226,6 +233,12 @@ class TrainerService:
                     self.stats.rejected["wrong_agent"] += 1
                     continue
                 pol = policies[agent]
+                try:
+                    check_transition(pol.learner, msg)
+                except TransitionError as exc:
+                    self.stats.rejected["shape"] += 1
+                    log.warning("transition rejected: %s", exc)
+                    continue
                 # One policy can learn from several agents: their transitions are told
                 # apart by agent as well as by epoch and interval.
                 key = (msg.epoch if len(pol.agents) == 1 else f"{agent}/{msg.epoch}",

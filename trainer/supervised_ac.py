@@ -43,6 +43,7 @@ from dataclasses import dataclass
 
 from typing import TYPE_CHECKING
 
+import numpy as np
 import torch
 from torch import nn
 from torch.nn import functional as F
@@ -78,13 +79,18 @@ class UpdateStats:
 
 def transition_tensors(msg) -> tuple[torch.Tensor, ...]:
     """A :class:`gateway.messages.Transition` as :meth:`SupervisedAC.learn_tensors` takes
-    it: observation, supervisor action, actor action, next observation, reward, terminal."""
-    f32 = torch.float32
-    return (torch.tensor([msg.observation], dtype=f32),
-            torch.tensor([msg.supervisor_action], dtype=f32),
-            torch.tensor([msg.actor_action], dtype=f32),
-            torch.tensor([msg.next_observation], dtype=f32),
-            torch.tensor([[msg.reward]], dtype=f32), torch.tensor([[msg.terminal]]))
+    it: observation, supervisor action, actor action, next observation, reward, terminal
+    (rows of one float32 array: one conversion, not five)."""
+    parts = (msg.observation, msg.supervisor_action, msg.actor_action, msg.next_observation)
+    if tuple(map(len, parts)) != (OBS_DIM, ACT_DIM, ACT_DIM, OBS_DIM):
+        raise ValueError(f"observation, supervisor action, actor action, next observation "
+                         f"of {tuple(map(len, parts))} values, not "
+                         f"{(OBS_DIM, ACT_DIM, ACT_DIM, OBS_DIM)}")
+    flat = torch.from_numpy(np.array([*msg.observation, *msg.supervisor_action,
+                                      *msg.actor_action, *msg.next_observation, msg.reward],
+                                     dtype=np.float32))
+    return (flat[0:5].view(1, 5), flat[5:7].view(1, 2), flat[7:9].view(1, 2),
+            flat[9:14].view(1, 5), flat[14:15].view(1, 1), torch.tensor([[msg.terminal]]))
 
 
 class SupervisedAC:
@@ -107,6 +113,8 @@ class SupervisedAC:
         self.opt_critic = FlatAdagrad(self.critic_net, critic_flat, lr=config.critic_lr)
         self.version = 0
         """Number of transitions learned from: the policy version."""
+        self._next_z: torch.Tensor | None = None
+        """Inside ``policy_ready``: the transition's next state, normalised."""
 
     # ------------------------------------------------------------------ acting
     def actor_mean(self, observation: torch.Tensor) -> torch.Tensor:
@@ -152,10 +160,25 @@ class SupervisedAC:
         log_prob = self._policy_gradient(z, actor_action, delta)
         self.version += 1
         if policy_ready is not None:
-            policy_ready()
+            self._next_z = both[1]
+            try:
+                policy_ready()
+            finally:
+                self._next_z = None
         critic, value = self._critic(z, target)
         return UpdateStats(supervised_loss=supervised, critic_loss=critic,
                            delta=float(delta.sum()), value=value, log_prob=log_prob)
+
+    def next_actor_mean(self) -> torch.Tensor:
+        """Inside ``policy_ready`` (:meth:`learn_tensors`): the actor's mean for the
+        transition's next observation from the final policy. Bit for bit
+        ``actor_mean(next_observation)`` (tested): the normaliser has not moved since
+        that state was normalised with the transition's, and the same layers run; the
+        normalising is not done twice."""
+        if self._next_z is None:
+            raise RuntimeError("next_actor_mean is for policy_ready, inside learn_tensors")
+        # (a fresh tensor: laid out in memory as the bidder's own normalised state is)
+        return self._actor.forward(self._next_z.clone())[0]
 
     def supervised_step(self, td: TensorDict) -> float:
         """1. theta <- theta - beta_1 grad 1/2 |a_A(s) - a_S|^2."""

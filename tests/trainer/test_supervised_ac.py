@@ -176,3 +176,48 @@ def test_the_numpy_normaliser_equals_its_torch_expressions_bit_for_bit() -> None
         ref.update(rows[:1])
         assert all(torch.equal(a, b) for a, b in zip(ours.buffers(), ref.buffers(), strict=True))
     assert ours.count.item() == 300
+
+
+def test_the_next_states_action_is_the_bidders_own_computation() -> None:
+    """What the trainer sends a strict bidder (``next_actor_mean``, inside
+    ``policy_ready``) equals what the bidder computes from the published weights for that
+    state (``actor_mean`` of a copy of the policy), bit for bit, update after update."""
+    from trainer.supervised_ac import transition_tensors
+    from trainer.weights import PolicyHolder, encode_weights
+    from gateway.messages import Transition
+
+    ac = SupervisedAC(CFG, seed=4)
+    holder = PolicyHolder(CFG, "battery")
+    gen = torch.Generator().manual_seed(9)
+    scale = torch.tensor([30.0, 30.0, 100.0, 5.0, 300.0], dtype=torch.float64)
+    for i in range(120):
+        obs, nxt = (S.double() + torch.randn(2, 5, generator=gen, dtype=torch.float64) * scale)
+        msg = Transition(agent_id="battery", epoch="e", interval_id=i,
+                         observation=tuple(obs.tolist()),
+                         supervisor_action=tuple(torch.randn(2, generator=gen).tolist()),
+                         actor_action=tuple(torch.randn(2, generator=gen).tolist()),
+                         applied_action=(0.0, 0.0), k=0.5, shield_fired=False,
+                         violations_before_shield=(), penalty_aud=0.0, revenue_aud=1.0,
+                         reward=float(torch.randn(1, generator=gen)), next_observation=
+                         tuple(nxt.tolist()), policy_version=i)
+        sent = []
+        ac.learn_tensors(*transition_tensors(msg),
+                         policy_ready=lambda: sent.append(ac.next_actor_mean()))
+        holder.load(encode_weights(ac, "battery", "e"))
+        assert torch.equal(sent[0], holder.actor_mean(torch.as_tensor(nxt.numpy())))
+        assert torch.equal(sent[0], ac.actor_mean(nxt))
+    with pytest.raises(RuntimeError, match="inside learn_tensors"):
+        ac.next_actor_mean()
+
+
+def test_a_transition_of_other_sizes_is_refused_with_them() -> None:
+    from trainer.supervised_ac import transition_tensors
+    from gateway.messages import Transition
+
+    msg = Transition(agent_id="battery", epoch="e", interval_id=1, observation=(1.0, 2.0, 3.0),
+                     supervisor_action=(0.0, 0.0), actor_action=(0.0, 0.0),
+                     applied_action=(0.0, 0.0), k=0.5, shield_fired=False,
+                     violations_before_shield=(), penalty_aud=0.0, revenue_aud=1.0, reward=0.1,
+                     next_observation=(1.0, 2.0, 3.0, 4.0, 5.0), policy_version=1)
+    with pytest.raises(ValueError, match=r"of \(3, 2, 2, 5\) values, not \(5, 2, 2, 5\)"):
+        transition_tensors(msg)

@@ -1,0 +1,80 @@
+"""The trainer node on a real Zenoh session (loopback, in this process): what it does with
+each transition it is given, good and bad, and what it sends back."""
+
+from __future__ import annotations
+
+import queue
+import threading
+
+import msgspec
+import torch
+
+from gateway.keys import Keys
+from gateway.messages import PolicyAction, PolicyWeights, Transition, decode, encode
+from gateway.session import QOS, ZenohConfig, free_tcp_port, open_session
+from tests.services.helpers import drain, wait_for
+from trainer.service import TrainerService
+from trainer.supervised_ac import SupervisedAC, transition_tensors
+
+KEYS = Keys()
+
+GOOD = Transition(agent_id="battery", epoch="e1", interval_id=7,
+                  observation=(72.0, 61.0, 300.0, 14.0, 1250.0), supervisor_action=(-0.5, 0.7),
+                  actor_action=(0.3, -0.2), applied_action=(0.3, -0.2), k=0.5,
+                  shield_fired=False, violations_before_shield=(), penalty_aud=0.0,
+                  revenue_aud=120.0, reward=0.12,
+                  next_observation=(80.0, 72.0, 450.0, 15.0, 1300.0), policy_version=0)
+
+
+def test_bad_transitions_are_counted_and_a_good_one_is_learned_and_answered(paper_config) -> None:
+    """Undecodable bytes and a transition of the wrong sizes are refused with their
+    reasons and the trainer goes on; the good transition is learned, and the trainer
+    sends the actor's mean for its next state (the numbers a learner that learned the
+    same transition computes) and then weights of that version."""
+    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    stop = threading.Event()
+    trainer = TrainerService(paper_config, zenoh=ZenohConfig(listen=(ep,)), stop=stop)
+    worker = threading.Thread(target=trainer.run, daemon=True)
+    worker.start()
+    got: queue.Queue = queue.Queue()
+    try:
+        with open_session(ZenohConfig(connect=(ep,))) as session:
+            session.declare_subscriber(KEYS.action("battery"),
+                                       lambda s: got.put(("action", s.payload.to_bytes())))
+            session.declare_subscriber(KEYS.policy("battery"),
+                                       lambda s: got.put(("policy", s.payload.to_bytes())))
+            alive = session.liveliness().declare_subscriber(
+                KEYS.alive("trainer", "battery"), lambda s: got.put(("alive", b"")),
+                history=True)
+            wait_for(lambda: any(kind == "alive" for kind, _ in list(got.queue)), 30,
+                     "the trainer's liveliness token")
+            pub = session.declare_publisher(KEYS.transition("battery"),
+                                            **QOS["transition"].publisher_kwargs())
+            pub.put(b"{not json")
+            pub.put(encode(msgspec.structs.replace(GOOD, interval_id=6, observation=(1.0,))))
+            pub.put(encode(GOOD))
+            wait_for(lambda: trainer.stats.learned == 1, 30, "the good transition learned")
+            messages = []
+            wait_for(lambda: (messages.extend(drain(got)) or
+                              any(k == "policy" and decode(p, PolicyWeights).version == 1
+                                  for k, p in messages)), 30, "weights of version 1")
+            alive.undeclare()
+    finally:
+        stop.set()
+        worker.join(30)
+    assert not worker.is_alive()
+    assert trainer.stats.rejected == {"decode": 1, "shape": 1}, trainer.stats.rejected
+    actions = [decode(p, PolicyAction) for k, p in messages if k == "action"]
+    assert len(actions) == 1
+    a = actions[0]
+    assert (a.agent_id, a.epoch, a.interval_id, a.version, a.observation) == \
+        ("battery", "e1", 8, 1, GOOD.next_observation)
+    ref = SupervisedAC(paper_config.supervised_ac, seed=paper_config.seed)
+    ref.learn_tensors(*transition_tensors(GOOD))
+    expected = ref.actor_mean(torch.tensor(GOOD.next_observation, dtype=torch.float64))
+    assert a.actor_mean == tuple(expected.tolist())
+    # The action went out before the weights of its version.
+    order = [k for k, p in messages if k == "action" or
+             (k == "policy" and decode(p, PolicyWeights).version == 1)]
+    assert order == ["action", "policy"]
+
