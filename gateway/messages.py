@@ -28,6 +28,8 @@ __all__ = [
     "MAX_TEXT_CHARS",
     "MAX_VERSION",
     "SCHEMA_VERSION",
+    "RECAP_EVERY_S",
+    "RECAP_MOST",
     "SEQUENCE_PER_INTERVAL",
     "BandBid",
     "Bid",
@@ -42,6 +44,7 @@ __all__ = [
     "MessageError",
     "PolicyAction",
     "PolicyWeights",
+    "RecapBatch",
     "ResponseCurve",
     "Telemetry",
     "TrainingMetrics",
@@ -413,6 +416,29 @@ class IntervalRecap(_Message):
     telemetry: Telemetry
 
 
+class RecapBatch(_Message):
+    """The intervals a market cleared since its last batch, for watchers (the live view):
+    each one's IntervalRecap and Clearing, and the last one's MeritOrder (a watcher draws
+    the latest stack; a real feed has none).
+
+    One message, and one wake-up of each watcher, per batch (at most every
+    ``RECAP_EVERY_S`` of wall time; at once when intervals are further apart, as in real
+    time; and at the end of a run), where one interval's three messages travelled each
+    on its own: at hundreds of intervals a second they were most of what a watcher cost
+    the loop."""
+
+    recaps: tuple[IntervalRecap, ...]
+    clearings: tuple[Clearing, ...] = ()
+    """The recapped intervals' Clearing (a feed's interval with no report has none)."""
+    merit_order: MeritOrder | None = None
+
+
+RECAP_EVERY_S = 0.05
+"""How long a market gathers recaps before sending a batch (seconds of wall time)."""
+RECAP_MOST = 64
+"""A batch holds at most this many intervals."""
+
+
 class ErrorReport(_Message):
     """An input that was rejected, with its reason (published on an error key)."""
 
@@ -440,6 +466,7 @@ MAX_PAYLOAD_BYTES: dict[type, int] = {
     MeritOrder: 4 * 1024 * 1024,  # a history market's fleet has thousands of steps
     PolicyWeights: 64 * 1024 * 1024,
     IntervalRecap: 512 * 1024,  # a market state with its forecasts, and the rest
+    RecapBatch: 64 * 1024 * 1024,  # RECAP_MOST recaps and a merit order
 }
 """The largest payload of each type a receiver decodes (larger ones are shed unread:
 :func:`too_large`); a type not named here: :data:`DEFAULT_MAX_PAYLOAD_BYTES`."""
@@ -491,13 +518,26 @@ def _check_values(msg: msgspec.Struct, where: str = "") -> None:
         elif isinstance(value, tuple):
             if value and isinstance(value[0], float) and not all(map(math.isfinite, value)):
                 raise MessageError(f"{field} holds a value that is not finite")
+            if value and isinstance(value[0], msgspec.Struct):  # (a batch's messages)
+                for i, item in enumerate(value):
+                    _check_values(item, f"{field}[{i}].")
         elif isinstance(value, msgspec.Struct):
             _check_values(value, f"{field}.")
 
 
 def _check_ranges(msg: _Message) -> None:
     """What each type's fields may be beyond finite: one place per message type."""
-    if isinstance(msg, IntervalRecap):  # each part by its own rules
+    if isinstance(msg, RecapBatch):
+        if len(msg.recaps) > RECAP_MOST or len(msg.clearings) > RECAP_MOST:
+            raise MessageError(f"{len(msg.recaps)} recaps and {len(msg.clearings)} "
+                               f"clearings, more than the {RECAP_MOST} a batch may hold")
+        for part in (*msg.recaps, *msg.clearings,
+                     *((msg.merit_order,) if msg.merit_order is not None else ())):
+            if part.schema_version != SCHEMA_VERSION:
+                raise MessageError(f"{type(part).__name__} schema_version "
+                                   f"{part.schema_version}, this build speaks {SCHEMA_VERSION}")
+            _check_ranges(part)
+    elif isinstance(msg, IntervalRecap):  # each part by its own rules
         for part in (msg.state, msg.bid, msg.dispatch, msg.telemetry):
             if part is not None:
                 if part.schema_version != SCHEMA_VERSION:

@@ -342,7 +342,7 @@ class FeedService(EmulatorService):
                     t = interval_id(it.interval_end)
                     fc.observe(t, it.price_aud_per_mwh, it.demand_mw)
                     self.summary.observed_only += 1
-                    self._clearing(pubs, it, t, None)
+                    self._recaps.add(None, self._clearing(pubs, it, t, None))
                     last = it.interval_end
                     next_t = t + 1
                     continue
@@ -392,7 +392,7 @@ class FeedService(EmulatorService):
                         interval_id=t, dispatched_power_mw=0.0, clearing_price_aud_per_mwh=0.0,
                         revenue_aud=0.0, accepted=False, reason=reason)
                     self._publish(pubs["dispatch"], k.dispatch(agent), gap)
-                    self._publish_recap(pubs, st, bid, gap, telemetry(t))
+                    self._publish_recap(st, bid, gap, telemetry(t))
                     self._error(session, "gap", f"interval {t} ({end}) {reason}", t)
                     if ready:
                         next_t = interval_id(ready[0].interval_end)
@@ -411,7 +411,7 @@ class FeedService(EmulatorService):
                 self.summary.cleared += res.dispatched_power_mw != 0.0
                 self.summary.intervals += 1
                 fc.observe(t, it.price_aud_per_mwh, it.demand_mw)
-                self._clearing(pubs, it, t, bid_ms)
+                clearing = self._clearing(pubs, it, t, bid_ms)
                 reason = "no bid" if bid is None else "abstained" if bid.abstain else \
                     rejected or res.reason
                 settled = Dispatch(
@@ -423,7 +423,7 @@ class FeedService(EmulatorService):
                     shadow_dispatched_mw=other.dispatched_power_mw if other else None,
                     shadow_revenue_aud=other.revenue_aud if other else None)
                 self._publish(pubs["dispatch"], k.dispatch(agent), settled)
-                self._publish_recap(pubs, st, bid, settled, telemetry(t))
+                self._publish_recap(st, bid, settled, telemetry(t), clearing)
                 writer.writerow({
                     "interval_id": t, "interval_end": it.interval_end.isoformat(),
                     "price_aud_per_mwh": it.price_aud_per_mwh, "demand_mw": it.demand_mw,
@@ -451,6 +451,7 @@ class FeedService(EmulatorService):
                     if pause > 0:
                         self.stop.wait(pause)
             self._publish(pubs["telemetry"], k.telemetry(agent), telemetry(next_t - 1))
+            self._recaps.flush()
             status("finished" if not self.stop.is_set() else "failed")
             self.gate.drain_late(session, next_t)
             self._leave(declared)
@@ -492,13 +493,15 @@ class FeedService(EmulatorService):
         start = end - self.step
         return (start.hour * 60 + start.minute) // self.resolution_min
 
-    def _clearing(self, pubs, it: FeedInterval, t: int, bid_ms: float | None) -> None:
+    def _clearing(self, pubs, it: FeedInterval, t: int, bid_ms: float | None) -> Clearing:
         k = self.keys
-        self._publish(pubs["clearing"], k.clearing, Clearing(
+        clearing = Clearing(
             market_id=k.market_id, epoch=self.epoch, interval_id=t,
             interval_end=it.interval_end.isoformat(),
             clearing_price_aud_per_mwh=it.price_aud_per_mwh, demand_mw=it.demand_mw,
-            dispatched_total_mw=it.demand_mw, unserved_mw=0.0, state_to_bid_ms=bid_ms))
+            dispatched_total_mw=it.demand_mw, unserved_mw=0.0, state_to_bid_ms=bid_ms)
+        self._publish(pubs["clearing"], k.clearing, clearing)
+        return clearing
 
     def _settle(self, plant: BatteryPlant, it: FeedInterval, offer: Bid | None):
         floor, cap = self._limits(it.interval_end)

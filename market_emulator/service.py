@@ -25,6 +25,7 @@ the interval's Dispatch goes out), and resumes a run from it.
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 import uuid
@@ -46,6 +47,8 @@ from foundation.records import (
 )
 from gateway.keys import Keys
 from gateway.messages import (
+    RECAP_EVERY_S,
+    RECAP_MOST,
     Bid,
     Clearing,
     Dispatch,
@@ -53,6 +56,7 @@ from gateway.messages import (
     MarketState,
     MarketStatus,
     MeritOrder,
+    RecapBatch,
     Telemetry,
     encode,
 )
@@ -61,9 +65,52 @@ from market_emulator.env import MarketEnv
 from market_emulator.gate import BidGate
 from market_emulator.scenario import Scenario, build_scenario
 
-__all__ = ["EmulatorResult", "EmulatorService", "new_epoch"]
+__all__ = ["EmulatorResult", "EmulatorService", "RecapBatcher", "new_epoch"]
 
 log = logging.getLogger(__name__)
+
+class RecapBatcher:
+    """A market's recaps for watchers, gathered into :class:`RecapBatch` messages: a
+    batch goes out once ``every_s`` have passed since the last one (so the first interval,
+    and every interval of a slow clock, at once), when it holds ``most``, and on
+    :meth:`flush` (the end of a run)."""
+
+    def __init__(self, pub, now: Callable[[], float], every_s: float = RECAP_EVERY_S,
+                 most: int = RECAP_MOST):
+        self.pub = pub
+        self.now = now
+        self.every_s = every_s
+        self.most = most
+        self.sent = 0
+        """Batches sent."""
+        self._recaps: list[IntervalRecap] = []
+        self._clearings: list[Clearing] = []
+        self._merit: MeritOrder | None = None
+        self._sent_at = -math.inf
+
+    def add(self, recap: IntervalRecap | None, clearing: Clearing | None = None,
+            merit_order: MeritOrder | None = None) -> None:
+        """An interval's recap, Clearing and MeritOrder (a feed's observed-only first
+        interval has a Clearing alone)."""
+        if recap is not None:
+            self._recaps.append(recap)
+        if clearing is not None:
+            self._clearings.append(clearing)
+        if merit_order is not None:
+            self._merit = merit_order
+        if max(len(self._recaps), len(self._clearings)) >= self.most or \
+                self.now() - self._sent_at >= self.every_s:
+            self.flush()
+
+    def flush(self) -> None:
+        if self._recaps or self._clearings:
+            self.pub.put(encode(RecapBatch(recaps=tuple(self._recaps),
+                                           clearings=tuple(self._clearings),
+                                           merit_order=self._merit)))
+            self.sent += 1
+        self._recaps, self._clearings, self._merit = [], [], None
+        self._sent_at = self.now()
+
 
 MAX_RX_BYTES = 64 * 1024
 """The largest message the market's Zenoh session reassembles (its inputs are bids)."""
@@ -136,6 +183,7 @@ class EmulatorService:
             ("state", k.state), ("status", k.status), ("clearing", k.clearing),
             ("dispatch", k.dispatch(agent)), ("telemetry", k.telemetry(agent)))}
         pubs["recap"] = session.declare_publisher(k.recap, **QOS["view"].publisher_kwargs())
+        self._recaps = RecapBatcher(pubs["recap"], self._now)
         subs = [session.declare_subscriber(k.bids, self.gate.on_bid),
                 session.liveliness().declare_subscriber(k.alive_all("bidder"), self.gate.on_alive,
                                                         history=True)]
@@ -157,16 +205,18 @@ class EmulatorService:
 
     def _publish_clearing(self, pubs: dict, t: int, interval_end: str, outcome,
                           battery: Bid | None, bid_ms: float | None,
-                          scenario: Scenario) -> None:
-        """Interval ``t``'s Clearing and MeritOrder (market-wide, for the view and others)."""
+                          scenario: Scenario) -> tuple[Clearing, MeritOrder]:
+        """Interval ``t``'s Clearing and MeritOrder (market-wide, for the view and others),
+        returned for the interval's recap."""
         k, c = self.keys, outcome.clearing
-        self._publish(pubs["clearing"], k.clearing, Clearing(
+        clearing = Clearing(
             market_id=k.market_id, epoch=self.epoch, interval_id=t, interval_end=interval_end,
             clearing_price_aud_per_mwh=c.price_aud_per_mwh, demand_mw=outcome.demand_mw,
             dispatched_total_mw=float(c.offer_dispatch_mw.sum()) + max(c.battery_dispatch_mw, 0.0),
-            unserved_mw=c.unserved_mw, state_to_bid_ms=bid_ms))
+            unserved_mw=c.unserved_mw, state_to_bid_ms=bid_ms)
+        self._publish(pubs["clearing"], k.clearing, clearing)
         offer_prices, offer_mws = scenario.stack(t)
-        self._publish(pubs["merit_order"], k.merit_order, MeritOrder(
+        merit = MeritOrder(
             market_id=k.market_id, epoch=self.epoch, interval_id=t, interval_end=interval_end,
             offer_price_aud_per_mwh=tuple(np.asarray(offer_prices, float).tolist()),
             offer_mw=tuple(np.asarray(offer_mws, float).tolist()),
@@ -175,15 +225,18 @@ class EmulatorService:
             clearing_price_aud_per_mwh=c.price_aud_per_mwh,
             battery_price_aud_per_mwh=battery.price_aud_per_mwh if battery else None,
             battery_power_mw=battery.power_mw if battery else 0.0,
-            battery_dispatched_mw=c.battery_dispatch_mw))
+            battery_dispatched_mw=c.battery_dispatch_mw)
+        self._publish(pubs["merit_order"], k.merit_order, merit)
+        return clearing, merit
 
-    @staticmethod
-    def _publish_recap(pubs: dict, state: MarketState, bid: Bid | None, dispatch: Dispatch,
-                       telemetry_after: Telemetry) -> None:
-        """A recorded interval's IntervalRecap, for watchers (best effort, not kept for
-        queries): the emulator's and the feed's."""
-        pubs["recap"].put(encode(IntervalRecap(state=state, bid=bid, dispatch=dispatch,
-                                               telemetry=telemetry_after)))
+    def _publish_recap(self, state: MarketState, bid: Bid | None, dispatch: Dispatch,
+                       telemetry_after: Telemetry, clearing: Clearing | None = None,
+                       merit_order: MeritOrder | None = None) -> None:
+        """A recorded interval's IntervalRecap (with its Clearing and MeritOrder), for
+        watchers, into the next RecapBatch (best effort, not kept for queries): the
+        emulator's and the feed's."""
+        self._recaps.add(IntervalRecap(state=state, bid=bid, dispatch=dispatch,
+                                       telemetry=telemetry_after), clearing, merit_order)
 
     def run(self) -> EmulatorResult:
         cfg = self.config
@@ -286,11 +339,11 @@ class EmulatorService:
                     shadow_dispatched_mw=shadow[0] if shadow else None,
                     shadow_revenue_aud=shadow[1] if shadow else None)
                 self._publish(pubs["dispatch"], k.dispatch(agent), dispatch)
-                self._publish_clearing(pubs, t, records[-1].interval_end, outcome,
-                                       offer if outcome.bid is not None else None, bid_ms,
-                                       scenario)
-                self._publish_recap(pubs, state, bid, dispatch, msgspec.structs.replace(
-                    env.telemetry(), epoch=self.epoch))
+                clearing, merit = self._publish_clearing(
+                    pubs, t, records[-1].interval_end, outcome,
+                    offer if outcome.bid is not None else None, bid_ms, scenario)
+                self._publish_recap(state, bid, dispatch, msgspec.structs.replace(
+                    env.telemetry(), epoch=self.epoch), clearing, merit)
                 if not lockstep and not env.done:  # real time: wait for the next window
                     pause = t0 + (len(records) - resumed) * window_s - self._now()
                     if pause > 0:
@@ -304,6 +357,7 @@ class EmulatorService:
             loop_s = self._now() - t0
             self._publish(pubs["telemetry"], k.telemetry(agent),
                           msgspec.structs.replace(env.telemetry(), epoch=self.epoch))
+            self._recaps.flush()  # (before the status: a watcher then has every interval)
             status("finished" if complete else "failed")
             # Bids that arrived after the last gate are counted too.
             self.gate.drain_late(session, env.interval_id)

@@ -7,9 +7,10 @@ without either.
 
 Entity paths mirror the Zenoh keys: the field ``clearing_price_aud_per_mwh`` of the
 message on ``pm/market/emulated/clearing`` is the entity
-``pm/market/emulated/clearing/clearing_price_aud_per_mwh``. A market's recap of an
-interval (``.../recap``: its state, bid, dispatch and telemetry) is drawn under those four
-messages' own keys, as if each had come on its key. Derived series live under the
+``pm/market/emulated/clearing/clearing_price_aud_per_mwh``. A market's recaps
+(``.../recap``: batches of intervals, each its state, bid, dispatch, telemetry and
+clearing, and the last one's merit order) are drawn under those messages' own keys, as if
+each had come on its key. Derived series live under the
 key they are derived from (``.../dispatch/<agent>/cumulative_revenue_aud/<label>``).
 Every row is placed on two timelines: the market interval (``interval``, a sequence) and
 NEM time (``nem_time``: the interval's end on the NEM's clock, UTC+10 all year). Rerun
@@ -40,7 +41,7 @@ from gateway.messages import (
     Clearing,
     Dispatch,
     ErrorReport,
-    IntervalRecap,
+    RecapBatch,
     MarketState,
     MarketStatus,
     MeritOrder,
@@ -140,8 +141,8 @@ class ViewModel:
     ``label`` names the running controller in the cumulative-revenue series."""
 
     # Streams the market publishes once per interval: a hole in their interval ids is a
-    # sample the view lost.
-    _PER_INTERVAL = ("state", "clearing", "dispatch", "telemetry", "merit_order")
+    # sample the view lost. (The merit order comes as the last of each recap batch.)
+    _PER_INTERVAL = ("state", "clearing", "dispatch", "telemetry")
 
     def __init__(self, keys: Keys, *, agent_id: str = "battery", label: str = "running") -> None:
         self.keys = keys
@@ -175,13 +176,8 @@ class ViewModel:
         self.stats.samples += 1
         kind = self._kind(key)
         try:
-            if kind == "recap":  # one interval's four messages, drawn as on their keys
-                r = decode(payload, IntervalRecap)
-                self._state(self.keys.state, r.state)
-                if r.bid is not None:
-                    self._bid(self.keys.bid(r.bid.agent_id), r.bid)
-                self._dispatch(self.keys.dispatch(r.dispatch.agent_id), r.dispatch)
-                self._telemetry(self.keys.telemetry(r.telemetry.agent_id), r.telemetry)
+            if kind == "recap":  # intervals' messages, drawn as on their own keys
+                self._recaps(decode(payload, RecapBatch))
             elif kind == "state":
                 self._state(key, decode(payload, MarketState))
             elif kind == "clearing":
@@ -209,6 +205,19 @@ class ViewModel:
         except ValueError as exc:  # MessageError, or a field that does not parse (a time)
             self.stats.rejected[kind] += 1
             log.debug("view: %s rejected: %s", key, exc)
+
+    def _recaps(self, batch: RecapBatch) -> None:
+        k = self.keys
+        for r in batch.recaps:
+            self._state(k.state, r.state)
+            if r.bid is not None:
+                self._bid(k.bid(r.bid.agent_id), r.bid)
+            self._dispatch(k.dispatch(r.dispatch.agent_id), r.dispatch)
+            self._telemetry(k.telemetry(r.telemetry.agent_id), r.telemetry)
+        for c in batch.clearings:
+            self._clearing(k.clearing, c)
+        if batch.merit_order is not None:
+            self._merit(k.merit_order, batch.merit_order)
 
     def alive(self, key: str, up: bool) -> None:
         """A liveliness token appeared (``up``) or went away: the state of its service

@@ -1,10 +1,13 @@
 """The live-view process (``pricemaker view``): gateway keys in, Rerun out.
 
-Inputs (subscriptions, read-only): ``recap`` (each interval's state, bid, dispatch and
-telemetry, :class:`gateway.messages.IntervalRecap`), ``status``, ``clearing``,
-``merit_order``, ``error/*`` of the market; ``agent/*/metrics``, ``agent/*/policy``,
-``agent/*/response``; liveliness ``alive/**``. Not the keys the loop waits on (state,
-bids, dispatch, telemetry): a subscriber of those would be on the loop's critical path.
+Inputs (subscriptions, read-only): ``recap`` (batches of intervals, each its state, bid,
+dispatch, telemetry and clearing, and the last one's merit order,
+:class:`gateway.messages.RecapBatch`), ``status``, ``error/*`` of the market;
+``agent/*/metrics``, ``agent/*/policy``, ``agent/*/response``; liveliness ``alive/**``.
+Not the keys the loop waits on (state, bids, dispatch, telemetry): a subscriber of those
+would be on the loop's critical path; nor the market's clearing and merit order, which
+the batches carry (one message and one wake-up per twentieth of a second, not three per
+interval).
 Outputs: one Rerun recording (see :mod:`viewer.sink` for where it goes). Publishes
 nothing.
 
@@ -82,13 +85,14 @@ class ViewService:
         self.summary = ViewSummary(target=" ".join(target.words()))
 
     def _keys(self) -> list[str]:
-        # The market's recap of each interval (its state, bid, dispatch and telemetry),
-        # not those keys themselves: each subscriber of a key the loop waits on is one
-        # more copy of every such message on its critical path (the view cost the MPC
-        # loop 22 % that way, 0-7 % on the recap and the keys only it reads).
+        # The market's recaps of the intervals (their state, bid, dispatch, telemetry and
+        # clearing, in batches), not those keys themselves: each subscriber of a key the
+        # loop waits on is one more copy of every such message on its critical path (the
+        # view cost the MPC loop 22 % that way, 5-13 % with an interval's three messages
+        # each on its own key).
         k, p = self.keys, self.keys.prefix
         m = f"{p}/market/{k.market_id}"
-        return [k.recap, k.status, k.clearing, k.merit_order, f"{m}/error/*",
+        return [k.recap, k.status, f"{m}/error/*",
                 f"{p}/agent/*/metrics", f"{p}/agent/*/policy", f"{p}/agent/*/response"]
 
     def run(self) -> ViewSummary:

@@ -19,7 +19,9 @@ from gateway.messages import (
     MarketState,
     MarketStatus,
     MessageError,
+    IntervalRecap,
     PolicyAction,
+    RecapBatch,
     Telemetry,
     decode,
     encode,
@@ -152,3 +154,23 @@ def test_a_policy_action_no_trainer_could_send_is_refused(fields, match) -> None
     good = next(m for m in EXAMPLES if isinstance(m, PolicyAction))
     with pytest.raises(MessageError, match=match):
         decode(encode(msgspec.structs.replace(good, **fields)), PolicyAction)
+
+
+def test_a_recap_batch_is_checked_inside() -> None:
+    """The messages a batch carries are held to their own rules: a non-finite number
+    deep in one recap's state, or more recaps than a batch may hold, is refused."""
+    import msgspec
+
+    from gateway.messages import RECAP_MOST
+
+    d = next(m for m in EXAMPLES if isinstance(m, Dispatch))
+    t = next(m for m in EXAMPLES if isinstance(m, Telemetry))
+    recap = IntervalRecap(state=STATE, bid=None, dispatch=d, telemetry=t)
+    good = RecapBatch(recaps=(recap, recap))
+    assert decode(encode(good), RecapBatch) == good
+    inf = encode(good).replace(b"-30.25", b"1e999", 1)
+    with pytest.raises(MessageError, match=r"recaps\[0\]\.state\.price_forecast_aud_per_mwh"):
+        decode(inf, RecapBatch)
+    with pytest.raises(MessageError, match=f"more than the {RECAP_MOST}"):
+        decode(encode(msgspec.structs.replace(good, recaps=(recap,) * (RECAP_MOST + 1))),
+               RecapBatch)

@@ -10,7 +10,7 @@ import threading
 import pytest
 
 from gateway.keys import Keys
-from gateway.messages import Bid, MarketState, decode, encode
+from gateway.messages import Bid, MarketState, RecapBatch, decode, encode
 from gateway.session import QOS, SessionError, ZenohConfig, free_tcp_port, open_session
 from tests.conftest import REPO
 from tests.services.helpers import simulate_csv, start, wait_for, write_config
@@ -152,7 +152,8 @@ def test_the_learned_loop_and_the_view_keys_pass_the_router(acl_router, tmp_path
     with open_session(_client(acl_router, "viewer")) as session:
         seen: queue.Queue = queue.Queue()
         for key in (KEYS.recap, KEYS.merit_order):
-            session.declare_subscriber(key, lambda s: seen.put(str(s.key_expr)))
+            session.declare_subscriber(key, lambda s: seen.put((str(s.key_expr),
+                                                                s.payload.to_bytes())))
         emu = start("emulator", tmp_path, "emulator", "--config", str(cfg), "--out",
                     str(tmp_path / "out"), "--no-figures", "--controller", "supervised_ac",
                     *client, *user("emulator"))
@@ -169,7 +170,10 @@ def test_the_learned_loop_and_the_view_keys_pass_the_router(acl_router, tmp_path
     out = bidder.output()
     assert "48 transitions sent (48 acknowledged" in out, out
     assert int(re.search(r"(\d+) acts on the trainer's action", out).group(1)) > 0, out
-    # (watchers' keys may drop under load, by their QoS; here nearly all of the 49 arrive)
-    assert keys.count(KEYS.recap) > 40 and keys.count(KEYS.merit_order) > 40, keys[-3:]
+    recapped = [r.state.interval_id for key, p in keys if key == KEYS.recap
+                for r in decode(p, RecapBatch).recaps]
+    assert recapped == list(range(49))
+    # (a watchers' key may drop under load, by its QoS; here nearly all of the 49 arrive)
+    assert sum(key == KEYS.merit_order for key, _ in keys) > 40
     assert (tmp_path / "out" / "intervals.csv").read_text() == \
         simulate_csv_controller(cfg, tmp_path / "sim", "supervised_ac")

@@ -238,12 +238,23 @@ def test_the_learners_model_and_trust_become_series_and_a_curve():
     assert snap is not None and snap.curve == curve and m.take_curve() is None
 
 
-def test_a_recap_draws_what_its_four_messages_draw_on_their_keys():
-    """The view reads the market's recap of each interval instead of the loop's keys:
-    every row must be the one the state, bid, dispatch and telemetry would have made."""
+def test_a_recap_batch_draws_what_its_messages_draw_on_their_keys():
+    """The view reads the market's batches of recaps instead of the loop's keys and the
+    clearing: every row must be the one each interval's state, bid, dispatch, telemetry
+    and clearing would have made on its key, and the batch's merit order the stack's."""
     import msgspec
 
-    from gateway.messages import Bid, BidInfo, Dispatch, IntervalRecap, MarketState, decode
+    from gateway.messages import (
+        Bid,
+        BidInfo,
+        Clearing,
+        Dispatch,
+        IntervalRecap,
+        MarketState,
+        MeritOrder,
+        RecapBatch,
+        decode,
+    )
 
     def parts(t: int):
         tel = Telemetry(agent_id="battery", interval_id=t, soe_mwh=50.0 + t, soe_min_mwh=0.0,
@@ -253,26 +264,38 @@ def test_a_recap_draws_what_its_four_messages_draw_on_their_keys():
                   info=BidInfo(supervisor_bid_power_mw=-10.0, k=0.5, policy_version=t,
                                shield_fired=t == 1))
         return (decode(state(t), MarketState), bid, decode(dispatch(t, 100.0 * t), Dispatch),
-                tel)
+                tel, decode(clearing(t, 70.0 + t), Clearing))
 
+    merit = MeritOrder(market_id="emulated", epoch="e1", interval_id=2, interval_end=end(2),
+                       offer_price_aud_per_mwh=(30.0, 90.0), offer_mw=(800.0, 900.0),
+                       offer_dispatched_mw=(800.0, 700.0), demand_mw=1500.0,
+                       clearing_price_aud_per_mwh=90.0)
     direct = ViewModel(K, label="mpc")
     via_recap = ViewModel(K, label="mpc")
+    recaps, clearings = [], []
     for t in range(3):
-        st, bid, d, tel = parts(t)
+        st, bid, d, tel, c = parts(t)
         for key, msg in ((K.state, st), (K.bid("battery"), bid), (K.dispatch("battery"), d),
-                         (K.telemetry("battery"), tel)):
+                         (K.telemetry("battery"), tel), (K.clearing, c)):
             direct.ingest(key, encode(msg))
-        via_recap.ingest(K.recap, encode(IntervalRecap(state=st, bid=bid, dispatch=d,
-                                                       telemetry=tel)))
-    a, _, _ = direct.take()
-    b, _, _ = via_recap.take()
+        recaps.append(IntervalRecap(state=st, bid=bid, dispatch=d, telemetry=tel))
+        clearings.append(c)
+    direct.ingest(K.merit_order, encode(merit))
+    via_recap.ingest(K.recap, encode(RecapBatch(recaps=tuple(recaps), clearings=tuple(clearings),
+                                                merit_order=merit)))
+    a, _, snap_a = direct.take()
+    b, _, snap_b = via_recap.take()
     assert a.keys() == b.keys() and all(a[p] == b[p] for p in a)
+    assert snap_a == snap_b and snap_b is not None and snap_b.order == merit
     assert f"{M}/bid/battery/shield_fired" in b and len(b[f"{M}/dispatch/battery/revenue_aud"]) == 3
-    # A recap without a bid (none counted) draws the rest; a malformed one is counted.
-    st, _, d, tel = parts(3)
-    via_recap.ingest(K.recap, encode(IntervalRecap(state=st, bid=None, dispatch=d, telemetry=tel)))
+    assert len(b[f"{M}/clearing/clearing_price_aud_per_mwh"]) == 3
+    assert via_recap.stats.samples == 1 and not via_recap.stats.missed
+    # A recap without a bid (none counted) draws the rest; a malformed batch is counted.
+    st, _, d, tel, _ = parts(3)
+    via_recap.ingest(K.recap, encode(RecapBatch(recaps=(IntervalRecap(
+        state=st, bid=None, dispatch=d, telemetry=tel),))))
     rows, _, _ = via_recap.take()
     assert f"{M}/bid/battery/power_mw" not in rows and f"{M}/dispatch/battery/revenue_aud" in rows
-    bad = msgspec.json.encode({"state": {}, "bid": None})
+    bad = msgspec.json.encode({"recaps": [{"state": {}, "bid": None}]})
     via_recap.ingest(K.recap, bad)
     assert via_recap.stats.rejected["recap"] == 1
