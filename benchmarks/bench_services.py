@@ -164,6 +164,8 @@ def bench_learning(config: Path) -> None:
         svc = s["service"]
         rss = {m.group(1): float(m.group(2)) for m in re.finditer(
             r"^(\w+): .*?peak RSS (\d+) MB", text, re.M)}
+        own = {m.group(1): float(m.group(2)) for m in re.finditer(
+            r"^(\w+): .*?peak RSS \d+ MB \((\d+) MB of it its own\)", text, re.M)}
         ups = re.search(r"(\d+) updates/s of learning", text)
         upd = re.search(r"update p50 ([\d.]+) ms", text)
         rate = svc["intervals_per_s"]
@@ -180,6 +182,10 @@ def bench_learning(config: Path) -> None:
         print(f"   peak RSS  : bidder {b:.0f} MB (target <= 400: {'met' if b <= 400 else 'NOT MET'}), "
               f"trainer {t:.0f} MB (target <= 500: {'met' if t <= 500 else 'NOT MET'}), "
               f"emulator {rss.get('emulator', float('nan')):.0f} MB")
+        print(f"   own memory: bidder {own.get('bidder', float('nan')):.0f} MB, trainer "
+              f"{own.get('trainer', float('nan')):.0f} MB, emulator "
+              f"{own.get('emulator', float('nan')):.0f} MB (anonymous, at exit: the rest of "
+              f"the peak RSS is shared library pages)")
 
 
 def bench_profiles(config: Path) -> None:

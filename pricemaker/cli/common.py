@@ -146,3 +146,18 @@ def peak_rss_mb() -> float:
     import resource
 
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # KiB on Linux
+
+
+def memory_line() -> str:
+    """``peak RSS N MB (M MB of it this process's own)``: the peak resident set counts
+    the pages of shared libraries the process maps (torch's alone are 80-180 MB, more
+    on a freshly installed environment, whose files sit in the page cache in larger
+    pieces); the anonymous memory it holds now is what it costs the machine by itself."""
+    line = f"peak RSS {peak_rss_mb():.0f} MB"
+    try:
+        with open("/proc/self/status") as f:
+            anon = next(int(w.split()[1]) for w in f if w.startswith("RssAnon:"))
+        line += f" ({anon / 1024.0:.0f} MB of it its own)"
+    except (OSError, StopIteration, ValueError, IndexError):
+        pass  # (not Linux)
+    return line

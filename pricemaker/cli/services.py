@@ -12,7 +12,7 @@ from pathlib import Path
 from pricemaker.cli.common import (
     add_network_args,
     add_rerun_args,
-    peak_rss_mb,
+    memory_line,
     service_config,
 )
 from pricemaker.processes import install_stop_handlers
@@ -137,7 +137,7 @@ def emulator_command(args: argparse.Namespace) -> int:
     svc = s["service"]
     print(f"emulator: {s['intervals']} intervals, revenue {s['revenue_per_day_aud']:.2f} $/day, "
           f"{svc['bids_rejected_total']} bids rejected, {svc['intervals_without_bid']} "
-          f"intervals without a bid; peak RSS {peak_rss_mb():.0f} MB; outputs in "
+          f"intervals without a bid; {memory_line()}; outputs in "
           f"{Path(args.out).resolve()} (pid {os.getpid()})")
     if emulator.failure:
         print(f"pricemaker emulator: error: {emulator.failure}; what was cleared is in "
@@ -165,7 +165,7 @@ def bidder_command(args: argparse.Namespace) -> int:
               f"{np.percentile(ms, 99):.3f} ms" if ms.size else "")
     print(f"bidder: {stats.bids_sent} bids sent over {len(stats.epochs)} epoch(s); "
           f"market rejections {dict(stats.market_errors)}; bad input {dict(stats.bad_input)}"
-          f"{timing}; peak RSS {peak_rss_mb():.0f} MB")
+          f"{timing}; {memory_line()}")
     if args.controller in LEARNED_CONTROLLERS:
         print(f"bidder: {stats.transitions_sent} transitions sent ({stats.transitions_acked} "
               f"acknowledged, {stats.transitions_resent} resent); {stats.weights_loaded} weights "
@@ -198,7 +198,7 @@ def trainer_command(args: argparse.Namespace) -> int:
     print(f"trainer: {stats.learned} transitions learned, {stats.duplicates} duplicates, "
           f"rejected {dict(stats.rejected)}, resumed at {stats.resumed_version}{timing}; "
           f"{stats.learned / max(sum(stats.update_s), 1e-9):.0f} updates/s of learning; "
-          f"peak RSS {peak_rss_mb():.0f} MB")
+          f"{memory_line()}")
     return stop.exit_code if stop.is_set() else 0
 
 
@@ -226,7 +226,7 @@ def view_command(args: argparse.Namespace) -> int:
     s = svc.run()
     print(f"view: {args.label}, {s.samples} samples, {s.rows_sent} rows in {s.flushes} flushes "
           f"to {s.target}; missed {s.missed or 0}, rejected {s.rejected or 0}, "
-          f"Rerun errors {s.sink_errors}; peak RSS {peak_rss_mb():.0f} MB")
+          f"Rerun errors {s.sink_errors}; {memory_line()}")
     return stop.exit_code if stop.is_set() else 0
 
 
