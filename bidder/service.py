@@ -131,11 +131,15 @@ class _AwaitedPolicy:
 
     def actor_mean(self, observation):
         a = self._acting()
-        if a is not None and a.observation == tuple(observation.tolist()):
-            import torch  # (a learned bidder has it loaded: its weights are torch's)
+        if a is not None:
+            if a.observation == tuple(observation.tolist()):
+                import torch  # (a learned bidder has it loaded: its weights are torch's)
 
-            # float32 values sent as JSON floats: back to float32 exactly
-            return torch.tensor(a.actor_mean, dtype=torch.float32)
+                # float32 values sent as JSON floats: back to float32 exactly
+                return torch.tensor(a.actor_mean, dtype=torch.float32)
+            # (checked on arrival against the awaited state: this is not expected)
+            log.warning("interval %d: the trainer's action is for another observation: "
+                        "acting on weights version %d", a.interval_id, self._holder.version)
         return self._holder.actor_mean(observation)
 
 
