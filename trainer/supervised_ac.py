@@ -145,7 +145,7 @@ class SupervisedAC:
         [1, 1], [1, 1] bool): the trainer's path, with no TensorDict built per update.
         ``policy_ready`` is called once the policy is final (after step 3, the version
         counted): the critic's step 4 changes nothing a bidder acts on, so the trainer
-        publishes the weights before it.
+        sends the bidder its next action (:meth:`next_actor_mean`) before it.
 
         Plain tensors rather than TensorDict modules and autograd (the same arithmetic:
         the results equal theirs bit for bit, tested): those cost about 3.4 ms an update
