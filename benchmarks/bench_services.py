@@ -162,10 +162,12 @@ def bench_learning(config: Path) -> None:
         s, text, total = _run(config, "supervised_ac", out / "run", "--no-view")
         same = _same_as_simulate(config, "supervised_ac", out)
         svc = s["service"]
-        rss = {m.group(1): float(m.group(2)) for m in re.finditer(
-            r"^(\w+): .*?peak RSS (\d+) MB", text, re.M)}
-        own = {m.group(1): float(m.group(2)) for m in re.finditer(
-            r"^(\w+): .*?peak RSS \d+ MB \((\d+) MB of it its own\)", text, re.M)}
+        rss, own = {}, {}
+        for m in re.finditer(r"^(\w+): .*?peak RSS (\d+) MB(?: \((\d+) MB of it its own\))?",
+                             text, re.M):
+            rss[m.group(1)] = float(m.group(2))
+            if m.group(3):
+                own[m.group(1)] = float(m.group(3))
         ups = re.search(r"(\d+) updates/s of learning", text)
         upd = re.search(r"update p50 ([\d.]+) ms", text)
         rate = svc["intervals_per_s"]

@@ -8,7 +8,7 @@
 | ``<p>/market/<m>/clearing``           | Clearing      | emulator / feed  |
 | ``<p>/market/<m>/dispatch/<agent>``   | Dispatch      | emulator / feed  |
 | ``<p>/market/<m>/merit_order``        | MeritOrder    | emulator         |
-| ``<p>/market/<m>/recap``              | IntervalRecap | emulator / feed  |
+| ``<p>/market/<m>/recap``              | RecapBatch    | emulator / feed  |
 | ``<p>/asset/<agent>/telemetry``       | Telemetry     | plant            |
 | ``<p>/agent/<agent>/transition``      | Transition    | bidder           |
 | ``<p>/agent/<agent>/transition_ack``  | TransitionAck | trainer          |
@@ -86,7 +86,7 @@ class Keys:
 
     @property
     def recap(self) -> str:
-        """Each cleared interval for watchers (:class:`gateway.messages.IntervalRecap`)."""
+        """The cleared intervals for watchers, in batches (:class:`gateway.messages.RecapBatch`)."""
         return f"{self._m}/recap"
 
     def dispatch(self, agent_id: str) -> str:

@@ -531,19 +531,9 @@ def _check_ranges(msg: _Message) -> None:
         if len(msg.recaps) > RECAP_MOST or len(msg.clearings) > RECAP_MOST:
             raise MessageError(f"{len(msg.recaps)} recaps and {len(msg.clearings)} "
                                f"clearings, more than the {RECAP_MOST} a batch may hold")
-        for part in (*msg.recaps, *msg.clearings,
-                     *((msg.merit_order,) if msg.merit_order is not None else ())):
-            if part.schema_version != SCHEMA_VERSION:
-                raise MessageError(f"{type(part).__name__} schema_version "
-                                   f"{part.schema_version}, this build speaks {SCHEMA_VERSION}")
-            _check_ranges(part)
-    elif isinstance(msg, IntervalRecap):  # each part by its own rules
-        for part in (msg.state, msg.bid, msg.dispatch, msg.telemetry):
-            if part is not None:
-                if part.schema_version != SCHEMA_VERSION:
-                    raise MessageError(f"{type(part).__name__} schema_version "
-                                       f"{part.schema_version}, this build speaks {SCHEMA_VERSION}")
-                _check_ranges(part)
+        _check_parts((*msg.recaps, *msg.clearings, msg.merit_order))
+    elif isinstance(msg, IntervalRecap):
+        _check_parts((msg.state, msg.bid, msg.dispatch, msg.telemetry))
     elif isinstance(msg, Bid):
         if msg.interval_id < 0:
             raise MessageError(f"interval_id {msg.interval_id} is negative")
@@ -571,6 +561,17 @@ def _check_ranges(msg: _Message) -> None:
                 msg.price_floor_aud_per_mwh > msg.price_cap_aud_per_mwh:
             raise MessageError("market state is inconsistent (interval length or steps per "
                                "day not positive, or floor above cap)")
+
+
+def _check_parts(parts: tuple[_Message | None, ...]) -> None:
+    """The messages another carries, each by its own rules (None: an absent one)."""
+    for part in parts:
+        if part is None:
+            continue
+        if part.schema_version != SCHEMA_VERSION:
+            raise MessageError(f"{type(part).__name__} schema_version "
+                               f"{part.schema_version}, this build speaks {SCHEMA_VERSION}")
+        _check_ranges(part)
 
 
 def decode(payload: bytes | bytearray | memoryview, type_: type[M]) -> M:

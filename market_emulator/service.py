@@ -2,7 +2,7 @@
 
 Inputs:  ``<p>/market/<m>/bid/*`` (Bid), liveliness of ``<p>/alive/bidder/<m>/*``.
 Outputs: ``state``, ``status``, ``clearing``, ``dispatch/<agent>``, ``merit_order`` and
-         ``recap`` (IntervalRecap, for watchers) (market keys),
+         ``recap`` (RecapBatch, for watchers) (market keys),
          ``<p>/asset/<agent>/telemetry``, ``error/<agent>`` (rejections); queryables on
          ``state`` and ``telemetry`` answer the latest of each (a bidder that missed a
          sample, or just started, asks).
@@ -68,6 +68,7 @@ from market_emulator.scenario import Scenario, build_scenario
 __all__ = ["EmulatorResult", "EmulatorService", "RecapBatcher", "new_epoch"]
 
 log = logging.getLogger(__name__)
+
 
 class RecapBatcher:
     """A market's recaps for watchers, gathered into :class:`RecapBatch` messages: a
@@ -342,8 +343,10 @@ class EmulatorService:
                 clearing, merit = self._publish_clearing(
                     pubs, t, records[-1].interval_end, outcome,
                     offer if outcome.bid is not None else None, bid_ms, scenario)
-                self._publish_recap(state, bid, dispatch, msgspec.structs.replace(
-                    env.telemetry(), epoch=self.epoch), clearing, merit)
+                # (in lockstep the next gate's telemetry is the one after this interval)
+                after_tel = opened[2] if opened is not None else msgspec.structs.replace(
+                    env.telemetry(), epoch=self.epoch)
+                self._publish_recap(state, bid, dispatch, after_tel, clearing, merit)
                 if not lockstep and not env.done:  # real time: wait for the next window
                     pause = t0 + (len(records) - resumed) * window_s - self._now()
                     if pause > 0:

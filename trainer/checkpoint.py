@@ -12,21 +12,16 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
-from typing import TYPE_CHECKING, Union
 
 import msgspec
 import torch
 from safetensors import safe_open
 from safetensors.torch import save_file
 
+from trainer.learners import Learner
 from trainer.supervised_ac import SupervisedAC
 
-if TYPE_CHECKING:  # (torchrl's replay buffer: imported only by a residual trainer)
-    from trainer.residual import ResidualLearner
-
 __all__ = ["CheckpointError", "load_checkpoint", "save_checkpoint"]
-
-Learner = Union[SupervisedAC, "ResidualLearner"]  # (trainer.learners.Learner: the same)
 
 
 class CheckpointError(RuntimeError):
