@@ -253,17 +253,18 @@ def test_garbage_and_duplicates_have_no_effect(tmp_path) -> None:
         assert sent[kind] - last[kind] <= rejected.get(kind, 0) <= sent[kind], (kind, rejected)
     # Which interval a bid is early or late for depends on how far the garbage publisher
     # lags the market (under load, by several intervals): a bid for interval t + 3 can
-    # arrive when t + 3 is open (then its sequence number, 0, is stale) or closed. Their
-    # total is exact; a duplicate arrives after its bid's gate has closed. One more may go
-    # uncounted: a sample sent just before the last state reached us can lose the race with
-    # the bidder's last bid.
+    # arrive when t + 3 is open (then its sequence number, 0, cannot be t + 3's:
+    # sequence_out_of_range) or closed. Their total is exact; a duplicate arrives after its
+    # bid's gate has closed, or while it is open (then its sequence repeats the bidder's).
+    # One more may go uncounted: a sample sent just before the last state reached us can lose
+    # the race with the bidder's last bid.
     timing = ("future_interval", "past_interval", "after_gate_closure", "stale_sequence",
-              "repeated_sequence")
+              "repeated_sequence", "sequence_out_of_range")
     late = sum(rejected.get(kind, 0) for kind in timing)
     expected = sent["duplicate"] + sent["past_interval"] + sent["future_interval"]
     may_be_late = last["past_interval"] + last["future_interval"] + last["duplicate"]
     assert expected - may_be_late - 1 <= late <= expected, \
-        rejected
+        json.dumps(rejected, sort_keys=True)  # whole: pytest would shorten the dict
     assert sent["duplicate"] == 145
     assert rejected.get("after_gate_closure", 0) + rejected.get("repeated_sequence", 0) > 0
     assert rejected.get("future_interval", 0) > 0
