@@ -39,10 +39,13 @@ def test_bad_transitions_are_counted_and_a_good_one_is_learned_and_answered(pape
     got: queue.Queue = queue.Queue()
     try:
         with open_session(ZenohConfig(connect=(ep,))) as session:
-            session.declare_subscriber(KEYS.action("battery"),
-                                       lambda s: got.put(("action", s.payload.to_bytes())))
-            session.declare_subscriber(KEYS.policy("battery"),
-                                       lambda s: got.put(("policy", s.payload.to_bytes())))
+            # One subscriber for both keys: each subscriber's callbacks run in a thread of
+            # their own, so two subscribers could hear the two in either order.
+            kinds = {KEYS.action("battery"): "action", KEYS.policy("battery"): "policy"}
+            session.declare_subscriber(
+                KEYS.action("battery").rsplit("/", 1)[0] + "/*",
+                lambda s: str(s.key_expr) in kinds and got.put((kinds[str(s.key_expr)],
+                                                                s.payload.to_bytes())))
             alive = session.liveliness().declare_subscriber(
                 KEYS.alive("trainer", "battery"), lambda s: got.put(("alive", b"")),
                 history=True)
