@@ -112,6 +112,37 @@ def test_bad_weights_are_refused_and_the_last_good_ones_stay(kind, reason) -> No
     assert holder.version == 5 and torch.equal(holder.actor_mean(OBS), before)
 
 
+@pytest.mark.parametrize("where", ["actor.2.bias", "norm.m2", "norm.count"])
+def test_a_non_finite_value_is_refused_wherever_it_lies(where) -> None:
+    """A NaN or infinity in any tensor (float32 actor, float64 normaliser) of a payload laid
+    out exactly as a genuine one, which the holder reads in place."""
+    holder = PolicyHolder(CFG, "battery")
+    holder.load(encode_weights(learner(), "battery", "e"))
+    before = holder.actor_mean(OBS).clone()
+    for bad in (float("nan"), float("inf"), -float("inf")):
+        ac = learner()
+        tensors = policy_tensors(ac.norm, ac.actor_net)
+        tensors[where].reshape(-1)[-1] = bad
+        msg = signed(st_save(tensors), version=99)
+        assert holder._layout.matches(msg.safetensors)
+        with pytest.raises(WeightsError, match=where.replace(".", r"\.")) as exc:
+            holder.load(msg)
+        assert exc.value.kind == "non_finite"
+        assert holder.version == 5 and torch.equal(holder.actor_mean(OBS), before)
+
+
+def test_a_payload_with_bytes_after_its_tensors_is_read_by_safetensors() -> None:
+    """Only a payload of exactly the expected length is read in place; any other goes to
+    safetensors' own checks (which refuse trailing bytes)."""
+    holder = PolicyHolder(CFG, "battery")
+    ac = learner()
+    blob = st_save(policy_tensors(ac.norm, ac.actor_net)) + b"\0" * 8
+    assert not holder._layout.matches(blob)
+    with pytest.raises(WeightsError) as exc:
+        holder.load(signed(blob, version=5))
+    assert exc.value.kind == "unreadable" and holder.version == 0
+
+
 def test_stale_weights_are_refused() -> None:
     holder = PolicyHolder(CFG, "battery")
     holder.load(encode_weights(learner(5), "battery", "e"))
@@ -165,7 +196,9 @@ def test_published_bytes_are_safetensors_own_after_every_update(kind) -> None:
         blob = policy_blob(lrn)
         assert blob == st_save(learner_policy_tensors(lrn))
         step()
-    holder.load(encode_weights(lrn, "battery", "e"))
+    msg = encode_weights(lrn, "battery", "e")
+    assert holder._layout.matches(msg.safetensors)  # the in-place read, not safetensors'
+    holder.load(msg)
     want = learner_policy_tensors(lrn)
     got = {f"actor.{k}": v for k, v in holder.actor_net.state_dict().items()}
     if holder.norm is not None:
