@@ -42,6 +42,7 @@ from benchmarks.profiles import print_profile, profile  # noqa: E402
 from gateway.session import (  # noqa: E402
     QOS,
     ZenohConfig,
+    direct,
     free_tcp_port,  # noqa: E402
     open_session,
 )
@@ -53,7 +54,7 @@ def bench_rtt(n: int) -> None:
     with open_session(ZenohConfig(listen=(ep,))) as s:
         pongs: queue.Queue = queue.Queue()
         alive: queue.Queue = queue.Queue()
-        s.declare_subscriber("bench/pong", lambda smp: pongs.put(time.perf_counter()))
+        s.declare_subscriber("bench/pong", direct(lambda smp: pongs.put(time.perf_counter())))
         s.liveliness().declare_subscriber("bench/alive/*", lambda smp: alive.put(1), history=True)
         echo = subprocess.Popen([sys.executable, str(REPO / "benchmarks" / "zenoh_echo.py"), ep],
                                 cwd=REPO, env=env)

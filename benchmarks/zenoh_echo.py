@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 import threading
 
-from gateway.session import QOS, ZenohConfig, open_session
+from gateway.session import QOS, ZenohConfig, direct, open_session
 
 
 def main() -> None:
@@ -20,7 +20,9 @@ def main() -> None:
             else:
                 pub.put(sample.payload.to_bytes())
 
-        sub = session.declare_subscriber("bench/ping", on_ping)
+        # On Zenoh's receiving thread, as the services' callbacks (gateway.session.direct);
+        # a put from there is what Zenoh's own ping-pong examples do.
+        sub = session.declare_subscriber("bench/ping", direct(on_ping))
         token = session.liveliness().declare_token("bench/alive/echo")
         done.wait(120)
         token.undeclare()

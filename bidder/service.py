@@ -50,7 +50,7 @@ from gateway.messages import (
     encode,
     too_large,
 )
-from gateway.session import QOS, ZenohConfig, open_session
+from gateway.session import QOS, ZenohConfig, direct, open_session
 
 __all__ = ["BidderService", "BidderStats"]
 
@@ -495,7 +495,8 @@ class BidderService:
                     streams.append(("action", k.action(agent)))
                 self._transition_pub = session.declare_publisher(
                     k.transition(agent), **QOS["transition"].publisher_kwargs())
-            subs = [session.declare_subscriber(key, self._cb(stream)) for stream, key in streams]
+            subs = [session.declare_subscriber(key, direct(self._cb(stream)))
+                    for stream, key in streams]
             response_pub = session.declare_publisher(k.response(agent),
                                                      **QOS["view"].publisher_kwargs())
             if self._holder is not None:

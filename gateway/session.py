@@ -16,12 +16,13 @@ import logging
 import socket
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Literal
+from collections.abc import Callable
+from typing import Annotated, Any, Literal
 
 import msgspec
 from msgspec import Meta
 
-__all__ = ["QOS", "Qos", "SessionError", "ZenohConfig", "free_tcp_port", "open_session",
+__all__ = ["QOS", "Qos", "SessionError", "ZenohConfig", "direct", "free_tcp_port", "open_session",
            "zenoh_config"]
 
 log = logging.getLogger(__name__)
@@ -185,6 +186,16 @@ QOS: dict[str, Qos] = {
     # Rejections are advisory: their count in the summary is what is authoritative.
     "error": Qos("DATA", "DROP"),
 }
+
+
+def direct(callback: Callable[[Any], None]):  # -> zenoh.handlers.Callback
+    """``callback`` run on Zenoh's own receiving thread. zenoh-python's default hands each
+    sample to a Python thread of the subscriber's own, one more thread to wake per
+    message on the loop's critical path. Only for callbacks that never block and never
+    call Zenoh: the services' callbacks only size a sample and queue it."""
+    import zenoh
+
+    return zenoh.handlers.Callback(callback, indirect=False)
 
 
 def free_tcp_port() -> int:

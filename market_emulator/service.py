@@ -60,7 +60,7 @@ from gateway.messages import (
     Telemetry,
     encode,
 )
-from gateway.session import QOS, ZenohConfig, open_session
+from gateway.session import QOS, ZenohConfig, direct, open_session
 from market_emulator.env import MarketEnv
 from market_emulator.gate import BidGate
 from market_emulator.scenario import Scenario, build_scenario
@@ -185,7 +185,7 @@ class EmulatorService:
             ("dispatch", k.dispatch(agent)), ("telemetry", k.telemetry(agent)))}
         pubs["recap"] = session.declare_publisher(k.recap, **QOS["view"].publisher_kwargs())
         self._recaps = RecapBatcher(pubs["recap"], self._now)
-        subs = [session.declare_subscriber(k.bids, self.gate.on_bid),
+        subs = [session.declare_subscriber(k.bids, direct(self.gate.on_bid)),
                 session.liveliness().declare_subscriber(k.alive_all("bidder"), self.gate.on_alive,
                                                         history=True)]
         queryables = [session.declare_queryable(key, self._on_query)

@@ -43,7 +43,7 @@ from gateway.messages import (
     encode,
     too_large,
 )
-from gateway.session import QOS, ZenohConfig, open_session
+from gateway.session import QOS, ZenohConfig, direct, open_session
 from trainer.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from trainer.learners import (
     Learner,
@@ -167,7 +167,8 @@ class TrainerService:
                         session.declare_publisher(k.action(a),
                                                   **QOS["action"].publisher_kwargs()))
                     for a in self.agents}
-            subs = [session.declare_subscriber(k.transition(a), lambda s, a=a: self._offer(a, s))
+            subs = [session.declare_subscriber(k.transition(a),
+                                               direct(lambda s, a=a: self._offer(a, s)))
                     for a in self.agents]
             queryables = [session.declare_queryable(k.policy(a), self._on_query)
                           for a in self.agents]
