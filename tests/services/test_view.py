@@ -52,9 +52,18 @@ def test_recording_holds_every_entity_once_per_interval(tmp_path) -> None:
         assert rec.blueprints == 1 and {"interval", "nem_time"} <= rec.timelines
         learned = label == "supervised_ac"
         for entity in _per_interval(label, learned):
-            if "/metrics/" in entity or entity.endswith("/policy/version"):
+            if entity.endswith("/policy/version"):
                 # One per transition learned: every interval whose next state was seen.
                 assert rec.rows[entity] >= n - 1, entity
+                continue
+            if "/metrics/" in entity:
+                # The training metrics are best effort (../shared/DESIGN.md: "lost is
+                # fine"; QOS["metrics"] drops under congestion, which a loaded 2-core
+                # machine does reach): each one drawn is for its own learned interval, and
+                # on loopback nearly all arrive.
+                got = rec.intervals[entity].tolist()
+                assert len(set(got)) == len(got) and set(got) <= set(range(n - 1)), entity
+                assert len(got) >= 0.9 * (n - 1), (entity, len(got), n)
                 continue
             # The first interval's latency times the start-up: the view leaves it out.
             first = 1 if entity.endswith("state_to_bid_ms") else 0
