@@ -14,16 +14,16 @@ from __future__ import annotations
 import json
 import logging
 import socket
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from collections.abc import Callable
 from typing import Annotated, Any, Literal
 
 import msgspec
 from msgspec import Meta
 
-__all__ = ["QOS", "Qos", "SessionError", "ZenohConfig", "direct", "free_tcp_port", "open_session",
-           "zenoh_config"]
+__all__ = ["QOS", "Qos", "SessionError", "ZenohConfig", "direct", "free_tcp_port",
+           "open_session", "zenoh_config"]
 
 log = logging.getLogger(__name__)
 
