@@ -32,6 +32,10 @@ offer curve in ten bands priced for the trading day (:mod:`bidder.bands`).
 only while it beats it (:mod:`bidder.residual`)."""
 LEARNED_CONTROLLERS = ("supervised_ac", "supervised_ac_pm", "residual_ac")
 """The controllers with a policy learner (a trainer in the distributed run)."""
+ACTION_CONTROLLERS = ("supervised_ac", "supervised_ac_pm")
+"""The learned controllers whose trainer sends the actor's mean for the bidder's next state
+(the paper's learner, :class:`gateway.messages.PolicyAction`): in strict mode their
+bidder acts on it and needs the weights only without it."""
 PAPER_CONTROLLERS = ("mpc", "supervised_ac")
 """What ``pricemaker run`` runs by default: the paper's experiment."""
 

@@ -8,7 +8,9 @@ Outputs: ``<p>/market/<m>/bid/<agent>`` (Bid); liveliness ``<p>/alive/bidder/<m>
          (ResponseCurve, every ``RESPONSE_EVERY`` intervals, best effort: for the view).
 A learned controller also reads ``<p>/agent/<agent>/policy`` (PolicyWeights),
 ``transition_ack`` and, in strict mode, ``action`` (PolicyAction: the trainer's actor
-mean for the state it waits on), and writes ``transition`` (Transition).
+mean for the state it waits on; without a usable one within ``query_weights_s`` it asks
+the trainer's policy queryable for the current weights), and writes ``transition``
+(Transition).
 
 It keeps nothing it cannot recompute: the state of energy comes only from Telemetry
 (the one with the same epoch and the interval before the state's), the sequence number
@@ -89,6 +91,9 @@ class BidderStats:
     weights_timeouts: int = 0
     """Strict mode: intervals where the weights including the last transition did not come
     in time (the bid was made on the last good weights)."""
+    weights_queries: int = 0
+    """Strict mode: queries for the trainer's current weights, made when neither a usable
+    action nor the weights came within ``query_weights_s``."""
     actions_used: int = 0
     """Strict mode: intervals acted on the trainer's PolicyAction (the rest on weights)."""
     actions_refused: Counter[str] = field(default_factory=Counter)
@@ -151,7 +156,7 @@ class BidderService:
                  exit_on_finish: bool = False, telemetry_wait_s: float = 1.0,
                  learning: str = "strict", weights_timeout_s: float = 30.0,
                  resend_s: float = 5.0, outbox_drain_s: float = 60.0,
-                 no_market_s: float = 120.0):
+                 no_market_s: float = 120.0, query_weights_s: float = 0.5):
         self.config = config
         self.controller_name = controller
         svc = config.services
@@ -180,6 +185,7 @@ class BidderService:
         self.learning = learning
         self.weights_timeout_s = weights_timeout_s
         self.resend_s = resend_s
+        self.query_weights_s = query_weights_s
         self.outbox_drain_s = outbox_drain_s
         self.no_market_s = no_market_s
         """Heard nothing of any market for this long: say so (and, with ``exit_on_finish``,
@@ -374,6 +380,7 @@ class BidderService:
         if aw is None or self._holder is None:
             return
         deadline = time.monotonic() + self.weights_timeout_s
+        asked = time.monotonic()
         while self._action is None and self._holder.version < aw.version \
                 and not self.stop.is_set():
             if time.monotonic() >= deadline:
@@ -384,6 +391,12 @@ class BidderService:
                 break
             self._drain(0.01)
             self._resend()
+            if time.monotonic() - asked >= self.query_weights_s and self._session is not None:
+                # No action (lost, or refused) and the weights only every few versions:
+                # the trainer answers a query with its current ones.
+                self.stats.weights_queries += 1
+                self._query(self._session, self.keys.policy(self.agent_id), "policy")
+                asked = time.monotonic()
         self._acting_on, self._action, self._awaited = self._action, None, None
         if self._acting_on is not None:
             self.stats.actions_used += 1

@@ -17,13 +17,18 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from bidder.registry import LEARNED_CONTROLLERS
+from bidder.registry import ACTION_CONTROLLERS, LEARNED_CONTROLLERS
 from gateway.session import free_tcp_port
 from pricemaker.processes import Child, start
 
 __all__ = ["RunFailed", "run_loop"]
 
 log = logging.getLogger(__name__)
+
+STRICT_PUBLISH_EVERY = 10
+"""How often the trainer of a controller in ``ACTION_CONTROLLERS`` publishes its weights
+in a run (its strict bidder acts on the actions; the weights are its fallback, the view's
+version panel's and a late joiner's)."""
 
 
 class RunFailed(RuntimeError):
@@ -94,9 +99,15 @@ def run_loop(config: Path, controllers: Sequence[str], out_dir: Path, *,
             # A new run learns from scratch: a checkpoint left by an earlier one is not resumed.
             (out / "trainer.ckpt").unlink(missing_ok=True)
             trainer_ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+            # The bidder runs strict: the paper learner's acts on the trainer's actions,
+            # so its weights (28 KB to encode, send, check and load) go out every tenth
+            # version (and on a query, and at the end), not every one.
+            every = ["--publish-every", str(STRICT_PUBLISH_EVERY)] \
+                if name in ACTION_CONTROLLERS else []
             trainer = start("trainer", _cli(
                 *flags, "trainer", *common, "--controller", name, "--listen", trainer_ep,
-                "--connect", endpoint, *to_view, "--checkpoint", str(out / "trainer.ckpt")))
+                "--connect", endpoint, *to_view, "--checkpoint", str(out / "trainer.ckpt"),
+                *every))
             connects += ["--connect", trainer_ep]
         emu = start("emulator", _cli(
             *flags, "emulator", *common, "--controller", name, "--out", str(out), "--overwrite",

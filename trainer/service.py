@@ -9,8 +9,11 @@ Outputs: ``<p>/agent/<agent>/policy`` (PolicyWeights; also a queryable answering
 
 Each new transition is learned once (deduplicated on (epoch, interval id), across
 restarts too: the set is in the checkpoint) and the weights are published every
-``publish_every`` updates (strict mode: every update, and the bidder waits for them, or
-for the PolicyAction that goes out just before them, whichever comes first). A
+``publish_every`` updates (a strict bidder waits for them, or for the PolicyAction that
+goes out before them, whichever comes first; ``pricemaker run`` publishes the paper
+learner's every 10th, its bidder acting on the actions) and at the end. A query for the
+weights is answered with the current ones, encoded on demand if they are newer than the
+last published (a strict bidder that lost an action asks). A
 transition that fails validation is counted and dropped. Checkpoints are written every
 ``checkpoint_every`` updates, at least every ``checkpoint_s`` seconds while learning, and
 on exit; a restarted trainer resumes from the last one. A transition is acknowledged
@@ -55,9 +58,16 @@ from trainer.learners import (
 )
 from trainer.weights import encode_weights
 
-__all__ = ["TrainerService", "TrainerStats"]
+__all__ = ["QUERY_WAIT_S", "TrainerService", "TrainerStats"]
 
 log = logging.getLogger(__name__)
+
+QUERY_WAIT_S = 2.0
+"""How long a query for the weights waits for the main loop to encode the current ones."""
+
+_WANTED = object()
+"""The inbox's mark of a query for weights newer than the last published (its key and an
+event to set once they are)."""
 
 
 @dataclass
@@ -86,6 +96,8 @@ class _Policy:
     unacked: list[Transition] = field(default_factory=list)
     epoch: str = ""
     last_checkpoint: float = 0.0
+    published: int = -1
+    """The version last published."""
 
 
 class TrainerService:
@@ -112,8 +124,10 @@ class TrainerService:
         self.checkpoint_every = checkpoint_every
         self.checkpoint_s = checkpoint_s
         self.stats = TrainerStats()
-        self._inbox: queue.Queue[tuple[str, bytes]] = queue.Queue(100_000)
+        self._inbox: queue.Queue[tuple[object, object]] = queue.Queue(100_000)
         self._latest: dict[str, bytes] = {}
+        self._fresh: dict[str, bool] = {}
+        """Per policy key: whether ``_latest`` holds the learner's current version."""
         self._lock = threading.Lock()
         self._shed: Counter[str] = Counter()
 
@@ -129,7 +143,19 @@ class TrainerService:
             self._shed["inbox_full"] += 1
 
     def _on_query(self, query) -> None:
+        """The latest weights, as of now: weights learned since the last publication
+        (``publish_every`` > 1) are encoded by the main loop first (asked through the
+        inbox; this runs in a thread of Zenoh's Python callbacks, which may wait)."""
         key = str(query.key_expr)
+        with self._lock:
+            fresh = self._fresh.get(key, True)
+        if not fresh:
+            done = threading.Event()
+            try:
+                self._inbox.put_nowait((_WANTED, (key, done)))
+                done.wait(QUERY_WAIT_S)
+            except queue.Full:
+                pass  # (a flooded inbox: the last published weights)
         with self._lock:
             payload = self._latest.get(key)
         if payload is not None:
@@ -174,11 +200,13 @@ class TrainerService:
                           for a in self.agents]
 
             def publish(pol: _Policy) -> None:
+                pol.published = pol.learner.version
                 for a in pol.agents:
                     payload = encode(encode_weights(pol.learner, a, pol.epoch,
                                                     len(pol.agents)))
                     with self._lock:
                         self._latest[k.policy(a)] = payload
+                        self._fresh[k.policy(a)] = True
                     pubs[a][0].put(payload)
 
             def ack(pol: _Policy, msgs: list[Transition]) -> None:
@@ -223,6 +251,15 @@ class TrainerService:
                     for pol in unique:
                         if pol.unacked and time.monotonic() - pol.last_checkpoint >= self.checkpoint_s:
                             checkpoint(pol)
+                    continue
+                if agent is _WANTED:  # a query for weights learned since the last publication
+                    key, done = payload
+                    pol = next(p for p in unique if key in {k.policy(a) for a in p.agents})
+                    with self._lock:
+                        stale = not self._fresh.get(key, True)
+                    if stale:
+                        publish(pol)
+                    done.set()
                     continue
                 try:
                     msg = decode(payload, Transition)
@@ -278,6 +315,9 @@ class TrainerService:
                     self.stats.publish_s[published:]))  # (the learning alone)
                 for later in deferred:
                     publish_due(later)
+                with self._lock:  # (a query now gets this version, encoded on demand)
+                    for a in pol.agents:
+                        self._fresh[k.policy(a)] = pol.published == pol.learner.version
                 pol.learned.add(key)
                 self.stats.learned += 1
                 elapsed = time.perf_counter() - started
@@ -290,6 +330,8 @@ class TrainerService:
                         or time.monotonic() - pol.last_checkpoint >= self.checkpoint_s):
                     checkpoint(pol)
             for pol in unique:
+                if pol.published != pol.learner.version:
+                    publish(pol)  # the final weights, for the view and a late reader
                 checkpoint(pol)
             for t in tokens:
                 t.undeclare()

@@ -41,6 +41,9 @@ def register(sub) -> None:
     bid.add_argument("--weights-timeout-s", type=float, default=30.0)
     bid.add_argument("--resend-s", type=float, default=5.0,
                      help="resend a transition the trainer has not acknowledged after this long")
+    bid.add_argument("--query-weights-s", type=float, default=0.5,
+                     help="strict: ask the trainer for its current weights when neither its "
+                          "action nor the weights came within this long")
     bid.add_argument("--no-market-s", type=float, default=120.0,
                      help="warn when no market is heard for this long (with --exit-on-finish: "
                           "give up and exit 1)")
@@ -53,7 +56,10 @@ def register(sub) -> None:
                     help="checkpoint file (resumed from when it exists)")
     tr.add_argument("--checkpoint-every", type=int, default=500)
     tr.add_argument("--publish-every", type=int, default=1,
-                    help="publish the weights every N updates (strict mode needs 1)")
+                    help="publish the weights every N updates, and at the end; a query "
+                         "gets the current ones (a strict bidder of the paper learner acts "
+                         "on the trainer's actions and asks when one is missing; the "
+                         "residual learner's strict bidder needs 1)")
     tr.add_argument("--agents", default=None,
                     help="comma-separated agent ids to learn for (default: the config's)")
     tr.add_argument("--policy", choices=("shared", "per_agent"), default="per_agent",
@@ -159,7 +165,8 @@ def bidder_command(args: argparse.Namespace) -> int:
     stop = install_stop_handlers()
     stats = BidderService(config, args.controller, stop=stop, exit_on_finish=args.exit_on_finish,
                           learning=args.learning, weights_timeout_s=args.weights_timeout_s,
-                          resend_s=args.resend_s, no_market_s=args.no_market_s).run()
+                          resend_s=args.resend_s, no_market_s=args.no_market_s,
+                          query_weights_s=args.query_weights_s).run()
     ms = np.asarray(stats.decide_s) * 1e3
     timing = (f"; state in to bid out p50 {np.median(ms):.3f} ms, p99 "
               f"{np.percentile(ms, 99):.3f} ms" if ms.size else "")
@@ -170,7 +177,7 @@ def bidder_command(args: argparse.Namespace) -> int:
         print(f"bidder: {stats.transitions_sent} transitions sent ({stats.transitions_acked} "
               f"acknowledged, {stats.transitions_resent} resent); {stats.weights_loaded} weights "
               f"loaded, rejected {dict(stats.weights_rejected)}, {stats.weights_timeouts} "
-              f"timeouts; {stats.actions_used} acts on the trainer's action, refused "
+              f"timeouts, {stats.weights_queries} queries; {stats.actions_used} acts on the trainer's action, refused "
               f"{dict(stats.actions_refused)}")
     if stats.no_market:
         print(f"pricemaker bidder: error: no market heard in {args.no_market_s:.0f} s "

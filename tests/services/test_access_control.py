@@ -177,3 +177,50 @@ def test_the_learned_loop_and_the_view_keys_pass_the_router(acl_router, tmp_path
     assert sum(key == KEYS.merit_order for key, _ in keys) > 40
     assert (tmp_path / "out" / "intervals.csv").read_text() == \
         simulate_csv_controller(cfg, tmp_path / "sim", "supervised_ac")
+
+
+def test_a_strict_bidder_that_gets_no_actions_asks_for_the_weights(tmp_path) -> None:
+    """A router that lets the trainer publish everything but its actions: the strict
+    bidder, with no action and the weights published only every 10th version (as
+    ``pricemaker run`` has them), asks the trainer for its current weights, which the
+    trainer encodes on demand; the run still equals the in-process one bit for bit."""
+    from tests.services.helpers import simulate_csv_controller
+
+    acl = (ZENOH_DIR / "router-acl.json5").read_text()
+    no_actions = acl.replace(', "pm/agent/battery/action"', "")
+    assert no_actions != acl
+    (tmp_path / "router-no-actions.json5").write_text(no_actions)
+    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    router = start("router", tmp_path, "router", "--listen", ep, "--zenoh-config",
+                   str(tmp_path / "router-no-actions.json5"),
+                   "--credentials", str(ZENOH_DIR / "credentials.txt"))
+    try:
+        wait_for(lambda: "router listening" in router.output(), 30, "the router")
+        cfg = write_config(tmp_path, end="2018-06-02T08:00:00")  # 17 intervals
+        client = ["--mode", "client", "--connect", ep]
+
+        def user(name: str) -> list[str]:
+            return ["--user", name, "--password-file", str(_password_file(tmp_path, name))]
+
+        emu = start("emulator", tmp_path, "emulator", "--config", str(cfg), "--out",
+                    str(tmp_path / "out"), "--no-figures", "--controller", "supervised_ac",
+                    *client, *user("emulator"))
+        trainer = start("trainer", tmp_path, "trainer", "--config", str(cfg), *client,
+                        *user("trainer-battery"), "--publish-every", "10")
+        bidder = start("bidder", tmp_path, "bidder", "--config", str(cfg), "--controller",
+                       "supervised_ac", "--exit-on-finish", *client, *user("bidder-battery"))
+        assert emu.wait(180) == 0, emu.output()
+        assert bidder.wait(60) == 0, bidder.output()
+        trainer.stop()
+    finally:
+        router.stop()
+    out = bidder.output()
+    def count(what: str) -> int:
+        return int(re.search(rf"(\d+) {what}", out).group(1))
+
+    assert count("acts on the trainer's action") == 0, out
+    # 16 acts await the weights of the transition just sent: one of them is published
+    # (version 10), the others are asked for.
+    assert count("queries") >= 15 and count("timeouts") == 0, out
+    assert (tmp_path / "out" / "intervals.csv").read_text() == \
+        simulate_csv_controller(cfg, tmp_path / "sim", "supervised_ac")

@@ -10,6 +10,7 @@ import numpy as np
 
 from gateway.keys import Keys
 from gateway.session import free_tcp_port
+from pricemaker.launch import STRICT_PUBLISH_EVERY
 from tests.services.helpers import simulate_csv, start, wait_for, write_config
 from viewer.blueprint import view_contents
 from viewer.readback import read_recording
@@ -53,8 +54,13 @@ def test_recording_holds_every_entity_once_per_interval(tmp_path) -> None:
         learned = label == "supervised_ac"
         for entity in _per_interval(label, learned):
             if entity.endswith("/policy/version"):
-                # One per transition learned: every interval whose next state was seen.
-                assert rec.rows[entity] >= n - 1, entity
+                # The weights as published: every 10th version in `pricemaker run`'s
+                # strict paper learner (its bidder acts on the trainer's actions), and the
+                # last (n - 1 transitions learned).
+                every = STRICT_PUBLISH_EVERY
+                versions = set(rec.scalars[entity].tolist())
+                assert set(range(every, n - 1, every)) | {n - 1} <= versions, entity
+                assert versions <= set(range(0, n - 1, every)) | {n - 1}, entity
                 continue
             if "/metrics/" in entity:
                 # The training metrics are best effort (../shared/DESIGN.md: "lost is

@@ -81,3 +81,52 @@ def test_bad_transitions_are_counted_and_a_good_one_is_learned_and_answered(pape
              (k == "policy" and decode(p, PolicyWeights).version == 1)]
     assert order == ["action", "policy"]
 
+
+
+def test_weights_between_publications_are_encoded_for_a_query(paper_config) -> None:
+    """With weights published every 10th version (as ``pricemaker run`` has the paper
+    learner's), the version learned since the last is not on the wire, but a query for
+    the policy (what a strict bidder that lost its action makes) gets exactly it."""
+    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    stop = threading.Event()
+    trainer = TrainerService(paper_config, zenoh=ZenohConfig(listen=(ep,)), stop=stop,
+                             publish_every=10)
+    worker = threading.Thread(target=trainer.run, daemon=True)
+    worker.start()
+    got: queue.Queue = queue.Queue()
+    try:
+        with open_session(ZenohConfig(connect=(ep,))) as session:
+            session.declare_subscriber(KEYS.policy("battery"),
+                                       lambda s: got.put(("policy", s.payload.to_bytes())))
+            session.declare_subscriber(KEYS.action("battery"),
+                                       lambda s: got.put(("action", s.payload.to_bytes())))
+            alive = session.liveliness().declare_subscriber(
+                KEYS.alive("trainer", "battery"), lambda s: got.put(("alive", b"")),
+                history=True)
+            wait_for(lambda: any(kind == "alive" for kind, _ in list(got.queue)), 30,
+                     "the trainer's liveliness token")
+            pub = session.declare_publisher(KEYS.transition("battery"),
+                                            **QOS["transition"].publisher_kwargs())
+            pub.put(encode(GOOD))
+            messages: list = []
+            wait_for(lambda: (messages.extend(drain(got)) or
+                              any(k == "action" for k, _ in messages)), 30, "the action")
+            wait_for(lambda: trainer.stats.learned == 1, 30, "the transition learned")
+            threading.Event().wait(0.3)
+            messages.extend(drain(got))
+            published = [decode(p, PolicyWeights).version for k, p in messages if k == "policy"]
+            assert 1 not in published  # not due before version 10 (0 went out at start)
+            replies = [r.ok for r in session.get(KEYS.policy("battery"), timeout=5.0)
+                       if r.ok is not None]
+            alive.undeclare()
+    finally:
+        stop.set()
+        worker.join(30)
+    assert not worker.is_alive()
+    assert len(replies) == 1
+    answer = decode(replies[0].payload.to_bytes(), PolicyWeights)
+    ref = SupervisedAC(paper_config.supervised_ac, seed=paper_config.seed)
+    ref.learn_tensors(*transition_tensors(GOOD))
+    from trainer.weights import policy_blob
+
+    assert answer.version == 1 and answer.safetensors == policy_blob(ref)
