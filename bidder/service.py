@@ -391,7 +391,7 @@ class BidderService:
                 break
             self._drain(0.01)
             self._resend()
-            if time.monotonic() - asked >= self.query_weights_s and self._session is not None:
+            if time.monotonic() - asked >= self.query_weights_s:
                 # No action (lost, or refused) and the weights only every few versions:
                 # the trainer answers a query with its current ones.
                 self.stats.weights_queries += 1

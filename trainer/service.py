@@ -126,8 +126,8 @@ class TrainerService:
         self.stats = TrainerStats()
         self._inbox: queue.Queue[tuple[object, object]] = queue.Queue(100_000)
         self._latest: dict[str, bytes] = {}
-        self._fresh: dict[str, bool] = {}
-        """Per policy key: whether ``_latest`` holds the learner's current version."""
+        self._by_key: dict[str, _Policy] = {}
+        """Each policy key's policy (set by :meth:`run`, for the queryable)."""
         self._lock = threading.Lock()
         self._shed: Counter[str] = Counter()
 
@@ -147,9 +147,10 @@ class TrainerService:
         (``publish_every`` > 1) are encoded by the main loop first (asked through the
         inbox; this runs in a thread of Zenoh's Python callbacks, which may wait)."""
         key = str(query.key_expr)
-        with self._lock:
-            fresh = self._fresh.get(key, True)
-        if not fresh:
+        pol = self._by_key.get(key)
+        # (two ints read from another thread: at worst a version learned this instant is
+        # missed, and the asker asks again)
+        if pol is not None and pol.published != pol.learner.version:
             done = threading.Event()
             try:
                 self._inbox.put_nowait((_WANTED, (key, done)))
@@ -184,6 +185,7 @@ class TrainerService:
     def run(self) -> TrainerStats:
         k = self.keys
         policies = self._policies()
+        self._by_key = {k.policy(a): pol for a, pol in policies.items()}
         with open_session(self.zenoh) as session:
             pubs = {a: (session.declare_publisher(k.policy(a), **QOS["weights"].publisher_kwargs()),
                         session.declare_publisher(k.transition_ack(a),
@@ -206,7 +208,6 @@ class TrainerService:
                                                     len(pol.agents)))
                     with self._lock:
                         self._latest[k.policy(a)] = payload
-                        self._fresh[k.policy(a)] = True
                     pubs[a][0].put(payload)
 
             def ack(pol: _Policy, msgs: list[Transition]) -> None:
@@ -254,10 +255,8 @@ class TrainerService:
                     continue
                 if agent is _WANTED:  # a query for weights learned since the last publication
                     key, done = payload
-                    pol = next(p for p in unique if key in {k.policy(a) for a in p.agents})
-                    with self._lock:
-                        stale = not self._fresh.get(key, True)
-                    if stale:
+                    pol = self._by_key[key]
+                    if pol.published != pol.learner.version:
                         publish(pol)
                     done.set()
                     continue
@@ -315,9 +314,6 @@ class TrainerService:
                     self.stats.publish_s[published:]))  # (the learning alone)
                 for later in deferred:
                     publish_due(later)
-                with self._lock:  # (a query now gets this version, encoded on demand)
-                    for a in pol.agents:
-                        self._fresh[k.policy(a)] = pol.published == pol.learner.version
                 pol.learned.add(key)
                 self.stats.learned += 1
                 elapsed = time.perf_counter() - started

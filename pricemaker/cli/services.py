@@ -177,8 +177,8 @@ def bidder_command(args: argparse.Namespace) -> int:
         print(f"bidder: {stats.transitions_sent} transitions sent ({stats.transitions_acked} "
               f"acknowledged, {stats.transitions_resent} resent); {stats.weights_loaded} weights "
               f"loaded, rejected {dict(stats.weights_rejected)}, {stats.weights_timeouts} "
-              f"timeouts, {stats.weights_queries} queries; {stats.actions_used} acts on the trainer's action, refused "
-              f"{dict(stats.actions_refused)}")
+              f"timeouts, {stats.weights_queries} queries; {stats.actions_used} acts on the "
+              f"trainer's action, refused {dict(stats.actions_refused)}")
     if stats.no_market:
         print(f"pricemaker bidder: error: no market heard in {args.no_market_s:.0f} s "
               "(the run may have ended, or nothing listens at the address)", file=sys.stderr)
