@@ -31,6 +31,24 @@ def _password_file(tmp_path, user: str):
     return path
 
 
+def _learned_loop(router_ep: str, tmp_path, cfg, *trainer_args: str):
+    """Emulator, trainer and bidder of ``supervised_ac``, each a client of the router as
+    its own user."""
+    client = ["--mode", "client", "--connect", router_ep]
+
+    def user(name: str) -> list[str]:
+        return ["--user", name, "--password-file", str(_password_file(tmp_path, name))]
+
+    emu = start("emulator", tmp_path, "emulator", "--config", str(cfg), "--out",
+                str(tmp_path / "out"), "--no-figures", "--controller", "supervised_ac",
+                *client, *user("emulator"))
+    trainer = start("trainer", tmp_path, "trainer", "--config", str(cfg), *client,
+                    *user("trainer-battery"), *trainer_args)
+    bidder = start("bidder", tmp_path, "bidder", "--config", str(cfg), "--controller",
+                   "supervised_ac", "--exit-on-finish", *client, *user("bidder-battery"))
+    return emu, trainer, bidder
+
+
 @pytest.fixture
 def acl_router(tmp_path):
     ep = f"tcp/127.0.0.1:{free_tcp_port()}"
@@ -144,23 +162,12 @@ def test_the_learned_loop_and_the_view_keys_pass_the_router(acl_router, tmp_path
     from tests.services.helpers import simulate_csv_controller
 
     cfg = write_config(tmp_path, end="2018-06-03T00:00:00")  # 49 intervals
-    client = ["--mode", "client", "--connect", acl_router]
-
-    def user(name: str) -> list[str]:
-        return ["--user", name, "--password-file", str(_password_file(tmp_path, name))]
-
     with open_session(_client(acl_router, "viewer")) as session:
         seen: queue.Queue = queue.Queue()
         for key in (KEYS.recap, KEYS.merit_order):
             session.declare_subscriber(key, lambda s: seen.put((str(s.key_expr),
                                                                 s.payload.to_bytes())))
-        emu = start("emulator", tmp_path, "emulator", "--config", str(cfg), "--out",
-                    str(tmp_path / "out"), "--no-figures", "--controller", "supervised_ac",
-                    *client, *user("emulator"))
-        trainer = start("trainer", tmp_path, "trainer", "--config", str(cfg), *client,
-                        *user("trainer-battery"))
-        bidder = start("bidder", tmp_path, "bidder", "--config", str(cfg), "--controller",
-                       "supervised_ac", "--exit-on-finish", *client, *user("bidder-battery"))
+        emu, trainer, bidder = _learned_loop(acl_router, tmp_path, cfg)
         assert emu.wait(120) == 0, emu.output()
         assert bidder.wait(60) == 0, bidder.output()
         trainer.stop()
@@ -197,18 +204,7 @@ def test_a_strict_bidder_that_gets_no_actions_asks_for_the_weights(tmp_path) -> 
     try:
         wait_for(lambda: "router listening" in router.output(), 30, "the router")
         cfg = write_config(tmp_path, end="2018-06-02T08:00:00")  # 17 intervals
-        client = ["--mode", "client", "--connect", ep]
-
-        def user(name: str) -> list[str]:
-            return ["--user", name, "--password-file", str(_password_file(tmp_path, name))]
-
-        emu = start("emulator", tmp_path, "emulator", "--config", str(cfg), "--out",
-                    str(tmp_path / "out"), "--no-figures", "--controller", "supervised_ac",
-                    *client, *user("emulator"))
-        trainer = start("trainer", tmp_path, "trainer", "--config", str(cfg), *client,
-                        *user("trainer-battery"), "--publish-every", "10")
-        bidder = start("bidder", tmp_path, "bidder", "--config", str(cfg), "--controller",
-                       "supervised_ac", "--exit-on-finish", *client, *user("bidder-battery"))
+        emu, trainer, bidder = _learned_loop(ep, tmp_path, cfg, "--publish-every", "10")
         assert emu.wait(180) == 0, emu.output()
         assert bidder.wait(60) == 0, bidder.output()
         trainer.stop()

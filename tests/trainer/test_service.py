@@ -3,6 +3,7 @@ each transition it is given, good and bad, and what it sends back."""
 
 from __future__ import annotations
 
+import contextlib
 import queue
 import threading
 
@@ -26,46 +27,55 @@ GOOD = Transition(agent_id="battery", epoch="e1", interval_id=7,
                   next_observation=(80.0, 72.0, 450.0, 15.0, 1300.0), policy_version=0)
 
 
-def test_bad_transitions_are_counted_and_a_good_one_is_learned_and_answered(paper_config) -> None:
-    """Undecodable bytes and a transition of the wrong sizes are refused with their
-    reasons and the trainer goes on; the good transition is learned, and the trainer
-    sends the actor's mean for its next state (the numbers a learner that learned the
-    same transition computes) and then weights of that version."""
+@contextlib.contextmanager
+def running_trainer(paper_config, **kwargs):
+    """A TrainerService (``kwargs``) on its own loopback session, up (its liveliness token
+    seen), and a session beside it: yields the trainer, a publisher of transitions and a
+    queue of ("action" | "policy", payload) as heard. One subscriber for both keys: each
+    subscriber's callbacks run in a thread of their own, so two subscribers could hear
+    the two in either order. The trainer is stopped, and must have stopped, on exit."""
     ep = f"tcp/127.0.0.1:{free_tcp_port()}"
     stop = threading.Event()
-    trainer = TrainerService(paper_config, zenoh=ZenohConfig(listen=(ep,)), stop=stop)
+    trainer = TrainerService(paper_config, zenoh=ZenohConfig(listen=(ep,)), stop=stop,
+                             **kwargs)
     worker = threading.Thread(target=trainer.run, daemon=True)
     worker.start()
     got: queue.Queue = queue.Queue()
+    up = threading.Event()
     try:
         with open_session(ZenohConfig(connect=(ep,))) as session:
-            # One subscriber for both keys: each subscriber's callbacks run in a thread of
-            # their own, so two subscribers could hear the two in either order.
             kinds = {KEYS.action("battery"): "action", KEYS.policy("battery"): "policy"}
             session.declare_subscriber(
                 KEYS.action("battery").rsplit("/", 1)[0] + "/*",
                 lambda s: str(s.key_expr) in kinds and got.put((kinds[str(s.key_expr)],
                                                                 s.payload.to_bytes())))
             alive = session.liveliness().declare_subscriber(
-                KEYS.alive("trainer", "battery"), lambda s: got.put(("alive", b"")),
-                history=True)
-            wait_for(lambda: any(kind == "alive" for kind, _ in list(got.queue)), 30,
-                     "the trainer's liveliness token")
+                KEYS.alive("trainer", "battery"), lambda s: up.set(), history=True)
+            wait_for(up.is_set, 30, "the trainer's liveliness token")
             pub = session.declare_publisher(KEYS.transition("battery"),
                                             **QOS["transition"].publisher_kwargs())
-            pub.put(b"{not json")
-            pub.put(encode(msgspec.structs.replace(GOOD, interval_id=6, observation=(1.0,))))
-            pub.put(encode(GOOD))
-            wait_for(lambda: trainer.stats.learned == 1, 30, "the good transition learned")
-            messages = []
-            wait_for(lambda: (messages.extend(drain(got)) or
-                              any(k == "policy" and decode(p, PolicyWeights).version == 1
-                                  for k, p in messages)), 30, "weights of version 1")
+            yield trainer, session, pub, got
             alive.undeclare()
     finally:
         stop.set()
         worker.join(30)
     assert not worker.is_alive()
+
+
+def test_bad_transitions_are_counted_and_a_good_one_is_learned_and_answered(paper_config) -> None:
+    """Undecodable bytes and a transition of the wrong sizes are refused with their
+    reasons and the trainer goes on; the good transition is learned, and the trainer
+    sends the actor's mean for its next state (the numbers a learner that learned the
+    same transition computes) and then weights of that version."""
+    with running_trainer(paper_config) as (trainer, _, pub, got):
+        pub.put(b"{not json")
+        pub.put(encode(msgspec.structs.replace(GOOD, interval_id=6, observation=(1.0,))))
+        pub.put(encode(GOOD))
+        wait_for(lambda: trainer.stats.learned == 1, 30, "the good transition learned")
+        messages = []
+        wait_for(lambda: (messages.extend(drain(got)) or
+                          any(k == "policy" and decode(p, PolicyWeights).version == 1
+                              for k, p in messages)), 30, "weights of version 1")
     assert trainer.stats.rejected == {"decode": 1, "shape": 1}, trainer.stats.rejected
     actions = [decode(p, PolicyAction) for k, p in messages if k == "action"]
     assert len(actions) == 1
@@ -82,47 +92,22 @@ def test_bad_transitions_are_counted_and_a_good_one_is_learned_and_answered(pape
     assert order == ["action", "policy"]
 
 
-
 def test_weights_between_publications_are_encoded_for_a_query(paper_config) -> None:
     """With weights published every 10th version (as ``pricemaker run`` has the paper
     learner's), the version learned since the last is not on the wire, but a query for
     the policy (what a strict bidder that lost its action makes) gets exactly it."""
-    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
-    stop = threading.Event()
-    trainer = TrainerService(paper_config, zenoh=ZenohConfig(listen=(ep,)), stop=stop,
-                             publish_every=10)
-    worker = threading.Thread(target=trainer.run, daemon=True)
-    worker.start()
-    got: queue.Queue = queue.Queue()
-    try:
-        with open_session(ZenohConfig(connect=(ep,))) as session:
-            session.declare_subscriber(KEYS.policy("battery"),
-                                       lambda s: got.put(("policy", s.payload.to_bytes())))
-            session.declare_subscriber(KEYS.action("battery"),
-                                       lambda s: got.put(("action", s.payload.to_bytes())))
-            alive = session.liveliness().declare_subscriber(
-                KEYS.alive("trainer", "battery"), lambda s: got.put(("alive", b"")),
-                history=True)
-            wait_for(lambda: any(kind == "alive" for kind, _ in list(got.queue)), 30,
-                     "the trainer's liveliness token")
-            pub = session.declare_publisher(KEYS.transition("battery"),
-                                            **QOS["transition"].publisher_kwargs())
-            pub.put(encode(GOOD))
-            messages: list = []
-            wait_for(lambda: (messages.extend(drain(got)) or
-                              any(k == "action" for k, _ in messages)), 30, "the action")
-            wait_for(lambda: trainer.stats.learned == 1, 30, "the transition learned")
-            threading.Event().wait(0.3)
-            messages.extend(drain(got))
-            published = [decode(p, PolicyWeights).version for k, p in messages if k == "policy"]
-            assert 1 not in published  # not due before version 10 (0 went out at start)
-            replies = [r.ok for r in session.get(KEYS.policy("battery"), timeout=5.0)
-                       if r.ok is not None]
-            alive.undeclare()
-    finally:
-        stop.set()
-        worker.join(30)
-    assert not worker.is_alive()
+    with running_trainer(paper_config, publish_every=10) as (trainer, session, pub, got):
+        pub.put(encode(GOOD))
+        messages: list = []
+        wait_for(lambda: (messages.extend(drain(got)) or
+                          any(k == "action" for k, _ in messages)), 30, "the action")
+        wait_for(lambda: trainer.stats.learned == 1, 30, "the transition learned")
+        threading.Event().wait(0.3)
+        messages.extend(drain(got))
+        published = [decode(p, PolicyWeights).version for k, p in messages if k == "policy"]
+        assert 1 not in published  # not due before version 10 (0 went out at start)
+        replies = [r.ok for r in session.get(KEYS.policy("battery"), timeout=5.0)
+                   if r.ok is not None]
     assert len(replies) == 1
     answer = decode(replies[0].payload.to_bytes(), PolicyWeights)
     ref = SupervisedAC(paper_config.supervised_ac, seed=paper_config.seed)
