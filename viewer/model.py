@@ -234,6 +234,10 @@ class ViewModel:
                                   f"{role} {ident} {'alive' if up else 'gone'}",
                                   "INFO" if up else "WARN"))
 
+    def running(self, role: str) -> bool:
+        """Whether any service of ``role`` holds its liveliness token now."""
+        return bool(self._alive.get(role))
+
     def baseline(self, label: str, revenue_aud: Iterable[float]) -> None:
         """An earlier run's per-interval revenue (e.g. the MPC's), as a cumulative series
         beside the running controller's."""

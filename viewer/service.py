@@ -58,6 +58,34 @@ def read_baseline(path: Path) -> list[float]:
         return [float(r["revenue_aud"]) for r in csv.DictReader(f)]
 
 
+class Ending:
+    """When a view run with ``exit_on_finish`` is over: the market has finished, no
+    trainer holds its token (a trainer publishes its final weights as it stops, after the
+    market's finish; but one that serves on is not waited for past ``trainer_wait_s``),
+    then ``grace_s`` more for the streams of lower priority that may trail (merit order,
+    metrics, those weights), ending at a poll that brought nothing. Times are the
+    caller's clock."""
+
+    def __init__(self, grace_s: float, trainer_wait_s: float) -> None:
+        self.grace_s = grace_s
+        self.trainer_wait_s = trainer_wait_s
+        self._finished_at: float | None = None
+        self._settled_at: float | None = None
+
+    def over(self, now: float, *, finished: bool, trainer: bool, got: int) -> bool:
+        if not finished:
+            self._finished_at = self._settled_at = None  # (a new epoch began)
+            return False
+        if self._finished_at is None:
+            self._finished_at = now
+        if trainer and now - self._finished_at < self.trainer_wait_s:
+            self._settled_at = None
+            return False
+        if self._settled_at is None:
+            self._settled_at = now
+        return now - self._settled_at >= self.grace_s and not got
+
+
 class ViewService:
     """Subscribe, model, write to Rerun until stopped (or the market finishes)."""
 
@@ -66,7 +94,8 @@ class ViewService:
                  label: str = "running", exit_on_finish: bool = False,
                  baseline: Path | None = None, flush_s: float = 1.0,
                  ring_capacity: int = 1 << 14, ready_file: Path | None = None,
-                 finish_grace_s: float = 1.0, window: int = 0) -> None:
+                 finish_grace_s: float = 1.0, trainer_wait_s: float = 10.0,
+                 window: int = 0) -> None:
         svc = config.services
         self.battery = config.battery
         self.window = window
@@ -82,6 +111,7 @@ class ViewService:
         self.ring_capacity = ring_capacity
         self.ready_file = ready_file
         self.finish_grace_s = finish_grace_s
+        self.trainer_wait_s = trainer_wait_s
         self.summary = ViewSummary(target=" ".join(target.words()))
 
     def _keys(self) -> list[str]:
@@ -123,7 +153,7 @@ class ViewService:
             log.info("view %s: subscribed to %d keys, writing to %s", self.label,
                      len(subs), self.summary.target)
             last_flush = time.monotonic()
-            finished_at: float | None = None
+            ending = Ending(self.finish_grace_s, self.trainer_wait_s)
             seen_epoch = False
             while not self.stop.is_set():
                 got = 0
@@ -144,11 +174,10 @@ class ViewService:
                 if now - last_flush >= self.flush_s:
                     self._write(sink, model)
                     last_flush = now
-                if self.exit_on_finish and model.finished:
-                    # Streams of lower priority (merit order, metrics) may trail the status.
-                    finished_at = finished_at or now
-                    if now - finished_at >= self.finish_grace_s and not got:
-                        break
+                if self.exit_on_finish and ending.over(now, finished=model.finished,
+                                                       trainer=model.running("trainer"),
+                                                       got=got):
+                    break
                 if not got:
                     self.stop.wait(0.01)
             self._write(sink, model)

@@ -34,7 +34,8 @@ def register(sub) -> None:
     bid = sub.add_parser("bidder", help="the bidder service")
     add_network_args(bid)
     bid.add_argument("--exit-on-finish", action="store_true",
-                     help="exit once the market reports the run finished")
+                     help="exit once the market reports the run finished and every "
+                           "trainer has gone (its final weights drawn; at most 10 s)")
     bid.add_argument("--learning", choices=("strict", "async"), default="strict",
                      help="supervised_ac: strict waits, each interval, for the weights that "
                           "include every earlier transition; async acts on the latest")

@@ -195,6 +195,7 @@ def test_errors_status_liveliness_policy_and_merit_order():
     assert values(rows, "pm/alive/bidder") == [(0, "alive"), (0, "gone")]
     assert values(rows, "pm/alive/trainer") == [(0, "alive")]
     assert m.kinds["pm/alive/bidder"] == "state"
+    assert m.running("trainer") and not m.running("bidder") and not m.running("emulator")
     assert snap is not None and snap.order == order and snap.path == K.merit_order
     assert m.finished
     assert [t.level for t in text if "wrong_epoch" in t.text] == ["WARN", "WARN"]
