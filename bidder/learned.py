@@ -19,12 +19,13 @@ and learned from before the bid of t+1 is made.
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
-import torch
+from numpy.typing import ArrayLike
 
 from bidder.controller import ControllerOutput, MPCController
 from bidder.shield import ShieldDecision, Violations
@@ -32,7 +33,7 @@ from foundation.config import BatteryConfig, MPCConfig, SupervisedACConfig
 from gateway.messages import Bid, MarketState, Telemetry, Transition
 
 __all__ = ["Policy", "RiskSchedule", "SupervisedACController", "TransitionSink", "await_policy",
-           "observation", "penalty_aud"]
+           "exploration_noise", "observation", "penalty_aud"]
 
 log = logging.getLogger(__name__)
 
@@ -45,6 +46,31 @@ def observation(state: MarketState, telemetry: Telemetry) -> np.ndarray:
     last = state.last_clearing_price_aud_per_mwh
     return np.array([forecast, forecast if last is None else last, telemetry.soe_mwh,
                      state.step_of_day, state.demand_forecast_mw[0]], dtype=np.float64)
+
+
+_MT = np.random.RandomState(0)
+_MASK53 = (1 << 53) - 1
+
+
+def exploration_noise(seed: int) -> np.ndarray:
+    """Two standard normal draws, exactly ``torch.randn(2, dtype=torch.float64,
+    generator=torch.Generator().manual_seed(seed))`` (tested bit for bit over many seeds),
+    without torch: a bidder acting on its trainer's actions then never loads it (about
+    250 MB of the process).
+
+    torch's CPU generator is the Mersenne Twister seeded as NumPy's legacy ``RandomState``
+    seeds it (the seed's low 32 bits), and for fewer than 16 doubles it draws serially:
+    two uniforms of 53 bits, each from two 32-bit outputs (the first the high half), and
+    Box-Muller, r = sqrt(-2 log1p(-u2)), theta = 2 pi u1, giving r cos(theta) and then
+    the cached r sin(theta). ``math`` calls the C library's functions that torch's scalar
+    code calls; the RandomState stream is frozen by NumPy's policy and torch is pinned."""
+    _MT.seed(seed & 0xFFFFFFFF)
+    a, b, c, d = _MT.randint(0, 1 << 32, size=4, dtype=np.uint64).tolist()
+    u1 = ((a << 32 | b) & _MASK53) * 2.0 ** -53
+    u2 = ((c << 32 | d) & _MASK53) * 2.0 ** -53
+    r = math.sqrt(-2.0 * math.log1p(-u2))
+    theta = 2.0 * math.pi * u1
+    return np.array([r * math.cos(theta), r * math.sin(theta)])
 
 
 def penalty_aud(v: Violations, cfg: SupervisedACConfig) -> float:
@@ -99,23 +125,27 @@ class _Pending:
 
 class Policy(Protocol):
     """What acting needs: the actor's mean and the version of the weights. A policy may
-    also have ``ready()``, called after the supervisor has planned and before the weights
-    are used: the bidder service's strict mode waits there for the weights that include
-    the transition just sent, so the trainer learns while the supervisor plans."""
+    also have ``ready(observation)``, called after the supervisor has planned and before
+    the weights are used, with the observation about to be acted on: the bidder
+    service's strict mode waits there for the weights that include the transition just
+    sent (or the trainer's action for that observation), so the trainer learns while
+    the supervisor plans."""
 
     version: int
 
-    def actor_mean(self, observation: torch.Tensor) -> torch.Tensor: ...
+    def actor_mean(self, observation: np.ndarray) -> ArrayLike:
+        """The actor's mean (float32 values) for one raw observation (float64)."""
+        ...
 
 
 TransitionSink = Callable[[Transition], None]
 
 
-def await_policy(policy: object) -> None:
-    """The policy's ``ready()``, if it has one (:class:`Policy`)."""
+def await_policy(policy: object, observation: np.ndarray | None = None) -> None:
+    """The policy's ``ready(observation)``, if it has one (:class:`Policy`)."""
     ready = getattr(policy, "ready", None)
     if ready is not None:
-        ready()
+        ready(observation)
 
 
 @dataclass
@@ -172,9 +202,8 @@ class SupervisedACController:
 
     def _exploration(self, interval_id: int) -> np.ndarray:
         # Seeded per interval: a restarted bidder draws the same noise for an interval.
-        g = torch.Generator().manual_seed(self.seed * 1_000_003 + interval_id + 1)
-        return self.config.exploration_sigma * torch.randn(2, generator=g,
-                                                           dtype=torch.float64).numpy()
+        return self.config.exploration_sigma * exploration_noise(
+            self.seed * 1_000_003 + interval_id + 1)
 
     def _emit_pending(self, next_obs: np.ndarray, *, terminal: bool = False) -> None:
         p, self._pending = self._pending, None
@@ -200,13 +229,13 @@ class SupervisedACController:
         t = state.interval_id
         # What does not depend on the weights is done before waiting for them.
         noise = self._exploration(t) if self.frozen_k is None and sup is not None else None
-        await_policy(self.policy)
+        await_policy(self.policy, obs)
         version = self.policy.version
         if sup is None:
             self.failures += 1
             return ControllerOutput(None, None, policy_version=version)
         a_s = np.array([sup.power_mw, sup.price_aud_per_mwh]) / self.scales
-        loc = self.policy.actor_mean(torch.as_tensor(obs)).double().numpy()
+        loc = np.asarray(self.policy.actor_mean(obs), dtype=np.float64)
         if noise is None:  # held-out evaluation: the policy as trained
             x, k = loc, self.frozen_k
         else:

@@ -29,6 +29,7 @@ from collections import Counter, deque
 from dataclasses import dataclass, field
 
 import msgspec
+import numpy as np
 
 from bidder.agent import BidderCore
 from bidder.registry import LEARNED_CONTROLLERS, make_controller
@@ -37,6 +38,7 @@ from foundation.config import ConfigError, ScenarioConfig
 from gateway.keys import Keys
 from gateway.messages import (
     SEQUENCE_PER_INTERVAL,
+    ActionQuery,
     Dispatch,
     ErrorReport,
     MarketState,
@@ -96,6 +98,8 @@ class BidderStats:
     action nor the weights came within ``query_weights_s``."""
     actions_used: int = 0
     """Strict mode: intervals acted on the trainer's PolicyAction (the rest on weights)."""
+    actions_asked: int = 0
+    """Strict mode: ActionQueries sent (acts that no transition precedes: an epoch's first)."""
     actions_refused: Counter[str] = field(default_factory=Counter)
     """PolicyActions not used, by reason (another agent's, older than awaited, for another
     observation, for no awaited interval); the bidder waits for the weights instead."""
@@ -138,10 +142,8 @@ class _AwaitedPolicy:
         a = self._acting()
         if a is not None:
             if a.observation == tuple(observation.tolist()):
-                import torch  # (a learned bidder has it loaded: its weights are torch's)
-
                 # float32 values sent as JSON floats: back to float32 exactly
-                return torch.tensor(a.actor_mean, dtype=torch.float32)
+                return np.array(a.actor_mean, dtype=np.float32)
             # (checked on arrival against the awaited state: this is not expected)
             log.warning("interval %d: the trainer's action is for another observation: "
                         "acting on weights version %d", a.interval_id, self._holder.version)
@@ -200,8 +202,12 @@ class BidderService:
         """A usable PolicyAction for ``_awaited`` that has arrived."""
         self._acting_on: PolicyAction | None = None
         """The PolicyAction the act in progress uses (None: the weights)."""
+        self._deciding: MarketState | None = None
+        """The state the act in progress is for."""
+        self._asker = None
+        """Strict mode, the paper learner: the querier of the trainer's action queryable."""
         if controller in LEARNED_CONTROLLERS:
-            from trainer.weights import PolicyHolder
+            from trainer.holder import PolicyHolder
 
             if controller != "residual_ac" and config.supervised_ac.k_schedule == "adaptive":
                 # Its rule compares with the supervisor's counterfactual revenue, which
@@ -272,7 +278,7 @@ class BidderService:
         elif stream == "policy":
             w = self._decode(stream, payload, PolicyWeights)
             if w is not None and self._holder is not None:
-                from trainer.weights import WeightsError
+                from trainer.holder import WeightsError
 
                 try:
                     self._holder.load(w)
@@ -371,12 +377,17 @@ class BidderService:
             return
         self.stats.actions_refused[reason] += 1
 
-    def _await_weights(self) -> None:
+    def _await_weights(self, observation: np.ndarray | None = None) -> None:
         """Strict mode, before the policy acts: the weights that include the transition
         last sent, or the trainer's action computed with them, whichever comes first (or,
-        after ``weights_timeout_s``, the last good weights, counted)."""
+        after ``weights_timeout_s``, the last good weights, counted). An act that no
+        transition precedes (an epoch's first) asks the trainer for its action on
+        ``observation`` (an ActionQuery), else runs the actor on the weights held."""
         self._acting_on = None
         aw = self._awaited
+        if aw is None and observation is not None:
+            self._ask_action(observation)
+            aw = self._awaited
         if aw is None or self._holder is None:
             return
         deadline = time.monotonic() + self.weights_timeout_s
@@ -400,6 +411,27 @@ class BidderService:
         self._acting_on, self._action, self._awaited = self._action, None, None
         if self._acting_on is not None:
             self.stats.actions_used += 1
+
+    def _ask_action(self, observation: np.ndarray) -> None:
+        """Strict mode, the paper learner: ask the trainer for its action on the state
+        about to be acted on, with the weights of now (at least those held); its answer
+        is checked as a published one (:meth:`_on_action`)."""
+        st, asker = self._deciding, self._asker
+        if asker is None or self._holder is None or st is None \
+                or not asker.matching_status.matching:
+            return
+        obs = tuple(observation.tolist())
+        self._awaited = _Awaited(st.interval_id, self._holder.version, obs)
+        self._action = None
+        self.stats.actions_asked += 1
+        query = encode(ActionQuery(agent_id=self.agent_id, epoch=st.epoch,
+                                   interval_id=st.interval_id, observation=obs))
+        try:
+            for reply in asker.get(payload=query):
+                if reply.ok is not None:
+                    self._handle("action", reply.ok.payload.to_bytes(), time.perf_counter())
+        except Exception as exc:  # the trainer went away: the weights held
+            log.info("action query: %s", exc)
 
     def _wait_first_weights(self, session) -> None:
         assert self._holder is not None
@@ -516,6 +548,13 @@ class BidderService:
                 self._query(session, k.policy(agent), "policy")
                 if self.learning == "strict":
                     self._wait_first_weights(session)
+                    if not self._holder.residual:
+                        self._asker = session.declare_querier(k.action(agent), timeout=1.0)
+                if self._asker is None or not self._asker.matching_status.matching:
+                    # No trainer here answers ActionQueries (or this bidder acts on weights
+                    # anyway): it will run the actor itself, so torch is loaded now, not at
+                    # the first act, where its seconds could miss a gate.
+                    self._holder.warm()
             # Subscribed (and in strict mode holding weights) first, then announced: the
             # emulator waits for this token before its first interval.
             token = session.liveliness().declare_token(k.alive("bidder", agent))
@@ -567,6 +606,7 @@ class BidderService:
                     continue
                 assert self._core is not None
                 self._observe_last(state)
+                self._deciding = state
                 bid = msgspec.structs.replace(
                     self._core.act(state, tel, sequence=state.interval_id * SEQUENCE_PER_INTERVAL),
                     participant=self._participant, instance=self._instance)
@@ -577,6 +617,9 @@ class BidderService:
                 if state.interval_id % RESPONSE_EVERY == 0:
                     self._publish_response(response_pub, state)
             token.undeclare()
+            if self._asker is not None:
+                self._asker.undeclare()
+                self._asker = None
             for s in subs:
                 s.undeclare()
         self.stats.bad_input.update(self._shed)

@@ -31,6 +31,7 @@ __all__ = [
     "RECAP_EVERY_S",
     "RECAP_MOST",
     "SEQUENCE_PER_INTERVAL",
+    "ActionQuery",
     "BandBid",
     "Bid",
     "BidInfo",
@@ -362,6 +363,21 @@ class PolicyAction(_Message):
     """a_A: the actor's mean (normalised [power, price]), float32 values."""
 
 
+class ActionQuery(_Message):
+    """A strict bidder's question to its trainer (a query on ``pm/agent/<a>/action``):
+    the actor's mean for this observation, with the weights of now. Asked for an act no
+    transition precedes (an epoch's first), where no PolicyAction can come by itself; the
+    answer is a :class:`PolicyAction`, checked as any other. Without one the bidder runs
+    the actor on the weights it holds."""
+
+    agent_id: str
+    epoch: str
+    interval_id: int
+    """The interval the bidder is about to bid for."""
+    observation: tuple[float, ...]
+    """The raw observation it acts on."""
+
+
 class TrainingMetrics(_Message):
     """The trainer after one update (best effort: for the live view)."""
 
@@ -463,6 +479,7 @@ def encode(message: _Message) -> bytes:
 MAX_PAYLOAD_BYTES: dict[type, int] = {
     Bid: 16 * 1024,  # a bid with its diagnostics is under 1 KiB
     Transition: 64 * 1024,
+    ActionQuery: 16 * 1024,
     MeritOrder: 4 * 1024 * 1024,  # a history market's fleet has thousands of steps
     PolicyWeights: 64 * 1024 * 1024,
     IntervalRecap: 512 * 1024,  # a market state with its forecasts, and the rest
@@ -552,6 +569,11 @@ def _check_ranges(msg: _Message) -> None:
         if len(msg.actor_mean) != 2 or len(msg.observation) > 64:
             raise MessageError(f"actor_mean has {len(msg.actor_mean)} values (2: power, "
                                f"price), observation {len(msg.observation)}")
+    elif isinstance(msg, ActionQuery):
+        if msg.interval_id < 0:
+            raise MessageError(f"interval_id {msg.interval_id} is negative")
+        if len(msg.observation) > 64:
+            raise MessageError(f"observation has {len(msg.observation)} values (at most 64)")
     elif isinstance(msg, Telemetry):
         if msg.max_discharge_mw < 0 or msg.max_charge_mw < 0 or msg.soe_min_mwh > msg.soe_max_mwh:
             raise MessageError("telemetry limits are inconsistent (negative power limits, "

@@ -6,6 +6,8 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Union
 
+import numpy as np
+
 from foundation.config import ResidualConfig, ScenarioConfig, SupervisedACConfig
 from gateway.messages import Transition
 from trainer.networks import ACT_DIM, OBS_DIM, RESIDUAL_ACT_DIM, RESIDUAL_OBS_DIM
@@ -14,7 +16,7 @@ from trainer.supervised_ac import SupervisedAC, transition_tensors
 if TYPE_CHECKING:  # imported when used: its replay buffer is torchrl's, the paper's is not
     from trainer.residual import ResidualLearner
 
-__all__ = ["Learner", "TransitionError", "check_transition", "learn", "learner_for",
+__all__ = ["Learner", "TransitionError", "action_for", "check_transition", "learn", "learner_for",
            "make_learner", "next_action"]
 
 Learner = Union[SupervisedAC, "ResidualLearner"]
@@ -68,6 +70,18 @@ def learn(learner: Learner, msg: Transition, *,
     u = learner.learn_tensors(*transition_tensors(msg), policy_ready=policy_ready)
     return {"supervised_loss": u.supervised_loss, "critic_loss": u.critic_loss,
             "delta": u.delta, "value": u.value, "actor_loss": -u.delta * u.log_prob}
+
+
+def action_for(learner: Learner, observation: tuple[float, ...]) -> tuple[float, ...] | None:
+    """The actor's mean for a raw ``observation`` from the policy as it is now, what a
+    bidder holding these weights computes (the same function). None for the residual
+    learner (its bidder's features are its own); :class:`TransitionError` for an
+    observation of the wrong size."""
+    if not isinstance(learner, SupervisedAC):
+        return None
+    if len(observation) != OBS_DIM:
+        raise TransitionError(f"observation has {len(observation)} values, not {OBS_DIM}")
+    return tuple(learner.actor_mean(np.array(observation, dtype=np.float64)).tolist())
 
 
 def next_action(learner: Learner, msg: Transition) -> tuple[float, ...] | None:

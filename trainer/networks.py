@@ -3,7 +3,7 @@
 The learners (:mod:`trainer.supervised_ac`, :mod:`trainer.residual`) build their actors
 here, and the bidder's copy of the policy (:class:`trainer.weights.PolicyHolder`) builds
 the same, without importing the learners' TensorDict and torchrl machinery (a bidder
-process stays a third smaller).
+process stays a third smaller), and only when it must run the actor itself.
 """
 
 from __future__ import annotations
@@ -15,12 +15,10 @@ import torch
 from torch import nn
 
 from foundation.config import ResidualConfig, SupervisedACConfig
+from trainer.spec import ACT_DIM, OBS_DIM, RESIDUAL_ACT_DIM, RESIDUAL_OBS_DIM
 
 __all__ = ["ACT_DIM", "OBS_DIM", "RESIDUAL_ACT_DIM", "RESIDUAL_OBS_DIM", "RunningNorm",
            "actor_mean", "actor_network", "mlp", "residual_actor", "scaled"]
-
-OBS_DIM = 5
-ACT_DIM = 2
 
 _ACTIVATIONS = {"leaky_relu": nn.LeakyReLU, "relu": nn.ReLU, "tanh": nn.Tanh}
 
@@ -94,11 +92,6 @@ def mlp(n_in: int, hidden: tuple[int, ...], n_out: int, activation: str) -> nn.S
         n_in = width
     layers.append(nn.Linear(n_in, n_out))
     return nn.Sequential(*layers)
-
-
-RESIDUAL_OBS_DIM = 9
-"""The residual learner's features (:mod:`trainer.residual`)."""
-RESIDUAL_ACT_DIM = 2
 
 
 def residual_actor(config: ResidualConfig) -> nn.Sequential:

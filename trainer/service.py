@@ -3,7 +3,8 @@
 Inputs:  ``<p>/agent/<agent>/transition`` (Transition).
 Outputs: ``<p>/agent/<agent>/policy`` (PolicyWeights; also a queryable answering the
          latest, for late joiners), ``action`` (PolicyAction: the actor's mean for the
-         transition's next state, the paper learner's), ``transition_ack``
+         transition's next state, the paper learner's; also a queryable answering an
+         ActionQuery, the action for the observation asked), ``transition_ack``
          (TransitionAck), ``metrics`` (TrainingMetrics), liveliness
          ``<p>/alive/trainer/<m>/<agent>``.
 
@@ -37,6 +38,7 @@ from safetensors import SafetensorError
 from foundation.config import ScenarioConfig
 from gateway.keys import Keys
 from gateway.messages import (
+    ActionQuery,
     MessageError,
     PolicyAction,
     TrainingMetrics,
@@ -51,6 +53,7 @@ from trainer.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from trainer.learners import (
     Learner,
     TransitionError,
+    action_for,
     check_transition,
     learn,
     make_learner,
@@ -68,6 +71,9 @@ QUERY_WAIT_S = 2.0
 _WANTED = object()
 """The inbox's mark of a query for weights newer than the last published (its key and an
 event to set once they are)."""
+_ASKED = object()
+"""The inbox's mark of an ActionQuery (its agent, the query, a list for the answer's
+payload and an event to set once it is there)."""
 
 
 @dataclass
@@ -82,6 +88,8 @@ class TrainerStats:
     """Per publication (the next state's action, the weights): computing and encoding it,
     and handing it to Zenoh."""
     checkpoint_errors: int = 0
+    actions_answered: int = 0
+    """ActionQueries answered (a strict bidder's acts that no transition precedes)."""
 
 
 @dataclass
@@ -128,6 +136,8 @@ class TrainerService:
         self._latest: dict[str, bytes] = {}
         self._by_key: dict[str, _Policy] = {}
         """Each policy key's policy (set by :meth:`run`, for the queryable)."""
+        self._by_action_key: dict[str, str] = {}
+        """Each action key's agent (set by :meth:`run`, for the action queryable)."""
         self._lock = threading.Lock()
         self._shed: Counter[str] = Counter()
 
@@ -162,6 +172,34 @@ class TrainerService:
         if payload is not None:
             query.reply(key, payload)
 
+    def _on_action_query(self, query) -> None:
+        """A strict bidder's ActionQuery: the main loop computes the actor's mean with the
+        weights of now (this runs in a thread of Zenoh's Python callbacks, which may
+        wait); a malformed query is counted and not answered."""
+        key = str(query.key_expr)
+        agent = self._by_action_key.get(key)
+        payload = query.payload
+        if agent is None or payload is None:
+            return
+        try:
+            q = decode(payload.to_bytes(), ActionQuery)
+        except MessageError as exc:
+            self._shed["action_query_decode"] += 1
+            log.warning("action query rejected: %s", exc)
+            return
+        if q.agent_id != agent:
+            self._shed["action_query_wrong_agent"] += 1
+            return
+        answer: list[bytes] = []
+        done = threading.Event()
+        try:
+            self._inbox.put_nowait((_ASKED, (agent, q, answer, done)))
+        except queue.Full:
+            return  # (a flooded inbox: the bidder acts on its weights)
+        done.wait(QUERY_WAIT_S)
+        if answer:
+            query.reply(key, answer[0])
+
     def _policies(self) -> dict[str, _Policy]:
         cfg = self.config
         groups = [self.agents] if self.shared else [(a,) for a in self.agents]
@@ -186,6 +224,7 @@ class TrainerService:
         k = self.keys
         policies = self._policies()
         self._by_key = {k.policy(a): pol for a, pol in policies.items()}
+        self._by_action_key = {k.action(a): a for a in policies}
         with open_session(self.zenoh) as session:
             pubs = {a: (session.declare_publisher(k.policy(a), **QOS["weights"].publisher_kwargs()),
                         session.declare_publisher(k.transition_ack(a),
@@ -200,6 +239,8 @@ class TrainerService:
                     for a in self.agents]
             queryables = [session.declare_queryable(k.policy(a), self._on_query)
                           for a in self.agents]
+            queryables += [session.declare_queryable(k.action(a), self._on_action_query)
+                           for a in self.agents]
 
             def publish(pol: _Policy) -> None:
                 pol.published = pol.learner.version
@@ -252,6 +293,23 @@ class TrainerService:
                     for pol in unique:
                         if pol.unacked and time.monotonic() - pol.last_checkpoint >= self.checkpoint_s:
                             checkpoint(pol)
+                    continue
+                if agent is _ASKED:  # a bidder's question: the action for its state
+                    asker, q, answer, done = payload
+                    pol = policies[asker]
+                    try:
+                        mean = action_for(pol.learner, q.observation)
+                    except TransitionError as exc:
+                        self.stats.rejected["action_query_shape"] += 1
+                        log.warning("action query rejected: %s", exc)
+                        mean = None
+                    if mean is not None:
+                        answer.append(encode(PolicyAction(
+                            agent_id=asker, epoch=q.epoch, interval_id=q.interval_id,
+                            version=pol.learner.version, observation=q.observation,
+                            actor_mean=mean)))
+                        self.stats.actions_answered += 1
+                    done.set()
                     continue
                 if agent is _WANTED:  # a query for weights learned since the last publication
                     key, done = payload

@@ -117,9 +117,9 @@ class SupervisedAC:
         """Inside ``policy_ready``: the transition's next state, normalised."""
 
     # ------------------------------------------------------------------ acting
-    def actor_mean(self, observation: torch.Tensor) -> torch.Tensor:
+    def actor_mean(self, observation: torch.Tensor | np.ndarray) -> torch.Tensor:
         """a_A: the actor's mean action (normalised) for one raw observation."""
-        return actor_mean(self.norm, self.actor_net, observation)
+        return actor_mean(self.norm, self.actor_net, torch.as_tensor(observation))
 
     @torch.no_grad()
     def value(self, observation: torch.Tensor) -> float:

@@ -179,7 +179,9 @@ def bidder_command(args: argparse.Namespace) -> int:
               f"acknowledged, {stats.transitions_resent} resent); {stats.weights_loaded} weights "
               f"loaded, rejected {dict(stats.weights_rejected)}, {stats.weights_timeouts} "
               f"timeouts, {stats.weights_queries} queries; {stats.actions_used} acts on the "
-              f"trainer's action, refused {dict(stats.actions_refused)}")
+              f"trainer's action ({stats.actions_asked} asked for), refused "
+              f"{dict(stats.actions_refused)}; torch "
+              f"{'loaded' if 'torch' in sys.modules else 'never loaded'}")
     if stats.no_market:
         print(f"pricemaker bidder: error: no market heard in {args.no_market_s:.0f} s "
               "(the run may have ended, or nothing listens at the address)", file=sys.stderr)
@@ -204,7 +206,8 @@ def trainer_command(args: argparse.Namespace) -> int:
     if stats.publish_s:
         timing += f", action, weights out p50 each {np.median(stats.publish_s) * 1e3:.2f} ms"
     print(f"trainer: {stats.learned} transitions learned, {stats.duplicates} duplicates, "
-          f"rejected {dict(stats.rejected)}, resumed at {stats.resumed_version}{timing}; "
+          f"rejected {dict(stats.rejected)}, resumed at {stats.resumed_version}, "
+          f"{stats.actions_answered} action queries answered{timing}; "
           f"{stats.learned / max(sum(stats.update_s), 1e-9):.0f} updates/s of learning; "
           f"{memory_line()}")
     return stop.exit_code if stop.is_set() else 0

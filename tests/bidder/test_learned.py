@@ -9,7 +9,7 @@ import msgspec
 import numpy as np
 import pytest
 
-from bidder.learned import RiskSchedule, penalty_aud
+from bidder.learned import RiskSchedule, exploration_noise, penalty_aud
 from bidder.shield import Violations
 from foundation.config import SupervisedACConfig
 
@@ -54,6 +54,23 @@ def short_run(paper_config):
     controller = controller_for("supervised_ac", scenario)
     mpc = run_simulation(scenario, controller_for("mpc", scenario))
     return run_simulation(scenario, controller), controller, mpc
+
+
+def test_the_exploration_noise_is_torchs_own_draw_bit_for_bit() -> None:
+    """The bidder draws its exploration without torch; the draws must stay torch's, which
+    every published learner figure was made with: the seeds of the paper's intervals and
+    seeds, random ones, and seeds past 32 bits (torch keeps their low 32 bits)."""
+    import random
+
+    import torch
+
+    rng = random.Random(7)
+    seeds = [s * 1_000_003 + t + 1 for s in range(4) for t in range(0, 6000, 7)]
+    seeds += [rng.getrandbits(64) >> 1 for _ in range(3000)] + [0, 2**32 - 1, 2**32, 2**63 - 1]
+    for seed in seeds:
+        g = torch.Generator().manual_seed(seed)
+        want = torch.randn(2, generator=g, dtype=torch.float64).numpy()
+        np.testing.assert_array_equal(exploration_noise(seed), want, err_msg=str(seed))
 
 
 def test_k_zero_bids_exactly_the_supervisor(short_run) -> None:

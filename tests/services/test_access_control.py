@@ -215,6 +215,10 @@ def test_a_strict_bidder_that_gets_no_actions_asks_for_the_weights(tmp_path) -> 
         return int(re.search(rf"(\d+) {what}", out).group(1))
 
     assert count("acts on the trainer's action") == 0, out
+    # Nothing answers an ActionQuery through this router (the trainer may not declare the
+    # queryable): the bidder saw that before its first act, did not ask, and loaded torch
+    # then to run the actor itself.
+    assert "(0 asked for)" in out and "torch loaded" in out, out
     # 16 acts await the weights of the transition just sent: one of them is published
     # (version 10), the others are asked for.
     assert count("queries") >= 15 and count("timeouts") == 0, out

@@ -70,6 +70,11 @@ def test_strict_mode_equals_the_in_process_learner(tmp_path, controller) -> None
     # equality above holds over both paths. The residual learner sends none.
     acts = int(re.search(r"(\d+) acts on the trainer's action", run.output()).group(1))
     assert (acts == 0) if controller == "residual_ac" else (acts > 0), run.output()
+    if controller != "residual_ac":
+        # Every act, the first too (no transition precedes it: the bidder asked for it):
+        # the bidder never runs the actor, and never loads torch.
+        assert "193 acts on the trainer's action (1 asked for)" in run.output(), run.output()
+        assert "torch never loaded" in run.output(), run.output()
     if controller == "residual_ac":  # the trust rule did hand over the battery, and back
         k = [float(r.split(",")[-2]) for r in rows[1:]]
         assert 0 < sum(k) < len(k)
@@ -241,7 +246,8 @@ def test_bad_weights_are_rejected_by_a_running_bidder(tmp_path) -> None:
     # and the one for another observation refused for that, or as not awaited when they
     # came outside the bidder's wait (a genuine action that came after the weights is
     # counted there too).
-    refused = eval(re.search(r"acts on the trainer's action, refused (\{.*?\})", out).group(1))  # noqa: S307
+    refused = eval(re.search(r"acts on the trainer's action \(\d+ asked for\), refused "  # noqa: S307
+                             r"(\{.*?\})", out).group(1))
     bad = eval(re.search(r"bad input (\{.*?\})", out).group(1))  # noqa: S307
     assert refused.get("other_agent", 0) == sent["action_other_agent"] == 46, (refused, sent)
     assert bad.get("action_undecodable", 0) == sent["action_non_finite"] == 46, (bad, sent)

@@ -115,3 +115,42 @@ def test_weights_between_publications_are_encoded_for_a_query(paper_config) -> N
     from trainer.weights import policy_blob
 
     assert answer.version == 1 and answer.safetensors == policy_blob(ref)
+
+
+def test_an_action_query_is_answered_with_the_weights_of_now(paper_config) -> None:
+    """A strict bidder's first act of an epoch follows no transition: it asks for the
+    action on its state (ActionQuery on the action key). The answer is the actor's mean
+    for exactly that observation from the policy as learned so far (a reference learner's
+    numbers); a malformed or another agent's query is counted and not answered."""
+    from gateway.messages import ActionQuery
+
+    obs = (70.0, 65.0, 123.0, 3.0, 1400.0)
+    ask = ActionQuery(agent_id="battery", epoch="e1", interval_id=8, observation=obs)
+    ref = SupervisedAC(paper_config.supervised_ac, seed=paper_config.seed)
+
+    def answers(session, payload: bytes) -> list[PolicyAction]:
+        return [decode(r.ok.payload.to_bytes(), PolicyAction)
+                for r in session.get(KEYS.action("battery"), payload=payload, timeout=5.0)
+                if r.ok is not None]
+
+    with running_trainer(paper_config, publish_every=10) as (trainer, session, pub, _):
+        first = answers(session, encode(ask))
+        pub.put(encode(GOOD))
+        wait_for(lambda: trainer.stats.learned == 1, 30, "the transition learned")
+        second = answers(session, encode(ask))
+        assert answers(session, b"{not json") == []
+        assert answers(session, encode(msgspec.structs.replace(ask, agent_id="other"))) == []
+        assert answers(session, encode(msgspec.structs.replace(ask, observation=(1.0,)))) == []
+    assert trainer.stats.rejected == {"action_query_decode": 1, "action_query_wrong_agent": 1,
+                                      "action_query_shape": 1}, trainer.stats.rejected
+    assert trainer.stats.actions_answered == 2
+    assert len(first) == 1 and len(second) == 1
+    o = torch.tensor(obs, dtype=torch.float64)
+    want0 = tuple(ref.actor_mean(o).tolist())
+    ref.learn_tensors(*transition_tensors(GOOD))
+    want1 = tuple(ref.actor_mean(o).tolist())
+    assert want0 != want1
+    for got, version, want in ((first[0], 0, want0), (second[0], 1, want1)):
+        assert (got.agent_id, got.epoch, got.interval_id, got.version, got.observation) == \
+            ("battery", "e1", 8, version, obs)
+        assert got.actor_mean == want

@@ -7,7 +7,7 @@ import pytest
 import torch
 from safetensors.torch import save as st_save
 
-from foundation.config import SupervisedACConfig
+from foundation.config import ResidualConfig, SupervisedACConfig
 from gateway.messages import PolicyWeights, decode, encode
 from tests.trainer.test_supervised_ac import transition
 from trainer.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
@@ -88,6 +88,8 @@ def _tampered(kind: str) -> PolicyWeights:
         tensors["actor.extra"] = torch.zeros(1)
     elif kind == "dtype":
         tensors["actor.0.bias"] = tensors["actor.0.bias"].double()
+    elif kind == "dtype_numpy_lacks":
+        tensors["actor.0.bias"] = tensors["actor.0.bias"].bfloat16()
     msg = signed(st_save(tensors), version=99)
     if kind == "checksum":
         msg = msgspec.structs.replace(msg, sha256="0" * 64)
@@ -100,6 +102,7 @@ def _tampered(kind: str) -> PolicyWeights:
 
 @pytest.mark.parametrize("kind, reason", [
     ("non_finite", "non_finite"), ("shape", "shape"), ("names", "names"), ("dtype", "shape"),
+    ("dtype_numpy_lacks", "shape"),
     ("checksum", "checksum"), ("unreadable", "unreadable"), ("wrong_agent", "wrong_agent"),
 ])
 def test_bad_weights_are_refused_and_the_last_good_ones_stay(kind, reason) -> None:
@@ -204,6 +207,46 @@ def test_published_bytes_are_safetensors_own_after_every_update(kind) -> None:
     if holder.norm is not None:
         got.update({f"norm.{k}": v for k, v in holder.norm.state_dict().items()})
     assert want.keys() == got.keys() and all(torch.equal(want[k], got[k]) for k in want)
+
+
+@pytest.mark.parametrize("config", [CFG, SupervisedACConfig(actor_hidden=(7, 3, 5)),
+                                    ResidualConfig(), ResidualConfig(hidden=(4,))])
+def test_the_torch_free_spec_is_the_networks_own(config) -> None:
+    """The names, shapes and dtypes a bidder checks payloads against, computed without
+    torch, are those of the torch modules the learners publish."""
+    from trainer.networks import RunningNorm, actor_network, residual_actor
+    from trainer.spec import policy_spec
+
+    if isinstance(config, ResidualConfig):
+        tensors = {f"actor.{k}": v for k, v in residual_actor(config).state_dict().items()}
+    else:
+        tensors = policy_tensors(RunningNorm(5), actor_network(config))
+    assert policy_spec(config) == {k: (tuple(v.shape), v.numpy().dtype)
+                                   for k, v in tensors.items()}
+
+
+def test_a_paper_bidder_loads_weights_without_torch(tmp_path) -> None:
+    """A strict paper bidder acts on its trainer's actions: its modules, its noise and its
+    holder's checks and loads need no torch (about 250 MB of the process); the holder
+    loads it only to run the actor itself."""
+    import subprocess
+    import sys
+
+    (tmp_path / "w").write_bytes(encode(encode_weights(learner(), "battery", "e")))
+    code = ("import sys, pathlib, bidder.service, bidder.learned, bidder.registry; "
+            "from gateway.messages import decode, PolicyWeights; "
+            "from foundation.config import load_config; "
+            "from trainer.holder import PolicyHolder; "
+            "cfg = load_config('configs/paper.yaml'); "
+            "h = PolicyHolder(cfg.supervised_ac, 'battery'); "
+            f"h.load(decode(pathlib.Path({str(tmp_path / 'w')!r}).read_bytes(), PolicyWeights)); "
+            "bidder.registry.make_controller('supervised_ac', cfg, policy=h, sink=print)"
+            "._exploration(3); "
+            "print('torch' in sys.modules, h.version); "
+            "h.actor_mean(__import__('numpy').zeros(5)); print('torch' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout.split()
+    assert out == ["False", "5", "True"]
 
 
 def test_a_bidder_acts_on_weights_without_torchrl_or_tensordict() -> None:
