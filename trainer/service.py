@@ -26,10 +26,9 @@ checkpoints loses nothing, and counts nothing twice.
 from __future__ import annotations
 
 import logging
-import queue
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -67,6 +66,9 @@ log = logging.getLogger(__name__)
 
 QUERY_WAIT_S = 2.0
 """How long a query for the weights waits for the main loop to encode the current ones."""
+
+_INBOX_SIZE = 100_000
+"""Transitions (and queries) waiting for the main loop; more are shed, counted."""
 
 _WANTED = object()
 """The inbox's mark of a query for weights newer than the last published (its key and an
@@ -132,7 +134,10 @@ class TrainerService:
         self.checkpoint_every = checkpoint_every
         self.checkpoint_s = checkpoint_s
         self.stats = TrainerStats()
-        self._inbox: queue.Queue[tuple[object, object]] = queue.Queue(100_000)
+        # A deque and an event, as the bidder's and the market's inboxes: queue.Queue's
+        # lock and condition on each side of the hand-over cost the loop's wake-up.
+        self._inbox: deque[tuple[object, object]] = deque()
+        self._wake = threading.Event()
         self._latest: dict[str, bytes] = {}
         self._by_key: dict[str, _Policy] = {}
         """Each policy key's policy (set by :meth:`run`, for the queryable)."""
@@ -147,10 +152,28 @@ class TrainerService:
         if too_large(len(sample.payload), Transition):
             self._shed["oversize"] += 1
             return
-        try:
-            self._inbox.put_nowait((agent, sample.payload.to_bytes()))
-        except queue.Full:
+        if not self._put((agent, sample.payload.to_bytes())):
             self._shed["inbox_full"] += 1
+
+    def _put(self, item: tuple[object, object]) -> bool:
+        """Hand ``item`` to the main loop (False: its inbox is full)."""
+        if len(self._inbox) >= _INBOX_SIZE:
+            return False
+        self._inbox.append(item)
+        if not self._wake.is_set():
+            self._wake.set()
+        return True
+
+    def _next(self, timeout: float) -> tuple[object, object] | None:
+        """The oldest item of the inbox, waiting up to ``timeout`` for one (None: none)."""
+        if not self._inbox:
+            self._wake.clear()
+            if not self._inbox:  # (one may have come between the check and the clear)
+                self._wake.wait(timeout)
+        try:
+            return self._inbox.popleft()
+        except IndexError:
+            return None
 
     def _on_query(self, query) -> None:
         """The latest weights, as of now: weights learned since the last publication
@@ -162,11 +185,8 @@ class TrainerService:
         # missed, and the asker asks again)
         if pol is not None and pol.published != pol.learner.version:
             done = threading.Event()
-            try:
-                self._inbox.put_nowait((_WANTED, (key, done)))
+            if self._put((_WANTED, (key, done))):  # (else a flooded inbox: the last published)
                 done.wait(QUERY_WAIT_S)
-            except queue.Full:
-                pass  # (a flooded inbox: the last published weights)
         with self._lock:
             payload = self._latest.get(key)
         if payload is not None:
@@ -192,9 +212,7 @@ class TrainerService:
             return
         answer: list[bytes] = []
         done = threading.Event()
-        try:
-            self._inbox.put_nowait((_ASKED, (agent, q, answer, done)))
-        except queue.Full:
+        if not self._put((_ASKED, (agent, q, answer, done))):
             return  # (a flooded inbox: the bidder acts on its weights)
         done.wait(QUERY_WAIT_S)
         if answer:
@@ -287,13 +305,13 @@ class TrainerService:
                       for a in self.agents]
             started = time.perf_counter()
             while not self.stop.is_set():
-                try:
-                    agent, payload = self._inbox.get(timeout=0.1)
-                except queue.Empty:
+                item = self._next(0.1)
+                if item is None:
                     for pol in unique:
                         if pol.unacked and time.monotonic() - pol.last_checkpoint >= self.checkpoint_s:
                             checkpoint(pol)
                     continue
+                agent, payload = item
                 if agent is _ASKED:  # a bidder's question: the action for its state
                     asker, q, answer, done = payload
                     pol = policies[asker]
