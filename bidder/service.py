@@ -294,8 +294,10 @@ class BidderService:
                 self._on_action(a)
         elif stream == "ack":
             a = self._decode(stream, payload, TransitionAck)
-            if a is not None and self._outbox.pop((a.epoch, a.interval_id), None) is not None:
-                self.stats.transitions_acked += 1
+            if a is not None and a.agent_id == self.agent_id:
+                for t in a.interval_ids:
+                    if self._outbox.pop((a.epoch, t), None) is not None:
+                        self.stats.transitions_acked += 1
         elif stream == "dispatch":
             d = self._decode(stream, payload, Dispatch)
             if d is not None and d.epoch == self._epoch and d.interval_id > self._last_dispatch:

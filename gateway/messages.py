@@ -22,6 +22,7 @@ from typing import Literal, TypeVar
 import msgspec
 
 __all__ = [
+    "ACK_MOST",
     "DEFAULT_MAX_PAYLOAD_BYTES",
     "MAX_INT",
     "MAX_PAYLOAD_BYTES",
@@ -310,13 +311,20 @@ class Transition(_Message):
 
 
 class TransitionAck(_Message):
-    """The trainer has a transition (learned from it, or already had it)."""
+    """The trainer holds these transitions of one agent and epoch durably (learned from
+    them and checkpointed, or already had them): the bidder may forget them. One message
+    for a checkpoint's worth (up to :data:`ACK_MOST`), not one per transition: a burst
+    of hundreds of messages a second on both ends of the loop."""
 
     agent_id: str
     epoch: str
-    interval_id: int
+    interval_ids: tuple[int, ...]
     policy_version: int
-    """The trainer's version after taking it in."""
+    """The trainer's version when it sent this."""
+
+
+ACK_MOST = 4096
+"""A TransitionAck names at most this many intervals."""
 
 
 class PolicyWeights(_Message):
@@ -569,6 +577,9 @@ def _check_ranges(msg: _Message) -> None:
         if len(msg.actor_mean) != 2 or len(msg.observation) > 64:
             raise MessageError(f"actor_mean has {len(msg.actor_mean)} values (2: power, "
                                f"price), observation {len(msg.observation)}")
+    elif isinstance(msg, TransitionAck):
+        if not 1 <= len(msg.interval_ids) <= ACK_MOST:
+            raise MessageError(f"{len(msg.interval_ids)} interval ids (1 to {ACK_MOST})")
     elif isinstance(msg, ActionQuery):
         if msg.interval_id < 0:
             raise MessageError(f"interval_id {msg.interval_id} is negative")

@@ -37,6 +37,7 @@ from safetensors import SafetensorError
 from foundation.config import ScenarioConfig
 from gateway.keys import Keys
 from gateway.messages import (
+    ACK_MOST,
     ActionQuery,
     MessageError,
     PolicyAction,
@@ -270,10 +271,17 @@ class TrainerService:
                     pubs[a][0].put(payload)
 
             def ack(pol: _Policy, msgs: list[Transition]) -> None:
+                # One message per agent and epoch (and ACK_MOST intervals), not one per
+                # transition: a checkpoint acknowledges a second's worth at once.
+                groups: dict[tuple[str, str], list[int]] = {}
                 for m in msgs:
-                    pubs[m.agent_id][1].put(encode(TransitionAck(
-                        agent_id=m.agent_id, epoch=m.epoch, interval_id=m.interval_id,
-                        policy_version=pol.learner.version)))
+                    groups.setdefault((m.agent_id, m.epoch), []).append(m.interval_id)
+                for (agent_id, epoch), ids in groups.items():
+                    for i in range(0, len(ids), ACK_MOST):
+                        pubs[agent_id][1].put(encode(TransitionAck(
+                            agent_id=agent_id, epoch=epoch,
+                            interval_ids=tuple(ids[i:i + ACK_MOST]),
+                            policy_version=pol.learner.version)))
 
             def checkpoint(pol: _Policy) -> None:
                 if pol.checkpoint is not None:

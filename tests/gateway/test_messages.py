@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 
 from gateway.messages import (
     SCHEMA_VERSION,
+    ActionQuery,
     Bid,
     BidInfo,
     Clearing,
@@ -23,6 +24,7 @@ from gateway.messages import (
     PolicyAction,
     RecapBatch,
     Telemetry,
+    TransitionAck,
     decode,
     encode,
 )
@@ -52,6 +54,9 @@ EXAMPLES = [
     ErrorReport(source_key="pm/market/emulated/bid/battery", kind="decode", reason="bad"),
     PolicyAction(agent_id="battery", epoch="e1", interval_id=4, version=4,
                  observation=(72.0, 61.0, 300.0, 14.0, 1250.0), actor_mean=(0.125, -0.5)),
+    ActionQuery(agent_id="battery", epoch="e1", interval_id=0,
+                observation=(72.0, 61.0, 300.0, 0.0, 1250.0)),
+    TransitionAck(agent_id="battery", epoch="e1", interval_ids=(3, 4, 5), policy_version=6),
 ]
 
 
@@ -154,6 +159,21 @@ def test_a_policy_action_no_trainer_could_send_is_refused(fields, match) -> None
     good = next(m for m in EXAMPLES if isinstance(m, PolicyAction))
     with pytest.raises(MessageError, match=match):
         decode(encode(msgspec.structs.replace(good, **fields)), PolicyAction)
+
+
+@pytest.mark.parametrize("message, match", [
+    (TransitionAck(agent_id="b", epoch="e", interval_ids=(), policy_version=1),
+     "0 interval ids"),
+    (TransitionAck(agent_id="b", epoch="e", interval_ids=(1,) * 4097, policy_version=1),
+     "4097 interval ids"),
+    (ActionQuery(agent_id="b", epoch="e", interval_id=-1, observation=(1.0,)),
+     "interval_id -1 is negative"),
+    (ActionQuery(agent_id="b", epoch="e", interval_id=0, observation=(1.0,) * 65),
+     "observation has 65 values"),
+])
+def test_an_ack_or_action_query_no_peer_could_send_is_refused(message, match) -> None:
+    with pytest.raises(MessageError, match=match):
+        decode(encode(message), type(message))
 
 
 def test_a_recap_batch_is_checked_inside() -> None:
