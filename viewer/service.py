@@ -144,11 +144,15 @@ class ViewService:
             alive = session.liveliness().declare_subscriber(
                 f"{self.keys.prefix}/alive/**", ring(1024), history=True)
             token = session.liveliness().declare_token(self.keys.alive("view", self.label))
+            # Rerun's import and the layout before saying ready (a launcher starts the loop
+            # then: they were a quarter of the view's samples, competing with the loop's
+            # first seconds); connecting after (a viewer URL that does not answer takes
+            # Rerun seconds, which the ring buffers bridge).
+            layout = blueprint(self.keys, self.agent_id, self.label, battery=self.battery,
+                               window=self.window)
             if self.ready_file is not None:
                 self.ready_file.write_text("ready\n")
-            sink = RerunSink(self.target, recording_name=self.label,
-                             blueprint=blueprint(self.keys, self.agent_id, self.label,
-                                                 battery=self.battery, window=self.window))
+            sink = RerunSink(self.target, recording_name=self.label, blueprint=layout)
             self.summary.web_url = getattr(sink, "web_url", None)
             log.info("view %s: subscribed to %d keys, writing to %s", self.label,
                      len(subs), self.summary.target)
