@@ -104,7 +104,8 @@ def bench_loop(config: Path, repeats: int) -> None:
         figures: dict[tuple[str, bool], list[tuple[float, float, float]]] = {}
         for i in range(repeats):
             for solver, cfg in configs.items():
-                for view in (False, True):
+                # Which goes first alternates: the machine's speed drifts within minutes.
+                for view in ((False, True) if i % 2 == 0 else (True, False)):
                     out = Path(tmp) / f"run-{i}-{view}"
                     extra = ["--rerun", "save", str(out / "live.rrd")] if view else ["--no-view"]
                     s, stdout, total = _run(cfg, "mpc", out, *extra)
@@ -131,8 +132,15 @@ def bench_loop(config: Path, repeats: int) -> None:
                       f"{repeats}: {rates[view]:6.1f} intervals/s (target >= 1,000: "
                       f"{'met' if rates[view] >= 1000 else 'NOT MET'}), p99 state to bid "
                       f"{p99:.3f} ms (target <= 2 ms: {'met' if p99 <= 2 else 'NOT MET'})")
-            cost = 100.0 * (1.0 - rates[True] / rates[False])
-            print(f"   {solver:19s} the view costs the loop {cost:.1f} % (target <= 3 %: "
+            # Each pair ran back to back: its ratio is freer of the machine's drift than
+            # the ratio of the medians; both are printed, and the spread of the pairs.
+            pairs = [100.0 * (1.0 - w[0] / wo[0])
+                     for wo, w in zip(figures[(solver, False)], figures[(solver, True)],
+                                      strict=True)]
+            cost = float(np.median(pairs))
+            print(f"   {solver:19s} the view costs the loop {cost:.1f} % (median of {repeats} "
+                  f"back-to-back pairs: {', '.join(f'{c:+.1f}' for c in pairs)} %; of the "
+                  f"medians {100.0 * (1.0 - rates[True] / rates[False]):.1f} %) (target <= 3 %: "
                   f"{'met' if cost <= 3 else 'NOT MET'})")
 
 
@@ -218,7 +226,7 @@ def main() -> None:
 
 SECTIONS: dict[str, Callable[[argparse.Namespace], None]] = {
     "rtt": lambda a: bench_rtt(500 if a.quick else 5000),
-    "loop": lambda a: bench_loop(a.config, 2 if a.quick else 3),
+    "loop": lambda a: bench_loop(a.config, 2 if a.quick else 5),
     "same": lambda a: bench_same(a.config),
     "learning": lambda a: bench_learning(a.config),
     "profiles": lambda a: bench_profiles(a.config),
