@@ -6,7 +6,8 @@
    paper's solver (proxsuite, the default) and with PIQP (``mpc.solver: piqp``), each
    without the live view and with it (saving a recording), all alternated in one run:
    intervals per second, the state-to-bid latency across processes (p50, p99, measured by
-   the emulator from publishing MarketState to receiving the Bid) and the view's cost.
+   the emulator from publishing MarketState to receiving the Bid) and the view's cost
+   (five rounds; the cost is the median of the five back-to-back pairs).
 3. The full paper span checked against ``pricemaker simulate``: intervals.csv identical.
 4. The paper's span with the learned bidder (emulator, bidder and trainer, strict mode):
    intervals per second, the same intervals.csv as the in-process run, trainer updates,
