@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -35,6 +36,8 @@ if TYPE_CHECKING:
     import torch
 
 __all__ = ["PolicyHolder", "WeightsError", "weights_digest"]
+
+log = logging.getLogger(__name__)
 
 _DTYPES = {"F32": np.dtype(np.float32), "F64": np.dtype(np.float64)}
 """safetensors' names of the dtypes a policy has."""
@@ -119,6 +122,9 @@ class PolicyHolder:
         """The torch normaliser (None for the residual learner) and actor, holding the
         current weights (copied in only when they changed)."""
         if self._torch is None:
+            # (a strict paper bidder gets here only when an action did not come: worth a
+            # line, as the import costs about a second once)
+            log.info("loading torch to run the actor on the weights (version %d)", self.version)
             from trainer.networks import OBS_DIM, RunningNorm, actor_network, residual_actor
 
             if self.residual:
