@@ -70,13 +70,13 @@ class _Layout:
         self.size = len(blob)
         start = 8 + header_len
         info = json.loads(blob[8:8 + header_len])
-        self.tensors: list[tuple[int, str, np.dtype, tuple[int, ...]]] = sorted(
-            (start + i["data_offsets"][0], name, spec[name][1], spec[name][0])
+        self.tensors: list[tuple[int, int, str, np.dtype, tuple[int, ...]]] = sorted(
+            (start + i["data_offsets"][0], start + i["data_offsets"][1], name,
+             spec[name][1], spec[name][0])
             for name, i in info.items() if name != "__metadata__")
         # The runs of one dtype, each checked for NaN and infinity in one numpy call.
         self.runs: list[tuple[int, int, np.dtype]] = []
-        for begin, name, dtype, shape in self.tensors:
-            end = begin + dtype.itemsize * int(np.prod(shape, dtype=np.int64))
+        for begin, end, _, dtype, _ in self.tensors:
             if self.runs and self.runs[-1][2] == dtype and self.runs[-1][1] == begin:
                 self.runs[-1] = (self.runs[-1][0], end, dtype)
             else:
@@ -93,8 +93,8 @@ class _Layout:
     def arrays(self, blob: bytes) -> dict[str, np.ndarray]:
         """Read-only views of ``blob``'s tensors (no copy)."""
         return {name: np.frombuffer(blob, dtype=dtype, offset=begin,
-                                    count=int(np.prod(shape, dtype=np.int64))).reshape(shape)
-                for begin, name, dtype, shape in self.tensors}
+                                    count=(end - begin) // dtype.itemsize).reshape(shape)
+                for begin, end, name, dtype, shape in self.tensors}
 
 
 class PolicyHolder:
