@@ -209,6 +209,15 @@ def test_published_bytes_are_safetensors_own_after_every_update(kind) -> None:
     assert want.keys() == got.keys() and all(torch.equal(want[k], got[k]) for k in want)
 
 
+def _python(code: str) -> str:
+    """What ``code`` prints in a fresh interpreter (which modules it imports is the point)."""
+    import subprocess
+    import sys
+
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          check=True).stdout
+
+
 @pytest.mark.parametrize("config", [CFG, SupervisedACConfig(actor_hidden=(7, 3, 5)),
                                     ResidualConfig(), ResidualConfig(hidden=(4,))])
 def test_the_torch_free_spec_is_the_networks_own(config) -> None:
@@ -229,9 +238,6 @@ def test_a_paper_bidder_loads_weights_without_torch(tmp_path) -> None:
     """A strict paper bidder acts on its trainer's actions: its modules, its noise and its
     holder's checks and loads need no torch (about 250 MB of the process); the holder
     loads it only to run the actor itself."""
-    import subprocess
-    import sys
-
     (tmp_path / "w").write_bytes(encode(encode_weights(learner(), "battery", "e")))
     code = ("import sys, pathlib, bidder.service, bidder.learned, bidder.registry; "
             "from gateway.messages import decode, PolicyWeights; "
@@ -244,33 +250,25 @@ def test_a_paper_bidder_loads_weights_without_torch(tmp_path) -> None:
             "._exploration(3); "
             "print('torch' in sys.modules, h.version); "
             "h.actor_mean(__import__('numpy').zeros(5)); print('torch' in sys.modules)")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         check=True).stdout.split()
+    out = _python(code).split()
     assert out == ["False", "5", "True"]
 
 
 def test_a_bidder_acts_on_weights_without_torchrl_or_tensordict() -> None:
     """The bidder's side of the policy (holder, networks) imports neither: a learned
     bidder's process stays about a third smaller."""
-    import subprocess
-    import sys
-
     code = ("import sys, bidder.service, bidder.learned, bidder.residual, trainer.weights; "
             "from trainer.weights import PolicyHolder; "
             "from foundation.config import SupervisedACConfig, ResidualConfig; "
             "PolicyHolder(SupervisedACConfig(), 'a'); PolicyHolder(ResidualConfig(), 'a'); "
             "print(sorted(m for m in ('torchrl', 'tensordict') if m in sys.modules))")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         check=True).stdout.strip()
+    out = _python(code).strip()
     assert out == "[]"
 
 
 def test_the_paper_learners_trainer_needs_neither_torchrl_nor_tensordict(tmp_path) -> None:
     """Learning, publishing and checkpointing the paper's learner: plain torch (the
     residual learner's replay buffer is torchrl's, and loads it when used)."""
-    import subprocess
-    import sys
-
     code = ("import sys, trainer.service; "
             "from trainer.learners import make_learner, learn; "
             "from trainer.weights import encode_weights; "
@@ -282,6 +280,5 @@ def test_the_paper_learners_trainer_needs_neither_torchrl_nor_tensordict(tmp_pat
             "encode_weights(l, 'battery', 'e'); "
             f"save_checkpoint(__import__('pathlib').Path({str(tmp_path / 'c.ckpt')!r}), l, set()); "
             "print(sorted(m for m in ('torchrl', 'tensordict') if m in sys.modules))")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         check=True).stdout.strip()
+    out = _python(code).strip()
     assert out == "[]"
