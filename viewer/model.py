@@ -10,7 +10,8 @@ message on ``pm/market/emulated/clearing`` is the entity
 ``pm/market/emulated/clearing/clearing_price_aud_per_mwh``. A market's recaps
 (``.../recap``: batches of intervals, each its state, bid, dispatch, telemetry and
 clearing, and the last one's merit order) are drawn under those messages' own keys, as if
-each had come on its key. Derived series live under the
+each had come on its key; they are read through :mod:`viewer.recap`, the fields drawn and
+nothing else. Rows are buffered as columns (:class:`Series`), as Rerun takes them. Derived series live under the
 key they are derived from (``.../dispatch/<agent>/cumulative_revenue_aud/<label>``).
 Every row is placed on two timelines: the market interval (``interval``, a sequence) and
 NEM time (``nem_time``: the interval's end on the NEM's clock, UTC+10 all year). Rerun
@@ -41,7 +42,6 @@ from gateway.messages import (
     Clearing,
     Dispatch,
     ErrorReport,
-    RecapBatch,
     MarketState,
     MarketStatus,
     MeritOrder,
@@ -51,8 +51,9 @@ from gateway.messages import (
     TrainingMetrics,
     decode,
 )
+from viewer.recap import BatchView, decode_batch
 
-__all__ = ["CurveSnapshot", "Row", "SeriesKind", "Snapshot", "TextRow", "ViewModel", "nem_time_ns",
+__all__ = ["CurveSnapshot", "Series", "SeriesKind", "Snapshot", "TextRow", "ViewModel", "nem_time_ns",
            "signed_log10"]
 
 log = logging.getLogger(__name__)
@@ -79,11 +80,21 @@ def signed_log10(x: float) -> float:
     return math.copysign(math.log10(1.0 + abs(x)), x)
 
 
-@dataclass
-class Row:
-    interval_id: int
-    value: float | str
-    """A number, or a state's name (kind ``state``)."""
+@dataclass(slots=True)
+class Series:
+    """One entity's buffered rows, as columns (what Rerun's ``send_columns`` takes)."""
+
+    ids: list[int] = field(default_factory=list)
+    """Each row's interval."""
+    values: list[float | str] = field(default_factory=list)
+    """Each row's number, or a state's name (kind ``state``)."""
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    def rows(self) -> list[tuple[int, float | str]]:
+        """(interval, value) per row."""
+        return list(zip(self.ids, self.values, strict=True))
 
 
 @dataclass(frozen=True)
@@ -151,7 +162,7 @@ class ViewModel:
         self.stats = ViewStats()
         self.epoch = ""
         self.finished = False
-        self._rows: dict[str, list[Row]] = defaultdict(list)
+        self._rows: dict[str, Series] = {}
         self.kinds: dict[str, SeriesKind] = {}
         self._text: list[TextRow] = []
         self._snapshot: Snapshot | None = None
@@ -177,7 +188,7 @@ class ViewModel:
         kind = self._kind(key)
         try:
             if kind == "recap":  # intervals' messages, drawn as on their own keys
-                self._recaps(decode(payload, RecapBatch))
+                self._recaps(decode_batch(payload))
             elif kind == "state":
                 self._state(key, decode(payload, MarketState))
             elif kind == "clearing":
@@ -206,7 +217,7 @@ class ViewModel:
             self.stats.rejected[kind] += 1
             log.debug("view: %s rejected: %s", key, exc)
 
-    def _recaps(self, batch: RecapBatch) -> None:
+    def _recaps(self, batch: BatchView) -> None:
         k = self.keys
         for r in batch.recaps:
             self._state(k.state, r.state)
@@ -216,8 +227,8 @@ class ViewModel:
             self._telemetry(k.telemetry(r.telemetry.agent_id), r.telemetry)
         for c in batch.clearings:
             self._clearing(k.clearing, c)
-        if batch.merit_order is not None:
-            self._merit(k.merit_order, batch.merit_order)
+        if bytes(batch.merit_order) != b"null":
+            self._merit(k.merit_order, decode(batch.merit_order, MeritOrder))
 
     def alive(self, key: str, up: bool) -> None:
         """A liveliness token appeared (``up``) or went away: the state of its service
@@ -258,14 +269,14 @@ class ViewModel:
         t0, ns0 = self._t0
         return ns0 + (interval_id - t0) * self._step_ns
 
-    def take(self) -> tuple[dict[str, list[Row]], list[TextRow], Snapshot | None]:
+    def take(self) -> tuple[dict[str, Series], list[TextRow], Snapshot | None]:
         """Everything buffered since the last take (rows that cannot be timed yet stay);
         the learned curve, if a new one came, is :meth:`take_curve`'s."""
         if self._t0 is None:
             text, self._text = self._text, []
             return {}, text, None
         self._add_health()
-        rows, self._rows = dict(self._rows), defaultdict(list)
+        rows, self._rows = self._rows, {}
         text, self._text = self._text, []
         snap, self._snapshot = self._snapshot, None
         return rows, text, snap
@@ -326,8 +337,12 @@ class ViewModel:
              kind: SeriesKind = "line") -> None:
         if value is None:
             return
-        self.kinds.setdefault(path, kind)
-        self._rows[path].append(Row(interval_id, value if kind == "state" else float(value)))
+        series = self._rows.get(path)
+        if series is None:
+            series = self._rows[path] = Series()
+            self.kinds.setdefault(path, kind)
+        series.ids.append(interval_id)
+        series.values.append(value if kind == "state" else float(value))
 
     def _state(self, key: str, s: MarketState) -> None:
         ns = nem_time_ns(s.interval_end)

@@ -15,7 +15,7 @@ from typing import Literal
 
 import numpy as np
 
-from viewer.model import CurveSnapshot, Row, Snapshot, TextRow, ViewModel
+from viewer.model import CurveSnapshot, Series, Snapshot, TextRow, ViewModel
 
 __all__ = ["RerunSink", "RerunTarget", "TargetError", "default_target"]
 
@@ -128,6 +128,8 @@ class RerunSink:
             rr.serve_web_viewer(web_port=port, open_browser=False, connect_to=self.url)
             self.web_url = f"http://127.0.0.1:{port}/?url={self.url}"
         self._styled: set[str] = set()
+        self._index_cache: dict[bytes, list] = {}
+        """A flush's time columns by the intervals they index (cleared each write)."""
         self.errors = 0
 
     # ------------------------------------------------------------------ writes
@@ -135,6 +137,7 @@ class RerunSink:
         """Send what the model has buffered; returns the rows sent. A Rerun error is
         counted and the rows are dropped (the view never stops over it)."""
         rows, text, snap = model.take()
+        self._index_cache = {}
         sent = 0
         for path, series in rows.items():
             try:
@@ -177,22 +180,29 @@ class RerunSink:
 
     # ------------------------------------------------------------------ helpers
     def _indexes(self, ids: list[int], model: ViewModel):
+        # Most entities of a flush hold the same intervals (one row each per interval):
+        # their two time columns are built once per flush (self._index_cache).
+        seq = np.asarray(ids, dtype=np.int64)
+        key = seq.tobytes()
+        cols = self._index_cache.get(key)
+        if cols is not None:
+            return cols
         rr = self.rr
         ns = [model.time_ns(t) for t in ids]
-        cols = [rr.TimeColumn("interval", sequence=np.asarray(ids, dtype=np.int64))]
+        cols = [rr.TimeColumn("interval", sequence=seq)]
         if all(v is not None for v in ns):
             cols.append(rr.TimeColumn("nem_time",
                                       timestamp=np.asarray(ns, dtype="datetime64[ns]")))
+        self._index_cache[key] = cols
         return cols
 
-    def _columns(self, path: str, series: list[Row], model: ViewModel) -> int:
-        ids = [r.interval_id for r in series]
+    def _columns(self, path: str, series: Series, model: ViewModel) -> int:
         if model.kinds.get(path) == "state":
-            columns = self.rr.StateChange.columns(state=[str(r.value) for r in series])
+            columns = self.rr.StateChange.columns(state=[str(v) for v in series.values])
         else:
-            values = np.asarray([r.value for r in series], dtype=np.float64)
-            columns = self.rr.Scalars.columns(scalars=values)
-        self.rec.send_columns(path, indexes=self._indexes(ids, model), columns=columns)
+            columns = self.rr.Scalars.columns(
+                scalars=np.asarray(series.values, dtype=np.float64))
+        self.rec.send_columns(path, indexes=self._indexes(series.ids, model), columns=columns)
         return len(series)
 
     def _style(self, path: str, kind: str) -> None:

@@ -61,7 +61,7 @@ def model_with(*samples: tuple[str, bytes]) -> ViewModel:
 
 
 def values(rows, path):
-    return [(r.interval_id, r.value) for r in rows[path]]
+    return rows[path].rows()
 
 
 def test_nem_time_shows_the_nem_clock():
