@@ -65,6 +65,12 @@ RESPONSE_EVERY = 24
 intervals (half a day at 30 minutes)."""
 
 _QUEUE_SIZE = 10_000
+_QUIET = frozenset({"telemetry", "dispatch"})
+"""Streams whose samples do not wake the main loop unless it is waiting for one of them
+(:meth:`BidderService._await_sample`): the market sends an interval's telemetry just
+before its state, and the previous interval's dispatch just after, so a loop waiting for
+the state was woken for the telemetry first, a wake-up per interval that did nothing.
+They wait in the inbox and are handled, in their order, with the sample that wakes it."""
 _STREAM_TYPES = {"state": MarketState, "telemetry": Telemetry, "dispatch": Dispatch,
                  "status": MarketStatus, "error": ErrorReport, "policy": PolicyWeights,
                  "ack": TransitionAck, "action": PolicyAction}
@@ -178,6 +184,8 @@ class BidderService:
         # condition on each side of the hand-over cost the loop's wake-up.
         self._inbox: deque[tuple[str, bytes, float]] = deque()
         self._wake = threading.Event()
+        self._awaiting: str | None = None
+        """The quiet stream the main loop waits for now (it wakes for that one too)."""
         self._epoch: str | None = None
         self._core: BidderCore | None = None
         self._telemetry: Telemetry | None = None
@@ -238,7 +246,9 @@ class BidderService:
                 self._shed[f"{stream}_inbox_full"] += 1
                 return
             self._inbox.append((stream, sample.payload.to_bytes(), time.perf_counter()))
-            if not self._wake.is_set():
+            # (Read after the append: a loop that starts awaiting this stream later finds
+            # the sample in the inbox before it waits.)
+            if not self._wake.is_set() and (stream not in _QUIET or self._awaiting == stream):
                 self._wake.set()
         return put
 
@@ -519,10 +529,14 @@ class BidderService:
         """Samples of different keys may arrive in another order than they were sent:
         wait up to ``telemetry_wait_s`` for ``ok()``, then ask the key's queryable."""
         deadline = time.monotonic() + self.telemetry_wait_s
-        while not ok() and time.monotonic() < deadline and not self.stop.is_set():
-            self._drain(0.005)
-            if superseded is not None and superseded():
-                return False
+        self._awaiting = stream
+        try:
+            while not ok() and time.monotonic() < deadline and not self.stop.is_set():
+                self._drain(0.005)
+                if superseded is not None and superseded():
+                    return False
+        finally:
+            self._awaiting = None
         if not ok():
             self._query(self._session, key, stream)
         return ok()
