@@ -7,7 +7,9 @@
    without the live view and with it (saving a recording), all alternated in one run:
    intervals per second, the state-to-bid latency across processes (p50, p99, measured by
    the emulator from publishing MarketState to receiving the Bid) and the view's cost
-   (five rounds; the cost is the median of the five back-to-back pairs).
+   (five rounds; the cost is the median of the five back-to-back pairs), and the floor
+   no lockstep loop can beat: the bidder's decision timed in one process, plus a round
+   trip, plus the market's time from a bid to the next state.
 3. The full paper span checked against ``pricemaker simulate``: intervals.csv identical.
 4. The paper's span with the learned bidder (emulator, bidder and trainer, strict mode):
    intervals per second, the same intervals.csv as the in-process run, trainer updates,
@@ -49,7 +51,8 @@ from gateway.session import (  # noqa: E402
 )
 
 
-def bench_rtt(n: int) -> None:
+def bench_rtt(n: int) -> float:
+    """Prints the round trip's p50 and p99; returns the p50 (ms)."""
     ep = f"tcp/127.0.0.1:{free_tcp_port()}"
     env = dict(os.environ, PYTHONPATH=str(REPO))
     with open_session(ZenohConfig(listen=(ep,))) as s:
@@ -74,6 +77,33 @@ def bench_rtt(n: int) -> None:
     r = np.array(rtts) * 1e3
     print(f"1. Zenoh loopback round trip (1 KiB, two processes, {n} pings): "
           f"p50 {np.median(r):.3f} ms, p99 {np.percentile(r, 99):.3f} ms")
+    return float(np.median(r))
+
+
+def decision_ms(config: Path, intervals: int = 2000) -> float:
+    """The MPC bidder's decision (plan and shield, ``BidderCore.act``) in one process, in
+    the paper run's closed loop: median ms over its first ``intervals``."""
+    from bidder.agent import BidderCore
+    from bidder.shield import Shield
+    from foundation.config import load_config
+    from market_emulator.env import MarketEnv
+    from market_emulator.scenario import build_scenario
+    from pricemaker.simulate import controller_for
+
+    cfg = load_config(config)
+    scenario = build_scenario(cfg)
+    env = MarketEnv(scenario, market_id="m", agent_id=cfg.services.agent_id)
+    env.reset(seed=cfg.seed)
+    core = BidderCore(controller_for("mpc", scenario), Shield(cfg.battery, scenario.energy_hours),
+                      cfg.services.agent_id)
+    times = []
+    for _ in range(min(intervals, scenario.n_intervals)):
+        state, telemetry = env.market_state(), env.telemetry()
+        t0 = time.perf_counter()
+        bid = core.act(state, telemetry)
+        times.append(time.perf_counter() - t0)
+        env.step_bid(None if bid.abstain else bid)
+    return float(np.median(times)) * 1e3
 
 
 def piqp_config(config: Path, out: Path) -> Path:
@@ -113,7 +143,8 @@ def bench_loop(config: Path, repeats: int) -> None:
                     svc = s["service"]
                     lat = svc["state_to_bid_ms"]
                     figures.setdefault((solver, view), []).append(
-                        (svc["intervals_per_s"], lat["p50"], lat["p99"]))
+                        (svc["intervals_per_s"], lat["p50"], lat["p99"],
+                         svc["gate_to_next_state_ms"]["p50"]))
                     line = (f"   {solver:19s} {'with' if view else 'without':7s} view, run "
                             f"{i + 1}: {svc['intervals_per_s']:6.1f} intervals/s, state to bid "
                             f"p50 {lat['p50']:.3f} ms p99 {lat['p99']:.3f} ms; wall {total:.1f} s")
@@ -123,6 +154,7 @@ def bench_loop(config: Path, repeats: int) -> None:
                         line += f"\n      view: {m.group(1) if m else '?'}; recording {size:.1f} MB"
                     print(line)
                     subprocess.run(["rm", "-rf", str(out)], check=False)
+        rtt = bench_rtt(300)
         for solver in configs:
             rates = {}
             for view in (False, True):
@@ -133,6 +165,15 @@ def bench_loop(config: Path, repeats: int) -> None:
                       f"{repeats}: {rates[view]:6.1f} intervals/s (target >= 1,000: "
                       f"{'met' if rates[view] >= 1000 else 'NOT MET'}), p99 state to bid "
                       f"{p99:.3f} ms (target <= 2 ms: {'met' if p99 <= 2 else 'NOT MET'})")
+            # What no lockstep loop can beat: each interval the bidder decides, its bid
+            # and the next state cross the wire (one round trip) and the market clears.
+            act = decision_ms(configs[solver])
+            gate = float(np.median(np.asarray(figures[(solver, False)])[:, 3]))
+            floor = act + rtt + gate
+            print(f"   {solver:19s} floor of a lockstep interval: the decision in one process "
+                  f"{act:.3f} ms + a round trip {rtt:.3f} ms + the market's bid to next state "
+                  f"{gate:.3f} ms = {floor:.3f} ms, at most {1000.0 / floor:,.0f} intervals/s "
+                  f"(the loop reaches {100.0 * rates[False] * floor / 1000.0:.0f} % of it)")
             # Each pair ran back to back: its ratio is freer of the machine's drift than
             # the ratio of the medians; both are printed, and the spread of the pairs.
             pairs = [100.0 * (1.0 - w[0] / wo[0])
