@@ -16,8 +16,8 @@ restarted market and a gap in what it received.
 
 from __future__ import annotations
 
-import math
-from typing import Literal, TypeVar
+import sys
+from typing import Annotated, Literal, TypeVar
 
 import msgspec
 
@@ -53,11 +53,31 @@ __all__ = [
     "Transition",
     "TransitionAck",
     "decode",
+    "Finite",
+    "Text",
+    "WireInt",
     "encode",
     "too_large",
 ]
 
 SCHEMA_VERSION = 1
+
+MAX_INT = 2 ** 53
+"""The largest integer magnitude on the wire: what every JSON client holds exactly."""
+MAX_TEXT_CHARS = 256
+"""The longest identifier or name a message may carry (ids, epochs, times, sources);
+the free texts are plain ``str``, bounded by their senders (a reason, which its sender
+shortens, the shield's violation kinds, a status, a digest)."""
+
+# The wire's types: what :func:`decode` accepts of each field, declared with the field and
+# checked by msgspec as it parses (in C: a Python walk over every field after decoding
+# was most of a message's decode time, and a state carries a hundred numbers).
+Finite = Annotated[float, msgspec.Meta(ge=-sys.float_info.max, le=sys.float_info.max)]
+"""A float that is not infinite (JSON has no NaN; ``1e999`` parses as infinity)."""
+WireInt = Annotated[int, msgspec.Meta(ge=-MAX_INT, le=MAX_INT)]
+"""An integer every JSON client holds exactly."""
+Text = Annotated[str, msgspec.Meta(max_length=MAX_TEXT_CHARS)]
+"""An identifier or a name."""
 
 M = TypeVar("M", bound="_Message")
 
@@ -73,30 +93,30 @@ class _Message(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=
 class MarketState(_Message):
     """What the market publishes before gate closure of ``interval_id``."""
 
-    market_id: str
-    interval_id: int
+    market_id: Text
+    interval_id: WireInt
     """0-based index of the interval within the run."""
-    interval_end: str
+    interval_end: Text
     """End of the interval, ISO 8601, NEM time (UTC+10, no DST)."""
-    interval_hours: float
+    interval_hours: Finite
     """Length of the interval in hours (0.5 for a 30-minute trading interval)."""
-    step_of_day: int
+    step_of_day: WireInt
     """Index of the interval within its day (0 = the interval ending 00:00 + length)."""
-    steps_per_day: int
-    price_forecast_aud_per_mwh: tuple[float, ...]
+    steps_per_day: WireInt
+    price_forecast_aud_per_mwh: tuple[Finite, ...]
     """Forecast clearing price from this interval over the horizon (index 0 = this one)."""
-    demand_forecast_mw: tuple[float, ...]
+    demand_forecast_mw: tuple[Finite, ...]
     """Forecast demand over the same horizon."""
-    last_clearing_price_aud_per_mwh: float | None
+    last_clearing_price_aud_per_mwh: Finite | None
     """Clearing price of the previous interval (None before the first)."""
-    price_cap_aud_per_mwh: float
-    price_floor_aud_per_mwh: float
-    epoch: str = ""
+    price_cap_aud_per_mwh: Finite
+    price_floor_aud_per_mwh: Finite
+    epoch: Text = ""
     """The publishing emulator's run (empty in one process)."""
-    gate_closure_unix_s: float | None = None
+    gate_closure_unix_s: Finite | None = None
     """Wall-clock deadline for bids (Unix seconds; None in lockstep, where the gate
     closes when every live bidder has bid, or at the gate-closure timeout)."""
-    forecast_source: str = ""
+    forecast_source: Text = ""
     """Where the price forecast comes from: ``no_battery_price`` (the emulator: perfect
     foresight of the price without the battery, as in the paper), or a forecaster known at
     bid time, from the intervals before only (the emulator or the feed adapter):
@@ -110,28 +130,28 @@ class BidInfo(_Message):
     The market does not use it to clear; it is carried so that the distributed run
     writes the same ``intervals.csv`` as the in-process one."""
 
-    supervisor_bid_power_mw: float | None = None
+    supervisor_bid_power_mw: Finite | None = None
     """The supervisor's bid MW (None: the supervisor produced none)."""
     shield_fired: bool = False
     violations_before_shield: tuple[str, ...] = ()
     """Kinds of violation of the proposed bid (see :mod:`bidder.shield`)."""
     controller_failed: bool = False
     """The controller could not produce a bid this interval (e.g. the MPC failed)."""
-    actor_bid_power_mw: float | None = None
+    actor_bid_power_mw: Finite | None = None
     """A learned controller: the actor's own MW (its mean plus exploration), before the
     blend with the supervisor (None for other controllers)."""
-    k: float | None = None
+    k: Finite | None = None
     """A learned controller: the risk factor of the blend a = k (a_A + a_E) + (1 - k) a_S."""
-    policy_version: int | None = None
+    policy_version: WireInt | None = None
     """A learned controller: the version of the weights that acted."""
-    shadow_power_mw: float | None = None
+    shadow_power_mw: Finite | None = None
     """A second bid the market is asked to clear *in shadow*, without applying it (its
     result comes back in :class:`Dispatch`): the counterfactual a learner's trust rule
     compares with. None: no such request."""
-    shadow_price_aud_per_mwh: float | None = None
-    predicted_price_aud_per_mwh: float | None = None
+    shadow_price_aud_per_mwh: Finite | None = None
+    predicted_price_aud_per_mwh: Finite | None = None
     """A model-based controller: the clearing price its model predicts for the bid."""
-    trust_score_aud: float | None = None
+    trust_score_aud: Finite | None = None
     """The residual learner: its advantage over its supervisor, summed over the trust
     window (AUD; it acts while this is positive)."""
 
@@ -148,17 +168,17 @@ class BandBid(_Message):
     rule; under ``add_to_demand``, the paper's, load is added to the demand whatever its
     price)."""
 
-    trading_day: str
+    trading_day: Text
     """The NEM trading day the bid is for (ISO date; it runs 04:00 to 04:00)."""
-    generation_price_aud_per_mwh: tuple[float, ...]
-    generation_mw: tuple[float, ...]
+    generation_price_aud_per_mwh: tuple[Finite, ...]
+    generation_mw: tuple[Finite, ...]
     """Availability of each generation band this interval (MW, >= 0)."""
-    max_generation_mw: float
+    max_generation_mw: Finite
     """The most the battery will generate this interval, whatever the bands add up to."""
-    load_price_aud_per_mwh: tuple[float, ...]
-    load_mw: tuple[float, ...]
+    load_price_aud_per_mwh: tuple[Finite, ...]
+    load_mw: tuple[Finite, ...]
     """Availability of each load band this interval (MW, >= 0)."""
-    max_load_mw: float
+    max_load_mw: Finite
     rebid_reason: str = ""
     """Why availabilities changed from the bid before, as the NEM requires of a rebid."""
 
@@ -169,23 +189,23 @@ class Bid(_Message):
     ``abstain`` is an explicit "no offer this interval": it counts as no bid and lets a
     lockstep gate close without waiting for its timeout."""
 
-    agent_id: str
-    interval_id: int
-    price_aud_per_mwh: float
-    power_mw: float
+    agent_id: Text
+    interval_id: WireInt
+    price_aud_per_mwh: Finite
+    power_mw: Finite
     """+ offer to generate (discharge), - bid to consume (charge)."""
-    sequence: int = 0
+    sequence: WireInt = 0
     """Strictly increasing per agent within an epoch; a repeated number is rejected."""
-    epoch: str = ""
+    epoch: Text = ""
     """The epoch of the MarketState this bid answers."""
     abstain: bool = False
     info: BidInfo | None = None
-    participant: str = ""
+    participant: Text = ""
     """The bidder's battery and scenario (:attr:`foundation.config.ScenarioConfig.participant`,
     e.g. ``1029MWh/300MW/300MW/3f2a9c1e``): the market refuses a bid whose battery or
     scenario differs from its own (``participant_mismatch``). Empty: not stated (a
     scripted client), not checked."""
-    instance: str = ""
+    instance: Text = ""
     """The bidding process (random at its start): two processes bidding for one agent's
     interval are reported."""
     bands: BandBid | None = None
@@ -197,16 +217,16 @@ class Bid(_Message):
 class Clearing(_Message):
     """The market's result for one interval."""
 
-    market_id: str
-    epoch: str
-    interval_id: int
-    interval_end: str
-    clearing_price_aud_per_mwh: float
-    demand_mw: float
-    dispatched_total_mw: float
+    market_id: Text
+    epoch: Text
+    interval_id: WireInt
+    interval_end: Text
+    clearing_price_aud_per_mwh: Finite
+    demand_mw: Finite
+    dispatched_total_mw: Finite
     """Sum of all generation dispatched (the other players and the battery)."""
-    unserved_mw: float
-    state_to_bid_ms: float | None = None
+    unserved_mw: Finite
+    state_to_bid_ms: Finite | None = None
     """From publishing the state to receiving the bid that was cleared, on the market's
     clock (None: no valid bid, or a source that cannot tell)."""
 
@@ -217,67 +237,67 @@ class MeritOrder(_Message):
     Offers in the stack's order (the other players'); the battery's offer apart. A
     source without the other players' offers (a real market feed) publishes none."""
 
-    market_id: str
-    epoch: str
-    interval_id: int
-    interval_end: str
-    offer_price_aud_per_mwh: tuple[float, ...]
-    offer_mw: tuple[float, ...]
-    offer_dispatched_mw: tuple[float, ...]
-    demand_mw: float
-    clearing_price_aud_per_mwh: float
-    battery_price_aud_per_mwh: float | None = None
+    market_id: Text
+    epoch: Text
+    interval_id: WireInt
+    interval_end: Text
+    offer_price_aud_per_mwh: tuple[Finite, ...]
+    offer_mw: tuple[Finite, ...]
+    offer_dispatched_mw: tuple[Finite, ...]
+    demand_mw: Finite
+    clearing_price_aud_per_mwh: Finite
+    battery_price_aud_per_mwh: Finite | None = None
     """The battery's offer or bid price (None: it did not bid)."""
-    battery_power_mw: float = 0.0
+    battery_power_mw: Finite = 0.0
     """+ offer to generate, - bid to consume (0: no bid)."""
-    battery_dispatched_mw: float = 0.0
+    battery_dispatched_mw: Finite = 0.0
 
 
 class Dispatch(_Message):
     """One agent's result for one interval."""
 
-    market_id: str
-    epoch: str
-    agent_id: str
-    interval_id: int
-    dispatched_power_mw: float
+    market_id: Text
+    epoch: Text
+    agent_id: Text
+    interval_id: WireInt
+    dispatched_power_mw: Finite
     """+ generated, - consumed."""
-    clearing_price_aud_per_mwh: float
-    revenue_aud: float
+    clearing_price_aud_per_mwh: Finite
+    revenue_aud: Finite
     """clearing price x dispatched MW x interval hours."""
     accepted: bool
     """A bid of this agent was cleared this interval."""
     reason: str = ""
     """Why not, when ``accepted`` is false ("no bid", or the rejection)."""
-    shadow_dispatched_mw: float | None = None
+    shadow_dispatched_mw: Finite | None = None
     """The bid's shadow request (``BidInfo.shadow_*``), cleared alone on the same
     interval without being applied: its MW (None: no request)..."""
-    shadow_revenue_aud: float | None = None
+    shadow_revenue_aud: Finite | None = None
     """... and its revenue (AUD)."""
 
 
 class Telemetry(_Message):
     """The plant's state after an interval: the bidder's only source of state of energy."""
 
-    agent_id: str
-    interval_id: int
+    agent_id: Text
+    interval_id: WireInt
     """The last interval applied (-1 before the first)."""
-    soe_mwh: float
-    soe_min_mwh: float
-    soe_max_mwh: float
-    max_discharge_mw: float
-    max_charge_mw: float
-    epoch: str = ""
+    soe_mwh: Finite
+    soe_min_mwh: Finite
+    soe_max_mwh: Finite
+    max_discharge_mw: Finite
+    max_charge_mw: Finite
+    epoch: Text = ""
 
 
 class MarketStatus(_Message):
     """The emulator's run status (``running`` while it clears, then ``finished``)."""
 
-    market_id: str
-    epoch: str
+    market_id: Text
+    epoch: Text
     status: Literal["waiting", "running", "finished", "failed"]
-    next_interval_id: int
-    intervals: int
+    next_interval_id: WireInt
+    intervals: WireInt
     """Intervals in the run."""
 
 
@@ -285,27 +305,27 @@ class Transition(_Message):
     """One interval as the learner sees it (published by the bidder once the interval's
     outcome and the next state are known). Actions are normalised [power, price]."""
 
-    agent_id: str
-    epoch: str
+    agent_id: Text
+    epoch: Text
     """The market epoch the interval belongs to."""
-    interval_id: int
-    observation: tuple[float, ...]
+    interval_id: WireInt
+    observation: tuple[Finite, ...]
     """The paper's state at the interval (raw: $/MWh, $/MWh, MWh, step, MW)."""
-    supervisor_action: tuple[float, ...]
-    actor_action: tuple[float, ...]
+    supervisor_action: tuple[Finite, ...]
+    actor_action: tuple[Finite, ...]
     """The actor's own action: its mean plus the exploration."""
-    applied_action: tuple[float, ...]
+    applied_action: tuple[Finite, ...]
     """What went to the market after the shield ([0, 0] for no bid)."""
-    k: float
+    k: Finite
     shield_fired: bool
     violations_before_shield: tuple[str, ...]
-    penalty_aud: float
-    revenue_aud: float
+    penalty_aud: Finite
+    revenue_aud: Finite
     """Realised: clearing price x dispatched MW x interval hours."""
-    reward: float
+    reward: Finite
     """(revenue - penalty) x reward scale: what the learner is given."""
-    next_observation: tuple[float, ...]
-    policy_version: int
+    next_observation: tuple[Finite, ...]
+    policy_version: WireInt
     """The version of the weights that acted (staleness is visible in async mode)."""
     terminal: bool = False
 
@@ -316,10 +336,10 @@ class TransitionAck(_Message):
     for a checkpoint's worth (up to :data:`ACK_MOST`), not one per transition: a burst
     of hundreds of messages a second on both ends of the loop."""
 
-    agent_id: str
-    epoch: str
-    interval_ids: tuple[int, ...]
-    policy_version: int
+    agent_id: Text
+    epoch: Text
+    interval_ids: tuple[WireInt, ...]
+    policy_version: WireInt
     """The trainer's version when it sent this."""
 
 
@@ -330,17 +350,17 @@ ACK_MOST = 4096
 class PolicyWeights(_Message):
     """A policy: safetensors bytes (base64 in the JSON) and their SHA-256."""
 
-    agent_id: str
-    version: int
+    agent_id: Text
+    version: WireInt
     """Transitions learned from; the bidder only ever moves to a newer version."""
-    epoch: str
+    epoch: Text
     """The market epoch the learner last learned from ("" before any)."""
     safetensors: bytes
     sha256: str
     """SHA-256 of the agent id, version, epoch, ``sharing_agents`` and the safetensors
     bytes (:func:`trainer.weights.weights_digest`): a replayed payload with another
     version fails it."""
-    sharing_agents: int = 1
+    sharing_agents: WireInt = 1
     """How many agents' transitions this policy learns from (its version moves by at most
     this per transition of any one of them)."""
 
@@ -357,17 +377,17 @@ class PolicyAction(_Message):
     weights, so the same numbers bit for bit; the weights still follow, and a bidder
     that gets no usable action waits for them as before."""
 
-    agent_id: str
-    epoch: str
+    agent_id: Text
+    epoch: Text
     """The market epoch of the transition it answers."""
-    interval_id: int
+    interval_id: WireInt
     """The interval the action is for (the transition's interval + 1)."""
-    version: int
+    version: WireInt
     """The policy version that computed it (transitions learned from)."""
-    observation: tuple[float, ...]
+    observation: tuple[Finite, ...]
     """The raw observation it was computed for: the bidder uses the action only if it is
     exactly the one it acts on."""
-    actor_mean: tuple[float, ...]
+    actor_mean: tuple[Finite, ...]
     """a_A: the actor's mean (normalised [power, price]), float32 values."""
 
 
@@ -378,32 +398,32 @@ class ActionQuery(_Message):
     answer is a :class:`PolicyAction`, checked as any other. Without one the bidder runs
     the actor on the weights it holds."""
 
-    agent_id: str
-    epoch: str
-    interval_id: int
+    agent_id: Text
+    epoch: Text
+    interval_id: WireInt
     """The interval the bidder is about to bid for."""
-    observation: tuple[float, ...]
+    observation: tuple[Finite, ...]
     """The raw observation it acts on."""
 
 
 class TrainingMetrics(_Message):
     """The trainer after one update (best effort: for the live view)."""
 
-    agent_id: str
-    version: int
-    supervised_loss: float | None
-    critic_loss: float | None
-    delta: float | None
-    value: float | None
-    updates_per_s: float
-    k: float = 0.0
+    agent_id: Text
+    version: WireInt
+    supervised_loss: Finite | None
+    critic_loss: Finite | None
+    delta: Finite | None
+    value: Finite | None
+    updates_per_s: Finite
+    k: Finite = 0.0
     """The risk factor of the interval just learned from."""
-    reward: float = 0.0
-    actor_loss: float = 0.0
+    reward: Finite = 0.0
+    actor_loss: Finite = 0.0
     """The policy-gradient surrogate -delta ln pi(x | s), whose gradient is the actor step."""
-    interval_id: int | None = None
+    interval_id: WireInt | None = None
     """The interval of the transition just learned from."""
-    advantage: float | None = None
+    advantage: Finite | None = None
     """The residual learner: the advantage of the transition just learned from (AUD x
     reward scale)."""
 
@@ -412,17 +432,17 @@ class ResponseCurve(_Message):
     """A bidder's learned merit order (its model of the other players' price response):
     a step function of the MW the others serve. Best effort, for the live view."""
 
-    agent_id: str
-    epoch: str
-    interval_id: int
+    agent_id: Text
+    epoch: Text
+    interval_id: WireInt
     """The interval after which it was taken."""
-    served_mw: tuple[float, ...]
+    served_mw: tuple[Finite, ...]
     """Where each step starts (MW served by the others, ascending)."""
-    price_aud_per_mwh: tuple[float, ...]
+    price_aud_per_mwh: tuple[Finite, ...]
     """The step's price."""
-    served_max_mw: float
+    served_max_mw: Finite
     """The largest MW observed (the last step ends there)."""
-    points: int
+    points: WireInt
     """Observations the curve is fitted to."""
 
 
@@ -466,13 +486,13 @@ RECAP_MOST = 64
 class ErrorReport(_Message):
     """An input that was rejected, with its reason (published on an error key)."""
 
-    source_key: str
+    source_key: Text
     """The key the rejected input arrived on."""
-    kind: str
+    kind: Text
     """A short, stable name for the reason (e.g. ``decode``, ``repeated_sequence``)."""
     reason: str
-    interval_id: int | None = None
-    epoch: str = ""
+    interval_id: WireInt | None = None
+    epoch: Text = ""
 
 
 _ENCODER = msgspec.json.Encoder()
@@ -496,11 +516,6 @@ MAX_PAYLOAD_BYTES: dict[type, int] = {
 """The largest payload of each type a receiver decodes (larger ones are shed unread:
 :func:`too_large`); a type not named here: :data:`DEFAULT_MAX_PAYLOAD_BYTES`."""
 DEFAULT_MAX_PAYLOAD_BYTES = 256 * 1024
-MAX_TEXT_CHARS = 256
-"""The longest identifier or name a message may carry (ids, epochs, times, sources;
-:class:`ErrorReport`'s reason excepted, which its sender shortens)."""
-MAX_INT = 2 ** 53
-"""The largest integer magnitude on the wire: what every JSON client holds exactly."""
 MAX_VERSION = 10 ** 8
 """The largest policy version: transitions learned from (a century of 30-second
 intervals); a larger one cannot come from a trainer."""
@@ -510,44 +525,12 @@ increases within an epoch, a restarted bidder recomputes it, and the market refu
 number its interval cannot have (``sequence_out_of_range``), so that no single message
 can make every later real bid look stale."""
 
-# Fields whose text is free (bounded by their sender, not by MAX_TEXT_CHARS).
-_FREE_TEXT = {"reason", "violations_before_shield", "status", "sha256", "rebid_reason"}
-
-
 def too_large(payload_bytes: int, type_: type) -> str | None:
     """Why a payload of this size is not decoded as ``type_`` (None: it may be)."""
     limit = MAX_PAYLOAD_BYTES.get(type_, DEFAULT_MAX_PAYLOAD_BYTES)
     if payload_bytes > limit:
         return f"{payload_bytes} bytes, more than the {limit} a {type_.__name__} may have"
     return None
-
-
-def _check_values(msg: msgspec.Struct, where: str = "") -> None:
-    """Every number finite and within :data:`MAX_INT`, every id within
-    :data:`MAX_TEXT_CHARS`, nested messages too; :class:`MessageError` names the field."""
-    for name in msg.__struct_fields__:
-        value = getattr(msg, name)
-        field = f"{where}{name}"
-        if isinstance(value, bool) or value is None:
-            continue
-        if isinstance(value, float):
-            if not math.isfinite(value):
-                raise MessageError(f"{field} is not finite ({value})")
-        elif isinstance(value, int):
-            if not -MAX_INT <= value <= MAX_INT:
-                raise MessageError(f"{field} is out of range (|x| > 2^53)")
-        elif isinstance(value, str):
-            if len(value) > MAX_TEXT_CHARS and name not in _FREE_TEXT:
-                raise MessageError(f"{field} has {len(value)} characters, more than "
-                                   f"{MAX_TEXT_CHARS}")
-        elif isinstance(value, tuple):
-            if value and isinstance(value[0], float) and not all(map(math.isfinite, value)):
-                raise MessageError(f"{field} holds a value that is not finite")
-            if value and isinstance(value[0], msgspec.Struct):  # (a batch's messages)
-                for i, item in enumerate(value):
-                    _check_values(item, f"{field}[{i}].")
-        elif isinstance(value, msgspec.Struct):
-            _check_values(value, f"{field}.")
 
 
 def _check_ranges(msg: _Message) -> None:
@@ -610,9 +593,11 @@ def _check_parts(parts: tuple[_Message | None, ...]) -> None:
 def decode(payload: bytes | bytearray | memoryview, type_: type[M]) -> M:
     """Decode and validate a payload as ``type_``; :class:`MessageError` says why not.
 
-    Beyond the schema, every number must be finite and within range, and each type's
-    own rules hold (:func:`_check_ranges`): a peer cannot hand a service a NaN, an
-    infinity (JSON's ``1e999``) or a number no sender could have produced."""
+    The schema's types say more than JSON's (:data:`Finite`, :data:`WireInt`,
+    :data:`Text`: every number finite and within range, every id bounded), and each
+    type's own rules hold (:func:`_check_ranges`): a peer cannot hand a service an
+    infinity (JSON's ``1e999``), a number no sender could have produced or a megabyte
+    of id. The reason names the field (msgspec's ``at `$.field```)."""
     dec = _DECODERS.get(type_)
     if dec is None:
         dec = _DECODERS[type_] = msgspec.json.Decoder(type_)
@@ -623,6 +608,5 @@ def decode(payload: bytes | bytearray | memoryview, type_: type[M]) -> M:
     if msg.schema_version != SCHEMA_VERSION:
         raise MessageError(f"{type_.__name__} schema_version {msg.schema_version}, "
                            f"this build speaks {SCHEMA_VERSION}")
-    _check_values(msg)
     _check_ranges(msg)
     return msg

@@ -3,32 +3,34 @@ draws, checked as msgspec decodes them.
 
 A batch carries each interval's whole state, bid, dispatch and telemetry (a state's two
 forecasts alone are a hundred numbers), and :func:`gateway.messages.decode` builds every
-field and then walks them all in Python to check them: at hundreds of intervals a second
-that was most of the view's CPU, on a machine whose cores the loop needs. These types
-are a projection of the gateway's own (each field here is one of the message's, with the
-same name and type, tested): the decoder skips the rest without building it, and checks
-the rest of what :func:`~gateway.messages.decode` would (every number finite and within
-:data:`~gateway.messages.MAX_INT`, ids within :data:`~gateway.messages.MAX_TEXT_CHARS`,
-the schema version, a batch's size, an interval's length) in its own C loop. What the
-view does not draw it does not check; a malformed batch of what it draws is refused with
-msgspec's reason, which names the field.
+field of it: at hundreds of intervals a second that was most of the view's CPU, on a
+machine whose cores the loop needs. These types are a projection of the gateway's own
+(each field here is one of the message's, with the same name, wire type and default,
+tested): the decoder skips the rest without building it, and checks what it keeps as
+:func:`~gateway.messages.decode` would (the wire's types, the schema version, a batch's
+size, an interval's length). What the view does not draw it does not check; a malformed
+batch of what it draws is refused with msgspec's reason, which names the field.
 """
 
 from __future__ import annotations
 
+import sys
 from typing import Annotated, Literal
 
 import msgspec
 
-from gateway.messages import MAX_INT, MAX_TEXT_CHARS, RECAP_MOST, SCHEMA_VERSION, MessageError
+from gateway.messages import (
+    MAX_INT,
+    RECAP_MOST,
+    SCHEMA_VERSION,
+    Finite,
+    MessageError,
+    Text,
+    WireInt,
+)
 
 __all__ = ["BatchView", "decode_batch"]
 
-_FLOAT_MAX = 1.7976931348623157e308
-Finite = Annotated[float, msgspec.Meta(ge=-_FLOAT_MAX, le=_FLOAT_MAX)]
-"""A float that is not infinite (JSON has no NaN; ``1e999`` decodes to infinity)."""
-WireInt = Annotated[int, msgspec.Meta(ge=-MAX_INT, le=MAX_INT)]
-Text = Annotated[str, msgspec.Meta(max_length=MAX_TEXT_CHARS)]
 Schema = Literal[SCHEMA_VERSION]  # type: ignore[valid-type]
 
 
@@ -39,7 +41,7 @@ class _Part(msgspec.Struct, frozen=True, kw_only=True):
 class StateView(_Part):
     interval_id: WireInt
     interval_end: Text
-    interval_hours: Annotated[float, msgspec.Meta(gt=0.0, le=_FLOAT_MAX)]
+    interval_hours: Annotated[float, msgspec.Meta(gt=0.0, le=sys.float_info.max)]
     price_forecast_aud_per_mwh: tuple[Finite, ...]
     demand_forecast_mw: tuple[Finite, ...]
     epoch: Text = ""

@@ -119,8 +119,8 @@ BID = b'{"agent_id": "battery", "interval_id": 3, "price_aud_per_mwh": %s, "powe
     (b"1e999", b"10", b"3000", "price_aud_per_mwh"),  # JSON's infinity
     (b"72", b"-1e999", b"3000", "power_mw"),
     (b"72", b"10", b"-1", "sequence -1 is negative"),
-    (b"72", b"10", b"1" + b"0" * 30, "sequence is out of range|Integer value out of range"),
-    (b"72", b"10", b"9007199254740993", "sequence is out of range"),
+    (b"72", b"10", b"1" + b"0" * 30, r"Expected `int` <= 9007199254740992 - at `\$.sequence`"),
+    (b"72", b"10", b"9007199254740993", r"Expected `int` <= 9007199254740992 - at `\$.sequence`"),
 ])
 def test_numbers_no_sender_can_mean_are_refused_with_the_field(price, power, sequence,
                                                                match) -> None:
@@ -132,7 +132,7 @@ def test_numbers_no_sender_can_mean_are_refused_with_the_field(price, power, seq
 def test_a_huge_id_or_a_non_finite_forecast_is_refused() -> None:
     bid = json.loads(encode(EXAMPLES[1]))
     bid["agent_id"] = "x" * 10_000
-    with pytest.raises(MessageError, match="agent_id has 10000 characters"):
+    with pytest.raises(MessageError, match=r"Expected `str` of length <= 256 - at `\$.agent_id`"):
         decode(json.dumps(bid).encode(), Bid)
     state = encode(STATE).replace(b"-30.25", b"1e999")
     with pytest.raises(MessageError, match="price_forecast_aud_per_mwh"):

@@ -34,6 +34,8 @@ def _canonical(t: object) -> object:
     args = typing.get_args(t)
     if isinstance(t, types.UnionType) or typing.get_origin(t) is typing.Union:
         return frozenset(map(_canonical, args))
+    if typing.get_origin(t) is typing.Annotated:  # the wire's types: same constraints
+        return ("Annotated", _canonical(args[0]), tuple(map(repr, t.__metadata__)))
     if args:
         return (typing.get_origin(t), tuple(map(_canonical, args)))
     if isinstance(t, type):
@@ -42,8 +44,14 @@ def _canonical(t: object) -> object:
     return t
 
 
-def _hint(cls: type, name: str) -> object:
-    return _canonical(typing.get_type_hints(cls)[name])  # Annotated's constraints stripped
+def _hint(cls: type, name: str, *, constraints: bool = True) -> object:
+    return _canonical(typing.get_type_hints(cls, include_extras=constraints)[name])
+
+
+# Where the view's type says what the gateway checks in its per-type rules instead
+# (gateway.messages._check_ranges): the same values refused, earlier.
+_STRICTER = {("StateView", "interval_hours"), ("BidView", "interval_id"),
+             ("BatchView", "recaps"), ("BatchView", "clearings")}
 
 
 @pytest.mark.parametrize("name", sorted(PROJECTIONS))
@@ -57,7 +65,11 @@ def test_each_field_is_the_gateways_own(name: str) -> None:
         if field == "merit_order":  # kept as its bytes, decoded when drawn
             assert want == frozenset({"MeritOrder", "NoneType"})
             continue
-        assert _hint(mine, field) == want, field
+        if (name, field) in _STRICTER:
+            assert _hint(mine, field, constraints=False) == \
+                _hint(theirs, field, constraints=False), field
+        else:
+            assert _hint(mine, field) == want, field
         # A field the gateway requires the view does not default (nor the reverse).
         i, j = mine.__struct_fields__.index(field), theirs.__struct_fields__.index(field)
         mine_default = mine.__struct_defaults__[i - len(mine.__struct_fields__)] \
