@@ -277,8 +277,12 @@ def test_garbage_and_duplicates_have_no_effect(tmp_path) -> None:
 def test_realtime_gate_keeps_the_last_valid_bid(tmp_path) -> None:
     """Real-time clock with a scripted bidder: several bids per interval, reordered and
     duplicated; the last valid one before gate closure counts, and a late bid misses."""
-    cfg = write_config(tmp_path, end="2018-06-02T04:00:00",  # 9 intervals of 0.4 s
-                       clock={"mode": "realtime", "speed": 1800 / 0.4})
+    # 9 intervals of 1 s: the four bids of an interval leave the moment its state arrives
+    # and must all arrive before its gate closes. With 0.4 s one CI run (two test workers
+    # on two cores) counted 7 repeats of 8, likely a stall of this test process at a
+    # gate's end; every count is now printed when they differ.
+    cfg = write_config(tmp_path, end="2018-06-02T04:00:00",
+                       clock={"mode": "realtime", "speed": 1800 / 1.0})
     ep = _endpoint()
     emu = start("emulator", tmp_path, "emulator", "--config", str(cfg),
                 "--out", str(tmp_path / "out"), "--no-figures", "--listen", ep)
@@ -317,8 +321,9 @@ def test_realtime_gate_keeps_the_last_valid_bid(tmp_path) -> None:
     assert [float(r["bid_power_mw"]) for r in rows] == \
         [0.0 if i == late_interval else -40.0 for i in range(9)]
     rej = summary["service"]["bids_rejected"]
-    assert rej["stale_sequence"] == 8 and rej["repeated_sequence"] == 8
-    assert rej["after_gate_closure"] == 1
+    assert summary["service"]["bids_received"] == 8 * 4 + 1, summary["service"]
+    assert (rej.get("stale_sequence"), rej.get("repeated_sequence"),
+            rej.get("after_gate_closure")) == (8, 8, 1), rej
     assert summary["service"]["intervals_without_bid"] == 1
     assert not math.isnan(summary["revenue_aud"])
 
