@@ -52,8 +52,9 @@ _COLORS = {
     "predicted_price_aud_per_mwh": (23, 190, 207), "trust_score_aud": (44, 160, 44),
 }
 # The version in use is a wide line under the published version's small markers: when
-# they are equal (strict learning) both stay visible.
-_WIDTH = {"policy_version": 4.0}
+# they are equal (strict learning) both stay visible. So is the bid under its
+# supervisor's (a model-based controller bids its supervisor's MW: the two are equal).
+_WIDTH = {"policy_version": 4.0, "power_mw": 4.0}
 _MARKER = {"version": 1.5}
 _STATE_COLORS = {"alive": (44, 160, 44), "gone": (214, 39, 40)}
 
