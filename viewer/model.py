@@ -11,8 +11,9 @@ message on ``pm/market/emulated/clearing`` is the entity
 (``.../recap``: batches of intervals, each its state, bid, dispatch, telemetry and
 clearing, and the last one's merit order) are drawn under those messages' own keys, as if
 each had come on its key; they are read through :mod:`viewer.recap`, the fields drawn and
-nothing else. Rows are buffered as columns (:class:`Series`), as Rerun takes them. Derived series live under the
-key they are derived from (``.../dispatch/<agent>/cumulative_revenue_aud/<label>``).
+nothing else. Rows are buffered as columns (:class:`Series`), as Rerun takes them.
+Derived series live under the key they are derived from
+(``.../dispatch/<agent>/cumulative_revenue_aud/<label>``).
 Every row is placed on two timelines: the market interval (``interval``, a sequence) and
 NEM time (``nem_time``: the interval's end on the NEM's clock, UTC+10 all year). Rerun
 shows timestamps in UTC, so ``nem_time`` holds the NEM wall-clock time *as if* it were
