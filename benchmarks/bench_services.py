@@ -15,6 +15,9 @@
    intervals per second, the same intervals.csv as the in-process run, trainer updates,
    each process's peak resident memory.
 5. Where each loop's time goes: a py-spy profile of each run above, its top entries.
+6. Zenoh's runtime: the services' default (Zenoh's work on two threads per process, one
+   of them sending, ``ZenohConfig.runtime``) against Zenoh's own thread pools, the MPC
+   loop and the learner loop alternated (three pairs each).
 
 Targets (issue 16, on the 2-core machine): the MPC loop >= 1,000 intervals/s with state
 to bid p99 <= 2 ms; the learner's three processes >= 300 intervals/s (the paper span in
@@ -116,12 +119,13 @@ def piqp_config(config: Path, out: Path) -> Path:
     return path
 
 
-def _run(config: Path, controller: str, out: Path, *extra: str) -> tuple[dict, str, float]:
+def _run(config: Path, controller: str, out: Path, *extra: str,
+         env: dict[str, str] | None = None) -> tuple[dict, str, float]:
     t0 = time.perf_counter()
     p = subprocess.run([sys.executable, "-m", "pricemaker.cli", "run", "--config", str(config),
                         "--controllers", controller, "--out", str(out), "--no-figures",
                         "--no-report", *extra], cwd=REPO, check=True, capture_output=True,
-                       text=True)
+                       text=True, env=env)
     total = time.perf_counter() - t0
     return json.loads((out / controller / "summary.json").read_text()), p.stdout, total
 
@@ -241,6 +245,30 @@ def bench_learning(config: Path) -> None:
               f"the peak RSS is shared library pages)")
 
 
+def bench_runtime(config: Path, repeats: int) -> None:
+    """Zenoh's threads: the services' default (``ZenohConfig.runtime``, two threads) against
+    Zenoh's own pools (``ZENOH_RUNTIME=()`` in every process), alternated."""
+    print("6. Zenoh's runtime: two threads (the default) against Zenoh's own pools, "
+          f"alternated, {repeats} pairs each")
+    own = dict(os.environ, ZENOH_RUNTIME="()")
+    two = {k: v for k, v in os.environ.items() if k != "ZENOH_RUNTIME"}
+    with tempfile.TemporaryDirectory() as d:
+        for controller in ("mpc", "supervised_ac"):
+            two_rates: list[float] = []
+            own_rates: list[float] = []
+            for i in range(repeats):
+                order = ((two, two_rates), (own, own_rates))
+                for j, (env, rates) in enumerate(order if i % 2 == 0 else order[::-1]):
+                    s, _, _ = _run(config, controller, Path(d) / f"{controller}-{i}-{j}",
+                                   "--no-view", env=env)
+                    rates.append(s["service"]["intervals_per_s"])
+            gains = [100.0 * (a / b - 1.0) for a, b in zip(two_rates, own_rates, strict=True)]
+            print(f"   {controller:14s} two threads {', '.join(f'{r:.0f}' for r in two_rates)} /s;"
+                  f" Zenoh's pools {', '.join(f'{r:.0f}' for r in own_rates)} /s; two threads "
+                  f"faster by {', '.join(f'{g:+.1f}' for g in gains)} % (median "
+                  f"{float(np.median(gains)):+.1f} %)")
+
+
 def bench_profiles(config: Path) -> None:
     print("5. where the time goes")
     base = [sys.executable, "-m", "pricemaker.cli", "run", "--config", str(config),
@@ -272,6 +300,7 @@ SECTIONS: dict[str, Callable[[argparse.Namespace], None]] = {
     "same": lambda a: bench_same(a.config),
     "learning": lambda a: bench_learning(a.config),
     "profiles": lambda a: bench_profiles(a.config),
+    "runtime": lambda a: bench_runtime(a.config, 2 if a.quick else 3),
 }
 
 

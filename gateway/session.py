@@ -6,13 +6,15 @@ remote endpoints and a Zenoh JSON5 file (authentication, access control, TLS) co
 config: the same services then run across hosts through a router with no code change.
 
 Open sessions only inside the process that uses them (never across ``fork``) and close
-them with ``with``.
+them with ``with``. A process's first session also sets up Zenoh's threads in it
+(:attr:`ZenohConfig.runtime`).
 """
 
 from __future__ import annotations
 
 import json
 import logging
+import os
 import socket
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -22,10 +24,19 @@ from typing import Annotated, Any, Literal
 import msgspec
 from msgspec import Meta
 
-__all__ = ["QOS", "Qos", "SessionError", "ZenohConfig", "direct", "free_tcp_port",
-           "open_session", "zenoh_config"]
+__all__ = ["QOS", "TWO_THREADS", "Qos", "SessionError", "ZenohConfig", "direct",
+           "free_tcp_port", "open_session", "zenoh_config"]
 
 log = logging.getLogger(__name__)
+
+TWO_THREADS = "(rx: (handover: app), net: (handover: app), acc: (handover: app))"
+"""Zenoh's ``ZENOH_RUNTIME`` setting that hands its receiving, accepting and network pools
+over to its application runtime (one worker thread), and keeps its sending pool (one
+worker) apart."""
+
+_RUNTIME_ENV = "ZENOH_RUNTIME"
+_runtime: str | None = None
+"""The runtime this process's first session asked for (Zenoh reads it once)."""
 
 
 class SessionError(RuntimeError):
@@ -55,6 +66,18 @@ class ZenohConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fiel
     max_message_bytes: Annotated[int, Meta(ge=1024)] | None = None
     """The largest message this process takes in: Zenoh drops a larger one before it
     is reassembled (uncounted: Zenoh does not report it). None: Zenoh's default (1 GiB)."""
+    runtime: Literal["two-threads", "zenoh-default"] = "two-threads"
+    """Zenoh's threads in this process. ``two-threads`` (:data:`TWO_THREADS`): one worker
+    thread sends; one receives, runs the callbacks on Zenoh's thread (:func:`direct`),
+    accepts and does the rest: fewer threads to wake per message on a 2-core machine,
+    measured faster in every alternated pair of the strict learner loop
+    (``docs/benchmarks.md``). The sender stays apart because Zenoh's receiving side can
+    push into a link's send queue, and blocks while it is full (a router forwarding what
+    it receives): with one thread for both, nothing would drain it (measured: a router so
+    set stalls, and the loop through it loses bids). ``zenoh-default``: Zenoh's own
+    pools (two receiving workers; one each for sending, accepting, the network and the
+    application). A ``ZENOH_RUNTIME`` in the environment wins over both. Zenoh reads it
+    once per process, at its first session."""
 
     def __post_init__(self) -> None:
         if (self.user is None) != (self.password is None):
@@ -117,13 +140,53 @@ def open_session(cfg: ZenohConfig):  # -> zenoh.Session
     import zenoh
 
     try:
-        return zenoh.open(zenoh_config(cfg))
+        zc = zenoh_config(cfg)
+        with _runtime_for(cfg):
+            return zenoh.open(zc)
     except SessionError:
         raise
     except Exception as exc:
         raise SessionError(f"cannot open a Zenoh {cfg.mode} session "
                            f"(listen {list(cfg.listen)}, connect {list(cfg.connect)}): "
                            f"{_why_not(cfg) or exc}") from exc
+    except BaseException as exc:
+        # A malformed ZENOH_RUNTIME makes Zenoh panic (pyo3's PanicException derives
+        # from BaseException); anything else (KeyboardInterrupt, SystemExit) goes on.
+        if type(exc).__name__ != "PanicException":
+            raise
+        raise SessionError(f"Zenoh refused its runtime setting {_RUNTIME_ENV}="
+                           f"{os.environ.get(_RUNTIME_ENV, _runtime)!r}: {exc}") from exc
+
+
+class _runtime_for:
+    """Puts ``cfg.runtime`` in the environment for Zenoh to read at the process's first
+    session, and takes it out again after, so that the processes this one starts read
+    their own configs' (the environment is the user's, and a user's value wins)."""
+
+    def __init__(self, cfg: ZenohConfig) -> None:
+        self.wanted = TWO_THREADS if cfg.runtime == "two-threads" else None
+        self.set_here = False
+
+    def __enter__(self) -> None:
+        global _runtime
+        if _RUNTIME_ENV in os.environ:
+            if _runtime is None:
+                log.info("Zenoh's runtime from the environment: %s=%s", _RUNTIME_ENV,
+                         os.environ[_RUNTIME_ENV])
+                _runtime = os.environ[_RUNTIME_ENV]
+            return
+        if _runtime is None:
+            _runtime = self.wanted or ""
+            if self.wanted:
+                os.environ[_RUNTIME_ENV] = self.wanted
+                self.set_here = True
+        elif _runtime != (self.wanted or ""):
+            log.warning("this process's Zenoh runtime was set by its first session (%r); "
+                        "a later session's runtime setting cannot change it", _runtime)
+
+    def __exit__(self, *exc: object) -> None:
+        if self.set_here:
+            os.environ.pop(_RUNTIME_ENV, None)
 
 
 def _why_not(cfg: ZenohConfig) -> str | None:

@@ -1,8 +1,12 @@
 from __future__ import annotations
 
 import json
+import os
 import queue
+import subprocess
+import sys
 
+import msgspec
 import pytest
 
 from gateway.session import (
@@ -66,3 +70,87 @@ def test_two_peers_on_loopback_exchange_a_sample() -> None:
                 continue
         else:
             raise AssertionError("no sample crossed the loopback link")
+
+
+# A fresh process per case: Zenoh reads its runtime setting once per process.
+_THREADS = """
+import glob, json, os, queue, sys
+from gateway.session import QOS, SessionError, ZenohConfig, free_tcp_port, open_session
+ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+got = queue.Queue()
+try:
+    with open_session(ZenohConfig(listen=(ep,), runtime=sys.argv[1])) as a, \\
+            open_session(ZenohConfig(connect=(ep,), runtime=sys.argv[1])) as b:
+        left = os.environ.get("ZENOH_RUNTIME")
+        a.declare_subscriber("pm/test/x", lambda s: got.put(1))
+        pub = b.declare_publisher("pm/test/x", **QOS["market"].publisher_kwargs())
+        for _ in range(200):  # until a sample has crossed the link: its threads run
+            pub.put(b"{}")
+            try:
+                got.get(timeout=0.05)
+                break
+            except queue.Empty:
+                pass
+        names = sorted(open(p).read().strip() for p in glob.glob("/proc/self/task/*/comm"))
+        print(json.dumps({"threads": names, "env_after_open": left}))
+except SessionError as exc:
+    print(json.dumps({"error": str(exc)}))
+"""
+
+
+def _zenoh_threads(runtime: str, env_runtime: str | None = None) -> dict:
+    env = {k: v for k, v in os.environ.items() if k != "ZENOH_RUNTIME"}
+    if env_runtime is not None:
+        env["ZENOH_RUNTIME"] = env_runtime
+    p = subprocess.run([sys.executable, "-c", _THREADS, runtime], env=env, text=True,
+                       capture_output=True, timeout=60, check=True)
+    out = json.loads(p.stdout.strip().splitlines()[-1])
+    if "threads" in out:
+        # Zenoh names its pools' threads rx-0, tx-0, acc-0, net-0, app-0, ...
+        out["pools"] = sorted({t.split("-")[0] for t in out["threads"]
+                               if t.split("-")[0] in {"rx", "tx", "acc", "net", "app"}})
+    return out
+
+
+def test_two_threads_runtime_sends_on_one_and_does_the_rest_on_the_other() -> None:
+    out = _zenoh_threads("two-threads")
+    assert out["pools"] == ["app", "tx"], out["threads"]
+    assert [t for t in out["threads"] if t.startswith("tx-")] == ["tx-0"]
+    # Taken out of the environment after the first session: children read their own.
+    assert out["env_after_open"] is None
+
+
+def test_zenoh_default_runtime_keeps_zenohs_own_pools() -> None:
+    out = _zenoh_threads("zenoh-default")
+    assert {"rx", "tx", "app"} <= set(out["pools"]), out["threads"]
+
+
+def test_a_zenoh_runtime_in_the_environment_wins_over_the_config() -> None:
+    out = _zenoh_threads("two-threads", env_runtime="()")  # () = Zenoh's own pools
+    assert {"rx", "tx", "app"} <= set(out["pools"]), out["threads"]
+    assert out["env_after_open"] == "()"
+
+
+def test_a_malformed_zenoh_runtime_is_a_session_error_that_names_it() -> None:
+    out = _zenoh_threads("two-threads", env_runtime="(rx: (handover: nowhere))")
+    assert "ZENOH_RUNTIME" in out["error"] and "nowhere" in out["error"], out
+
+
+def test_an_unknown_runtime_choice_is_refused() -> None:
+    with pytest.raises(msgspec.ValidationError, match="runtime"):
+        msgspec.convert({"runtime": "one-thread"}, ZenohConfig)
+
+
+def test_a_later_session_that_asks_another_runtime_is_warned_it_cannot() -> None:
+    script = """
+import logging
+from gateway.session import ZenohConfig, open_session
+logging.basicConfig(level=logging.WARNING)
+with open_session(ZenohConfig(runtime="two-threads")), \\
+        open_session(ZenohConfig(runtime="zenoh-default")):
+    pass
+"""
+    env = {k: v for k, v in os.environ.items() if k != "ZENOH_RUNTIME"}
+    p = subprocess.run([sys.executable, "-c", script], env=env, text=True,
+                       capture_output=True, timeout=60, check=True)
+    assert "a later session's runtime setting cannot change it" in p.stderr, p.stderr
