@@ -15,9 +15,10 @@
    intervals per second, the same intervals.csv as the in-process run, trainer updates,
    each process's peak resident memory.
 5. Where each loop's time goes: a py-spy profile of each run above, its top entries.
-6. Zenoh's runtime: the services' default (Zenoh's work on two threads per process, one
-   of them sending, ``ZenohConfig.runtime``) against Zenoh's own thread pools, the MPC
-   loop and the learner loop alternated (three pairs each).
+6. Zenoh's threads: the services' defaults (the bidder and the trainer on two threads,
+   one of them sending; the market on Zenoh's own pools; ``ZenohConfig.runtime``)
+   against Zenoh's pools in every process, the MPC loop and the learner loop alternated
+   (three pairs each).
 
 Targets (issue 16, on the 2-core machine): the MPC loop >= 1,000 intervals/s with state
 to bid p99 <= 2 ms; the learner's three processes >= 300 intervals/s (the paper span in
@@ -246,10 +247,11 @@ def bench_learning(config: Path) -> None:
 
 
 def bench_runtime(config: Path, repeats: int) -> None:
-    """Zenoh's threads: the services' default (``ZenohConfig.runtime``, two threads) against
-    Zenoh's own pools (``ZENOH_RUNTIME=()`` in every process), alternated."""
-    print("6. Zenoh's runtime: two threads (the default) against Zenoh's own pools, "
-          f"alternated, {repeats} pairs each")
+    """Zenoh's threads: the services' defaults (``ZenohConfig.runtime``: two threads in the
+    bidder and the trainer) against Zenoh's own pools in every process (``ZENOH_RUNTIME=()``),
+    alternated."""
+    print("6. Zenoh's threads: the services' defaults (bidder and trainer on two threads) "
+          f"against Zenoh's pools in every process, alternated, {repeats} pairs each")
     own = dict(os.environ, ZENOH_RUNTIME="()")
     two = {k: v for k, v in os.environ.items() if k != "ZENOH_RUNTIME"}
     with tempfile.TemporaryDirectory() as d:
@@ -263,8 +265,8 @@ def bench_runtime(config: Path, repeats: int) -> None:
                                    "--no-view", env=env)
                     rates.append(s["service"]["intervals_per_s"])
             gains = [100.0 * (a / b - 1.0) for a, b in zip(two_rates, own_rates, strict=True)]
-            print(f"   {controller:14s} two threads {', '.join(f'{r:.0f}' for r in two_rates)} /s;"
-                  f" Zenoh's pools {', '.join(f'{r:.0f}' for r in own_rates)} /s; two threads "
+            print(f"   {controller:14s} defaults {', '.join(f'{r:.0f}' for r in two_rates)} /s;"
+                  f" Zenoh's pools {', '.join(f'{r:.0f}' for r in own_rates)} /s; the defaults "
                   f"faster by {', '.join(f'{g:+.1f}' for g in gains)} % (median "
                   f"{float(np.median(gains)):+.1f} %)")
 

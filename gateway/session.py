@@ -24,7 +24,7 @@ from typing import Annotated, Any, Literal
 import msgspec
 from msgspec import Meta
 
-__all__ = ["QOS", "TWO_THREADS", "Qos", "SessionError", "ZenohConfig", "direct",
+__all__ = ["QOS", "TWO_THREADS", "Qos", "Runtime", "SessionError", "ZenohConfig", "direct",
            "free_tcp_port", "open_session", "zenoh_config"]
 
 log = logging.getLogger(__name__)
@@ -33,6 +33,8 @@ TWO_THREADS = "(rx: (handover: app), net: (handover: app), acc: (handover: app))
 """Zenoh's ``ZENOH_RUNTIME`` setting that hands its receiving, accepting and network pools
 over to its application runtime (one worker thread), and keeps its sending pool (one
 worker) apart."""
+
+Runtime = Literal["two-threads", "zenoh-default"]
 
 _RUNTIME_ENV = "ZENOH_RUNTIME"
 _runtime: str | None = None
@@ -66,18 +68,16 @@ class ZenohConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fiel
     max_message_bytes: Annotated[int, Meta(ge=1024)] | None = None
     """The largest message this process takes in: Zenoh drops a larger one before it
     is reassembled (uncounted: Zenoh does not report it). None: Zenoh's default (1 GiB)."""
-    runtime: Literal["two-threads", "zenoh-default"] = "two-threads"
+    runtime: Runtime | None = None
     """Zenoh's threads in this process. ``two-threads`` (:data:`TWO_THREADS`): one worker
     thread sends; one receives, runs the callbacks on Zenoh's thread (:func:`direct`),
-    accepts and does the rest: fewer threads to wake per message on a 2-core machine,
-    measured faster in every alternated pair of the strict learner loop
-    (``docs/benchmarks.md``). The sender stays apart because Zenoh's receiving side can
-    push into a link's send queue, and blocks while it is full (a router forwarding what
-    it receives): with one thread for both, nothing would drain it (measured: a router so
-    set stalls, and the loop through it loses bids). ``zenoh-default``: Zenoh's own
-    pools (two receiving workers; one each for sending, accepting, the network and the
-    application). A ``ZENOH_RUNTIME`` in the environment wins over both. Zenoh reads it
-    once per process, at its first session."""
+    accepts and does the rest: fewer threads to wake per message on a 2-core machine.
+    ``zenoh-default``: Zenoh's own pools (two receiving workers; one each for sending,
+    accepting, the network and the application). None: each service's own choice
+    (:func:`open_session`'s ``runtime``): the market and a router keep Zenoh's pools, the
+    bidder, the trainer and the view take two threads (``docs/services.md`` has the
+    measurements behind it). A ``ZENOH_RUNTIME`` in the environment wins over all of
+    these. Zenoh reads it once per process, at its first session."""
 
     def __post_init__(self) -> None:
         if (self.user is None) != (self.password is None):
@@ -135,13 +135,23 @@ def zenoh_config(cfg: ZenohConfig):  # -> zenoh.Config (imported lazily)
     return zc
 
 
-def open_session(cfg: ZenohConfig):  # -> zenoh.Session
-    """Open a session (use it as a context manager); :class:`SessionError` says why not."""
+def open_session(cfg: ZenohConfig, *, runtime: Runtime = "two-threads"):  # -> zenoh.Session
+    """Open a session (use it as a context manager); :class:`SessionError` says why not.
+
+    ``runtime``: the calling service's choice of Zenoh's threads where ``cfg.runtime`` is
+    None. Two threads (one of them sending) suit a process whose peers are the loop's own:
+    the strict learner loop ran faster in 5 of 6 alternated pairs with its bidder and
+    trainer so set (median +5.5 %). The market keeps Zenoh's pools: it takes in whatever anyone publishes
+    on its bid keys, and under ``make soak``'s flood its two receiving workers keep the
+    loop at more than half its clean rate where one kept it at a fifth to a third. A router keeps
+    them too: its receiving side pushes into the other links' send queues and blocks
+    while one is full, which only the sender drains (with that on the same thread as the
+    receiver, a router stalled and the loop through it lost bids)."""
     import zenoh
 
     try:
         zc = zenoh_config(cfg)
-        with _runtime_for(cfg):
+        with _runtime_for(cfg.runtime or runtime):
             return zenoh.open(zc)
     except SessionError:
         raise
@@ -159,12 +169,12 @@ def open_session(cfg: ZenohConfig):  # -> zenoh.Session
 
 
 class _runtime_for:
-    """Puts ``cfg.runtime`` in the environment for Zenoh to read at the process's first
-    session, and takes it out again after, so that the processes this one starts read
-    their own configs' (the environment is the user's, and a user's value wins)."""
+    """Puts ``runtime`` in the environment for Zenoh to read at the process's first
+    session, and takes it out again after, so that the processes this one starts make
+    their own choice (the environment is the user's, and a user's value wins)."""
 
-    def __init__(self, cfg: ZenohConfig) -> None:
-        self.wanted = TWO_THREADS if cfg.runtime == "two-threads" else None
+    def __init__(self, runtime: Runtime) -> None:
+        self.wanted = TWO_THREADS if runtime == "two-threads" else None
         self.set_here = False
 
     def __enter__(self) -> None:

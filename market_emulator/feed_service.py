@@ -296,7 +296,9 @@ class FeedService(EmulatorService):
         def interval_id(end: datetime) -> int:
             return round((end - first_end) / self.step)  # type: ignore[operator]
 
-        with open_session(self.zenoh) as session:
+        # Zenoh's own pools: the market takes in what anyone publishes on its keys
+        # (gateway.session.open_session says why).
+        with open_session(self.zenoh, runtime="zenoh-default") as session:
             pubs, declared = self._join(session)
             next_t = 0
             if state is not None:

@@ -264,7 +264,9 @@ class EmulatorService:
         started = time.perf_counter()
         log.info("emulator %s: epoch %s, %d intervals, %s clock", k.market_id, self.epoch,
                  scenario.n_intervals, self.clock_cfg.mode)
-        with open_session(self.zenoh) as session:
+        # Zenoh's own pools: the market takes in what anyone publishes on its keys
+        # (gateway.session.open_session says why).
+        with open_session(self.zenoh, runtime="zenoh-default") as session:
             pubs, declared = self._join(session)
             pubs["merit_order"] = session.declare_publisher(k.merit_order,
                                                             **QOS["view"].publisher_kwargs())

@@ -300,7 +300,7 @@ def router_command(args: argparse.Namespace) -> int:
                       config_file=str(args.zenoh_config) if args.zenoh_config else None,
                       credentials_file=str(args.credentials.resolve()) if args.credentials else None)
     stop = install_stop_handlers()
-    with open_session(cfg):
+    with open_session(cfg, runtime="zenoh-default"):  # a router forwards: Zenoh's pools
         exposed = [e for e in listen if "127.0.0.1" not in e and "[::1]" not in e
                    and "localhost" not in e]
         print(f"router listening on {', '.join(listen)}"

@@ -78,9 +78,11 @@ import glob, json, os, queue, sys
 from gateway.session import QOS, SessionError, ZenohConfig, free_tcp_port, open_session
 ep = f"tcp/127.0.0.1:{free_tcp_port()}"
 got = queue.Queue()
+configured = None if sys.argv[1] == "none" else sys.argv[1]
+service = sys.argv[2]  # the service's own choice, where the config makes none
 try:
-    with open_session(ZenohConfig(listen=(ep,), runtime=sys.argv[1])) as a, \\
-            open_session(ZenohConfig(connect=(ep,), runtime=sys.argv[1])) as b:
+    with open_session(ZenohConfig(listen=(ep,), runtime=configured), runtime=service) as a, \\
+            open_session(ZenohConfig(connect=(ep,), runtime=configured), runtime=service) as b:
         left = os.environ.get("ZENOH_RUNTIME")
         a.declare_subscriber("pm/test/x", lambda s: got.put(1))
         pub = b.declare_publisher("pm/test/x", **QOS["market"].publisher_kwargs())
@@ -98,11 +100,12 @@ except SessionError as exc:
 """
 
 
-def _zenoh_threads(runtime: str, env_runtime: str | None = None) -> dict:
+def _zenoh_threads(runtime: str, env_runtime: str | None = None,
+                   service: str = "two-threads") -> dict:
     env = {k: v for k, v in os.environ.items() if k != "ZENOH_RUNTIME"}
     if env_runtime is not None:
         env["ZENOH_RUNTIME"] = env_runtime
-    p = subprocess.run([sys.executable, "-c", _THREADS, runtime], env=env, text=True,
+    p = subprocess.run([sys.executable, "-c", _THREADS, runtime, service], env=env, text=True,
                        capture_output=True, timeout=60, check=True)
     out = json.loads(p.stdout.strip().splitlines()[-1])
     if "threads" in out:
@@ -123,6 +126,14 @@ def test_two_threads_runtime_sends_on_one_and_does_the_rest_on_the_other() -> No
 def test_zenoh_default_runtime_keeps_zenohs_own_pools() -> None:
     out = _zenoh_threads("zenoh-default")
     assert {"rx", "tx", "app"} <= set(out["pools"]), out["threads"]
+
+
+def test_without_a_configured_runtime_the_service_chooses() -> None:
+    assert _zenoh_threads("none")["pools"] == ["app", "tx"]
+    market = _zenoh_threads("none", service="zenoh-default")
+    assert {"rx", "tx", "app"} <= set(market["pools"]), market["threads"]
+    # A configured runtime wins over the service's choice.
+    assert _zenoh_threads("two-threads", service="zenoh-default")["pools"] == ["app", "tx"]
 
 
 def test_a_zenoh_runtime_in_the_environment_wins_over_the_config() -> None:

@@ -328,7 +328,9 @@ def test_two_bidders_on_two_markets_stream_to_one_trainer(tmp_path, policy) -> N
     trainer.stop()
     sent = [int(re.search(r"(\d+) transitions sent \((\d+) acknowledged", b.output()).group(2))
             for b in bidders]
-    assert sent == [96, 96]
+    # Every log's tail on failure: a run that lost the trainer says why only there.
+    assert sent == [96, 96], "\n".join([f"trainer:\n{trainer.output()[-3000:]}"] + [
+        f"bidder {i}:\n{b.output()[-2000:]}" for i, b in enumerate(bidders, 1)])
     assert "192 transitions learned" in trainer.output()
     for i, b in enumerate(bidders, 1):
         summary = json.loads((tmp_path / f"out{i}" / "summary.json").read_text())
