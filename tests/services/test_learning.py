@@ -325,6 +325,9 @@ def test_two_bidders_on_two_markets_stream_to_one_trainer(tmp_path, policy) -> N
         assert e.wait(300) == 0, e.output()
     for b in bidders:
         assert b.wait(120) == 0, b.output()
+    # The trainer serves until it is stopped (it listens on a port picked free before it
+    # started: one taken meanwhile would end it here, and its log says so).
+    assert trainer.popen.poll() is None, trainer.output()[-3000:]
     trainer.stop()
     sent = [int(re.search(r"(\d+) transitions sent \((\d+) acknowledged", b.output()).group(2))
             for b in bidders]
