@@ -140,8 +140,8 @@ def open_session(cfg: ZenohConfig, *, runtime: Runtime = "two-threads"):  # -> z
 
     ``runtime``: the calling service's choice of Zenoh's threads where ``cfg.runtime`` is
     None. Two threads (one of them sending) suit a process whose peers are the loop's own:
-    the strict learner loop ran faster in 5 of 6 alternated pairs with its bidder and
-    trainer so set (median +5.5 %). The market keeps Zenoh's pools: it takes in whatever anyone publishes
+    the strict learner loop ran faster in 10 of 12 alternated pairs with its bidder and
+    trainer so set (median about +7 %; the MPC loop within the noise). The market keeps Zenoh's pools: it takes in whatever anyone publishes
     on its bid keys, and under ``make soak``'s flood its two receiving workers keep the
     loop at more than half its clean rate where one kept it at a fifth to a third. A router keeps
     them too: its receiving side pushes into the other links' send queues and blocks
