@@ -16,7 +16,8 @@ import json
 import logging
 import os
 import socket
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -141,12 +142,13 @@ def open_session(cfg: ZenohConfig, *, runtime: Runtime = "two-threads"):  # -> z
     ``runtime``: the calling service's choice of Zenoh's threads where ``cfg.runtime`` is
     None. Two threads (one of them sending) suit a process whose peers are the loop's own:
     the strict learner loop ran faster in 10 of 12 alternated pairs with its bidder and
-    trainer so set (median about +7 %; the MPC loop within the noise). The market keeps Zenoh's pools: it takes in whatever anyone publishes
-    on its bid keys, and under ``make soak``'s flood its two receiving workers keep the
-    loop at more than half its clean rate where one kept it at a fifth to a third. A router keeps
-    them too: its receiving side pushes into the other links' send queues and blocks
-    while one is full, which only the sender drains (with that on the same thread as the
-    receiver, a router stalled and the loop through it lost bids)."""
+    trainer so set (median about +7 %; the MPC loop within the noise). The market keeps
+    Zenoh's pools: it takes in whatever anyone publishes on its bid keys, and under
+    ``make soak``'s flood its two receiving workers keep the loop at more than half its
+    clean rate where one kept it at a fifth to a third. A router keeps them too: its
+    receiving side pushes into the other links' send queues and blocks while one is
+    full, which only the sender drains (with that on the same thread as the receiver, a
+    router stalled and the loop through it lost bids)."""
     import zenoh
 
     try:
@@ -168,35 +170,33 @@ def open_session(cfg: ZenohConfig, *, runtime: Runtime = "two-threads"):  # -> z
                            f"{os.environ.get(_RUNTIME_ENV, _runtime)!r}: {exc}") from exc
 
 
-class _runtime_for:
+@contextmanager
+def _runtime_for(runtime: Runtime) -> Iterator[None]:
     """Puts ``runtime`` in the environment for Zenoh to read at the process's first
     session, and takes it out again after, so that the processes this one starts make
     their own choice (the environment is the user's, and a user's value wins)."""
-
-    def __init__(self, runtime: Runtime) -> None:
-        self.wanted = TWO_THREADS if runtime == "two-threads" else None
-        self.set_here = False
-
-    def __enter__(self) -> None:
-        global _runtime
-        if _RUNTIME_ENV in os.environ:
-            if _runtime is None:
-                log.info("Zenoh's runtime from the environment: %s=%s", _RUNTIME_ENV,
-                         os.environ[_RUNTIME_ENV])
-                _runtime = os.environ[_RUNTIME_ENV]
-            return
+    global _runtime
+    wanted = TWO_THREADS if runtime == "two-threads" else ""  # "": Zenoh's own pools
+    if _RUNTIME_ENV in os.environ:
         if _runtime is None:
-            _runtime = self.wanted or ""
-            if self.wanted:
-                os.environ[_RUNTIME_ENV] = self.wanted
-                self.set_here = True
-        elif _runtime != (self.wanted or ""):
+            log.info("Zenoh's runtime from the environment: %s=%s", _RUNTIME_ENV,
+                     os.environ[_RUNTIME_ENV])
+            _runtime = os.environ[_RUNTIME_ENV]
+        yield
+    elif _runtime is not None:
+        if _runtime != wanted:
             log.warning("this process's Zenoh runtime was set by its first session (%r); "
                         "a later session's runtime setting cannot change it", _runtime)
-
-    def __exit__(self, *exc: object) -> None:
-        if self.set_here:
-            os.environ.pop(_RUNTIME_ENV, None)
+        yield
+    else:
+        _runtime = wanted
+        if wanted:
+            os.environ[_RUNTIME_ENV] = wanted
+        try:
+            yield
+        finally:
+            if wanted:
+                os.environ.pop(_RUNTIME_ENV, None)
 
 
 def _why_not(cfg: ZenohConfig) -> str | None:

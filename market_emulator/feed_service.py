@@ -54,7 +54,7 @@ from gateway.messages import (
     Telemetry,
     encode,
 )
-from gateway.session import QOS, ZenohConfig, open_session
+from gateway.session import QOS, ZenohConfig
 from market_emulator.feed import (
     FeedInterval,
     IntervalSequencer,
@@ -296,9 +296,7 @@ class FeedService(EmulatorService):
         def interval_id(end: datetime) -> int:
             return round((end - first_end) / self.step)  # type: ignore[operator]
 
-        # Zenoh's own pools: the market takes in what anyone publishes on its keys
-        # (gateway.session.open_session says why).
-        with open_session(self.zenoh, runtime="zenoh-default") as session:
+        with self._session() as session:
             pubs, declared = self._join(session)
             next_t = 0
             if state is not None:

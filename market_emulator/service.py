@@ -174,6 +174,11 @@ class EmulatorService:
             query.reply(key, payload)
 
     # ------------------------------------------------------------ run
+    def _session(self):  # -> zenoh.Session
+        """The market's Zenoh session, on Zenoh's own pools of threads: the market takes in
+        what anyone publishes on its keys (``gateway.session.open_session`` says why)."""
+        return open_session(self.zenoh, runtime="zenoh-default")
+
     def _join(self, session) -> tuple[dict[str, object], list]:
         """The market's side of a session: a publisher per market key, the bid and
         bidder-liveliness subscriptions, the queryables and the liveliness token (give
@@ -264,9 +269,7 @@ class EmulatorService:
         started = time.perf_counter()
         log.info("emulator %s: epoch %s, %d intervals, %s clock", k.market_id, self.epoch,
                  scenario.n_intervals, self.clock_cfg.mode)
-        # Zenoh's own pools: the market takes in what anyone publishes on its keys
-        # (gateway.session.open_session says why).
-        with open_session(self.zenoh, runtime="zenoh-default") as session:
+        with self._session() as session:
             pubs, declared = self._join(session)
             pubs["merit_order"] = session.declare_publisher(k.merit_order,
                                                             **QOS["view"].publisher_kwargs())

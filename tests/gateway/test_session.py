@@ -100,9 +100,14 @@ except SessionError as exc:
 """
 
 
+def _env_without_runtime() -> dict[str, str]:
+    """This environment less any ZENOH_RUNTIME: the config and the code choose."""
+    return {k: v for k, v in os.environ.items() if k != "ZENOH_RUNTIME"}
+
+
 def _zenoh_threads(runtime: str, env_runtime: str | None = None,
                    service: str = "two-threads") -> dict:
-    env = {k: v for k, v in os.environ.items() if k != "ZENOH_RUNTIME"}
+    env = _env_without_runtime()
     if env_runtime is not None:
         env["ZENOH_RUNTIME"] = env_runtime
     p = subprocess.run([sys.executable, "-c", _THREADS, runtime, service], env=env, text=True,
@@ -110,8 +115,8 @@ def _zenoh_threads(runtime: str, env_runtime: str | None = None,
     out = json.loads(p.stdout.strip().splitlines()[-1])
     if "threads" in out:
         # Zenoh names its pools' threads rx-0, tx-0, acc-0, net-0, app-0, ...
-        out["pools"] = sorted({t.split("-")[0] for t in out["threads"]
-                               if t.split("-")[0] in {"rx", "tx", "acc", "net", "app"}})
+        pools = {t.split("-")[0] for t in out["threads"]}
+        out["pools"] = sorted(pools & {"rx", "tx", "acc", "net", "app"})
     return out
 
 
@@ -161,7 +166,7 @@ with open_session(ZenohConfig(runtime="two-threads")), \\
         open_session(ZenohConfig(runtime="zenoh-default")):
     pass
 """
-    env = {k: v for k, v in os.environ.items() if k != "ZENOH_RUNTIME"}
+    env = _env_without_runtime()
     p = subprocess.run([sys.executable, "-c", script], env=env, text=True,
                        capture_output=True, timeout=60, check=True)
     assert "a later session's runtime setting cannot change it" in p.stderr, p.stderr
