@@ -12,6 +12,7 @@ from gateway.messages import (
     RecapBatch,
     Telemetry,
     decode,
+    encode,
 )
 from market_emulator.service import RecapBatcher
 
@@ -21,8 +22,10 @@ class Wire:
 
     def __init__(self) -> None:
         self.batches: list[RecapBatch] = []
+        self.payloads: list[bytes] = []
 
     def put(self, payload: bytes) -> None:
+        self.payloads.append(payload)
         self.batches.append(decode(payload, RecapBatch))
 
 
@@ -91,3 +94,22 @@ def test_a_slow_clock_sends_every_interval_at_once() -> None:
         b.add(recap(t), clearing(t))
         assert len(wire.batches) == t + 1
         clock[0] += 300.0
+
+
+def test_a_batch_spliced_from_pieces_is_the_batch_encoded_whole() -> None:
+    """Each recap is encoded as it is added; the batch that goes out is byte for byte the
+    one encoding the messages together would give."""
+    clock = [0.0]
+    wire = Wire()
+    b = RecapBatcher(wire, lambda: clock[0], every_s=1.0)
+    b.add(recap(0), clearing(0))
+    for t in (1, 2, 3):
+        b.add(recap(t), clearing(t), merit(t))
+    b.add(None, clearing(4))
+    b.flush()
+    assert wire.payloads == [
+        encode(RecapBatch(recaps=(recap(0),), clearings=(clearing(0),))),
+        encode(RecapBatch(recaps=(recap(1), recap(2), recap(3)),
+                          clearings=(clearing(1), clearing(2), clearing(3), clearing(4)),
+                          merit_order=merit(3))),
+    ]
