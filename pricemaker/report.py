@@ -20,7 +20,8 @@ from foundation.records import daily_revenue
 from market_emulator.oracle import solve_oracle
 from market_emulator.scenario import build_scenario
 
-__all__ = ["PAPER_TABLE_II", "comparison_table", "spread", "summary_table", "text_table",
+__all__ = ["PAPER_TABLE_II", "comparison_table", "cumulative_revenue_figure", "spread",
+           "summary_table", "text_table",
            "write_report", "write_seeds_report"]
 
 log = logging.getLogger(__name__)
@@ -148,25 +149,19 @@ def _figures(out_dir: Path, controllers: list[str], oracle, interval_hours: floa
 
     fig_dir = out_dir / "figures"
     fig_dir.mkdir(parents=True, exist_ok=True)
-    fig, ax = plt.subplots(figsize=(9, 4))
-    for c in controllers:
-        rows = _rows(out_dir / c / "intervals.csv")
-        ax.plot(np.cumsum([float(r["revenue_aud"]) for r in rows]) / 1e3, label=c)
-    ax.set_xlabel("interval")
-    ax.set_ylabel("cumulative revenue (k AUD)")
-    ax.set_title(f"Cumulative revenue (oracle: {oracle.revenue_aud / 1e3:,.0f} k AUD)")
-    ax.legend()
-    fig.tight_layout()
+    revenue = {c: [float(r["revenue_aud"]) for r in _rows(out_dir / c / "intervals.csv")]
+               for c in controllers}
+    fig = cumulative_revenue_figure(revenue, oracle.revenue_aud)
     fig.savefig(fig_dir / "cumulative_revenue.png", dpi=110)
     plt.close(fig)
     # Risk: each controller's days from worst to best (the distribution of daily revenue).
     fig, ax = plt.subplots(figsize=(9, 4))
-    for c in controllers:
+    for i, c in enumerate(controllers):
         rows = _rows(out_dir / c / "intervals.csv")
-        _, daily = daily_revenue([r["interval_end"] for r in rows],
-                                 [float(r["revenue_aud"]) for r in rows], interval_hours)
+        _, daily = daily_revenue([r["interval_end"] for r in rows], revenue[c], interval_hours)
         daily = np.sort(daily)
-        ax.plot(np.arange(daily.size) / max(daily.size - 1, 1), daily / 1e3, label=c)
+        ax.plot(np.arange(daily.size) / max(daily.size - 1, 1), daily / 1e3, label=c,
+                **_line_style(i))
     ax.axhline(0, color="grey", lw=0.8)
     ax.set_yscale("symlog", linthresh=10)
     ax.set_xlabel("share of days (sorted from the worst)")
@@ -191,6 +186,35 @@ def _figures(out_dir: Path, controllers: list[str], oracle, interval_hours: floa
         fig.tight_layout()
         fig.savefig(fig_dir / "risk_factor.png", dpi=110)
         plt.close(fig)
+
+
+_LINE_STYLES = (("-", 2.6), ("--", 2.0), (":", 2.4), ("-.", 1.6))
+
+
+def _line_style(i: int) -> dict[str, object]:
+    """The ``i``-th controller's line: each its own dash and width, so that two runs that
+    earn the same (a learner that follows its supervisor) are both seen, one over the
+    other, rather than the later hiding the earlier."""
+    dash, width = _LINE_STYLES[i % len(_LINE_STYLES)]
+    return {"linestyle": dash, "linewidth": width, "zorder": 2 + i}
+
+
+def cumulative_revenue_figure(revenue_aud: dict[str, list[float]], oracle_aud: float):
+    """Each controller's cumulative revenue by interval (k AUD), its total in the legend
+    (equal totals read as equal there too), against the oracle's in the title."""
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(9, 4))
+    for i, (c, values) in enumerate(revenue_aud.items()):
+        path = np.cumsum(values) / 1e3
+        total = float(path[-1]) if path.size else 0.0
+        ax.plot(path, label=f"{c} ({total:,.1f} k AUD)", **_line_style(i))
+    ax.set_xlabel("interval")
+    ax.set_ylabel("cumulative revenue (k AUD)")
+    ax.set_title(f"Cumulative revenue (oracle: {oracle_aud / 1e3:,.0f} k AUD)")
+    ax.legend()
+    fig.tight_layout()
+    return fig
 
 
 def forecast_error(name: str, rows: list[dict[str, str]]) -> dict[str, object]:
