@@ -20,19 +20,39 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
-__all__ = ["FlatAdagrad", "flatten_parameters"]
+__all__ = ["ALIGN", "FlatAdagrad", "flatten_parameters", "flat_layout"]
+
+ALIGN = 16
+"""Each parameter's view into the flat tensor starts at a multiple of this many elements
+(64 bytes of float32, as torch aligns a tensor of its own). torch's matrix routines,
+vectorised for AVX-512, split a row at the vector boundary and sum the parts in an order
+that depends on where the row starts: on a Zen 5 a weight matrix 4 bytes off its
+alignment gives other last bits than the same weights in a tensor of their own (the
+bidder's copy of the policy), where on the machines before it did not."""
+
+
+def flat_layout(params: Sequence[torch.Tensor]) -> tuple[list[int], int]:
+    """Where each of ``params`` starts in the flat tensor (elements), and its length: each
+    start a multiple of :data:`ALIGN`; the gaps are zeros and stay zero (their gradients
+    are zero, so Adagrad moves them by 0 / eps)."""
+    offsets, n = [], 0
+    for p in params:
+        offsets.append(n)
+        n += -(-p.numel() // ALIGN) * ALIGN
+    return offsets, n
 
 
 def flatten_parameters(module: nn.Module) -> torch.Tensor:
     """Move ``module``'s parameters into one flat tensor (returned) and make each a view
-    into it; their values are unchanged. Loading a state dict later copies into the views."""
+    into it (:func:`flat_layout`); their values are unchanged. Loading a state dict later
+    copies into the views."""
     params = list(module.parameters())
-    flat = torch.cat([p.detach().reshape(-1) for p in params])
-    offset = 0
-    for p in params:
-        n = p.numel()
-        p.data = flat[offset:offset + n].view_as(p)
-        offset += n
+    offsets, n = flat_layout(params)
+    flat = torch.zeros(n, dtype=params[0].dtype if params else torch.float32)
+    for p, offset in zip(params, offsets, strict=True):
+        view = flat[offset:offset + p.numel()].view_as(p)
+        view.copy_(p.detach())
+        p.data = view
     return flat
 
 
@@ -42,8 +62,11 @@ class FlatAdagrad:
 
     def __init__(self, module: nn.Module, flat: torch.Tensor, lr: float, eps: float = 1e-10):
         self.params = list(module.parameters())
-        if not self.params or self.params[0].data.data_ptr() != flat.data_ptr() or \
-                sum(p.numel() for p in self.params) != flat.numel():
+        self.offsets, n = flat_layout(self.params)
+        size = flat.element_size()
+        if not self.params or n != flat.numel() or any(
+                p.data.data_ptr() != flat.data_ptr() + o * size
+                for p, o in zip(self.params, self.offsets, strict=True)):
             raise ValueError("flatten_parameters(module) first: its parameters are not "
                              "views into this flat tensor")
         self.flat = flat
@@ -57,7 +80,9 @@ class FlatAdagrad:
         """One step along ``grad``: flat (in the parameters' order), or one per parameter
         (``torch.autograd.grad``'s order)."""
         if not isinstance(grad, torch.Tensor):
-            grad = torch.cat([g.reshape(-1) for g in grad])
+            parts, grad = grad, torch.zeros_like(self.flat)
+            for g, o in zip(parts, self.offsets, strict=True):
+                grad[o:o + g.numel()] = g.reshape(-1)
         self.steps += 1
         self.sum.addcmul_(grad, grad, value=1)
         std = self.sum.sqrt().add_(self.eps)
@@ -68,12 +93,9 @@ class FlatAdagrad:
     def state_dict(self) -> dict[str, object]:
         """torch.optim.Adagrad's layout: ``state[i] = {"sum", "step"}`` per parameter."""
         state: dict[int, dict[str, torch.Tensor]] = {}
-        offset = 0
-        for i, p in enumerate(self.params):
-            n = p.numel()
-            state[i] = {"sum": self.sum[offset:offset + n].view_as(p).clone(),
+        for i, (p, o) in enumerate(zip(self.params, self.offsets, strict=True)):
+            state[i] = {"sum": self.sum[o:o + p.numel()].view_as(p).clone(),
                         "step": torch.tensor(float(self.steps))}
-            offset += n
         return {"state": state, "param_groups": [{"lr": self.lr, "eps": self.eps,
                                                    "params": list(range(len(self.params)))}]}
 
@@ -87,9 +109,6 @@ class FlatAdagrad:
         if set(state) != set(range(len(self.params))):
             raise ValueError(f"optimiser state for parameters {sorted(state)}, this one has "
                              f"{len(self.params)}")
-        offset = 0
-        for i, p in enumerate(self.params):
-            n = p.numel()
-            self.sum[offset:offset + n] = state[i]["sum"].reshape(-1)
-            offset += n
+        for i, (p, o) in enumerate(zip(self.params, self.offsets, strict=True)):
+            self.sum[o:o + p.numel()] = state[i]["sum"].reshape(-1)
         self.steps = int(float(state[0]["step"]))

@@ -57,7 +57,7 @@ from trainer.networks import (
     actor_network,
     mlp,
 )
-from trainer.optim import FlatAdagrad, flatten_parameters
+from trainer.optim import FlatAdagrad, flat_layout, flatten_parameters
 
 if TYPE_CHECKING:  # (a mapping of these keys is all the learner reads)
     from tensordict import TensorDict
@@ -269,15 +269,13 @@ class _MLP:
                 self.layers.append((m.weight, m.bias, act))
         if sum(len(list(m.parameters())) for m in mods) != 2 * len(self.layers):
             raise TypeError("an MLP of Linear layers and parameter-free activations only")
-        self.grad = torch.zeros(sum(p.numel() for p in net.parameters()))
-        self._grads: list[tuple[torch.Tensor, torch.Tensor]] = []
-        offset = 0
-        for weight, bias, _ in self.layers:
-            views = []
-            for p in (weight, bias):
-                views.append(self.grad[offset:offset + p.numel()].view_as(p))
-                offset += p.numel()
-            self._grads.append((views[0], views[1]))
+        # (the optimiser's layout: its flat tensor's, gaps included)
+        offsets, n = flat_layout(list(net.parameters()))
+        self.grad = torch.zeros(n)
+        views = [self.grad[o:o + p.numel()].view_as(p)
+                 for p, o in zip(net.parameters(), offsets, strict=True)]
+        self._grads: list[tuple[torch.Tensor, torch.Tensor]] = list(zip(views[::2], views[1::2],
+                                                                         strict=True))
 
     @torch.no_grad()
     def forward(self, x: torch.Tensor) -> torch.Tensor:

@@ -65,3 +65,19 @@ def test_refuses_parameters_not_flattened() -> None:
     m = net()
     with pytest.raises(ValueError, match="flatten_parameters"):
         FlatAdagrad(m, torch.zeros(sum(p.numel() for p in m.parameters())), lr=0.1)
+
+
+def test_flattened_parameters_compute_as_tensors_of_their_own_bit_for_bit() -> None:
+    """Each view starts 64 bytes aligned, as a tensor of its own does: vectorised matrix
+    routines sum a row in an order that depends on where it starts, and the bidder runs
+    the policy on weights in tensors of their own (trainer.holder)."""
+    ours, own = net(), net()
+    flatten_parameters(ours)
+    for p in ours.parameters():
+        assert p.data_ptr() % 64 == 0
+    gen = torch.Generator().manual_seed(3)
+    for rows in (1, 2, 3):
+        for _ in range(50):
+            x = torch.randn(rows, 5, generator=gen) * 10
+            with torch.no_grad():
+                assert torch.equal(ours(x), own(x))
