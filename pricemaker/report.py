@@ -128,10 +128,10 @@ def write_report(config: ScenarioConfig, out_dir: Path, controllers: list[str], 
         "stack": config.market.other_players, "region": config.data.region,
         **against_history(config)}
     (out_dir / "comparison.json").write_text(json.dumps(comparison, indent=2) + "\n")
-    _figures(out_dir, controllers, oracle, config.interval_hours)
+    runs = {c: _rows(out_dir / c / "intervals.csv") for c in controllers}
+    _figures(out_dir, runs, oracle, config.interval_hours)
     from pricemaker.diagnostics import write_oracle_gap
 
-    runs = {c: _rows(out_dir / c / "intervals.csv") for c in controllers}
     first = next(iter(runs.values()))
     comparison["forecast"] = forecast_error(config.mpc.forecast, first)
     if len(first) == len(oracle.revenue_path_aud):  # a complete run: the same intervals
@@ -141,7 +141,9 @@ def write_report(config: ScenarioConfig, out_dir: Path, controllers: list[str], 
     return comparison
 
 
-def _figures(out_dir: Path, controllers: list[str], oracle, interval_hours: float) -> None:
+def _figures(out_dir: Path, runs: dict[str, list[dict[str, str]]], oracle,
+             interval_hours: float) -> None:
+    """The report's figures from each controller's rows of ``intervals.csv``."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -149,15 +151,13 @@ def _figures(out_dir: Path, controllers: list[str], oracle, interval_hours: floa
 
     fig_dir = out_dir / "figures"
     fig_dir.mkdir(parents=True, exist_ok=True)
-    revenue = {c: [float(r["revenue_aud"]) for r in _rows(out_dir / c / "intervals.csv")]
-               for c in controllers}
+    revenue = {c: [float(r["revenue_aud"]) for r in rows] for c, rows in runs.items()}
     fig = cumulative_revenue_figure(revenue, oracle.revenue_aud)
     fig.savefig(fig_dir / "cumulative_revenue.png", dpi=110)
     plt.close(fig)
     # Risk: each controller's days from worst to best (the distribution of daily revenue).
     fig, ax = plt.subplots(figsize=(9, 4))
-    for i, c in enumerate(controllers):
-        rows = _rows(out_dir / c / "intervals.csv")
+    for i, (c, rows) in enumerate(runs.items()):
         _, daily = daily_revenue([r["interval_end"] for r in rows], revenue[c], interval_hours)
         daily = np.sort(daily)
         ax.plot(np.arange(daily.size) / max(daily.size - 1, 1), daily / 1e3, label=c,
@@ -172,12 +172,11 @@ def _figures(out_dir: Path, controllers: list[str], oracle, interval_hours: floa
     fig.tight_layout()
     fig.savefig(fig_dir / "daily_revenue.png", dpi=110)
     plt.close(fig)
-    learned = [c for c in controllers if c.startswith("supervised_ac") or c == "residual_ac"]
+    learned = [c for c in runs if c.startswith("supervised_ac") or c == "residual_ac"]
     if learned:
         fig, ax = plt.subplots(figsize=(9, 3))
         for c in learned:
-            rows = _rows(out_dir / c / "intervals.csv")
-            ax.plot([float(r["k"]) if r["k"] else np.nan for r in rows], label=c)
+            ax.plot([float(r["k"]) if r["k"] else np.nan for r in runs[c]], label=c)
         if len(learned) > 1:
             ax.legend()
         ax.set_xlabel("interval")
