@@ -14,8 +14,10 @@ nothing.
 Never in the way: every subscription is a Zenoh ring buffer, so Zenoh's receiving thread
 hands a sample over without ever waiting for Python; when the view falls behind, the
 oldest samples are overwritten (counted as ``missed`` from the holes in interval ids)
-and the publishers never feel it. Rows are written to Rerun in batches every
-``flush_s``; a Rerun error is counted, never raised.
+and the publishers never feel it. The view wakes once every ``flush_s``, takes in what
+the buffers hold and writes it to Rerun in one batch (it drew nothing in between, so
+there was nothing to take in early: each wake-up is CPU that a busy 2-core machine
+takes from the loop); a Rerun error is counted, never raised.
 """
 
 from __future__ import annotations
@@ -50,6 +52,11 @@ class ViewSummary:
     epochs: int = 0
     target: str = ""
     web_url: str | None = None
+    cpu_s: float = 0.0
+    """CPU time of the whole process (all its threads, Rerun's too) from its ready
+    signal to the end of its run: what the view takes from the loop it watches."""
+    wakeups: int = 0
+    """Times the view's loop woke (to take in samples, write, or check for the end)."""
 
 
 def read_baseline(path: Path) -> list[float]:
@@ -152,6 +159,7 @@ class ViewService:
                                window=self.window)
             if self.ready_file is not None:
                 self.ready_file.write_text("ready\n")
+            cpu_at_ready = time.process_time()
             sink = RerunSink(self.target, recording_name=self.label, blueprint=layout)
             self.summary.web_url = getattr(sink, "web_url", None)
             log.info("view %s: subscribed to %d keys, writing to %s", self.label,
@@ -160,9 +168,10 @@ class ViewService:
             ending = Ending(self.finish_grace_s, self.trainer_wait_s)
             seen_epoch = False
             while not self.stop.is_set():
+                self.summary.wakeups += 1
                 got = 0
                 for sub in subs:
-                    for _ in range(4096):  # bounded: one busy key cannot starve the rest
+                    for _ in range(self.ring_capacity):  # bounded: a flooded key cannot hold it
                         s = sub.try_recv()
                         if s is None:
                             break
@@ -182,14 +191,22 @@ class ViewService:
                                                        trainer=model.running("trainer"),
                                                        got=got):
                     break
-                if not got:
-                    self.stop.wait(0.01)
+                # Nothing is drawn before the next flush, so nothing is taken in before it
+                # either: the ring buffers hold what arrives meanwhile. One wake-up a
+                # flush, not one every few milliseconds. Once the market has finished,
+                # the end is a grace with nothing new: looked for ten times a flush.
+                wait = last_flush + self.flush_s - time.monotonic()
+                if model.finished:
+                    wait = min(wait, self.flush_s / 10)
+                if wait > 0:
+                    self.stop.wait(wait)
             self._write(sink, model)
             token.undeclare()
             alive.undeclare()
             for s in subs:
                 s.undeclare()
         sink.close()
+        self.summary.cpu_s = time.process_time() - cpu_at_ready
         st = model.stats
         self.summary.samples = st.samples
         self.summary.missed = dict(st.missed)

@@ -237,7 +237,8 @@ def view_command(args: argparse.Namespace) -> int:
     s = svc.run()
     print(f"view: {args.label}, {s.samples} samples, {s.rows_sent} rows in {s.flushes} flushes "
           f"to {s.target}; missed {s.missed or 0}, rejected {s.rejected or 0}, "
-          f"Rerun errors {s.sink_errors}; {memory_line()}")
+          f"Rerun errors {s.sink_errors}; CPU {s.cpu_s:.2f} s after ready, {s.wakeups} "
+          f"wake-ups; {memory_line()}")
     return stop.exit_code if stop.is_set() else 0
 
 
