@@ -4,6 +4,7 @@ that is never in the way (a viewer that is not there, a view killed mid-run)."""
 from __future__ import annotations
 
 import json
+import re
 import socket
 
 import numpy as np
@@ -44,6 +45,14 @@ def test_recording_holds_every_entity_once_per_interval(tmp_path) -> None:
                 "supervised_ac", "--out", str(out), "--no-figures", "--no-report",
                 "--rerun", "save", str(tmp_path / "live.rrd"))
     assert run.wait(240) == 0, run.output()[-3000:]
+    # The view wakes once a flush, and ten times a flush in the grace after the finish:
+    # it never looks at its empty buffers in between (it did every 10 ms: hundreds of
+    # wake-ups in a run this short).
+    views = re.findall(r"^view: (\S+), .* in (\d+) flushes .*; CPU [\d.]+ s after ready, "
+                       r"(\d+) wake-ups", run.output(), re.M)
+    assert sorted(v[0] for v in views) == ["mpc", "supervised_ac"], run.output()[-3000:]
+    for label, flushes, wakeups in views:
+        assert int(wakeups) <= int(flushes) + 40, (label, flushes, wakeups)
     # The view changes nothing: the MPC loop still equals the in-process run.
     assert (out / "mpc" / "intervals.csv").read_text() == simulate_csv(cfg, tmp_path / "sim")
     for label in ("mpc", "supervised_ac"):
