@@ -138,6 +138,7 @@ def bench_loop(config: Path, repeats: int) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         configs = {"proxsuite (default)": config, "piqp": piqp_config(config, Path(tmp))}
         figures: dict[tuple[str, bool], list[tuple[float, float, float]]] = {}
+        view_cpu: dict[str, list[float]] = {}
         for i in range(repeats):
             for solver, cfg in configs.items():
                 # Which goes first alternates: the machine's speed drifts within minutes.
@@ -157,6 +158,13 @@ def bench_loop(config: Path, repeats: int) -> None:
                         m = re.search(r"^view: (.*)$", stdout, re.M)
                         size = (out / "live.rrd").stat().st_size / 1e6
                         line += f"\n      view: {m.group(1) if m else '?'}; recording {size:.1f} MB"
+                        cpu = re.search(r"CPU ([\d.]+) s after ready", m.group(1) if m else "")
+                        if cpu:
+                            # Its CPU against the loop's own time: the share of a core the
+                            # view took while the loop ran (freer of the machine's drift
+                            # than the rate's difference between two runs).
+                            loop_s = s["intervals"] / svc["intervals_per_s"]
+                            view_cpu.setdefault(solver, []).append(float(cpu.group(1)) / loop_s)
                     print(line)
                     subprocess.run(["rm", "-rf", str(out)], check=False)
         rtt = bench_rtt(300)
@@ -189,6 +197,11 @@ def bench_loop(config: Path, repeats: int) -> None:
                   f"back-to-back pairs: {', '.join(f'{c:+.1f}' for c in pairs)} %; of the "
                   f"medians {100.0 * (1.0 - rates[True] / rates[False]):.1f} %) (target <= 3 %: "
                   f"{'met' if cost <= 3 else 'NOT MET'})")
+            if view_cpu.get(solver):
+                shares = view_cpu[solver]
+                print(f"   {solver:19s} the view's CPU from its ready signal to its exit, per "
+                      f"second of the loop: {100.0 * float(np.median(shares)):.1f} % of a core "
+                      f"(runs {', '.join(f'{100.0 * c:.1f}' for c in shares)} %)")
 
 
 def _same_as_simulate(config: Path, controller: str, out: Path) -> bool:
