@@ -156,9 +156,10 @@ def bench_loop(config: Path, repeats: int) -> None:
                             f"p50 {lat['p50']:.3f} ms p99 {lat['p99']:.3f} ms; wall {total:.1f} s")
                     if view:
                         m = re.search(r"^view: (.*)$", stdout, re.M)
+                        said = m.group(1) if m else "?"
                         size = (out / "live.rrd").stat().st_size / 1e6
-                        line += f"\n      view: {m.group(1) if m else '?'}; recording {size:.1f} MB"
-                        cpu = re.search(r"CPU ([\d.]+) s after ready", m.group(1) if m else "")
+                        line += f"\n      view: {said}; recording {size:.1f} MB"
+                        cpu = re.search(r"CPU ([\d.]+) s after ready", said)
                         if cpu:
                             # Its CPU against the loop's own time: the share of a core the
                             # view took while the loop ran (freer of the machine's drift
