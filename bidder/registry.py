@@ -8,12 +8,15 @@ their controllers here, so a name means the same controller everywhere.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
-from bidder.controller import Controller, MPCController
 from foundation.config import ScenarioConfig
+
+if TYPE_CHECKING:  # (the controllers are imported when one is built: the command line
+    # reads the names below in every process, and most processes build none or one)
+    from bidder.controller import Controller
 
 __all__ = ["CONTROLLERS", "ControllerInfo", "INFO", "LEARNED_CONTROLLERS", "PAPER_CONTROLLERS",
            "describe", "make_controller", "supervisor_for", "with_supervisors"]
@@ -103,6 +106,8 @@ def make_controller(name: str, cfg: ScenarioConfig, *, record: bool = False,
     hours = cfg.energy_hours
     agent = cfg.services.agent_id
     if name == "mpc":
+        from bidder.controller import MPCController
+
         return MPCController(cfg.battery, hours, cfg.mpc, agent_id=agent, record=record)
     if name == "residual_ac":
         from bidder.residual import ResidualController

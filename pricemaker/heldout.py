@@ -26,7 +26,6 @@ import msgspec
 
 from foundation.config import ConfigError, ScenarioConfig
 from pricemaker.executor import Executor, LocalExecutor, Progress, TasksFailed, split_failures
-from pricemaker.report import spread
 
 __all__ = ["heldout", "split_config"]
 
@@ -87,6 +86,7 @@ def heldout(config: ScenarioConfig, split: datetime, out_dir: Path, *,
             progress: Progress | None = None) -> dict:
     from market_emulator.oracle import solve_oracle
     from market_emulator.scenario import build_scenario
+    from pricemaker.report import spread
 
     out_dir.mkdir(parents=True, exist_ok=True)
     train_cfg, test_cfg = split_config(config, split)

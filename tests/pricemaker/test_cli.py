@@ -1,0 +1,39 @@
+"""The command line's parser is cheap to build: every service process builds it first."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+
+HEAVY = ("pandas", "scipy", "torch", "proxsuite", "piqp", "zenoh", "rerun", "sklearn",
+         "matplotlib")
+"""What a process imports only when its command needs it: each of these costs a service
+tenths of a second of start-up (the whole set about 0.6 s warm), and a viewer or a
+bidder needs few of them."""
+
+
+def test_the_parser_imports_no_heavy_library():
+    # A fresh interpreter: this test process has imported everything already.
+    code = ("import json, sys; from pricemaker.cli import _parser; p = _parser(); "
+            "p.parse_args(['bidder', '--config', 'configs/paper.yaml']); "
+            "print(json.dumps(sorted(m for m in sys.modules if '.' not in m)))")
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
+                         text=True, check=True, timeout=60)
+    loaded = set(json.loads(out.stdout))
+    assert not loaded & set(HEAVY), sorted(loaded & set(HEAVY))
+    # ...and the parser still offers every controller and subcommand it did.
+    from bidder.registry import CONTROLLERS
+    from pricemaker.cli import _parser
+
+    helps = _parser().format_help()
+    for command in ("simulate", "run", "emulator", "bidder", "trainer", "view", "heldout",
+                    "sweep", "forecasts"):
+        assert command in helps
+    run_help = subprocess.run([sys.executable, "-m", "pricemaker.cli", "run", "--help"],
+                              cwd=ROOT, capture_output=True, text=True, check=True,
+                              timeout=60).stdout
+    assert all(c in run_help for c in CONTROLLERS)
