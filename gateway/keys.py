@@ -13,6 +13,7 @@
 | ``<p>/agent/<agent>/transition``      | Transition    | bidder           |
 | ``<p>/agent/<agent>/transition_ack``  | TransitionAck | trainer          |
 | ``<p>/agent/<agent>/policy``          | PolicyWeights | trainer          |
+| ``<p>/agent/<agent>/policy_published``| PolicyPublished | trainer        |
 | ``<p>/agent/<agent>/metrics``         | metrics       | trainer          |
 | ``<p>/market/<m>/error/<agent>``      | ErrorReport   | emulator / feed  |
 | ``<p>/alive/<role>/<m>/<agent>``      | liveliness    | every process    |
@@ -111,6 +112,10 @@ class Keys:
 
     def policy(self, agent_id: str) -> str:
         return f"{self.prefix}/agent/{validate_id('agent id', agent_id)}/policy"
+
+    def policy_published(self, agent_id: str) -> str:
+        """The version the trainer has just published on :meth:`policy` (for watchers)."""
+        return f"{self.prefix}/agent/{validate_id('agent id', agent_id)}/policy_published"
 
     def action(self, agent_id: str) -> str:
         """The trainer's actor mean for the bidder's next state (strict mode)."""

@@ -45,6 +45,7 @@ __all__ = [
     "MeritOrder",
     "MessageError",
     "PolicyAction",
+    "PolicyPublished",
     "PolicyWeights",
     "RecapBatch",
     "ResponseCurve",
@@ -365,6 +366,19 @@ class PolicyWeights(_Message):
     this per transition of any one of them)."""
 
 
+class PolicyPublished(_Message):
+    """The trainer has just published ``version`` of an agent's policy (its weights, on
+    ``policy``): for watchers that want the version, not the weights (best effort). The
+    weights travel with congestion control "block" because a strict bidder waits for
+    them, so any subscriber of theirs that stops reading holds their publisher once its
+    socket buffers are full; this notice is small and may be dropped."""
+
+    agent_id: Text
+    version: WireInt
+    epoch: Text
+    """The market epoch the learner last learned from ("" before any)."""
+
+
 class PolicyAction(_Message):
     """The actor's mean for the bidder's next state, computed by the trainer with the
     weights of ``version`` the moment they are final (strict mode's fast path).
@@ -552,6 +566,9 @@ def _check_ranges(msg: _Message) -> None:
             raise MessageError(f"version {msg.version} outside [0, {MAX_VERSION}]")
         if msg.sharing_agents < 1:
             raise MessageError(f"sharing_agents {msg.sharing_agents} is below 1")
+    elif isinstance(msg, PolicyPublished):
+        if not 0 <= msg.version <= MAX_VERSION:
+            raise MessageError(f"version {msg.version} outside [0, {MAX_VERSION}]")
     elif isinstance(msg, PolicyAction):
         if not 0 <= msg.version <= MAX_VERSION:
             raise MessageError(f"version {msg.version} outside [0, {MAX_VERSION}]")

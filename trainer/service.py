@@ -5,7 +5,8 @@ Outputs: ``<p>/agent/<agent>/policy`` (PolicyWeights; also a queryable answering
          latest, for late joiners), ``action`` (PolicyAction: the actor's mean for the
          transition's next state, the paper learner's; also a queryable answering an
          ActionQuery, the action for the observation asked), ``transition_ack``
-         (TransitionAck), ``metrics`` (TrainingMetrics), liveliness
+         (TransitionAck), ``metrics`` (TrainingMetrics), ``policy_published``
+         (PolicyPublished: each version published, for watchers), liveliness
          ``<p>/alive/trainer/<m>/<agent>``.
 
 Each new transition is learned once (deduplicated on (epoch, interval id), across
@@ -41,6 +42,7 @@ from gateway.messages import (
     ActionQuery,
     MessageError,
     PolicyAction,
+    PolicyPublished,
     TrainingMetrics,
     Transition,
     TransitionAck,
@@ -251,7 +253,10 @@ class TrainerService:
                         session.declare_publisher(k.metrics(a),
                                                   **QOS["metrics"].publisher_kwargs()),
                         session.declare_publisher(k.action(a),
-                                                  **QOS["action"].publisher_kwargs()))
+                                                  **QOS["action"].publisher_kwargs()),
+                        # (for the view: it must not subscribe to the weights, below)
+                        session.declare_publisher(k.policy_published(a),
+                                                  **QOS["view"].publisher_kwargs()))
                     for a in self.agents}
             subs = [session.declare_subscriber(k.transition(a),
                                                direct(lambda s, a=a: self._offer(a, s)))
@@ -269,6 +274,8 @@ class TrainerService:
                     with self._lock:
                         self._latest[k.policy(a)] = payload
                     pubs[a][0].put(payload)
+                    pubs[a][4].put(encode(PolicyPublished(
+                        agent_id=a, version=pol.learner.version, epoch=pol.epoch)))
 
             def ack(pol: _Policy, msgs: list[Transition]) -> None:
                 # One message per agent and epoch (and ACK_MOST intervals), not one per

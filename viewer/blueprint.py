@@ -31,7 +31,8 @@ def view_contents(keys: Keys, agent_id: str, label: str) -> dict[str, list[str]]
     """The entities of each view (also what the recording test expects to find)."""
     m = f"{keys.prefix}/market/{keys.market_id}"
     bid, disp = keys.bid(agent_id), keys.dispatch(agent_id)
-    tel, met, pol = keys.telemetry(agent_id), keys.metrics(agent_id), keys.policy(agent_id)
+    tel, met = keys.telemetry(agent_id), keys.metrics(agent_id)
+    pol = keys.policy_published(agent_id)
     return {
         "Market price ($/MWh)": [f"{m}/clearing/clearing_price_aud_per_mwh",
                                  f"{bid}/price_aud_per_mwh",

@@ -35,8 +35,6 @@ from dataclasses import dataclass, field
 from datetime import datetime, timedelta, timezone
 from typing import Literal
 
-import msgspec
-
 from gateway.keys import Keys
 from gateway.messages import (
     Bid,
@@ -46,7 +44,7 @@ from gateway.messages import (
     MarketState,
     MarketStatus,
     MeritOrder,
-    MessageError,
+    PolicyPublished,
     ResponseCurve,
     Telemetry,
     TrainingMetrics,
@@ -121,13 +119,6 @@ class CurveSnapshot:
 
     path: str
     curve: ResponseCurve
-
-
-class _PolicyVersion(msgspec.Struct, frozen=True):
-    """Only what the view needs of a PolicyWeights: its version (the weights are skipped)."""
-
-    agent_id: str
-    version: int
 
 
 @dataclass
@@ -206,8 +197,8 @@ class ViewModel:
                 self._telemetry(key, decode(payload, Telemetry))
             elif kind == "metrics":
                 self._metrics(key, decode(payload, TrainingMetrics))
-            elif kind == "policy":
-                self._policy(key, payload)
+            elif kind == "policy_published":
+                self._policy(key, decode(payload, PolicyPublished))
             elif kind == "response":
                 self._response(key, decode(payload, ResponseCurve))
             elif kind == "error":
@@ -306,7 +297,8 @@ class ViewModel:
         parts = key.split("/")
         if key.startswith(f"{p}/asset/") and parts[-1] == "telemetry":
             return "telemetry"
-        if key.startswith(f"{p}/agent/") and parts[-1] in ("metrics", "policy", "response"):
+        if key.startswith(f"{p}/agent/") and parts[-1] in ("metrics", "policy_published",
+                                                                   "response"):
             return parts[-1]
         return "unknown"
 
@@ -440,11 +432,7 @@ class ViewModel:
                 self._add(f"{key}/signed_log10/{name}", t, signed_log10(v))
         self._add(f"{key}/version", t, m.version)
 
-    def _policy(self, key: str, payload: bytes) -> None:
-        try:
-            p = msgspec.json.decode(payload, type=_PolicyVersion)
-        except (msgspec.DecodeError, msgspec.ValidationError) as exc:
-            raise MessageError(f"not a valid PolicyWeights: {exc}") from exc
+    def _policy(self, key: str, p: PolicyPublished) -> None:
         # Points, over the bid's line of the version in use: both stay visible when equal.
         self._add(f"{key}/version", self.latest_interval, p.version, "points")
 

@@ -3,10 +3,11 @@
 Inputs (subscriptions, read-only): ``recap`` (batches of intervals, each its state, bid,
 dispatch, telemetry and clearing, and the last one's merit order,
 :class:`gateway.messages.RecapBatch`), ``status``, ``error/*`` of the market;
-``agent/*/metrics``, ``agent/*/policy``, ``agent/*/response``; liveliness ``alive/**``.
-Not the keys the loop waits on (state, bids, dispatch, telemetry): a subscriber of those
-would be on the loop's critical path; nor the market's clearing and merit order, which
-the batches carry (one message and one wake-up per twentieth of a second, not three per
+``agent/*/metrics``, ``agent/*/policy_published``, ``agent/*/response``; liveliness
+``alive/**``. Not the keys the loop waits on (state, bids, dispatch, telemetry, the
+weights): a subscriber of those would be on the loop's critical path, and a stalled one
+would hold their publishers; nor the market's clearing and merit order, which the
+batches carry (one message and one wake-up per twentieth of a second, not three per
 interval).
 Outputs: one Rerun recording (see :mod:`viewer.sink` for where it goes). Publishes
 nothing.
@@ -129,8 +130,13 @@ class ViewService:
         # each on its own key).
         k, p = self.keys, self.keys.prefix
         m = f"{p}/market/{k.market_id}"
-        return [k.recap, k.status, f"{m}/error/*",
-                f"{p}/agent/*/metrics", f"{p}/agent/*/policy", f"{p}/agent/*/response"]
+        # Nor the weights (``policy``): they travel with congestion control "block", so a
+        # view that stalls (hung, swapped out) would hold the trainer's put once its
+        # socket buffers were full, and the strict loop with it (measured: gates missed,
+        # the run's revenue changed). The trainer's notice of each version published is
+        # what the view draws.
+        return [k.recap, k.status, f"{m}/error/*", f"{p}/agent/*/metrics",
+                f"{p}/agent/*/policy_published", f"{p}/agent/*/response"]
 
     def run(self) -> ViewSummary:
         import zenoh

@@ -22,6 +22,7 @@ from gateway.messages import (
     MessageError,
     IntervalRecap,
     PolicyAction,
+    PolicyPublished,
     RecapBatch,
     Telemetry,
     TransitionAck,
@@ -57,6 +58,7 @@ EXAMPLES = [
     ActionQuery(agent_id="battery", epoch="e1", interval_id=0,
                 observation=(72.0, 61.0, 300.0, 0.0, 1250.0)),
     TransitionAck(agent_id="battery", epoch="e1", interval_ids=(3, 4, 5), policy_version=6),
+    PolicyPublished(agent_id="battery", version=40, epoch="e1"),
 ]
 
 
@@ -170,6 +172,7 @@ def test_a_policy_action_no_trainer_could_send_is_refused(fields, match) -> None
      "interval_id -1 is negative"),
     (ActionQuery(agent_id="b", epoch="e", interval_id=0, observation=(1.0,) * 65),
      "observation has 65 values"),
+    (PolicyPublished(agent_id="b", version=-1, epoch="e"), "version -1 outside"),
 ])
 def test_an_ack_or_action_query_no_peer_could_send_is_refused(message, match) -> None:
     with pytest.raises(MessageError, match=match):

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import re
+import signal
 import socket
 
 import numpy as np
@@ -12,7 +13,13 @@ import numpy as np
 from gateway.keys import Keys
 from gateway.session import free_tcp_port
 from pricemaker.launch import STRICT_PUBLISH_EVERY
-from tests.services.helpers import simulate_csv, start, wait_for, write_config
+from tests.services.helpers import (
+    simulate_csv,
+    simulate_csv_controller,
+    start,
+    wait_for,
+    write_config,
+)
 from viewer.blueprint import view_contents
 from viewer.readback import read_recording
 
@@ -21,7 +28,7 @@ K = Keys()
 # rejection): the model tests cover them.
 EVENTS = ("shield_fired", "controller_failed", "error/**")
 # Learning entities exist only in the learned run.
-LEARNING = ("actor_bid_power_mw", "/k", "policy_version", "metrics/", "policy/")
+LEARNING = ("actor_bid_power_mw", "/k", "policy_version", "metrics/", "policy_published/")
 # Only model-based controllers (the exact MPC and the residual learner on it) have these.
 MODEL = ("predicted_price_aud_per_mwh", "trust_score_aud", "/response/")
 
@@ -62,7 +69,7 @@ def test_recording_holds_every_entity_once_per_interval(tmp_path) -> None:
         assert rec.blueprints == 1 and {"interval", "nem_time"} <= rec.timelines
         learned = label == "supervised_ac"
         for entity in _per_interval(label, learned):
-            if entity.endswith("/policy/version"):
+            if entity.endswith("/policy_published/version"):
                 # The weights as published: every 10th version in `pricemaker run`'s
                 # strict paper learner (its bidder acts on the trainer's actions), and the
                 # last (n - 1 transitions learned).
@@ -149,3 +156,39 @@ def test_a_killed_view_never_stops_a_run(tmp_path) -> None:
     summary = json.loads((tmp_path / "emu" / "summary.json").read_text())
     assert summary["complete"] and summary["intervals"] == 97
     assert summary["service"]["bids_received"] >= 90  # the bidder kept bidding throughout
+
+
+def test_a_stalled_view_changes_no_learned_run(tmp_path) -> None:
+    """A view that stops reading (SIGSTOP: hung, or swapped out) holds no publisher of the
+    loop: the strict learner's run stays the in-process one bit for bit. It did not while
+    the view subscribed to the weights, which travel with congestion control "block":
+    once the stalled view's socket buffers were full (28 KB a version, every version
+    here), the trainer's put waited on it and the bidder missed gates."""
+    # 1,633 intervals: 46 MB of weights, more than a stalled reader's socket buffers hold
+    # on this machine (TCP's receive buffer may grow to 32 MB, its send buffer to 4 MB).
+    cfg = write_config(tmp_path, end="2018-07-06T00:00:00")
+    view_ep, emu_ep, trainer_ep = (f"tcp/127.0.0.1:{free_tcp_port()}" for _ in range(3))
+    common = ["--config", str(cfg), "--controller", "supervised_ac"]
+    ready = tmp_path / "ready"
+    view = start("view", tmp_path, "view", *common, "--listen", view_ep, "--rerun", "save",
+                 str(tmp_path / "v.rrd"), "--ready-file", str(ready))
+    wait_for(ready.exists, 60, "the view")
+    trainer = start("trainer", tmp_path, "trainer", *common, "--listen", trainer_ep,
+                    "--connect", view_ep, "--publish-every", "1")
+    emu = start("emulator", tmp_path, "emulator", *common, "--out", str(tmp_path / "emu"),
+                "--listen", emu_ep, "--connect", view_ep, "--no-figures")
+    bidder = start("bidder", tmp_path, "bidder", *common, "--connect", emu_ep, "--connect",
+                   trainer_ep, "--connect", view_ep, "--exit-on-finish")
+    try:
+        wait_for(lambda: "the market is running" in view.output(), 60, "the view to see the market")
+        view.popen.send_signal(signal.SIGSTOP)
+        assert emu.wait(300) == 0, emu.output()[-3000:]
+        assert bidder.wait(60) == 0, bidder.output()[-3000:]
+    finally:
+        view.popen.send_signal(signal.SIGCONT)
+        for p in (view, trainer, emu, bidder):
+            p.stop()
+    summary = json.loads((tmp_path / "emu" / "summary.json").read_text())
+    assert summary["service"]["intervals_without_bid"] == 0, summary["service"]
+    assert (tmp_path / "emu" / "intervals.csv").read_text() == \
+        simulate_csv_controller(cfg, tmp_path / "sim", "supervised_ac")

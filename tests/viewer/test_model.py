@@ -17,6 +17,7 @@ from gateway.messages import (
     MarketState,
     MarketStatus,
     MeritOrder,
+    PolicyPublished,
     Telemetry,
     TrainingMetrics,
     encode,
@@ -160,10 +161,11 @@ def test_lost_and_bad_samples_are_counted_not_shown():
     m = model_with((K.state, state(0)), (K.state, state(1)), (K.state, state(4)),
                    (K.clearing, b"{not json"), (K.clearing, b'{"market_id": 3}'),
                    (K.clearing, clearing(4, 1.0, interval_end="yesterday")),
-                   ("pm/agent/battery/policy", b'{"agent_id": "battery"}'),
+                   ("pm/agent/battery/policy_published", b'{"agent_id": "battery"}'),
                    ("pm/somewhere/else", b"{}"))
     assert m.stats.missed == {"state": 2}  # intervals 2 and 3 never reached the view
-    assert m.stats.rejected == {"clearing": 3, "policy": 1, "unknown_key": 1}
+    assert m.stats.rejected == {"clearing": 3, "policy_published": 1,
+                                "unknown_key": 1}
     rows, _, _ = m.take()
     assert f"{M}/clearing/clearing_price_aud_per_mwh" not in rows
     assert values(rows, "pm/view/mpc/samples_missed") == [(4, 2.0)]
@@ -181,7 +183,10 @@ def test_errors_status_liveliness_policy_and_merit_order():
                                                 kind="wrong_epoch", reason="old", interval_id=0))),
         (K.error("battery"), encode(ErrorReport(source_key=K.bid("battery"),
                                                 kind="wrong_epoch", reason="old"))),
-        ("pm/agent/battery/policy", b'{"agent_id": "battery", "version": 12, "safetensors": "x"}'),
+        (K.policy_published("battery"),
+         encode(PolicyPublished(agent_id="battery", version=12, epoch="e1"))),
+        # The weights themselves are not the view's: a key it does not read.
+        (K.policy("battery"), b'{"agent_id": "battery", "version": 13, "safetensors": "x"}'),
         (K.status, encode(MarketStatus(market_id="emulated", epoch="e1", status="finished",
                                        next_interval_id=1, intervals=1))))
     m.alive(K.alive("bidder", "battery"), True)
@@ -189,8 +194,10 @@ def test_errors_status_liveliness_policy_and_merit_order():
     m.alive(K.alive("bidder", "battery"), False)
     rows, text, snap = m.take()
     assert values(rows, f"{M}/error/battery/wrong_epoch") == [(0, 1.0), (0, 2.0)]
-    assert values(rows, "pm/agent/battery/policy/version") == [(0, 12.0)]
-    assert m.kinds["pm/agent/battery/policy/version"] == "points"  # beside the in-use line
+    assert values(rows, "pm/agent/battery/policy_published/version") == [(0, 12.0)]
+    # (points, beside the in-use line)
+    assert m.kinds["pm/agent/battery/policy_published/version"] == "points"
+    assert m.stats.rejected == {"unknown_key": 1}
     # One state per service, named by its role: not two "battery" lines.
     assert values(rows, "pm/alive/bidder") == [(0, "alive"), (0, "gone")]
     assert values(rows, "pm/alive/trainer") == [(0, "alive")]
