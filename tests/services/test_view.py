@@ -166,7 +166,9 @@ def test_a_stalled_view_changes_no_learned_run(tmp_path) -> None:
     here), the trainer's put waited on it and the bidder missed gates."""
     # 1,633 intervals: 46 MB of weights, more than a stalled reader's socket buffers hold
     # on this machine (TCP's receive buffer may grow to 32 MB, its send buffer to 4 MB).
-    cfg = write_config(tmp_path, end="2018-07-06T00:00:00")
+    # A lease longer than the run: when Zenoh expires a stalled peer's session mid-run, the
+    # others can stall for seconds (the note in docs/view.md); that is not this test's.
+    cfg = write_config(tmp_path, end="2018-07-06T00:00:00", zenoh={"lease_ms": 120_000})
     view_ep, emu_ep, trainer_ep = (f"tcp/127.0.0.1:{free_tcp_port()}" for _ in range(3))
     common = ["--config", str(cfg), "--controller", "supervised_ac"]
     ready = tmp_path / "ready"
