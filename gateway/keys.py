@@ -1,22 +1,24 @@
 """The key expressions of the gateway protocol (``../shared/DESIGN.md``), built in one place.
 
-| key                                   | message       | from             |
-|---------------------------------------|---------------|------------------|
-| ``<p>/market/<m>/state``              | MarketState   | emulator / feed  |
-| ``<p>/market/<m>/status``             | MarketStatus  | emulator / feed  |
-| ``<p>/market/<m>/bid/<agent>``        | Bid           | bidder           |
-| ``<p>/market/<m>/clearing``           | Clearing      | emulator / feed  |
-| ``<p>/market/<m>/dispatch/<agent>``   | Dispatch      | emulator / feed  |
-| ``<p>/market/<m>/merit_order``        | MeritOrder    | emulator         |
-| ``<p>/market/<m>/recap``              | RecapBatch    | emulator / feed  |
-| ``<p>/asset/<agent>/telemetry``       | Telemetry     | plant            |
-| ``<p>/agent/<agent>/transition``      | Transition    | bidder           |
-| ``<p>/agent/<agent>/transition_ack``  | TransitionAck | trainer          |
-| ``<p>/agent/<agent>/policy``          | PolicyWeights | trainer          |
-| ``<p>/agent/<agent>/policy_published``| PolicyPublished | trainer        |
-| ``<p>/agent/<agent>/metrics``         | metrics       | trainer          |
-| ``<p>/market/<m>/error/<agent>``      | ErrorReport   | emulator / feed  |
-| ``<p>/alive/<role>/<m>/<agent>``      | liveliness    | every process    |
+| key                                    | message         | from            |
+|----------------------------------------|-----------------|-----------------|
+| ``<p>/market/<m>/state``               | MarketState     | emulator / feed |
+| ``<p>/market/<m>/status``              | MarketStatus    | emulator / feed |
+| ``<p>/market/<m>/bid/<agent>``         | Bid             | bidder          |
+| ``<p>/market/<m>/clearing``            | Clearing        | emulator / feed |
+| ``<p>/market/<m>/dispatch/<agent>``    | Dispatch        | emulator / feed |
+| ``<p>/market/<m>/merit_order``         | MeritOrder      | emulator        |
+| ``<p>/market/<m>/recap``               | RecapBatch      | emulator / feed |
+| ``<p>/asset/<agent>/telemetry``        | Telemetry       | plant           |
+| ``<p>/agent/<agent>/transition``       | Transition      | bidder          |
+| ``<p>/agent/<agent>/transition_ack``   | TransitionAck   | trainer         |
+| ``<p>/agent/<agent>/policy``           | PolicyWeights   | trainer         |
+| ``<p>/agent/<agent>/policy_published`` | PolicyPublished | trainer         |
+| ``<p>/agent/<agent>/action``           | PolicyAction    | trainer         |
+| ``<p>/agent/<agent>/metrics``          | metrics         | trainer         |
+| ``<p>/agent/<agent>/response``         | ResponseCurve   | bidder          |
+| ``<p>/market/<m>/error/<agent>``       | ErrorReport     | emulator / feed |
+| ``<p>/alive/<role>/<m>/<agent>``       | liveliness      | every process   |
 
 ``<p>`` is the configurable prefix (``pm``). Ids are single key chunks: no ``/``, no
 wildcards.
