@@ -32,6 +32,7 @@ import time
 from collections import Counter, deque
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any, NamedTuple
 
 from safetensors import SafetensorError
 
@@ -95,6 +96,18 @@ class TrainerStats:
     checkpoint_errors: int = 0
     actions_answered: int = 0
     """ActionQueries answered (a strict bidder's acts that no transition precedes)."""
+
+
+class _Publishers(NamedTuple):
+    """One agent's outputs."""
+
+    weights: Any  # zenoh.Publisher, each
+    ack: Any
+    metrics: Any
+    action: Any
+    published: Any
+    """The notice of each version published, for watchers (the view must not subscribe
+    to the weights themselves: :class:`gateway.messages.PolicyPublished`)."""
 
 
 @dataclass
@@ -247,16 +260,14 @@ class TrainerService:
         self._by_key = {k.policy(a): pol for a, pol in policies.items()}
         self._by_action_key = {k.action(a): a for a in policies}
         with open_session(self.zenoh) as session:
-            pubs = {a: (session.declare_publisher(k.policy(a), **QOS["weights"].publisher_kwargs()),
-                        session.declare_publisher(k.transition_ack(a),
-                                                  **QOS["market"].publisher_kwargs()),
-                        session.declare_publisher(k.metrics(a),
-                                                  **QOS["metrics"].publisher_kwargs()),
-                        session.declare_publisher(k.action(a),
-                                                  **QOS["action"].publisher_kwargs()),
-                        # (for the view: it must not subscribe to the weights, below)
-                        session.declare_publisher(k.policy_published(a),
-                                                  **QOS["view"].publisher_kwargs()))
+            def publisher(key: str, qos: str):
+                return session.declare_publisher(key, **QOS[qos].publisher_kwargs())
+
+            pubs = {a: _Publishers(weights=publisher(k.policy(a), "weights"),
+                                   ack=publisher(k.transition_ack(a), "market"),
+                                   metrics=publisher(k.metrics(a), "metrics"),
+                                   action=publisher(k.action(a), "action"),
+                                   published=publisher(k.policy_published(a), "view"))
                     for a in self.agents}
             subs = [session.declare_subscriber(k.transition(a),
                                                direct(lambda s, a=a: self._offer(a, s)))
@@ -273,8 +284,8 @@ class TrainerService:
                                                     len(pol.agents)))
                     with self._lock:
                         self._latest[k.policy(a)] = payload
-                    pubs[a][0].put(payload)
-                    pubs[a][4].put(encode(PolicyPublished(
+                    pubs[a].weights.put(payload)
+                    pubs[a].published.put(encode(PolicyPublished(
                         agent_id=a, version=pol.learner.version, epoch=pol.epoch)))
 
             def ack(pol: _Policy, msgs: list[Transition]) -> None:
@@ -285,7 +296,7 @@ class TrainerService:
                     groups.setdefault((m.agent_id, m.epoch), []).append(m.interval_id)
                 for (agent_id, epoch), ids in groups.items():
                     for i in range(0, len(ids), ACK_MOST):
-                        pubs[agent_id][1].put(encode(TransitionAck(
+                        pubs[agent_id].ack.put(encode(TransitionAck(
                             agent_id=agent_id, epoch=epoch,
                             interval_ids=tuple(ids[i:i + ACK_MOST]),
                             policy_version=pol.learner.version)))
@@ -391,7 +402,7 @@ class TrainerService:
                     if mean is None:
                         publish_due(pol)
                         return
-                    pubs[msg.agent_id][3].put(encode(PolicyAction(
+                    pubs[msg.agent_id].action.put(encode(PolicyAction(
                         agent_id=msg.agent_id, epoch=msg.epoch,
                         interval_id=msg.interval_id + 1, version=pol.learner.version,
                         observation=msg.next_observation, actor_mean=mean)))
@@ -408,7 +419,7 @@ class TrainerService:
                 pol.learned.add(key)
                 self.stats.learned += 1
                 elapsed = time.perf_counter() - started
-                pubs[agent][2].put(encode(TrainingMetrics(
+                pubs[agent].metrics.put(encode(TrainingMetrics(
                     agent_id=agent, version=pol.learner.version, k=msg.k, reward=msg.reward,
                     interval_id=msg.interval_id,
                     updates_per_s=self.stats.learned / elapsed if elapsed > 0 else 0.0, **u)))
