@@ -547,6 +547,12 @@ def too_large(payload_bytes: int, type_: type) -> str | None:
     return None
 
 
+def _check_version(version: int) -> None:
+    """A policy version a trainer could have reached (weights, actions, notices)."""
+    if not 0 <= version <= MAX_VERSION:
+        raise MessageError(f"version {version} outside [0, {MAX_VERSION}]")
+
+
 def _check_ranges(msg: _Message) -> None:
     """What each type's fields may be beyond finite: one place per message type."""
     if isinstance(msg, RecapBatch):
@@ -562,16 +568,13 @@ def _check_ranges(msg: _Message) -> None:
         if msg.sequence < 0:
             raise MessageError(f"sequence {msg.sequence} is negative")
     elif isinstance(msg, PolicyWeights):
-        if not 0 <= msg.version <= MAX_VERSION:
-            raise MessageError(f"version {msg.version} outside [0, {MAX_VERSION}]")
+        _check_version(msg.version)
         if msg.sharing_agents < 1:
             raise MessageError(f"sharing_agents {msg.sharing_agents} is below 1")
     elif isinstance(msg, PolicyPublished):
-        if not 0 <= msg.version <= MAX_VERSION:
-            raise MessageError(f"version {msg.version} outside [0, {MAX_VERSION}]")
+        _check_version(msg.version)
     elif isinstance(msg, PolicyAction):
-        if not 0 <= msg.version <= MAX_VERSION:
-            raise MessageError(f"version {msg.version} outside [0, {MAX_VERSION}]")
+        _check_version(msg.version)
         if msg.interval_id < 0:
             raise MessageError(f"interval_id {msg.interval_id} is negative")
         if len(msg.actor_mean) != 2 or len(msg.observation) > 64:
