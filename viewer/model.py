@@ -198,7 +198,7 @@ class ViewModel:
             elif kind == "metrics":
                 self._metrics(key, decode(payload, TrainingMetrics))
             elif kind == "policy_published":
-                self._policy(key, decode(payload, PolicyPublished))
+                self._published(key, decode(payload, PolicyPublished))
             elif kind == "response":
                 self._response(key, decode(payload, ResponseCurve))
             elif kind == "error":
@@ -432,7 +432,7 @@ class ViewModel:
                 self._add(f"{key}/signed_log10/{name}", t, signed_log10(v))
         self._add(f"{key}/version", t, m.version)
 
-    def _policy(self, key: str, p: PolicyPublished) -> None:
+    def _published(self, key: str, p: PolicyPublished) -> None:
         # Points, over the bid's line of the version in use: both stay visible when equal.
         self._add(f"{key}/version", self.latest_interval, p.version, "points")
 
