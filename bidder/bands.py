@@ -31,7 +31,7 @@ from typing import Literal
 
 import numpy as np
 
-from bidder.controller import ControllerOutput
+from bidder.controller import ControllerOutput, LearnedCurve, ModelLearner
 from bidder.dp_mpc import DPMPCController
 from foundation.bands import N_BANDS, trading_day
 from gateway.messages import BandBid, Bid, MarketState, Telemetry
@@ -59,7 +59,7 @@ def day_prices(forecast_aud_per_mwh: np.ndarray, floor: float, cap: float,
 
 
 @dataclass
-class BandedDPMPC:
+class BandedDPMPC(ModelLearner):
     """The exact MPC (``inner``) whose offer is a curve in the trading day's bands."""
 
     inner: DPMPCController
@@ -72,10 +72,20 @@ class BandedDPMPC:
     _load_prices: tuple[float, ...] = field(default=(), init=False)
 
     def __getattr__(self, item: str):
-        # Everything else is the inner MPC's (its learning, plan, curve, freeze).
+        # The inner MPC's attributes (its plan, its battery) read through this one.
         if item == "inner":
             raise AttributeError(item)
         return getattr(self.inner, item)
+
+    # Its learning, its learned curve and its summary are the inner MPC's.
+    def freeze(self) -> None:
+        self.inner.freeze()
+
+    def learned_curve(self) -> LearnedCurve | None:
+        return self.inner.learned_curve()
+
+    def summary(self) -> dict[str, object]:
+        return self.inner.summary()
 
     def decide(self, state: MarketState, telemetry: Telemetry) -> ControllerOutput:
         pair, plan = self.inner.supervise(state, telemetry)

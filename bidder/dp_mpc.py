@@ -36,9 +36,10 @@ from typing import Literal
 
 import numpy as np
 
-from bidder.controller import ControllerOutput
+from bidder.controller import ControllerOutput, LearnedCurve, ModelLearner
 from bidder.planner import DPPlan, DPPlanner
 from bidder.response import KnownStack, LearnedImpact, LearnedStack, ResponseModel
+from foundation.battery import dispatch_for
 from foundation.config import BatteryConfig
 from gateway.messages import Bid, MarketState, Telemetry
 
@@ -50,7 +51,7 @@ OfferPricing = Literal["step", "margin", "floor", "value"]
 
 
 @dataclass
-class DPMPCController:
+class DPMPCController(ModelLearner):
     """The exact price-maker MPC bidder."""
 
     battery: BatteryConfig
@@ -92,9 +93,7 @@ class DPMPCController:
 
     def dispatched_mw(self, soe_before: float, soe_after: float) -> float:
         """The MW the plant moved in the last interval, from its state of energy."""
-        b, h = self.battery, self.energy_hours
-        delta = soe_after - soe_before
-        return -delta * b.discharge_efficiency / h if delta < 0 else -delta / (b.charge_efficiency * h)
+        return dispatch_for(self.battery, soe_after - soe_before, self.energy_hours)
 
     def _learn(self, state: MarketState, telemetry: Telemetry) -> None:
         if not self.learns:
@@ -119,7 +118,7 @@ class DPMPCController:
             assert isinstance(model, LearnedImpact)
             model.observe(q, state.last_clearing_price_aud_per_mwh, forecast)
 
-    def learned_curve(self) -> tuple[np.ndarray, np.ndarray, float, int] | None:
+    def learned_curve(self) -> LearnedCurve | None:
         """The learned merit order as steps: (start MW of each step, its price, the largest
         MW observed, points); None for a known stack, a learned impact (no fixed curve to
         draw) or before any point."""

@@ -27,7 +27,7 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import ArrayLike
 
-from bidder.controller import ControllerOutput, MPCController
+from bidder.controller import ControllerOutput, Learner, MPCController, Outcome
 from bidder.shield import ShieldDecision, Violations
 from foundation.config import BatteryConfig, MPCConfig, SupervisedACConfig
 from gateway.messages import Bid, MarketState, Telemetry, Transition
@@ -149,7 +149,7 @@ def await_policy(policy: object, observation: np.ndarray | None = None) -> None:
 
 
 @dataclass
-class SupervisedACController:
+class SupervisedACController(Learner):
     """Supervisor (the MPC), actor, blend; the transitions go to ``sink``.
 
     By default the learner lives in this object (``pricemaker simulate``): the policy is
@@ -173,6 +173,8 @@ class SupervisedACController:
     frozen_k: float | None = None
     """Set by :meth:`freeze`: no exploration, no learning, this risk factor throughout."""
     _last_k: float = 0.0
+    _k_out: float | None = None
+    """The risk factor of the last decision (its bid's ``k``)."""
     updates: list = field(default_factory=list)
     """The training metrics of every in-process learning step (:func:`trainer.learners.learn`)."""
 
@@ -193,8 +195,13 @@ class SupervisedACController:
 
     @property
     def wants_counterfactual(self) -> bool:
-        """The adaptive risk rule compares with the supervisor's counterfactual revenue."""
+        """The adaptive risk rule compares with the supervisor's counterfactual revenue:
+        its bid, cleared in shadow by the market (:attr:`ControllerOutput.shadow`)."""
         return self.config.k_schedule == "adaptive"
+
+    @property
+    def awaiting(self) -> int | None:
+        return self._pending.interval_id if self._pending is not None else None
 
     @property
     def scales(self) -> np.ndarray:
@@ -233,6 +240,7 @@ class SupervisedACController:
         version = self.policy.version
         if sup is None:
             self.failures += 1
+            self._k_out = None
             return ControllerOutput(None, None, policy_version=version)
         a_s = np.array([sup.power_mw, sup.price_aud_per_mwh]) / self.scales
         loc = np.asarray(self.policy.actor_mean(obs), dtype=np.float64)
@@ -249,15 +257,19 @@ class SupervisedACController:
         proposed = Bid(agent_id=self.agent_id, interval_id=t,
                        price_aud_per_mwh=float(price), power_mw=float(power))
         self._pending = _Pending(obs, a_s, x, t, state.epoch, k, version)
+        self._k_out = k
         return ControllerOutput(proposed, sup, actor_bid_power_mw=float(x[0] * self.scales[0]),
-                                k=k, policy_version=version)
+                                k=k, policy_version=version,
+                                shadow=sup if self.wants_counterfactual else None)
 
-    def observe(self, revenue_aud: float, decision: ShieldDecision,
-                supervisor_counterfactual_aud: float = 0.0) -> None:
-        """The outcome of the last decision: its realised revenue and the shield's verdict
-        (the violations of the proposed bid before the shield)."""
+    def observe(self, outcome: Outcome, decision: ShieldDecision) -> None:
+        """The outcome of the last decision: its realised revenue, the shield's verdict
+        (the violations of the proposed bid before the shield) and, for the adaptive risk
+        rule, the supervisor's bid cleared in shadow (0 AUD where none was)."""
         if self._pending is None:
             return
+        revenue_aud = outcome.revenue_aud
+        supervisor_counterfactual_aud = outcome.shadow[1] if outcome.shadow is not None else 0.0
         cost = penalty_aud(decision.proposed, self.config)
         bid = decision.bid
         applied = ((bid.power_mw / self.scales[0], bid.price_aud_per_mwh / self.scales[1])
@@ -278,10 +290,17 @@ class SupervisedACController:
         self.finish()
         self.frozen_k = self._last_k
         self.sink = None
-        freeze_supervisor = getattr(self.supervisor, "freeze", None)
-        if freeze_supervisor is not None:  # a learned price response stays as learned
-            freeze_supervisor()
+        if isinstance(self.supervisor, Learner):  # a learned price response stays as learned
+            self.supervisor.freeze()
 
     def finish(self) -> None:
         """End of the run: the last transition has no next state and is not learned."""
         self._pending = None
+
+    def summary(self) -> dict[str, object]:
+        out: dict[str, object] = {}
+        if self.learner is not None:  # (the bidder service's learner is the trainer's)
+            out["mpc_failures"] = self.failures
+            out["learner"] = {"updates": len(self.updates), "policy_version": self.learner.version,
+                              "final_k": float(self._k_out) if self._k_out is not None else 0.0}
+        return out

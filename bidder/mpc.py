@@ -58,7 +58,7 @@ import scipy.sparse as sp
 
 from bidder._piqp import piqp
 from bidder._proxsuite import proxsuite
-from foundation.battery import SOE_TOLERANCE_MWH
+from foundation.battery import SOE_TOLERANCE_MWH, power_range
 from foundation.config import BatteryConfig, MPCConfig
 
 __all__ = ["MPCError", "MPCPlan", "PriceTakerMPC"]
@@ -395,10 +395,7 @@ class PriceTakerMPC:
         # First step: the bid. Net it (the relaxed first step is single-mode, or one of the
         # mode QPs fixed it) and make it exactly feasible for the plant.
         first = float(g[0] - l[0])
-        max_dis = min(b.max_discharge_mw,
-                      max(0.0, soe_mwh - b.soe_min_mwh) * b.discharge_efficiency / e)
-        max_chg = min(b.max_charge_mw,
-                      max(0.0, b.energy_capacity_mwh - soe_mwh) / (b.charge_efficiency * e))
+        max_dis, max_chg = power_range(b, soe_mwh, e)
         feasible = min(max(first, -max_chg), max_dis)
         if abs(feasible - first) > _FIRST_STEP_TOL_MW:
             raise MPCError(f"first step {first:.6f} MW needs a correction of "

@@ -23,7 +23,6 @@ thousand additions and maxima per plan, vectorised by numpy (one call each per s
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
@@ -31,6 +30,7 @@ from typing import Literal
 import numpy as np
 
 from bidder.response import ResponseModel
+from foundation.battery import grid_moves, soe_after
 from foundation.config import BatteryConfig
 
 __all__ = ["DPPlan", "DPPlanner"]
@@ -67,13 +67,10 @@ class DPPlanner:
         span = b.energy_capacity_mwh - b.soe_min_mwh
         self.grid = b.soe_min_mwh + span * np.arange(cells + 1) / cells
         step = span / cells
-        up = int(math.floor(b.max_charge_mw * h * b.charge_efficiency / step + 1e-9))
-        down = int(math.floor(b.max_discharge_mw * h / b.discharge_efficiency / step + 1e-9))
-        self.offsets = np.arange(-down, up + 1)
-        """Grid moves of one interval: + charges, - discharges."""
-        self.powers = np.where(self.offsets > 0, -self.offsets * step / (h * b.charge_efficiency),
-                               -self.offsets * step * b.discharge_efficiency / h)
-        """The power (MW, + discharge) of each move."""
+        self.offsets, self.powers = grid_moves(b, h, step)
+        """Grid moves of one interval (+ charges, - discharges) and the power (MW, +
+        discharge) of each."""
+        down, up = -int(self.offsets[0]), int(self.offsets[-1])
         self._pad = (down, up)
         self._padded = np.full(cells + 1 + down + up, -np.inf)
         # windows[s, a] = padded[s + a] = V[s + offsets[a]]: a view, updated with ``padded``.
@@ -83,9 +80,8 @@ class DPPlanner:
         self._fine = np.unique(np.concatenate([fine, [0.0, -b.max_charge_mw, b.max_discharge_mw]]))
 
     def soe_after(self, soe_mwh: float | np.ndarray, power_mw: np.ndarray) -> np.ndarray:
-        b, h = self.battery, self.energy_hours
-        return np.where(power_mw >= 0, soe_mwh - power_mw * h / b.discharge_efficiency,
-                        soe_mwh - power_mw * h * b.charge_efficiency)
+        return np.asarray(soe_after(self.battery, soe_mwh, np.asarray(power_mw, float),
+                                    self.energy_hours))
 
     def rewards(self, response: ResponseModel, demand_mw: np.ndarray, cap: np.ndarray,
                 floor: np.ndarray, powers: np.ndarray,

@@ -35,8 +35,9 @@ from typing import Protocol
 
 import numpy as np
 
-from bidder.controller import ControllerOutput, MPCController
+from bidder.controller import ControllerOutput, MPCController, ModelLearner
 from bidder.mpc import MPCError, MPCPlan
+from foundation.battery import dispatch_for
 from gateway.messages import Bid, MarketState, Telemetry
 
 __all__ = ["KnownCurve", "LearnedCurve", "PriceMakerMPCController", "PriceResponse",
@@ -150,7 +151,7 @@ class LearnedCurve:
 
 
 @dataclass
-class PriceMakerMPCController(MPCController):
+class PriceMakerMPCController(MPCController, ModelLearner):
     """The MPC bidder with a price response; the bid prices its planned quantity to clear."""
 
     response: PriceResponse | None = None
@@ -171,10 +172,8 @@ class PriceMakerMPCController(MPCController):
         if self.frozen or self._last is None or state.last_clearing_price_aud_per_mwh is None:
             return
         forecast, soe_before, _ = self._last
-        b, h = self.battery, self.energy_hours
-        delta = telemetry.soe_mwh - soe_before
         # Dispatched MW from the energy the plant moved (+ discharge, - charge).
-        q = -delta * b.discharge_efficiency / h if delta < 0 else -delta / (b.charge_efficiency * h)
+        q = dispatch_for(self.battery, telemetry.soe_mwh - soe_before, self.energy_hours)
         self.response.observe(forecast, q, state.last_clearing_price_aud_per_mwh)  # type: ignore[union-attr]
 
     def supervise(self, state: MarketState, telemetry: Telemetry) -> tuple[Bid | None, MPCPlan | None]:

@@ -1,12 +1,15 @@
-"""Every controller by name: what ``--controller`` and ``--controllers`` accept, and the
-one place that builds each from a scenario config.
+"""Every controller by name: one table of :class:`ControllerSpec`, what ``--controller``
+and ``--controllers`` accept, and the one place that builds each from a scenario config.
 
 The in-process run, the bidder service, the sweep and the held-out evaluation all build
-their controllers here, so a name means the same controller everywhere.
+their controllers here, so a name means the same controller everywhere. Adding one is a
+:class:`ControllerSpec` in :data:`SPECS` and its module (``docs/controllers.md`` works an
+example through); every list of names below is derived from the table.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Literal
 
@@ -18,62 +21,200 @@ if TYPE_CHECKING:  # (the controllers are imported when one is built: the comman
     # reads the names below in every process, and most processes build none or one)
     from bidder.controller import Controller
 
-__all__ = ["CONTROLLERS", "ControllerInfo", "INFO", "LEARNED_CONTROLLERS", "PAPER_CONTROLLERS",
-           "describe", "make_controller", "supervisor_for", "with_supervisors"]
+__all__ = ["ACTION_CONTROLLERS", "CONTROLLERS", "ControllerSpec", "Factory",
+           "LEARNED_CONTROLLERS", "PAPER_CONTROLLERS", "SPECS", "Stack", "describe",
+           "make_controller", "register", "with_supervisors"]
 
-CONTROLLERS = ("mpc", "supervised_ac", "mpc_pm_known", "mpc_pm_learned", "supervised_ac_pm",
-               "mpc_dp_known", "mpc_dp_learned", "mpc_dp_bands", "residual_ac")
-"""``mpc``: the paper's price-taker MPC. ``supervised_ac``: the paper's learner.
-``mpc_pm_known`` / ``mpc_pm_learned``: the price-maker-aware MPC with the emulator's
-stack known, or its price response learned online (:mod:`bidder.price_maker`).
-``supervised_ac_pm``: the paper's learner supervised by ``mpc_pm_learned``.
-``mpc_dp_known`` / ``mpc_dp_learned``: the exact price-maker MPC (dynamic programming on
-the merit order's steps, :mod:`bidder.dp_mpc`) on the emulator's stack, or on the stack
-it learns online. ``mpc_dp_bands``: ``mpc_dp_learned`` bidding as the NEM takes it, an
-offer curve in ten bands priced for the trading day (:mod:`bidder.bands`).
-``residual_ac``: a residual learner on ``mpc_dp_learned`` that acts
-only while it beats it (:mod:`bidder.residual`)."""
-LEARNED_CONTROLLERS = ("supervised_ac", "supervised_ac_pm", "residual_ac")
-"""The controllers with a policy learner (a trainer in the distributed run)."""
-ACTION_CONTROLLERS = ("supervised_ac", "supervised_ac_pm")
-"""The learned controllers whose trainer sends the actor's mean for the bidder's next state
-(the paper's learner, :class:`gateway.messages.PolicyAction`): in strict mode their
-bidder acts on it and needs the weights only without it."""
-PAPER_CONTROLLERS = ("mpc", "supervised_ac")
-"""What ``pricemaker run`` runs by default: the paper's experiment."""
+Stack = tuple[np.ndarray, np.ndarray]
+"""The other players' offers: (prices $/MWh, MW)."""
+Factory = Callable[..., "Controller"]
+"""``factory(cfg, *, record, stack, **learner) -> Controller``: ``record`` keeps every MPC
+problem (cross-checks); ``stack`` the other players' offers for a controller given them
+(None: read from the config); ``learner`` the bidder service's policy holder and
+transition sink for a policy learner (empty: the learner lives in the controller)."""
 
 
 @dataclass(frozen=True)
-class ControllerInfo:
-    """What a controller is, as its outputs say it (``summary.json``, the reports)."""
+class ControllerSpec:
+    """One controller: its name, what it is (as its outputs say it) and how it is built."""
 
+    name: str
     learns: Literal["policy", "model", "none"]
-    """``policy``: a learned policy acts (with a supervisor); ``model``: a model-based
-    controller that learns its model of the market online; ``none``: fixed."""
+    """``policy``: a learned policy acts (with a supervisor; a trainer in the distributed
+    run); ``model``: a model-based controller that learns its model of the market online;
+    ``none``: fixed."""
+    factory: Factory
+    doc: str
+    """One line for ``--help`` and the docs."""
     supervisor: str = ""
     """The controller it is supervised by ("" for none)."""
     knows_offers: bool = False
     """It is given the other players' offers (an upper-bound baseline: no real market
     tells a bidder that)."""
+    policy: Literal["", "supervised_ac", "residual"] = ""
+    """A policy learner's config section and trainer (``supervised_ac``: the paper's,
+    whose trainer sends the actor's mean for the bidder's next state, a
+    :class:`gateway.messages.PolicyAction`; ``residual``: :mod:`trainer.residual`)."""
+    paper: bool = False
+    """Part of the paper's experiment (what ``pricemaker run`` runs by default)."""
 
 
-INFO = {
-    "mpc": ControllerInfo("none"),
-    "supervised_ac": ControllerInfo("policy", "mpc"),
-    "mpc_pm_known": ControllerInfo("none", knows_offers=True),
-    "mpc_pm_learned": ControllerInfo("model"),
-    "supervised_ac_pm": ControllerInfo("policy", "mpc_pm_learned"),
-    "mpc_dp_known": ControllerInfo("none", knows_offers=True),
-    "mpc_dp_learned": ControllerInfo("model"),
-    "mpc_dp_bands": ControllerInfo("model"),
-    "residual_ac": ControllerInfo("policy", "mpc_dp_learned"),
-}
+# ---------------------------------------------------------------------------- factories
+
+
+def _mpc(cfg: ScenarioConfig, *, record: bool = False, stack: Stack | None = None,
+         **_: object) -> Controller:
+    from bidder.controller import MPCController
+
+    return MPCController(cfg.battery, cfg.energy_hours, cfg.mpc, agent_id=cfg.services.agent_id,
+                         record=record)
+
+
+def _supervised_ac(name: str, supervisor: str | None) -> Factory:
+    def build(cfg: ScenarioConfig, *, record: bool = False, stack: Stack | None = None,
+              **learner: object) -> Controller:
+        from bidder.learned import SupervisedACController
+
+        sup = make_controller(supervisor, cfg) if supervisor else None
+        return SupervisedACController(cfg.battery, cfg.energy_hours, cfg.mpc, cfg.supervised_ac,
+                                      seed=cfg.seed, agent_id=cfg.services.agent_id, name=name,
+                                      supervisor=sup, **learner)  # type: ignore[arg-type]
+    return build
+
+
+def _residual_ac(cfg: ScenarioConfig, *, record: bool = False, stack: Stack | None = None,
+                 **learner: object) -> Controller:
+    from bidder.residual import ResidualController
+
+    supervisor = make_controller("mpc_dp_learned", cfg)
+    return ResidualController(cfg.battery, cfg.energy_hours, cfg.residual, supervisor,  # type: ignore[arg-type]
+                              seed=cfg.seed, agent_id=cfg.services.agent_id, name="residual_ac",
+                              **learner)  # type: ignore[arg-type]
+
+
+def _given(cfg: ScenarioConfig, stack: Stack | None) -> Stack:
+    if stack is None:
+        from foundation.stack import other_offers
+
+        stack = other_offers(cfg)
+    return np.asarray(stack[0], float), np.asarray(stack[1], float)
+
+
+def _price_maker(name: str, known: bool) -> Factory:
+    def build(cfg: ScenarioConfig, *, record: bool = False, stack: Stack | None = None,
+              **_: object) -> Controller:
+        from bidder.price_maker import KnownCurve, LearnedCurve, PriceMakerMPCController
+
+        if known:
+            price, mw = _given(cfg, stack)
+            shape = None
+            if cfg.mpc.response == "anchored":
+                from bidder.response import AnchoredStack
+
+                shape = AnchoredStack(price, mw)
+            response = KnownCurve(price, mw, window_mw=max(cfg.battery.max_discharge_mw,
+                                                           cfg.battery.max_charge_mw),
+                                  shape=shape)
+        else:
+            response = LearnedCurve()
+        return PriceMakerMPCController(cfg.battery, cfg.energy_hours, cfg.mpc,
+                                       agent_id=cfg.services.agent_id, record=record,
+                                       response=response, name=name)
+    return build
+
+
+def _dp(name: str, known: bool) -> Factory:
+    def build(cfg: ScenarioConfig, *, record: bool = False, stack: Stack | None = None,
+              **_: object) -> Controller:
+        from bidder.dp_mpc import DPMPCController
+        from bidder.response import AnchoredStack, KnownStack, LearnedImpact, LearnedStack
+
+        anchored = cfg.mpc.response == "anchored"
+        if known:
+            model = (AnchoredStack if anchored else KnownStack)(*_given(cfg, stack))
+        else:
+            model = LearnedImpact() if anchored else LearnedStack()
+        m = cfg.mpc
+        return DPMPCController(cfg.battery, cfg.energy_hours, cfg.interval_hours, model,
+                               agent_id=cfg.services.agent_id, name=name, record=record,
+                               cells=m.grid_cells, first_step_mw=m.first_step_mw,
+                               offer_pricing=m.offer_pricing,
+                               margin_aud_per_mwh=m.offer_margin_aud_per_mwh)
+    return build
+
+
+def _dp_bands(cfg: ScenarioConfig, *, record: bool = False, stack: Stack | None = None,
+              **_: object) -> Controller:
+    from bidder.bands import BandedDPMPC
+
+    inner = make_controller("mpc_dp_learned", cfg, record=record)
+    inner.name = "mpc_dp_bands"
+    return BandedDPMPC(inner, name="mpc_dp_bands",  # type: ignore[arg-type]
+                       placement=cfg.mpc.band_placement)
+
+
+# ---------------------------------------------------------------------------- the table
+
+SPECS: dict[str, ControllerSpec] = {}
+"""Every controller by name, in the order ``--help`` lists them."""
+
+
+def register(spec: ControllerSpec) -> ControllerSpec:
+    """Add ``spec`` to :data:`SPECS` (a name taken twice is an error)."""
+    if spec.name in SPECS:
+        raise ValueError(f"controller {spec.name!r} is registered twice")
+    if spec.supervisor and spec.supervisor not in SPECS:
+        raise ValueError(f"controller {spec.name!r}: its supervisor {spec.supervisor!r} is "
+                         "not registered (register it first)")
+    SPECS[spec.name] = spec
+    return spec
+
+
+for _spec in (
+    ControllerSpec("mpc", "none", _mpc, "the paper's price-taker MPC", paper=True),
+    ControllerSpec("supervised_ac", "policy", _supervised_ac("supervised_ac", None),
+                   "the paper's learner (Supervised Actor-Critic) on mpc", supervisor="mpc",
+                   policy="supervised_ac", paper=True),
+    ControllerSpec("mpc_pm_known", "none", _price_maker("mpc_pm_known", True),
+                   "the price-maker-aware (secant) MPC, given the other players' offers",
+                   knows_offers=True),
+    ControllerSpec("mpc_pm_learned", "model", _price_maker("mpc_pm_learned", False),
+                   "the price-maker-aware (secant) MPC, its price response learned online"),
+    ControllerSpec("supervised_ac_pm", "policy",
+                   _supervised_ac("supervised_ac_pm", "mpc_pm_learned"),
+                   "the paper's learner supervised by mpc_pm_learned",
+                   supervisor="mpc_pm_learned", policy="supervised_ac"),
+    ControllerSpec("mpc_dp_known", "none", _dp("mpc_dp_known", True),
+                   "the exact price-maker MPC (dynamic programming on the merit order's "
+                   "steps), given the other players' offers", knows_offers=True),
+    ControllerSpec("mpc_dp_learned", "model", _dp("mpc_dp_learned", False),
+                   "the exact price-maker MPC on the stack it learns online"),
+    ControllerSpec("mpc_dp_bands", "model", _dp_bands,
+                   "mpc_dp_learned bidding as the NEM takes it: an offer curve in ten bands "
+                   "priced for the trading day"),
+    ControllerSpec("residual_ac", "policy", _residual_ac,
+                   "a residual learner on mpc_dp_learned that acts only while it beats it",
+                   supervisor="mpc_dp_learned", policy="residual"),
+):
+    register(_spec)
+del _spec
+
+CONTROLLERS = tuple(SPECS)
+"""Every controller's name (``--controller`` and ``--controllers`` accept these)."""
+LEARNED_CONTROLLERS = tuple(n for n, s in SPECS.items() if s.policy)
+"""The controllers with a policy learner (a trainer in the distributed run)."""
+ACTION_CONTROLLERS = tuple(n for n, s in SPECS.items() if s.policy == "supervised_ac")
+"""The learned controllers whose trainer sends the actor's mean for the bidder's next state
+(the paper's learner, :class:`gateway.messages.PolicyAction`): in strict mode their
+bidder acts on it and needs the weights only without it."""
+PAPER_CONTROLLERS = tuple(n for n, s in SPECS.items() if s.paper)
+"""What ``pricemaker run`` runs by default: the paper's experiment."""
 
 
 def describe(name: str) -> dict[str, str]:
     """``learns`` and ``supervisor`` of a controller, as its outputs carry them."""
-    info = INFO[name]
-    return {"learns": info.learns, "supervisor": info.supervisor}
+    spec = SPECS[name]
+    return {"learns": spec.learns, "supervisor": spec.supervisor}
 
 
 def with_supervisors(names: tuple[str, ...] | list[str]) -> tuple[str, ...]:
@@ -81,7 +222,7 @@ def with_supervisors(names: tuple[str, ...] | list[str]) -> tuple[str, ...]:
     each learner can be compared with the controller it learns from."""
     out: list[str] = []
     for n in names:
-        sup = INFO[n].supervisor if n in INFO else ""
+        sup = SPECS[n].supervisor if n in SPECS else ""
         if sup and sup not in names and sup not in out:
             out.append(sup)
         if n not in out:
@@ -89,83 +230,11 @@ def with_supervisors(names: tuple[str, ...] | list[str]) -> tuple[str, ...]:
     return tuple(out)
 
 
-def supervisor_for(name: str, cfg: ScenarioConfig) -> Controller | None:
-    """The supervisor of a learned controller (None: the paper's price-taker MPC)."""
-    return make_controller("mpc_pm_learned", cfg) if name == "supervised_ac_pm" else None
-
-
 def make_controller(name: str, cfg: ScenarioConfig, *, record: bool = False,
-                    stack: tuple[np.ndarray, np.ndarray] | None = None,
-                    **learner: object) -> Controller:
-    """The controller ``name`` for scenario ``cfg``.
-
-    ``record``: keep every MPC problem (cross-checks). ``stack``: the other players'
-    offers (prices $/MWh, MW) for the controllers that know them (``mpc_pm_known``);
-    None reads them from the config. ``learner``: passed to a learned controller (its
-    policy holder and transition sink in the bidder service)."""
-    hours = cfg.energy_hours
-    agent = cfg.services.agent_id
-    if name == "mpc":
-        from bidder.controller import MPCController
-
-        return MPCController(cfg.battery, hours, cfg.mpc, agent_id=agent, record=record)
-    if name == "residual_ac":
-        from bidder.residual import ResidualController
-
-        supervisor = make_controller("mpc_dp_learned", cfg)
-        return ResidualController(cfg.battery, hours, cfg.residual, supervisor,  # type: ignore[arg-type]
-                                  seed=cfg.seed, agent_id=agent, name=name, **learner)
-    if name in LEARNED_CONTROLLERS:
-        from bidder.learned import SupervisedACController
-
-        return SupervisedACController(cfg.battery, hours, cfg.mpc, cfg.supervised_ac,
-                                      seed=cfg.seed, agent_id=agent, name=name,
-                                      supervisor=supervisor_for(name, cfg), **learner)
-    if name in ("mpc_pm_known", "mpc_pm_learned"):
-        from bidder.price_maker import KnownCurve, LearnedCurve, PriceMakerMPCController
-
-        if name == "mpc_pm_known":
-            if stack is None:
-                from market_emulator.scenario import other_offers
-
-                stack = other_offers(cfg)
-            price, mw = stack
-            shape = None
-            if cfg.mpc.response == "anchored":
-                from bidder.response import AnchoredStack
-
-                shape = AnchoredStack(np.asarray(price, float), np.asarray(mw, float))
-            response = KnownCurve(np.asarray(price, float), np.asarray(mw, float),
-                                  window_mw=max(cfg.battery.max_discharge_mw,
-                                                cfg.battery.max_charge_mw), shape=shape)
-        else:
-            response = LearnedCurve()
-        return PriceMakerMPCController(cfg.battery, hours, cfg.mpc, agent_id=agent,
-                                       record=record, response=response, name=name)
-    if name == "mpc_dp_bands":
-        from bidder.bands import BandedDPMPC
-
-        inner = make_controller("mpc_dp_learned", cfg, record=record)
-        inner.name = name  # type: ignore[attr-defined]
-        return BandedDPMPC(inner, name=name,  # type: ignore[arg-type]
-                           placement=cfg.mpc.band_placement)
-    if name in ("mpc_dp_known", "mpc_dp_learned"):
-        from bidder.dp_mpc import DPMPCController
-        from bidder.response import AnchoredStack, KnownStack, LearnedImpact, LearnedStack
-
-        anchored = cfg.mpc.response == "anchored"
-        if name == "mpc_dp_known":
-            if stack is None:
-                from market_emulator.scenario import other_offers
-
-                stack = other_offers(cfg)
-            known = AnchoredStack if anchored else KnownStack
-            model = known(np.asarray(stack[0], float), np.asarray(stack[1], float))
-        else:
-            model = LearnedImpact() if anchored else LearnedStack()
-        m = cfg.mpc
-        return DPMPCController(cfg.battery, hours, cfg.interval_hours, model, agent_id=agent,
-                               name=name, record=record, cells=m.grid_cells,
-                               first_step_mw=m.first_step_mw, offer_pricing=m.offer_pricing,
-                               margin_aud_per_mwh=m.offer_margin_aud_per_mwh)
-    raise ValueError(f"unknown controller {name!r} (known: {', '.join(CONTROLLERS)})")
+                    stack: Stack | None = None, **learner: object) -> Controller:
+    """The controller ``name`` for scenario ``cfg`` (see :data:`Factory` for the rest)."""
+    try:
+        spec = SPECS[name]
+    except KeyError:
+        raise ValueError(f"unknown controller {name!r} (known: {', '.join(SPECS)})") from None
+    return spec.factory(cfg, record=record, stack=stack, **learner)

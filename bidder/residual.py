@@ -41,11 +41,12 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from bidder.controller import ControllerOutput
+from bidder.controller import ControllerOutput, LearnedCurve, Learner, Outcome
 from bidder.dp_mpc import DPMPCController
 from bidder.learned import await_policy
 from bidder.planner import DPPlan
 from bidder.shield import ShieldDecision
+from foundation.battery import power_range, soe_after
 from foundation.config import BatteryConfig, ResidualConfig
 from gateway.messages import Bid, MarketState, Telemetry, Transition
 
@@ -75,7 +76,7 @@ class _Pending:
 
 
 @dataclass
-class ResidualController:
+class ResidualController(Learner):
     battery: BatteryConfig
     energy_hours: float
     config: ResidualConfig
@@ -97,8 +98,10 @@ class ResidualController:
     advantages: dict = field(default_factory=lambda: {"n": 0, "positive": 0,
                                                       "positive_aud": 0.0, "negative_aud": 0.0})
     """Every proposal's advantage over the supervisor, counted (trials and evaluations)."""
-    wants_shadow: bool = True
-    """Ask the market to clear the bid that does not go out, in shadow."""
+    decisions: int = 0
+    with_authority: int = 0
+    """Decisions made, and those made with authority (its proposal went out)."""
+    _last_authority: bool = False
 
     def __post_init__(self) -> None:
         self.window = deque(maxlen=self.config.trust_window)
@@ -147,11 +150,10 @@ class ResidualController:
 
     def _feasible_mw(self, power_mw: float, telemetry: Telemetry) -> float:
         """``power_mw`` within the power limits and what the state of energy allows."""
-        b, h = self.battery, self.energy_hours
-        up = min(telemetry.max_discharge_mw,
-                 max(telemetry.soe_mwh - telemetry.soe_min_mwh, 0.0) * b.discharge_efficiency / h)
-        down = min(telemetry.max_charge_mw,
-                   max(telemetry.soe_max_mwh - telemetry.soe_mwh, 0.0) / (b.charge_efficiency * h))
+        t = telemetry
+        up, down = power_range(self.battery, t.soe_mwh, self.energy_hours,
+                               soe_min_mwh=t.soe_min_mwh, soe_max_mwh=t.soe_max_mwh,
+                               max_discharge_mw=t.max_discharge_mw, max_charge_mw=t.max_charge_mw)
         return float(min(max(power_mw, -down * (1 - 1e-12)), up * (1 - 1e-12)))
 
     # ------------------------------------------------------------------ acting
@@ -175,6 +177,9 @@ class ResidualController:
         proposal = Bid(agent_id=self.agent_id, interval_id=state.interval_id,
                        price_aud_per_mwh=float(price), power_mw=power)
         out, shadow = (proposal, sup) if self.authority else (sup, proposal)
+        self.decisions += 1
+        self.with_authority += self.authority
+        self._last_authority = self.authority
         self._pending = _Pending(state.interval_id, state.epoch, obs, action, sup, proposal,
                                  self.authority, evaluation, telemetry.soe_mwh, plan, version,
                                  (float(state.demand_forecast_mw[0]), cap, floor,
@@ -187,24 +192,23 @@ class ResidualController:
                                 trust_score_aud=float(sum(self.window)))
 
     # ------------------------------------------------------------------ learning
-    def _soe_after(self, soe: float, power_mw: float) -> float:
-        b, h = self.battery, self.energy_hours
-        return soe - power_mw * h / b.discharge_efficiency if power_mw >= 0 else \
-            soe - power_mw * h * b.charge_efficiency
+    @property
+    def awaiting(self) -> int | None:
+        return self._pending.interval_id if self._pending is not None else None
 
-    def observe(self, revenue_aud: float, decision: ShieldDecision,
-                supervisor_counterfactual_aud: float = 0.0, *, dispatched_mw: float = 0.0,
-                shadow: tuple[float, float] | None = None) -> None:
+    def observe(self, outcome: Outcome, decision: ShieldDecision) -> None:
         """The outcome of the last decision: the applied bid's revenue and dispatch, and
         the market's shadow clearing of the other bid (``(dispatched MW, revenue AUD)``)."""
         p, self._pending = self._pending, None
         if p is None:
             return
+        revenue_aud, dispatched_mw, shadow = (outcome.revenue_aud, outcome.dispatched_mw,
+                                              outcome.shadow)
         if shadow is None:  # a market that clears no shadow bid: the model's estimate
             shadow = self.estimate(p, p.supervisor if p.authority else p.proposal)
         applied = (dispatched_mw, revenue_aud)
         prop, sup = (applied, shadow) if p.authority else (shadow, applied)
-        value = lambda q: float(np.interp(self._soe_after(p.soe_mwh, q), p.plan.grid_mwh,  # noqa: E731
+        value = lambda q: float(np.interp(soe_after(self.battery, p.soe_mwh, q, self.energy_hours), p.plan.grid_mwh,  # noqa: E731
                                           p.plan.value_next_aud))
         advantage = (prop[1] - sup[1]) + (value(prop[0]) - value(sup[0]))
         a = self.advantages
@@ -263,9 +267,19 @@ class ResidualController:
             return 0.0, 0.0
         return q, q * price * self.supervisor.interval_hours
 
-    def learned_curve(self):
+    def learned_curve(self) -> LearnedCurve | None:
         """The supervisor's learned merit order (:meth:`DPMPCController.learned_curve`)."""
         return self.supervisor.learned_curve()
+
+    def summary(self) -> dict[str, object]:
+        if self.learner is None:  # (the bidder service's learner is the trainer's)
+            return {}
+        return {"mpc_failures": self.failures, "learner": {
+            "updates": len(self.updates), "policy_version": self.learner.version,
+            "final_k": 1.0 if self.decisions and self._last_authority else 0.0,
+            "authority_share": (self.with_authority / self.decisions if self.decisions
+                                else 0.0),
+            "evaluations": self.evaluations, "advantage": dict(self.advantages)}}
 
     def freeze(self) -> None:
         """Held-out evaluation: the actor's mean, no exploration, no learning (the trust

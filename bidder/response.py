@@ -27,7 +27,7 @@ Where the other players' offers move with the price level from one interval to t
 the price is then modelled around each interval's forecast:
 
 - :class:`AnchoredStack`: the market's merit-order shape anchored on the interval's
-  forecast price (:func:`market_emulator.history.anchor`): the market's own clearing when
+  forecast price (:func:`foundation.stack.anchor`): the market's own clearing when
   the forecast is perfect (tested), an upper bound of what knowing the shape gives.
 - :class:`LearnedImpact`: the price change the battery's own MW cause, learned online per
   band of the forecast price, added to the forecast.
@@ -47,6 +47,8 @@ from typing import Protocol
 
 import numpy as np
 from scipy.optimize import isotonic_regression
+
+from foundation.stack import anchor, sorted_shape
 
 __all__ = ["AnchoredStack", "KnownStack", "LearnedImpact", "LearnedStack", "ResponseModel"]
 
@@ -202,7 +204,7 @@ class LearnedStack:
 @dataclass
 class AnchoredStack:
     """A known merit-order *shape* anchored, every interval, on the interval's price
-    forecast (:func:`market_emulator.history.anchor`): how a controller that knows the
+    forecast (:func:`foundation.stack.anchor`): how a controller that knows the
     history-anchored market's shape (``mpc_dp_known`` there) sees each interval. With the
     perfect forecast it is the market's own stack."""
 
@@ -210,13 +212,9 @@ class AnchoredStack:
     offer_mw: np.ndarray
 
     def __post_init__(self) -> None:
-        from market_emulator.history import sorted_shape
-
         self._levels, self._ends = sorted_shape(self.offer_price_aud_per_mwh, self.offer_mw)
 
     def _anchor(self, forecast_price):
-        from market_emulator.history import anchor
-
         return anchor(self._levels, self._ends, forecast_price)
 
     def prices(self, x_mw, demand_mw, cap_aud_per_mwh, floor_aud_per_mwh,

@@ -32,9 +32,10 @@ import msgspec
 import numpy as np
 
 from bidder.agent import BidderCore
-from bidder.registry import LEARNED_CONTROLLERS, make_controller
+from bidder.controller import Outcome
+from bidder.registry import SPECS, make_controller
 from bidder.shield import Shield
-from foundation.config import ConfigError, ScenarioConfig
+from foundation.config import ScenarioConfig
 from gateway.keys import Keys
 from gateway.messages import (
     SEQUENCE_PER_INTERVAL,
@@ -214,16 +215,11 @@ class BidderService:
         """The state the act in progress is for."""
         self._asker = None
         """Strict mode, the paper learner: the querier of the trainer's action queryable."""
-        if controller in LEARNED_CONTROLLERS:
+        policy = SPECS[controller].policy if controller in SPECS else ""
+        if policy:
             from trainer.holder import PolicyHolder
 
-            if controller != "residual_ac" and config.supervised_ac.k_schedule == "adaptive":
-                # Its rule compares with the supervisor's counterfactual revenue, which
-                # only the in-process run can compute (the market would have to clear twice).
-                raise ConfigError("supervised_ac.k_schedule: adaptive works in "
-                                  "`pricemaker simulate` only; the bidder service needs "
-                                  "k_schedule: paper")
-            self._holder = PolicyHolder(config.residual if controller == "residual_ac"
+            self._holder = PolicyHolder(config.residual if policy == "residual"
                                         else config.supervised_ac, self.agent_id)
 
     def _new_core(self) -> BidderCore:
@@ -478,33 +474,25 @@ class BidderService:
     def _observe_last(self, state: MarketState) -> None:
         """A learned controller: the outcome of the previous interval, before acting."""
         core = self._core
-        ctrl = core.controller if core is not None else None
-        pending = getattr(ctrl, "_pending", None)
-        if pending is None or core.last_decision is None:
+        waits = core.awaiting if core is not None else None
+        if waits is None or waits != state.interval_id - 1:
             return
-        if pending.interval_id != state.interval_id - 1:
-            return
-        key = (state.epoch, pending.interval_id)
+        key = (state.epoch, waits)
         self._await_sample(lambda: key in self._revenue, self.keys.dispatch(self.agent_id),
                            "dispatch")
         if key in self._revenue:
             d = self._revenue.pop(key)
-            if getattr(ctrl, "wants_shadow", False):
-                shadow = (None if d.shadow_revenue_aud is None or d.shadow_dispatched_mw is None
-                          else (d.shadow_dispatched_mw, d.shadow_revenue_aud))
-                ctrl.observe(d.revenue_aud, core.last_decision,
-                             dispatched_mw=d.dispatched_power_mw, shadow=shadow)
-            else:
-                ctrl.observe(d.revenue_aud, core.last_decision)
+            shadow = (None if d.shadow_revenue_aud is None or d.shadow_dispatched_mw is None
+                      else (d.shadow_dispatched_mw, d.shadow_revenue_aud))
+            core.observe(Outcome(waits, d.revenue_aud, d.dispatched_power_mw, shadow))
         else:
             self.stats.bad_input["missing_dispatch"] += 1
             log.warning("interval %d: no dispatch for interval %d: no transition",
-                        state.interval_id, pending.interval_id)
+                        state.interval_id, waits)
 
     def _publish_response(self, pub, state: MarketState) -> None:
         """A model-based controller's learned merit order, for the view (best effort)."""
-        curve = getattr(self._core.controller, "learned_curve", None) if self._core else None
-        got = curve() if curve is not None else None
+        got = self._core.controller.learned_curve() if self._core else None
         if got is None:
             return
         start, price, top, points = got

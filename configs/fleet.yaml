@@ -13,7 +13,7 @@ data:
 
 market:
   battery_load_rule: add_to_demand
-  # The other players from the region's real 2018-era generators (market_emulator/fleet.py):
+  # The other players from the region's real 2018-era generators (foundation/stack.py):
   # each unit offers `availability` x its registered MW, split into price bands. The bands
   # are assumptions by fuel and technology (short-run costs, typical NEM bidding shapes),
   # the same every interval; `pricemaker players` measures how far the prices they make

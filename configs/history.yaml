@@ -1,7 +1,7 @@
 # Real prices, real uncertainty: the paper's battery and span in SA1, on the
 # history-anchored market (the no-battery price is AEMO's real RRP of every interval; the
-# battery moves it along the real fleet's merit order anchored there: market_emulator/
-# history.py), with a forecast known at bid time (learned from the past only:
+# battery moves it along the real fleet's merit order anchored there: foundation/
+# stack.py), with a forecast known at bid time (learned from the past only:
 # market_emulator/forecast.py). Change data.region for another region, mpc.forecast for
 # another forecast (no_battery_clearing_price is perfect foresight).
 name: history
@@ -20,7 +20,7 @@ market:
   # the price is at or below its bid. (The paper's add_to_demand buys at any price; on real
   # prices with a forecast that misses, that means charging through $14,000 spikes.)
   battery_load_rule: demand_bid
-  # The shape: the region's real 2018-era generators (market_emulator/fleet.py), each
+  # The shape: the region's real 2018-era generators (foundation/stack.py), each
   # offering `availability` x its registered MW in price bands by fuel and technology;
   # anchored every interval on the real price, so that without the battery the market
   # clears at AEMO's RRP.

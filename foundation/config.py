@@ -132,7 +132,7 @@ class FleetConfig(_Section):
     """First matching rule wins; a unit no rule matches is left out and reported."""
     file: str | None = None
     """The generator list (AEMO's "Generators and Scheduled Loads" columns); None: the one
-    shipped in the package (``market_emulator/data/generators_2018.csv``)."""
+    shipped in the package (``foundation/data/generators_2018.csv``)."""
 
 
 class MarketConfig(_Section):
@@ -143,9 +143,9 @@ class MarketConfig(_Section):
     offer joins this stack."""
     other_players: Literal["fixed", "fleet", "history"] = "fixed"
     """``fixed``: ``offers`` (the paper's 32). ``fleet``: built from the region's real
-    generators with ``fleet``'s price bands (:mod:`market_emulator.fleet`). ``history``:
+    generators with ``fleet``'s price bands (:func:`foundation.stack.fleet_stack`). ``history``:
     the no-battery price is AEMO's real price, and the battery moves it along the fleet's
-    shape anchored on it every interval (:mod:`market_emulator.history`; needs ``fleet``)."""
+    shape anchored on it every interval (:mod:`foundation.stack`; needs ``fleet``)."""
     fleet: FleetConfig | None = None
     battery_load_rule: Literal["add_to_demand", "demand_bid"] = "add_to_demand"
     """How a charging bid enters the market: ``add_to_demand`` (the paper: its MW are added

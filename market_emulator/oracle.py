@@ -20,11 +20,11 @@ beyond it by as much.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
+from foundation.battery import grid_moves
 from market_emulator.clearing import merit_order
 from market_emulator.scenario import Scenario
 
@@ -55,15 +55,7 @@ class OracleResult:
 
 def _offsets(scenario: Scenario, step: float) -> tuple[np.ndarray, np.ndarray]:
     """Grid offsets j (s' = s + j step) reachable in one interval, and their power MW."""
-    b = scenario.config.battery
-    h = scenario.energy_hours
-    j_max = int(math.floor(b.max_charge_mw * h * b.charge_efficiency / step + 1e-9))
-    j_min = -int(math.floor(b.max_discharge_mw * h / b.discharge_efficiency / step + 1e-9))
-    j = np.arange(j_min, j_max + 1)
-    delta = j * step
-    power = np.where(delta > 0, -delta / (h * b.charge_efficiency),
-                     -delta * b.discharge_efficiency / h)
-    return j, power
+    return grid_moves(scenario.config.battery, scenario.energy_hours, step)
 
 
 def _rewards(scenario: Scenario, t: int, power: np.ndarray) -> np.ndarray:

@@ -13,7 +13,7 @@ no-battery price and the demand, it sees only the intervals before the one it fo
 starting from the data before ``data.start`` (up to 60 days) as its history.
 
 The other players: ``fixed`` offers or the region's ``fleet``, the same stack every
-interval, serving the demand; or ``history`` (:mod:`market_emulator.history`): the
+interval, serving the demand; or ``history`` (:mod:`foundation.stack`): the
 fleet's shape anchored every interval on AEMO's real price, so that the no-battery price
 is the RRP, serving the MW ``market_demand_mw`` where the shape meets it.
 """
@@ -25,11 +25,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from foundation.config import ScenarioConfig
+from foundation.stack import anchor, other_offers, sorted_shape
 from market_emulator.clearing import merit_order
 from market_emulator.dataset import DatasetError, PriceDataset, load_dataset
 from market_emulator.price_limits import PriceLimits, nem_price_limits
 
-__all__ = ["Scenario", "build_scenario", "other_offers"]
+__all__ = ["Scenario", "build_scenario"]
 
 
 @dataclass(frozen=True)
@@ -105,19 +106,6 @@ class Scenario:
         return slice(t, min(t + self.config.mpc.horizon, len(self.interval_end)))
 
 
-def other_offers(config: ScenarioConfig) -> tuple[np.ndarray, np.ndarray]:
-    """The other players' stack (prices $/MWh, MW): the fixed offers, or the region's
-    fleet (:mod:`market_emulator.fleet`)."""
-    m = config.market
-    if m.other_players in ("fleet", "history"):  # history: the fleet is its shape
-        from market_emulator.fleet import fleet_stack
-
-        stack = fleet_stack(m.fleet, config.data.region)  # type: ignore[arg-type]
-        return stack.offer_price_aud_per_mwh, stack.offer_mw
-    return (np.array([o.price_aud_per_mwh for o in m.offers], dtype=float),
-            np.array([o.power_mw for o in m.offers], dtype=float))
-
-
 def build_scenario(config: ScenarioConfig, dataset: PriceDataset | None = None,
                    limits: PriceLimits | None = None) -> Scenario:
     """Join ``config`` with its data; raise :class:`DatasetError` if the span is not covered."""
@@ -141,8 +129,6 @@ def build_scenario(config: ScenarioConfig, dataset: PriceDataset | None = None,
     rrp = series.rrp_aud_per_mwh[first:stop]
     served, shift = None, None
     if config.market.other_players == "history":
-        from market_emulator.history import anchor, sorted_shape
-
         served, shift = anchor(*sorted_shape(offer_price, offer_mw), rrp)
         prices = np.clip(offer_price[None, :] + shift[:, None], floor[:, None], cap[:, None])
         base = merit_order(prices, offer_mw, served, cap, floor)

@@ -61,6 +61,7 @@ class _Job:
 
 def _run(job: _Job) -> dict:
     """One controller and seed: train, freeze, test (in a fresh process)."""
+    from bidder.controller import Learner
     from bidder.registry import make_controller
     from market_emulator.scenario import build_scenario
     from pricemaker.simulate import run_simulation
@@ -69,7 +70,7 @@ def _run(job: _Job) -> dict:
     train_cfg, test_cfg = split_config(cfg, job.split)
     ctrl = make_controller(job.controller, train_cfg)
     train = run_simulation(build_scenario(train_cfg), ctrl).summary
-    if hasattr(ctrl, "freeze"):
+    if isinstance(ctrl, Learner):
         ctrl.freeze()
     else:  # a reference controller: nothing to freeze, a fresh one for the test span
         ctrl = make_controller(job.controller, test_cfg)

@@ -53,9 +53,9 @@ _RISK = ("daily_revenue_p10_aud", "worst_day_aud", "losing_days_share",
 
 def _kind(controller: str) -> dict[str, object]:
     """``learns``, ``supervisor`` and ``knows_offers`` of a controller (registry)."""
-    from bidder.registry import INFO
+    from bidder.registry import SPECS
 
-    info = INFO.get(controller)
+    info = SPECS.get(controller)
     if info is None:
         return {"learns": "none", "supervisor": "", "knows_offers": False}
     return {"learns": info.learns, "supervisor": info.supervisor,
@@ -438,13 +438,13 @@ def _cell(v: object, fmt: str) -> str:
 
 def comparison_table(comparison: dict) -> str:
     """The run's comparison for the terminal: one row per controller and the oracle."""
-    from bidder.registry import INFO
+    from bidder.registry import SPECS
 
     names = [c for c in comparison if c not in NOT_CONTROLLERS]
     rows = []
     for c in names:
         e = comparison[c]
-        sup = INFO[c].supervisor if c in INFO else ""
+        sup = SPECS[c].supervisor if c in SPECS else ""
         ratio = _mean(e.get("ratio_to_supervisor"))
         rows.append([c, _cell(e["revenue_per_day_aud"], ",.0f"),
                      _cell(e.get("ratio_to_oracle"), ".1%"),

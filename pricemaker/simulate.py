@@ -14,8 +14,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from bidder.agent import BidderCore
-from bidder.controller import Controller, MPCController
-from bidder.registry import INFO, describe, make_controller
+from bidder.controller import Controller, Outcome
+from bidder.registry import SPECS, describe, make_controller
 from bidder.shield import Shield
 from foundation.config import ScenarioConfig
 from foundation.feasibility import check_bid
@@ -58,9 +58,6 @@ def run_simulation(
     # The market's own check of the applied bid, independent of the bidder's shield: a
     # shield bug cannot hide here.
     records: list[IntervalRecord] = []
-    observe = getattr(controller, "observe", None)  # a learning controller's feedback
-    wants_counterfactual = getattr(controller, "wants_counterfactual", False)
-    wants_shadow = getattr(controller, "wants_shadow", False)
     started = time.perf_counter()
     steps: Iterable[int] = range(scenario.n_intervals)
     for _ in (progress(steps) if progress else steps):
@@ -69,45 +66,18 @@ def run_simulation(
         bid = core.act(state, telemetry)
         offer = None if bid.abstain else bid
         after = check_bid(cfg.battery, scenario.energy_hours, offer, state, telemetry)
-        learns = observe is not None and core.last_decision is not None
-        # Only the adaptive risk rule uses the supervisor's counterfactual: clear twice
-        # only for it.
-        counterfactual = (env.preview_revenue(core.last_output.supervisor)
-                          if learns and wants_counterfactual and core.last_output is not None
-                          else 0.0)
-        shadow = env.shadow(bid) if wants_shadow else None  # the other bid, cleared alone
+        shadow = env.shadow(bid)  # a learner's counterfactual bid, cleared alone
         outcome = env.step_bid(offer)
         records.append(interval_record(outcome, bid, violation_after_shield=after.any))
-        if learns and wants_shadow:
-            observe(outcome.revenue_aud, core.last_decision,
-                    dispatched_mw=outcome.clearing.battery_dispatch_mw, shadow=shadow)
-        elif learns:
-            observe(outcome.revenue_aud, core.last_decision, counterfactual)
-    if hasattr(controller, "finish"):
-        controller.finish()
+        core.observe(Outcome(outcome.interval_id, outcome.revenue_aud,
+                             outcome.clearing.battery_dispatch_mw, shadow))
+    core.finish()
     wall = time.perf_counter() - started
-    extra: dict[str, object] = {"wall_time_s": wall}
-    if isinstance(controller, MPCController):
-        extra["mpc_failures"] = controller.failures
-    if getattr(controller, "learner", None) is not None:
-        extra["mpc_failures"] = controller.failures
-        extra["learner"] = {
-            "updates": len(controller.updates),
-            "policy_version": controller.learner.version,
-            "final_k": float(records[-1].k) if records else 0.0,
-        }
-        if hasattr(controller, "authority"):  # the residual learner's trust rule
-            extra["learner"]["authority_share"] = (
-                float(sum(r.k or 0.0 for r in records) / len(records)) if records else 0.0)
-            extra["learner"]["evaluations"] = controller.evaluations
-            extra["learner"]["advantage"] = dict(controller.advantages)
-    curve = getattr(controller, "learned_curve", None)
-    if curve is not None and (got := curve()) is not None:  # a learned stack
-        extra["learned_stack"] = {"points": got[3], "steps": int(len(got[0]))}
+    extra: dict[str, object] = {"wall_time_s": wall, **core.summary()}
     if scenario.faithful:
         extra["faithful_soe_clip_events"] = env.plant.clip_events
         extra["faithful_soe_clipped_mwh"] = env.plant.clipped_mwh
-    if controller.name in INFO:
+    if controller.name in SPECS:
         extra.update(describe(controller.name))
     summary = summarize(records, scenario=cfg.name, controller=controller.name,
                         accounting=cfg.accounting, interval_hours=scenario.interval_hours,

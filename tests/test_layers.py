@@ -18,6 +18,11 @@ FLOORS = {
 }
 """Ground first. Packages on one floor may not import each other."""
 
+APART = {"bidder": {"market_emulator", "viewer"}}
+"""Packages a package may not import although they stand below it: the bidder and the
+market are peers, which share only the wire (gateway) and the market maths (foundation),
+so a bidder shipped against the real feed carries no emulator."""
+
 
 def _imports() -> dict[str, set[str]]:
     """Module -> the project modules it imports."""
@@ -54,6 +59,13 @@ def upward(graph: dict[str, set[str]]) -> list[str]:
                 wrong.append(f"{module} (floor {FLOORS[mine]}) imports {name} "
                              f"(floor {FLOORS[theirs]})")
     return sorted(set(wrong))
+
+
+def apart(graph: dict[str, set[str]]) -> list[str]:
+    """Imports that :data:`APART` forbids."""
+    return sorted({f"{module} imports {name}" for module, names in graph.items()
+                   for name in names
+                   if name.split(".")[0] in APART.get(module.split(".")[0], ())})
 
 
 def circles(graph: dict[str, set[str]]) -> list[list[str]]:
@@ -101,6 +113,10 @@ def test_no_import_climbs_back_up() -> None:
     assert not (wrong := upward(graph)), "\n".join(wrong)
 
 
+def test_the_bidder_does_not_import_the_market() -> None:
+    assert not (wrong := apart(_imports())), "\n".join(wrong)
+
+
 def test_no_two_modules_import_each_other() -> None:
     assert not (found := circles(_imports())), f"modules that import each other: {found}"
 
@@ -114,3 +130,6 @@ def test_the_checks_catch_what_they_look_for() -> None:
         "foundation.config (floor 2) imports pricemaker.report (floor 5)",
         "viewer.model (floor 3) imports trainer.weights (floor 3)"]
     assert circles(graph) == [["pricemaker.figures", "pricemaker.simulate"]]
+    assert apart({"bidder.registry": {"market_emulator.scenario.other_offers", "foundation.stack"},
+                  "pricemaker.run": {"market_emulator.env"}}) == [
+        "bidder.registry imports market_emulator.scenario.other_offers"]

@@ -118,7 +118,7 @@ def register(sub) -> None:
 
 
 def emulator_command(args: argparse.Namespace) -> int:
-    from bidder.registry import INFO, describe
+    from bidder.registry import SPECS, describe
     from market_emulator.service import EmulatorService
     from pricemaker.simulate import SimulationResult, write_outputs
 
@@ -133,7 +133,7 @@ def emulator_command(args: argparse.Namespace) -> int:
                                resume=args.resume)
     result = emulator.run()
     result.summary["controller"] = args.controller
-    if args.controller in INFO:
+    if args.controller in SPECS:
         result.summary.update(describe(args.controller))
     # Also when stopped: what was cleared is written, marked incomplete.
     write_outputs(args.out, SimulationResult(result.scenario, None, result.records,

@@ -115,3 +115,31 @@ def test_csv_has_the_learner_columns(short_run, tmp_path) -> None:
     assert (tmp_path / "a.csv").read_text().splitlines()[0].split(",") == \
         list(INTERVAL_COLUMNS + LEARNER_COLUMNS)
     assert (tmp_path / "m.csv").read_text().splitlines()[0].split(",") == list(INTERVAL_COLUMNS)
+
+
+def test_the_adaptive_rule_is_told_its_supervisors_bid_cleared_in_shadow(paper_config) -> None:
+    """Under ``k_schedule: adaptive`` the learner asks the market to clear its supervisor's
+    bid in shadow, and compares with what that earned: while k = 0 it bids the supervisor's
+    bid, so the two revenues are the same, interval for interval (0 AUD if no shadow came)."""
+    from market_emulator.env import MarketEnv
+    from market_emulator.scenario import build_scenario
+    from pricemaker.simulate import controller_for, run_simulation
+
+    cfg = msgspec.structs.replace(
+        paper_config, data=msgspec.structs.replace(paper_config.data, end=datetime(2018, 6, 3)),
+        supervised_ac=msgspec.structs.replace(paper_config.supervised_ac, k_schedule="adaptive"))
+    scenario = build_scenario(cfg)
+    controller = controller_for("supervised_ac", scenario)
+    result = run_simulation(scenario, controller)
+    learner, supervisor = controller.risk._learner_aud, controller.risk._supervisor_aud
+    assert len(supervisor) == len(result.records) == 49
+    assert supervisor == learner and sum(abs(x) for x in supervisor) > 0
+    # And the shadow is the market's own clearing of the supervisor's bid alone.
+    env = MarketEnv(scenario)
+    env.reset(seed=0)
+    first = result.records[0]
+    from gateway.messages import Bid
+
+    bid = Bid(agent_id="battery", interval_id=0, price_aud_per_mwh=first.bid_price_aud_per_mwh,
+              power_mw=first.supervisor_bid_power_mw)
+    assert env.preview_revenue(bid) == supervisor[0]

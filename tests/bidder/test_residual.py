@@ -94,6 +94,7 @@ def test_a_better_learner_takes_over_and_earns_more(paper_config) -> None:
 
 
 def test_the_advantage_is_revenue_plus_the_value_of_the_energy(paper_config) -> None:
+    from bidder.controller import Outcome
     from bidder.planner import DPPlan
     from bidder.residual import _Pending
     from bidder.shield import SAFE, ShieldDecision
@@ -112,8 +113,8 @@ def test_the_advantage_is_revenue_plus_the_value_of_the_energy(paper_config) -> 
                              plan, 10_000, (1500.0, 14_200.0, -1000.0, 60.0))
     # Applied (the supervisor's): 100 MW for 2,500 AUD; in shadow (the proposal): 80 MW for
     # 2,200 AUD, 10 MWh more left, worth 25,000 / 500 = 50 AUD/MWh by the plan's value.
-    ctrl.observe(2500.0, ShieldDecision(bid, "proposed", SAFE, SAFE), dispatched_mw=100.0,
-                 shadow=(80.0, 2200.0))
+    ctrl.observe(Outcome(0, 2500.0, 100.0, shadow=(80.0, 2200.0)),
+                 ShieldDecision(bid, "proposed", SAFE, SAFE))
     assert got and got[0].reward == pytest.approx((2200.0 - 2500.0 + 10.0 * 50.0) * 1e-3)
     assert ctrl.window[-1] == pytest.approx(200.0)
     # A market that clears no shadow bid: the supervisor's model estimates the other one.
@@ -123,6 +124,6 @@ def test_the_advantage_is_revenue_plus_the_value_of_the_energy(paper_config) -> 
     proposal = Bid(agent_id="battery", interval_id=1, price_aud_per_mwh=55.0, power_mw=80.0)
     ctrl._pending = _Pending(1, "e", np.zeros(9), np.zeros(2), bid, proposal, False, True,
                              500.0, plan, 10_000, (1500.0, 14_200.0, -1000.0, 60.0))
-    ctrl.observe(2500.0, ShieldDecision(bid, "proposed", SAFE, SAFE), dispatched_mw=100.0)
+    ctrl.observe(Outcome(1, 2500.0, 100.0), ShieldDecision(bid, "proposed", SAFE, SAFE))
     # 80 MW at $60 (1,420 MW left to the others: the $60 step) for half an hour: 2,400 AUD.
     assert got[-1].reward == pytest.approx((2400.0 - 2500.0 + 10.0 * 50.0) * 1e-3)

@@ -12,11 +12,11 @@ import pytest
 
 from bidder.response import AnchoredStack
 from foundation.config import load_config
+from foundation.stack import anchor, sorted_shape
 from gateway.messages import Bid
 from market_emulator.clearing import clear
 from market_emulator.dataset import load_dataset
 from market_emulator.env import MarketEnv
-from market_emulator.history import anchor, sorted_shape
 from market_emulator.scenario import build_scenario
 from tests.conftest import REPO
 

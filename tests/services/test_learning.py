@@ -358,9 +358,14 @@ def test_two_bidders_on_two_markets_stream_to_one_trainer(tmp_path, policy) -> N
             assert version == len(learned) == 96
 
 
-def test_adaptive_k_is_refused_by_the_bidder_service(tmp_path) -> None:
-    cfg = _config(tmp_path, "2018-06-02T03:00:00", k_schedule="adaptive")
-    bidder = start("bidder", tmp_path, "bidder", "--config", str(cfg), "--controller",
-                   "supervised_ac", "--connect", _ep())
-    assert bidder.wait(60) == 2
-    assert "adaptive works in `pricemaker simulate` only" in bidder.output()
+def test_the_adaptive_risk_rule_runs_as_services_as_in_one_process(tmp_path) -> None:
+    """The adaptive rule compares the learner's revenue with its supervisor's bid cleared in
+    shadow: the market's shadow clearing in both loops, so three processes in strict mode
+    equal the in-process run bit for bit (refused by the bidder service before)."""
+    cfg = _config(tmp_path, "2018-06-04T00:00:00", k_schedule="adaptive", k_hold_intervals=10,
+                  k_every=4)
+    run = start("run", tmp_path, "run", "--config", str(cfg), "--controllers", "supervised_ac",
+                "--out", str(tmp_path / "run"), "--no-figures", "--no-report", "--no-view")
+    assert run.wait(300) == 0, run.output()
+    got = (tmp_path / "run" / "supervised_ac" / "intervals.csv").read_text()
+    assert got == simulate_csv_controller(cfg, tmp_path / "sim", "supervised_ac")

@@ -9,7 +9,7 @@ import msgspec
 import pytest
 
 from foundation.config import ConfigError, FleetConfig, FleetRule, load_config
-from market_emulator.fleet import FleetError, fleet_stack, shipped_fleet_path
+from foundation.stack import FleetError, fleet_stack, shipped_fleet_path
 
 REPO = Path(__file__).resolve().parents[2]
 
