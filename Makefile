@@ -14,7 +14,7 @@ $(BIN)/python:
 
 $(STAMP): pyproject.toml | $(BIN)/python
 	$(BIN)/pip install --quiet --upgrade pip
-	# torch first, pinned: it is the CPU build on local disk (see DEVELOPERS.md).
+	# torch first, pinned: the CPU build (a plain or newer torch pulls a multi-GB CUDA build).
 	$(BIN)/pip install --quiet torch==2.13.0
 	$(BIN)/pip install --quiet -e '.[test]'
 	touch $(STAMP)

@@ -38,7 +38,7 @@ import numpy as np
 
 from bidder.controller import ControllerOutput, LearnedCurve, ModelLearner
 from bidder.planner import DPPlan, DPPlanner
-from bidder.response import KnownStack, LearnedImpact, LearnedStack, ResponseModel
+from bidder.response import LearnedImpact, LearnedStack, ResponseModel
 from foundation.battery import dispatch_for
 from foundation.config import BatteryConfig
 from gateway.messages import Bid, MarketState, Telemetry
@@ -168,6 +168,3 @@ class DPMPCController(ModelLearner):
         bid, _ = self.supervise(state, telemetry)
         return ControllerOutput(proposed=bid, supervisor=bid)
 
-
-def known_stack(offer_price_aud_per_mwh: np.ndarray, offer_mw: np.ndarray) -> KnownStack:
-    return KnownStack(np.asarray(offer_price_aud_per_mwh, float), np.asarray(offer_mw, float))

@@ -27,7 +27,8 @@ Two solvers (``MPCConfig.solver``) take the same QP:
 ``piqp`` (the five-minute configs): PIQP's sparse interior-point method on the banded
 form, the states of energy kept as variables joined by one equality per step
 (e_t = e_{t-1} - g_t h / eta_d + l_t h eta_c), so its KKT system is banded and each
-iteration costs O(H): 1.1 ms a plan at H = 288, against 18 ms for the dense form. It is
+iteration costs O(H), against O(H^3) for the dense form (``docs/benchmarks.md`` has
+both measured). It is
 not warm-started, so each plan is a function of its inputs alone (a resumed run plans
 as the uninterrupted one did).
 

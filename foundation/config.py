@@ -209,9 +209,10 @@ class MPCConfig(_Section):
     (measured: at most 2.5e-6; ``make bench``)."""
     solver: Literal["proxsuite", "piqp"] = "proxsuite"
     """The price-taker MPC's QP solver (:mod:`bidder.mpc`): ``proxsuite``, dense and
-    warm-started on the condensed form (the paper's runs; O(H^3) per factorisation, 0.45
-    ms a plan at H = 48 but 18 ms at H = 288); ``piqp``, PIQP's sparse interior point on
-    the banded form (O(H) per iteration: 1.1 ms at H = 288; the five-minute configs).
+    warm-started on the condensed form (the paper's runs; O(H^3) per factorisation: fine
+    at H = 48, slow at H = 288); ``piqp``, PIQP's sparse interior point on the banded form
+    (O(H) per iteration; the five-minute configs). Their plan times are measured in
+    ``docs/benchmarks.md``.
     Both agree with the exact MILP within 1e-5; their plans differ in the last digits,
     so a run's figures depend on the choice (``make bench`` prints both)."""
     tolerance: Annotated[float, Meta(gt=0, le=1e-3)] = 1e-6

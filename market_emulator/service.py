@@ -145,8 +145,10 @@ class EmulatorService:
                  epoch: str | None = None, stop: threading.Event | None = None,
                  clock: Callable[[], float] = time.monotonic,
                  wall_clock: Callable[[], float] = time.time,
-                 journal: Path | None = None, resume: bool = False):
+                 journal: Path | None = None, resume: bool = False, controller: str = ""):
         self.config = config
+        self.controller = controller
+        """The bidder's controller, as the run's summary names it ("" when not told)."""
         self.journal = journal
         """Where each cleared interval is appended, flushed (None: nowhere)."""
         self.resume = resume
@@ -401,7 +403,7 @@ class EmulatorService:
         if scenario.faithful:
             extra["faithful_soe_clip_events"] = env.plant.clip_events
             extra["faithful_soe_clipped_mwh"] = env.plant.clipped_mwh
-        summary = summarize(records, scenario=cfg.name, controller="mpc",
+        summary = summarize(records, scenario=cfg.name, controller=self.controller,
                             accounting=cfg.accounting, interval_hours=scenario.interval_hours,
                             seed=cfg.seed,
                             cap_aud_per_mwh=scenario.cap_aud_per_mwh, extra=extra)

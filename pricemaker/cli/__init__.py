@@ -11,10 +11,14 @@
     pricemaker router --listen EP [--zenoh-config FILE]
     pricemaker sweep --config FILE --out DIR [--regions ..] [--power-mw ..] [--duration-h ..]
     pricemaker heldout --config FILE --out DIR [--split 2018-08-01T00:00:00] [--seeds 3]
+    pricemaker decompose --config FILE --out DIR [--seeds 3]
     pricemaker players --out DIR [--config FILE] [--fleet-config FILE]
+    pricemaker forecasts --out DIR [--config FILE] [--regions ..] [--forecasts ..]
+    pricemaker impact --out DIR [--config FILE] [--regions ..] [--power-mw ..]
 
 One module per group of subcommands: :mod:`.data`, :mod:`.simulate`, :mod:`.run`,
-:mod:`.services` (the processes of the loop), :mod:`.studies` (sweep, held-out, players).
+:mod:`.services` (the processes of the loop), :mod:`.studies` (sweep, held-out, decompose,
+players, forecasts, impact).
 """
 
 from __future__ import annotations

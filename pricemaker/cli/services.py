@@ -130,9 +130,8 @@ def emulator_command(args: argparse.Namespace) -> int:
                 journal=JOURNAL, outputs=("intervals.csv", "summary.json", "figures"))
     stop = install_stop_handlers()
     emulator = EmulatorService(config, stop=stop, journal=args.out / JOURNAL,
-                               resume=args.resume)
+                               resume=args.resume, controller=args.controller)
     result = emulator.run()
-    result.summary["controller"] = args.controller
     if args.controller in SPECS:
         result.summary.update(describe(args.controller))
     # Also when stopped: what was cleared is written, marked incomplete.

@@ -37,3 +37,15 @@ def test_the_parser_imports_no_heavy_library():
                               cwd=ROOT, capture_output=True, text=True, check=True,
                               timeout=60).stdout
     assert all(c in run_help for c in CONTROLLERS)
+
+
+def test_the_usage_text_names_every_subcommand():
+    import argparse
+
+    import pricemaker.cli as cli
+
+    parser = cli._parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    usage = cli.__doc__.split("\n\n")[1]
+    listed = {line.split()[1] for line in usage.splitlines() if line.strip()}
+    assert listed == set(sub.choices), (set(sub.choices) - listed, listed - set(sub.choices))
