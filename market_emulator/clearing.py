@@ -239,7 +239,8 @@ def clear(
     load_rule: BatteryLoadRule = "add_to_demand",
     replace_last_offer: bool = False,
 ) -> ClearingResult:
-    """Clear one interval with the battery's bid (``bid_power_mw``: + sells, - buys, 0 none).
+    """Clear one interval with the battery's bid (``bid_power_mw``: + sells, - buys, 0 none):
+    :func:`clear_bands` with one band on the bid's side.
 
     Generation: the bid is one more offer in the stack, tied pro rata like any other
     (``replace_last_offer`` makes it overwrite the last offer instead: the authors'
@@ -263,56 +264,20 @@ def clear(
             raise ClearingInputError(
                 f"battery bid price {bid_price_aud_per_mwh} outside "
                 f"[{floor_aud_per_mwh}, {cap_aud_per_mwh}]")
-    n = len(mws)
-
-    def solve(p: list[float], q: list[float], demand: float) -> MeritOrder:
-        return _clear_one(p, q, float(demand), float(cap_aud_per_mwh), float(floor_aud_per_mwh))
-
-    if bid_power_mw > 0.0:
-        if replace_last_offer:
-            r = solve(prices[:-1] + [bid_price_aud_per_mwh], mws[:-1] + [bid_power_mw],
-                      demand_mw)
-            others = np.concatenate([r.dispatch_mw[:-1], [0.0]])
-        else:
-            r = solve(prices + [bid_price_aud_per_mwh], mws + [bid_power_mw], demand_mw)
-            others = r.dispatch_mw[:n]
-        return ClearingResult(float(r.price_aud_per_mwh), float(r.dispatch_mw[-1]), others,
-                              float(demand_mw), float(r.unserved_mw))
-
+    sell = [(float(bid_price_aud_per_mwh), float(bid_power_mw))] if bid_power_mw > 0.0 else []
+    buy = [(float(bid_price_aud_per_mwh), -float(bid_power_mw))] if bid_power_mw < 0.0 else []  # type: ignore[arg-type]
+    if replace_last_offer and bid_power_mw > 0.0:
+        # The authors' code writes the battery's offer into the last slot of the stack.
+        r = _clear_steps(prices[:-1], mws[:-1], demand_mw, sell, [], cap_aud_per_mwh,
+                         floor_aud_per_mwh, load_rule)
+        return ClearingResult(r.price_aud_per_mwh, r.battery_dispatch_mw,
+                              np.concatenate([r.offer_dispatch_mw, [0.0]]), r.demand_mw,
+                              r.unserved_mw)
     if replace_last_offer and bid_power_mw < 0.0:
-        # The authors' code writes the battery's bid into the last slot whenever it bids.
+        # ...whenever it bids: a purchase empties the last offer.
         mws = mws[:-1] + [0.0]
-    load = -float(bid_power_mw)
-    if load == 0.0:
-        r = solve(prices, mws, demand_mw)
-        return ClearingResult(float(r.price_aud_per_mwh), 0.0, r.dispatch_mw,
-                              float(demand_mw), float(r.unserved_mw))
-
-    supply = math.fsum(q for q in mws if q > 0)
-    if load_rule == "add_to_demand":
-        r = solve(prices, mws, demand_mw + load)
-        served_load = load
-        if r.unserved_mw > 0:
-            served_load = min(max(supply - demand_mw, 0.0), load)
-        return ClearingResult(float(r.price_aud_per_mwh), -served_load, r.dispatch_mw,
-                              float(demand_mw), float(r.unserved_mw))
-
-    if load_rule != "demand_bid":
-        raise ClearingInputError(f"unknown battery load rule {load_rule!r}")
-    bid_price = float(bid_price_aud_per_mwh)  # type: ignore[arg-type]
-    base = solve(prices, mws, demand_mw)
-    if base.unserved_mw > 0 or base.price_aud_per_mwh > bid_price:
-        return ClearingResult(float(base.price_aud_per_mwh), 0.0, base.dispatch_mw,
-                              float(demand_mw), float(base.unserved_mw))
-    full = solve(prices, mws, demand_mw + load)
-    if full.unserved_mw == 0 and full.price_aud_per_mwh <= bid_price:
-        return ClearingResult(float(full.price_aud_per_mwh), -load, full.dispatch_mw,
-                              float(demand_mw), 0.0)
-    # The bid is marginal: it buys what is offered at or below its price, and sets the price.
-    cheap = math.fsum(q for p, q in zip(prices, mws, strict=True) if p <= bid_price and q > 0)
-    served_load = min(max(cheap - demand_mw, 0.0), load)
-    part = solve(prices, mws, demand_mw + served_load)
-    return ClearingResult(bid_price, -served_load, part.dispatch_mw, float(demand_mw), 0.0)
+    return _clear_steps(prices, mws, demand_mw, sell, buy, cap_aud_per_mwh, floor_aud_per_mwh,
+                        load_rule)
 
 
 def clear_bands(
@@ -337,13 +302,22 @@ def clear_bands(
     bought whole while the price with it stays at or below its price; the first that
     cannot be is marginal: it buys what is offered at or below its price and sets the
     price, and cheaper steps buy nothing."""
-    prices = np.asarray(offer_price, dtype=float).tolist()
-    mws = np.asarray(offer_mw, dtype=float).tolist()
+    return _clear_steps(np.asarray(offer_price, dtype=float).tolist(),
+                        np.asarray(offer_mw, dtype=float).tolist(), demand_mw,
+                        generation_steps(bands), load_steps(bands), cap_aud_per_mwh,
+                        floor_aud_per_mwh, load_rule)
+
+
+def _clear_steps(prices: list[float], mws: list[float], demand_mw: float,
+                 gen: list[tuple[float, float]], steps: list[tuple[float, float]],
+                 cap_aud_per_mwh: float, floor_aud_per_mwh: float,
+                 load_rule: BatteryLoadRule) -> ClearingResult:
+    """The one clearing of a battery's offer: ``gen`` its generation steps (price, MW),
+    cheapest first, each one more offer in the stack; ``steps`` its load steps, dearest
+    first (the rules: :func:`clear_bands`). A plain bid is one step on one side."""
     n = len(mws)
-    gen = generation_steps(bands)
     stack_p = prices + [p for p, _ in gen]
     stack_q = mws + [q for _, q in gen]
-    steps = load_steps(bands)
 
     def solve(demand: float) -> MeritOrder:
         return _clear_one(stack_p, stack_q, float(demand), float(cap_aud_per_mwh),
@@ -351,7 +325,8 @@ def clear_bands(
 
     def result(price: float, r: MeritOrder, load: float | None,
                unserved: float) -> ClearingResult:
-        sold = sum(r.dispatch_mw[n:].tolist())
+        # (0.0 to start: no generation step sells 0.0 MW, a float)
+        sold = sum(r.dispatch_mw[n:].tolist(), 0.0)
         # -load, not 0.0 - load, when nothing is sold: the pair's -0.0 stays -0.0.
         battery = sold if load is None else -load if sold == 0.0 else sold - load
         return ClearingResult(float(price), battery, r.dispatch_mw[:n], float(demand_mw),

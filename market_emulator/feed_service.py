@@ -44,13 +44,13 @@ import numpy as np
 
 from foundation.config import ScenarioConfig
 from foundation.feasibility import check_bid
+from gateway.keys import Keys
 from gateway.messages import (
     Bid,
     Clearing,
     Dispatch,
     ErrorReport,
     MarketState,
-    MarketStatus,
     Telemetry,
     encode,
 )
@@ -63,11 +63,13 @@ from market_emulator.feed import (
     why_no_interval,
 )
 from market_emulator.forecast import Forecaster, make_forecaster
+from market_emulator.gate import BidGate
 from market_emulator.mms import MmsFormatError, reports_from_bytes
 from market_emulator.nemweb import FetchError, ReportSource
 from market_emulator.plant import BatteryPlant
 from market_emulator.price_limits import nem_price_limits
-from market_emulator.service import EmulatorService
+from market_emulator.publisher import MarketPublisher, market_zenoh, open_market_session
+from market_emulator.service import new_epoch
 
 __all__ = ["FeedService", "FeedSummary", "STATE_FILE"]
 
@@ -99,14 +101,30 @@ class FeedSummary:
     resumed_from: str | None = None
 
 
-class FeedService(EmulatorService):
-    """Reports in, gateway messages out, bids settled in shadow."""
+class FeedService:
+    """Reports in, gateway messages out, bids settled in shadow.
+
+    The market's side of the session is the emulator's (:class:`MarketPublisher`, the
+    :class:`BidGate`), composed here. :meth:`run` in phases: :meth:`_restore` (the state
+    file), then per interval :meth:`_open_gate` (MarketState and Telemetry out),
+    :meth:`_collect` (the bid, paced as the source allows), and :meth:`_settle_interval`
+    (the shadow settlement, its Dispatch, its row and the state file) or :meth:`_gap`."""
 
     def __init__(self, config: ScenarioConfig, source: ReportSource, out_dir: Path, *,
                  live: bool, region: str | None = None, zenoh: ZenohConfig | None = None,
                  stop: threading.Event | None = None, max_intervals: int | None = None,
                  poll_s: float | None = None) -> None:
-        super().__init__(config, zenoh=zenoh, stop=stop)
+        self.config = config
+        svc = config.services
+        self.zenoh = market_zenoh(zenoh or svc.zenoh)
+        self.keys = Keys(svc.prefix, svc.market_id)
+        self.agent_id = svc.agent_id
+        self.clock_cfg = svc.clock
+        self.epoch = new_epoch()
+        self.stop = stop or threading.Event()
+        self._now = time.monotonic
+        self._wall = time.time
+        self.gate = BidGate(config, self.keys, self.epoch, clock=self._now, stop=self.stop)
         self.source = source
         self.out_dir = Path(out_dir)
         self.live = live
@@ -122,6 +140,7 @@ class FeedService(EmulatorService):
         self._incoming: queue.Queue = queue.Queue(maxsize=64)
         self._source_errors: Counter = Counter()
         self._price_limits = nem_price_limits()
+        self._lockstep = self.clock_cfg.mode == "lockstep"
 
     # ------------------------------------------------------------ the source thread
     def _read_source(self) -> None:
@@ -229,241 +248,282 @@ class FeedService(EmulatorService):
         os.replace(tmp, path)
 
     # ------------------------------------------------------------ run
-    def run(self) -> FeedSummary:  # noqa: C901 - the loop reads best in one piece
-        cfg, k, agent = self.config, self.keys, self.agent_id
+    def run(self) -> FeedSummary:
         self.out_dir.mkdir(parents=True, exist_ok=True)
-        state = self._load_state()
-        if state is not None:
-            state = self._reconcile(state, self.out_dir / "intervals.csv")
-        plant = BatteryPlant.from_config(cfg.battery, self.hours)
-        first_end: datetime | None = None
-        last: datetime | None = None
-        revenue = 0.0
-        if state is not None:
-            first_end = datetime.fromisoformat(state["first_end"])
-            last = datetime.fromisoformat(state["last_end"])
-            plant.soe_mwh = float(state["soe_mwh"])
-            revenue = float(state["shadow_revenue_aud"])
-            self.summary.resumed_from = state["last_end"]
-            # The counts cover the whole intervals.csv, not just this process's part.
-            for name in ("intervals", "cleared", "bids"):
-                setattr(self.summary, name, int(state.get(name, 0)))
-            log.info("feed: resuming after %s (state of energy %.3f MWh)", last, plant.soe_mwh)
+        state = self._restore()
         settled_before = self.summary.intervals  # --max-intervals counts this process's
-        seq = IntervalSequencer(self.resolution_min,
-                                max_fill_intervals=self.feed_cfg.max_fill_intervals,
-                                last_published=last)
-        fc: Forecaster | None = None  # made once the first interval's end is known
-        ready: deque[FeedInterval] = deque()
-        ended = False
+        self._seq = IntervalSequencer(self.resolution_min,
+                                      max_fill_intervals=self.feed_cfg.max_fill_intervals,
+                                      last_published=self._last)
+        self._fc: Forecaster | None = None  # made once the first interval's end is known
+        self._ready: deque[FeedInterval] = deque()
+        self._ended = False
         csv_path = self.out_dir / "intervals.csv"
         new_csv = not csv_path.exists() or state is None
         csv_file = csv_path.open("w" if new_csv else "a", newline="")
-        writer = csv.DictWriter(csv_file, fieldnames=COLUMNS)
+        self._writer = csv.DictWriter(csv_file, fieldnames=COLUMNS)
         if new_csv:
-            writer.writeheader()
+            self._writer.writeheader()
+        self._csv_file = csv_file
         reader = threading.Thread(target=self._read_source, name="feed-source", daemon=True)
         reader.start()
-        lockstep = self.clock_cfg.mode == "lockstep"
-        window_s = self.hours * 3600.0 / self.clock_cfg.speed
+        self._window_s = self.hours * 3600.0 / self.clock_cfg.speed
         started = time.perf_counter()
-
-        def take(block_s: float) -> None:
-            """Move what the source has read into ``ready`` (waiting up to ``block_s``)."""
-            nonlocal ended
-            deadline = time.monotonic() + block_s
-            while True:
-                try:
-                    item = self._incoming.get(timeout=max(0.0, deadline - time.monotonic()))
-                except queue.Empty:
-                    return
-                if item is _END:
-                    ended = True
-                    ready.extend(seq.pop())
-                    return
-                name, items, rejected = item
-                self.summary.files_read += 1
-                for kind, reason in rejected:
-                    self.summary.rows_rejected[kind] += 1
-                    if kind == "file":
-                        self.summary.files_rejected[name] = reason
-                    log.warning("feed: rejected %s: %s", kind, reason)
-                seq.push(items)
-                ready.extend(seq.pop())
-                if block_s == 0 or ready:
-                    return
-
-        def interval_id(end: datetime) -> int:
-            return round((end - first_end) / self.step)  # type: ignore[operator]
-
-        with self._session() as session:
-            pubs, declared = self._join(session)
-            next_t = 0
+        with open_market_session(self.zenoh) as session, MarketPublisher(
+                session, self.keys, self.agent_id, self.epoch, self.gate, self._now,
+                merit_order=False) as market:
+            self._market = market
+            self._next_t = 0
             if state is not None:
-                next_t = interval_id(last) + 1  # type: ignore[arg-type]
-                fc = self._forecaster(first_end)  # type: ignore[arg-type]
-                self._warm(fc, csv_path)
-
-            def status(s: str) -> None:
-                self._publish(pubs["status"], k.status, MarketStatus(
-                    market_id=k.market_id, epoch=self.epoch, status=s,
-                    # A feed has no known end: the intervals settled so far.
-                    next_interval_id=next_t, intervals=self.summary.intervals))
-
-            def telemetry(t_applied: int) -> Telemetry:
-                b = cfg.battery
-                return Telemetry(agent_id=agent, interval_id=t_applied, soe_mwh=plant.soe_mwh,
-                                 soe_min_mwh=b.soe_min_mwh, soe_max_mwh=b.energy_capacity_mwh,
-                                 max_discharge_mw=b.max_discharge_mw,
-                                 max_charge_mw=b.max_charge_mw, epoch=self.epoch)
-
-            status("waiting")
+                self._next_t = self._interval_id(self._last) + 1  # type: ignore[arg-type]
+                self._fc = self._forecaster(self._first_end)  # type: ignore[arg-type]
+                self._warm(self._fc, csv_path)
+            self._status("waiting")
             if self.clock_cfg.start_timeout_s > 0:
                 self.gate.wait_for_bidder(self.clock_cfg.start_timeout_s)
-            status("running")
-            t0 = self._now()
-            published = 0
+            self._status("running")
+            self._t0 = self._now()
+            self._published = 0
             while not self.stop.is_set():
                 if self.max_intervals is not None and \
                         self.summary.intervals - settled_before >= self.max_intervals:
                     break
-                if not ready:
-                    if ended:
-                        break
-                    take(0.5)
-                    continue
-                if first_end is None:
-                    first_end = ready[0].interval_end
-                if fc is None:
-                    fc = self._forecaster(first_end)
-                if not fc.history.ready:
-                    # The first interval: nothing to forecast from yet; observed only.
-                    it = ready.popleft()
-                    t = interval_id(it.interval_end)
-                    fc.observe(t, it.price_aud_per_mwh, it.demand_mw)
-                    self.summary.observed_only += 1
-                    self._recaps.add(None, self._clearing(pubs, it, t, None))
-                    last = it.interval_end
-                    next_t = t + 1
-                    continue
-                t = next_t
-                end = first_end + t * self.step  # this interval's end
-                p_fc, d_fc, how = fc.forecast(t, cfg.mpc.horizon)
-                prices, demand = tuple(p_fc.tolist()), tuple(d_fc.tolist())
-                floor, cap = self._limits(end)
-                st = MarketState(
-                    market_id=k.market_id, interval_id=t, interval_end=end.isoformat(),
-                    interval_hours=self.hours, step_of_day=self._step_of_day(end),
-                    steps_per_day=self.steps_per_day,
-                    price_forecast_aud_per_mwh=prices, demand_forecast_mw=demand,
-                    last_clearing_price_aud_per_mwh=fc.history.price[-1],
-                    price_cap_aud_per_mwh=cap, price_floor_aud_per_mwh=floor,
-                    epoch=self.epoch, forecast_source=how,
-                    gate_closure_unix_s=None if lockstep or self.live else
-                    self._wall() + max(0.0, t0 + (published + 1) * window_s - self._now()))
-                tel = telemetry(t - 1)
-                self._publish(pubs["telemetry"], k.telemetry(agent), tel)
-                self._publish(pubs["state"], k.state, st)
-                self.gate.open(st, tel, self.hours)
-                timed = self.gate.state_to_bid_s
-                n_timed = len(timed)
-                have = bool(ready) and ready[0].interval_end <= end
-                if self.live and not have:
-                    # At the live edge: bids are taken until the interval's report arrives.
-                    def arrived() -> bool:
-                        take(0.0)
-                        return bool(ready) and ready[0].interval_end >= end or ended
-                    bid = self.gate.collect(session, t, self._now() + self.feed_cfg.live_gate_s,
-                                            False, until=arrived)
-                elif lockstep or self.live:
-                    bid = self.gate.collect(session, t,
-                                            self._now() + self.clock_cfg.gate_timeout_s, True)
-                else:
-                    bid = self.gate.collect(session, t, t0 + (published + 1) * window_s, False)
-                published += 1
-                if not ready:
-                    take(0.0 if self.live else 5.0)
-                bid_ms = timed[-1] * 1e3 if len(timed) > n_timed and bid is not None else None
-                if not ready or ready[0].interval_end > end:
-                    # No report for this interval (a gap, or the feed ended): nothing settles.
-                    reason = "no price for this interval: missing from the feed"
-                    gap = Dispatch(
-                        market_id=k.market_id, epoch=self.epoch, agent_id=agent,
-                        interval_id=t, dispatched_power_mw=0.0, clearing_price_aud_per_mwh=0.0,
-                        revenue_aud=0.0, accepted=False, reason=reason)
-                    self._publish(pubs["dispatch"], k.dispatch(agent), gap)
-                    self._publish_recap(st, bid, gap, telemetry(t))
-                    self._error(session, "gap", f"interval {t} ({end}) {reason}", t)
-                    if ready:
-                        next_t = interval_id(ready[0].interval_end)
-                    elif ended:
-                        break
-                    continue
-                it = ready.popleft()
-                offer = None if bid is None or bid.abstain else bid
-                self.summary.bids += offer is not None
-                after = check_bid(cfg.battery, self.hours, offer, st, tel)
-                # A learner's shadow request, settled by the same rule on the same price,
-                # before the plant moves (never applied).
-                other = self._shadow(plant, it, bid)
-                res, rejected = self._settle(plant, it, offer)
-                revenue += res.revenue_aud
-                self.summary.cleared += res.dispatched_power_mw != 0.0
-                self.summary.intervals += 1
-                fc.observe(t, it.price_aud_per_mwh, it.demand_mw)
-                clearing = self._clearing(pubs, it, t, bid_ms)
-                reason = "no bid" if bid is None else "abstained" if bid.abstain else \
-                    rejected or res.reason
-                settled = Dispatch(
-                    market_id=k.market_id, epoch=self.epoch, agent_id=agent, interval_id=t,
-                    dispatched_power_mw=res.dispatched_power_mw,
-                    clearing_price_aud_per_mwh=res.settlement_price_aud_per_mwh,
-                    revenue_aud=res.revenue_aud, accepted=res.dispatched_power_mw != 0.0,
-                    reason="" if res.dispatched_power_mw != 0.0 else reason,
-                    shadow_dispatched_mw=other.dispatched_power_mw if other else None,
-                    shadow_revenue_aud=other.revenue_aud if other else None)
-                self._publish(pubs["dispatch"], k.dispatch(agent), settled)
-                self._publish_recap(st, bid, settled, telemetry(t), clearing)
-                writer.writerow({
-                    "interval_id": t, "interval_end": it.interval_end.isoformat(),
-                    "price_aud_per_mwh": it.price_aud_per_mwh, "demand_mw": it.demand_mw,
-                    "estimated": int(it.estimated), "forecast_source": how,
-                    "forecast_price_aud_per_mwh": prices[0],
-                    "bid_price_aud_per_mwh": offer.price_aud_per_mwh if offer else "",
-                    "bid_power_mw": offer.power_mw if offer else 0.0,
-                    "shadow_dispatched_power_mw": res.dispatched_power_mw,
-                    "shadow_settlement_price_aud_per_mwh": res.settlement_price_aud_per_mwh,
-                    "shadow_revenue_aud": res.revenue_aud, "soe_mwh": plant.soe_mwh,
-                    "shield_fired": int(bool(bid and bid.info and bid.info.shield_fired)),
-                    "reason": reason if res.dispatched_power_mw == 0.0 else "",
-                    "source": it.source})
-                csv_file.flush()
-                if after.any:
-                    log.warning("interval %d: the bid broke a limit after the shield", t)
-                last = it.interval_end
-                next_t = t + 1
-                self._save_state({"first_end": first_end.isoformat(), "last_end": last.isoformat(),
-                                  "soe_mwh": plant.soe_mwh, "shadow_revenue_aud": revenue,
-                                  "epoch": self.epoch, "intervals": self.summary.intervals,
-                                  "cleared": self.summary.cleared, "bids": self.summary.bids})
-                if not lockstep and not self.live:
-                    pause = t0 + published * window_s - self._now()
-                    if pause > 0:
-                        self.stop.wait(pause)
-            self._publish(pubs["telemetry"], k.telemetry(agent), telemetry(next_t - 1))
-            self._recaps.flush()
-            status("finished" if not self.stop.is_set() else "failed")
-            self.gate.drain_late(session, next_t)
-            self._leave(declared)
+                if not self._step(session):
+                    break
+            market.publish("telemetry", self._telemetry(self._next_t - 1))
+            market.recaps.flush()
+            self._status("finished" if not self.stop.is_set() else "failed")
+            self.gate.drain_late(session, self._next_t)
         self.stop.set()  # the source thread ends with us
         csv_file.close()
         wall = time.perf_counter() - started
-        st_ = seq.stats
+        st_ = self._seq.stats
         self.summary.gaps, self.summary.duplicates = st_.gaps, st_.duplicates
         self.summary.late, self.summary.filled = st_.late, st_.filled
-        self.summary.shadow_revenue_aud = revenue
-        self._write_summary(wall, revenue)
+        self.summary.shadow_revenue_aud = self._revenue
+        self._write_summary(wall, self._revenue)
         return self.summary
+
+    def _step(self, session) -> bool:
+        """One pass of the loop: wait for reports, observe the first interval, or publish,
+        collect and settle the next one. False: the feed has ended."""
+        ready = self._ready
+        if not ready:
+            if self._ended:
+                return False
+            self._take(0.5)
+            return True
+        if self._first_end is None:
+            self._first_end = ready[0].interval_end
+        if self._fc is None:
+            self._fc = self._forecaster(self._first_end)
+        if not self._fc.history.ready:
+            self._observe_first(ready.popleft())
+            return True
+        t = self._next_t
+        end = self._first_end + t * self.step  # this interval's end
+        st, tel = self._open_gate(t, end)
+        timed = self.gate.state_to_bid_s
+        n_timed = len(timed)
+        bid = self._collect(session, t, end)
+        self._published += 1
+        if not ready:
+            self._take(0.0 if self.live else 5.0)
+        bid_ms = timed[-1] * 1e3 if len(timed) > n_timed and bid is not None else None
+        if not ready or ready[0].interval_end > end:
+            # No report for this interval (a gap, or the feed ended): nothing settles.
+            self._gap(session, st, bid, t, end)
+            if ready:
+                self._next_t = self._interval_id(ready[0].interval_end)
+            elif self._ended:
+                return False
+            return True
+        self._settle_interval(st, tel, bid, ready.popleft(), t, bid_ms)
+        if not self._lockstep and not self.live:
+            pause = self._t0 + self._published * self._window_s - self._now()
+            if pause > 0:
+                self.stop.wait(pause)
+        return True
+
+    # ------------------------------------------------------------ phases
+    def _restore(self) -> dict | None:
+        """The state file (brought up to date with intervals.csv), and the plant, the
+        interval-id origin and the counts it holds; None: a fresh start."""
+        cfg = self.config
+        state = self._load_state()
+        if state is not None:
+            state = self._reconcile(state, self.out_dir / "intervals.csv")
+        self._plant = BatteryPlant.from_config(cfg.battery, self.hours)
+        self._first_end: datetime | None = None
+        self._last: datetime | None = None
+        self._revenue = 0.0
+        if state is not None:
+            self._first_end = datetime.fromisoformat(state["first_end"])
+            self._last = datetime.fromisoformat(state["last_end"])
+            self._plant.soe_mwh = float(state["soe_mwh"])
+            self._revenue = float(state["shadow_revenue_aud"])
+            self.summary.resumed_from = state["last_end"]
+            # The counts cover the whole intervals.csv, not just this process's part.
+            for name in ("intervals", "cleared", "bids"):
+                setattr(self.summary, name, int(state.get(name, 0)))
+            log.info("feed: resuming after %s (state of energy %.3f MWh)", self._last,
+                     self._plant.soe_mwh)
+        return state
+
+    def _take(self, block_s: float) -> None:
+        """Move what the source has read into the ready intervals (waiting up to
+        ``block_s``)."""
+        deadline = time.monotonic() + block_s
+        while True:
+            try:
+                item = self._incoming.get(timeout=max(0.0, deadline - time.monotonic()))
+            except queue.Empty:
+                return
+            if item is _END:
+                self._ended = True
+                self._ready.extend(self._seq.pop())
+                return
+            name, items, rejected = item
+            self.summary.files_read += 1
+            for kind, reason in rejected:
+                self.summary.rows_rejected[kind] += 1
+                if kind == "file":
+                    self.summary.files_rejected[name] = reason
+                log.warning("feed: rejected %s: %s", kind, reason)
+            self._seq.push(items)
+            self._ready.extend(self._seq.pop())
+            if block_s == 0 or self._ready:
+                return
+
+    def _interval_id(self, end: datetime) -> int:
+        return round((end - self._first_end) / self.step)  # type: ignore[operator]
+
+    def _status(self, status: str) -> None:
+        # A feed has no known end: the intervals settled so far.
+        self._market.status(status, self._next_t, self.summary.intervals)
+
+    def _telemetry(self, t_applied: int) -> Telemetry:
+        b = self.config.battery
+        return Telemetry(agent_id=self.agent_id, interval_id=t_applied,
+                         soe_mwh=self._plant.soe_mwh, soe_min_mwh=b.soe_min_mwh,
+                         soe_max_mwh=b.energy_capacity_mwh, max_discharge_mw=b.max_discharge_mw,
+                         max_charge_mw=b.max_charge_mw, epoch=self.epoch)
+
+    def _observe_first(self, it: FeedInterval) -> None:
+        """The first interval: nothing to forecast from yet; observed only."""
+        t = self._interval_id(it.interval_end)
+        self._fc.observe(t, it.price_aud_per_mwh, it.demand_mw)  # type: ignore[union-attr]
+        self.summary.observed_only += 1
+        self._market.recaps.add(None, self._clearing(it, t, None))
+        self._last = it.interval_end
+        self._next_t = t + 1
+
+    def _open_gate(self, t: int, end: datetime) -> tuple[MarketState, Telemetry]:
+        """Interval ``t``'s Telemetry and MarketState (the forecast made from the stream so
+        far) out, its gate open."""
+        k, fc = self.keys, self._fc
+        assert fc is not None
+        p_fc, d_fc, how = fc.forecast(t, self.config.mpc.horizon)
+        floor, cap = self._limits(end)
+        st = MarketState(
+            market_id=k.market_id, interval_id=t, interval_end=end.isoformat(),
+            interval_hours=self.hours, step_of_day=self._step_of_day(end),
+            steps_per_day=self.steps_per_day,
+            price_forecast_aud_per_mwh=tuple(p_fc.tolist()),
+            demand_forecast_mw=tuple(d_fc.tolist()),
+            last_clearing_price_aud_per_mwh=fc.history.price[-1],
+            price_cap_aud_per_mwh=cap, price_floor_aud_per_mwh=floor,
+            epoch=self.epoch, forecast_source=how,
+            gate_closure_unix_s=None if self._lockstep or self.live else
+            self._wall() + max(0.0, self._t0 + (self._published + 1) * self._window_s
+                               - self._now()))
+        tel = self._telemetry(t - 1)
+        self._market.publish("telemetry", tel)
+        self._market.publish("state", st)
+        self.gate.open(st, tel, self.hours)
+        return st, tel
+
+    def _collect(self, session, t: int, end: datetime) -> Bid | None:
+        """The bid that counts for interval ``t``. At the live edge bids are taken until the
+        interval's report arrives; a report already in hand (replay, or catching up) is
+        gated like lockstep, or by the real-time window."""
+        ready = self._ready
+        have = bool(ready) and ready[0].interval_end <= end
+        if self.live and not have:
+            def arrived() -> bool:
+                self._take(0.0)
+                return bool(ready) and ready[0].interval_end >= end or self._ended
+            return self.gate.collect(session, t, self._now() + self.feed_cfg.live_gate_s,
+                                     False, until=arrived)
+        if self._lockstep or self.live:
+            return self.gate.collect(session, t, self._now() + self.clock_cfg.gate_timeout_s,
+                                     True)
+        return self.gate.collect(session, t, self._t0 + (self._published + 1) * self._window_s,
+                                 False)
+
+    def _gap(self, session, st: MarketState, bid: Bid | None, t: int, end: datetime) -> None:
+        """No price for interval ``t``: a Dispatch saying so, settled at nothing."""
+        reason = "no price for this interval: missing from the feed"
+        gap = Dispatch(
+            market_id=self.keys.market_id, epoch=self.epoch, agent_id=self.agent_id,
+            interval_id=t, dispatched_power_mw=0.0, clearing_price_aud_per_mwh=0.0,
+            revenue_aud=0.0, accepted=False, reason=reason)
+        self._market.publish("dispatch", gap)
+        self._market.recap(st, bid, gap, self._telemetry(t))
+        self._error(session, "gap", f"interval {t} ({end}) {reason}", t)
+
+    def _settle_interval(self, st: MarketState, tel: Telemetry, bid: Bid | None,
+                         it: FeedInterval, t: int, bid_ms: float | None) -> None:
+        """Interval ``t`` settled in shadow at its published price: the plant follows, the
+        Dispatch and Clearing go out, the row is written and the state file saved."""
+        cfg, plant = self.config, self._plant
+        offer = None if bid is None or bid.abstain else bid
+        self.summary.bids += offer is not None
+        after = check_bid(cfg.battery, self.hours, offer, st, tel)
+        # A learner's shadow request, settled by the same rule on the same price,
+        # before the plant moves (never applied).
+        other = self._shadow(plant, it, bid)
+        res, rejected = self._settle(plant, it, offer)
+        self._revenue += res.revenue_aud
+        self.summary.cleared += res.dispatched_power_mw != 0.0
+        self.summary.intervals += 1
+        self._fc.observe(t, it.price_aud_per_mwh, it.demand_mw)  # type: ignore[union-attr]
+        clearing = self._clearing(it, t, bid_ms)
+        reason = "no bid" if bid is None else "abstained" if bid.abstain else \
+            rejected or res.reason
+        settled = Dispatch(
+            market_id=self.keys.market_id, epoch=self.epoch, agent_id=self.agent_id,
+            interval_id=t, dispatched_power_mw=res.dispatched_power_mw,
+            clearing_price_aud_per_mwh=res.settlement_price_aud_per_mwh,
+            revenue_aud=res.revenue_aud, accepted=res.dispatched_power_mw != 0.0,
+            reason="" if res.dispatched_power_mw != 0.0 else reason,
+            shadow_dispatched_mw=other.dispatched_power_mw if other else None,
+            shadow_revenue_aud=other.revenue_aud if other else None)
+        self._market.publish("dispatch", settled)
+        self._market.recap(st, bid, settled, self._telemetry(t), clearing)
+        self._writer.writerow({
+            "interval_id": t, "interval_end": it.interval_end.isoformat(),
+            "price_aud_per_mwh": it.price_aud_per_mwh, "demand_mw": it.demand_mw,
+            "estimated": int(it.estimated), "forecast_source": st.forecast_source,
+            "forecast_price_aud_per_mwh": st.price_forecast_aud_per_mwh[0],
+            "bid_price_aud_per_mwh": offer.price_aud_per_mwh if offer else "",
+            "bid_power_mw": offer.power_mw if offer else 0.0,
+            "shadow_dispatched_power_mw": res.dispatched_power_mw,
+            "shadow_settlement_price_aud_per_mwh": res.settlement_price_aud_per_mwh,
+            "shadow_revenue_aud": res.revenue_aud, "soe_mwh": plant.soe_mwh,
+            "shield_fired": int(bool(bid and bid.info and bid.info.shield_fired)),
+            "reason": reason if res.dispatched_power_mw == 0.0 else "",
+            "source": it.source})
+        self._csv_file.flush()
+        if after.any:
+            log.warning("interval %d: the bid broke a limit after the shield", t)
+        self._last = it.interval_end
+        self._next_t = t + 1
+        self._save_state({"first_end": self._first_end.isoformat(),  # type: ignore[union-attr]
+                          "last_end": self._last.isoformat(),
+                          "soe_mwh": plant.soe_mwh, "shadow_revenue_aud": self._revenue,
+                          "epoch": self.epoch, "intervals": self.summary.intervals,
+                          "cleared": self.summary.cleared, "bids": self.summary.bids})
 
     # ------------------------------------------------------------ helpers
     def _forecaster(self, first_end: datetime) -> Forecaster:
@@ -493,14 +553,14 @@ class FeedService(EmulatorService):
         start = end - self.step
         return (start.hour * 60 + start.minute) // self.resolution_min
 
-    def _clearing(self, pubs, it: FeedInterval, t: int, bid_ms: float | None) -> Clearing:
+    def _clearing(self, it: FeedInterval, t: int, bid_ms: float | None) -> Clearing:
         k = self.keys
         clearing = Clearing(
             market_id=k.market_id, epoch=self.epoch, interval_id=t,
             interval_end=it.interval_end.isoformat(),
             clearing_price_aud_per_mwh=it.price_aud_per_mwh, demand_mw=it.demand_mw,
             dispatched_total_mw=it.demand_mw, unserved_mw=0.0, state_to_bid_ms=bid_ms)
-        self._publish(pubs["clearing"], k.clearing, clearing)
+        self._market.publish("clearing", clearing)
         return clearing
 
     def _settle(self, plant: BatteryPlant, it: FeedInterval, offer: Bid | None):

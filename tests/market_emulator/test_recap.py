@@ -14,7 +14,7 @@ from gateway.messages import (
     decode,
     encode,
 )
-from market_emulator.service import RecapBatcher
+from market_emulator.recap import RecapBatcher
 
 
 class Wire:
