@@ -255,187 +255,209 @@ class TrainerService:
         return by_agent
 
     def run(self) -> TrainerStats:
+        """Learn until stopped: each inbox item is a transition to learn
+        (:meth:`_learn`), or a bidder's query to answer (:meth:`_answer_action`,
+        :meth:`_answer_weights`); idle, the checkpoints fall due."""
         k = self.keys
-        policies = self._policies()
+        self._by_agent = policies = self._policies()
         self._by_key = {k.policy(a): pol for a, pol in policies.items()}
         self._by_action_key = {k.action(a): a for a in policies}
+        unique = list({id(p): p for p in policies.values()}.values())
         with open_session(self.zenoh) as session:
-            def publisher(key: str, qos: str):
-                return session.declare_publisher(key, **QOS[qos].publisher_kwargs())
-
-            pubs = {a: _Publishers(weights=publisher(k.policy(a), "weights"),
-                                   ack=publisher(k.transition_ack(a), "market"),
-                                   metrics=publisher(k.metrics(a), "metrics"),
-                                   action=publisher(k.action(a), "action"),
-                                   published=publisher(k.policy_published(a), "view"))
-                    for a in self.agents}
-            subs = [session.declare_subscriber(k.transition(a),
-                                               direct(lambda s, a=a: self._offer(a, s)))
-                    for a in self.agents]
-            queryables = [session.declare_queryable(k.policy(a), self._on_query)
-                          for a in self.agents]
-            queryables += [session.declare_queryable(k.action(a), self._on_action_query)
-                           for a in self.agents]
-
-            def publish(pol: _Policy) -> None:
-                pol.published = pol.learner.version
-                for a in pol.agents:
-                    payload = encode(encode_weights(pol.learner, a, pol.epoch,
-                                                    len(pol.agents)))
-                    with self._lock:
-                        self._latest[k.policy(a)] = payload
-                    pubs[a].weights.put(payload)
-                    pubs[a].published.put(encode(PolicyPublished(
-                        agent_id=a, version=pol.learner.version, epoch=pol.epoch)))
-
-            def ack(pol: _Policy, msgs: list[Transition]) -> None:
-                # One message per agent and epoch (and ACK_MOST intervals), not one per
-                # transition: a checkpoint acknowledges a second's worth at once.
-                groups: dict[tuple[str, str], list[int]] = {}
-                for m in msgs:
-                    groups.setdefault((m.agent_id, m.epoch), []).append(m.interval_id)
-                for (agent_id, epoch), ids in groups.items():
-                    for i in range(0, len(ids), ACK_MOST):
-                        pubs[agent_id].ack.put(encode(TransitionAck(
-                            agent_id=agent_id, epoch=epoch,
-                            interval_ids=tuple(ids[i:i + ACK_MOST]),
-                            policy_version=pol.learner.version)))
-
-            def checkpoint(pol: _Policy) -> None:
-                if pol.checkpoint is not None:
-                    try:
-                        save_checkpoint(pol.checkpoint, pol.learner, pol.learned)
-                    except (OSError, SafetensorError) as exc:
-                        # A full disk: keep learning; acknowledge nothing not yet durable
-                        # (the bidder keeps resending it), and try again later.
-                        self.stats.checkpoint_errors += 1
-                        log.error("checkpoint %s failed (%s): transitions stay "
-                                  "unacknowledged", pol.checkpoint, exc)
-                        pol.last_checkpoint = time.monotonic()
-                        return
-                ack(pol, pol.unacked)
-                pol.unacked.clear()
-                pol.last_checkpoint = time.monotonic()
-
-            def publish_due(pol: _Policy) -> None:
-                if pol.learner.version % self.publish_every == 0:
-                    t = time.perf_counter()
-                    publish(pol)
-                    self.stats.publish_s.append(time.perf_counter() - t)
-
-            unique = list({id(p): p for p in policies.values()}.values())
+            declared = self._declare(session)
             for pol in unique:
                 pol.last_checkpoint = time.monotonic()
-                publish(pol)  # version 0 (or the resumed one): a bidder can act at once
-            tokens = [session.liveliness().declare_token(k.alive("trainer", a))
-                      for a in self.agents]
-            started = time.perf_counter()
+                self._publish(pol)  # version 0 (or the resumed one): a bidder can act at once
+            declared += [session.liveliness().declare_token(k.alive("trainer", a))
+                         for a in self.agents]
+            self._started = time.perf_counter()
             while not self.stop.is_set():
                 item = self._next(0.1)
                 if item is None:
                     for pol in unique:
-                        if pol.unacked and time.monotonic() - pol.last_checkpoint >= self.checkpoint_s:
-                            checkpoint(pol)
+                        if pol.unacked and \
+                                time.monotonic() - pol.last_checkpoint >= self.checkpoint_s:
+                            self._checkpoint(pol)
                     continue
                 agent, payload = item
                 if agent is _ASKED:  # a bidder's question: the action for its state
-                    asker, q, answer, done = payload
-                    pol = policies[asker]
-                    try:
-                        mean = action_for(pol.learner, q.observation)
-                    except TransitionError as exc:
-                        self.stats.rejected["action_query_shape"] += 1
-                        log.warning("action query rejected: %s", exc)
-                        mean = None
-                    if mean is not None:
-                        answer.append(encode(PolicyAction(
-                            agent_id=asker, epoch=q.epoch, interval_id=q.interval_id,
-                            version=pol.learner.version, observation=q.observation,
-                            actor_mean=mean)))
-                        self.stats.actions_answered += 1
-                    done.set()
-                    continue
-                if agent is _WANTED:  # a query for weights learned since the last publication
-                    key, done = payload
-                    pol = self._by_key[key]
-                    if pol.published != pol.learner.version:
-                        publish(pol)
-                    done.set()
-                    continue
-                try:
-                    msg = decode(payload, Transition)
-                except MessageError as exc:
-                    self.stats.rejected["decode"] += 1
-                    log.warning("transition rejected: %s", exc)
-                    continue
-                if msg.agent_id != agent:
-                    self.stats.rejected["wrong_agent"] += 1
-                    continue
-                pol = policies[agent]
-                try:
-                    check_transition(pol.learner, msg)
-                except TransitionError as exc:
-                    self.stats.rejected["shape"] += 1
-                    log.warning("transition rejected: %s", exc)
-                    continue
-                # One policy can learn from several agents: their transitions are told
-                # apart by agent as well as by epoch and interval.
-                key = (msg.epoch if len(pol.agents) == 1 else f"{agent}/{msg.epoch}",
-                       msg.interval_id)
-                if key in pol.learned:
-                    self.stats.duplicates += 1
-                    if all((m.agent_id, m.epoch, m.interval_id) !=
-                           (agent, msg.epoch, msg.interval_id) for m in pol.unacked):
-                        ack(pol, [msg])  # already durable: the ack was lost
-                    continue
-
-                deferred: list[_Policy] = []
-
-                def ready(pol: _Policy = pol, msg: Transition = msg) -> None:
-                    # The policy is final. A strict bidder waits on it: the action for its
-                    # next state goes out at once (a few numbers); the weights, which it
-                    # needs only without that action, once the update is done (the
-                    # residual learner has no action: its weights at once).
-                    pol.epoch = msg.epoch
-                    t = time.perf_counter()
-                    mean = next_action(pol.learner, msg)
-                    if mean is None:
-                        publish_due(pol)
-                        return
-                    pubs[msg.agent_id].action.put(encode(PolicyAction(
-                        agent_id=msg.agent_id, epoch=msg.epoch,
-                        interval_id=msg.interval_id + 1, version=pol.learner.version,
-                        observation=msg.next_observation, actor_mean=mean)))
-                    self.stats.publish_s.append(time.perf_counter() - t)
-                    deferred.append(pol)
-
-                published = len(self.stats.publish_s)
-                t0 = time.perf_counter()
-                u = learn(pol.learner, msg, policy_ready=ready)
-                self.stats.update_s.append(time.perf_counter() - t0 - sum(
-                    self.stats.publish_s[published:]))  # (the learning alone)
-                for later in deferred:
-                    publish_due(later)
-                pol.learned.add(key)
-                self.stats.learned += 1
-                elapsed = time.perf_counter() - started
-                pubs[agent].metrics.put(encode(TrainingMetrics(
-                    agent_id=agent, version=pol.learner.version, k=msg.k, reward=msg.reward,
-                    interval_id=msg.interval_id,
-                    updates_per_s=self.stats.learned / elapsed if elapsed > 0 else 0.0, **u)))
-                pol.unacked.append(msg)
-                if (pol.checkpoint is None or pol.learner.version % self.checkpoint_every == 0
-                        or time.monotonic() - pol.last_checkpoint >= self.checkpoint_s):
-                    checkpoint(pol)
+                    self._answer_action(*payload)  # type: ignore[misc]
+                elif agent is _WANTED:  # a query for weights learned since the last publication
+                    self._answer_weights(*payload)  # type: ignore[misc]
+                else:
+                    self._learn(agent, payload)  # type: ignore[arg-type]
             for pol in unique:
                 if pol.published != pol.learner.version:
-                    publish(pol)  # the final weights, for the view and a late reader
-                checkpoint(pol)
-            for t in tokens:
-                t.undeclare()
-            for q in queryables:
-                q.undeclare()
-            for sub in subs:
-                sub.undeclare()
+                    self._publish(pol)  # the final weights, for the view and a late reader
+                self._checkpoint(pol)
+            # (the tokens first, then the queryables, then the subscriptions)
+            for d in reversed(declared):
+                d.undeclare()
         self.stats.rejected.update(self._shed)
         return self.stats
+
+    # ------------------------------------------------------------ ports
+    def _declare(self, session) -> list:
+        """Each agent's publishers (:class:`_Publishers`), transition subscription and
+        queryables (returned to undeclare, subscriptions first in the list)."""
+        k = self.keys
+
+        def publisher(key: str, qos: str):
+            return session.declare_publisher(key, **QOS[qos].publisher_kwargs())
+
+        self._pubs = {a: _Publishers(weights=publisher(k.policy(a), "weights"),
+                                     ack=publisher(k.transition_ack(a), "market"),
+                                     metrics=publisher(k.metrics(a), "metrics"),
+                                     action=publisher(k.action(a), "action"),
+                                     published=publisher(k.policy_published(a), "view"))
+                      for a in self.agents}
+        subs = [session.declare_subscriber(k.transition(a),
+                                           direct(lambda s, a=a: self._offer(a, s)))
+                for a in self.agents]
+        queryables = [session.declare_queryable(k.policy(a), self._on_query)
+                      for a in self.agents]
+        queryables += [session.declare_queryable(k.action(a), self._on_action_query)
+                       for a in self.agents]
+        return [*subs, *queryables]
+
+    def _publish(self, pol: _Policy) -> None:
+        """The policy's weights to each of its agents (kept for the queryable), and the
+        notice of the version for watchers."""
+        k = self.keys
+        pol.published = pol.learner.version
+        for a in pol.agents:
+            payload = encode(encode_weights(pol.learner, a, pol.epoch, len(pol.agents)))
+            with self._lock:
+                self._latest[k.policy(a)] = payload
+            self._pubs[a].weights.put(payload)
+            self._pubs[a].published.put(encode(PolicyPublished(
+                agent_id=a, version=pol.learner.version, epoch=pol.epoch)))
+
+    def _publish_due(self, pol: _Policy) -> None:
+        if pol.learner.version % self.publish_every == 0:
+            t = time.perf_counter()
+            self._publish(pol)
+            self.stats.publish_s.append(time.perf_counter() - t)
+
+    def _ack(self, pol: _Policy, msgs: list[Transition]) -> None:
+        # One message per agent and epoch (and ACK_MOST intervals), not one per
+        # transition: a checkpoint acknowledges a second's worth at once.
+        groups: dict[tuple[str, str], list[int]] = {}
+        for m in msgs:
+            groups.setdefault((m.agent_id, m.epoch), []).append(m.interval_id)
+        for (agent_id, epoch), ids in groups.items():
+            for i in range(0, len(ids), ACK_MOST):
+                self._pubs[agent_id].ack.put(encode(TransitionAck(
+                    agent_id=agent_id, epoch=epoch, interval_ids=tuple(ids[i:i + ACK_MOST]),
+                    policy_version=pol.learner.version)))
+
+    def _checkpoint(self, pol: _Policy) -> None:
+        """Save the policy (when it has a file), then acknowledge what it now holds."""
+        if pol.checkpoint is not None:
+            try:
+                save_checkpoint(pol.checkpoint, pol.learner, pol.learned)
+            except (OSError, SafetensorError) as exc:
+                # A full disk: keep learning; acknowledge nothing not yet durable (the
+                # bidder keeps resending it), and try again later.
+                self.stats.checkpoint_errors += 1
+                log.error("checkpoint %s failed (%s): transitions stay unacknowledged",
+                          pol.checkpoint, exc)
+                pol.last_checkpoint = time.monotonic()
+                return
+        self._ack(pol, pol.unacked)
+        pol.unacked.clear()
+        pol.last_checkpoint = time.monotonic()
+
+    # ------------------------------------------------------------ inbox items
+    def _answer_action(self, asker: str, q: ActionQuery, answer: list[bytes],
+                       done: threading.Event) -> None:
+        """An ActionQuery: the actor's mean for the observation asked, with the weights of
+        now (a malformed observation is counted and not answered)."""
+        pol = self._by_agent[asker]
+        try:
+            mean = action_for(pol.learner, q.observation)
+        except TransitionError as exc:
+            self.stats.rejected["action_query_shape"] += 1
+            log.warning("action query rejected: %s", exc)
+            mean = None
+        if mean is not None:
+            answer.append(encode(PolicyAction(
+                agent_id=asker, epoch=q.epoch, interval_id=q.interval_id,
+                version=pol.learner.version, observation=q.observation, actor_mean=mean)))
+            self.stats.actions_answered += 1
+        done.set()
+
+    def _answer_weights(self, key: str, done: threading.Event) -> None:
+        pol = self._by_key[key]
+        if pol.published != pol.learner.version:
+            self._publish(pol)
+        done.set()
+
+    def _learn(self, agent: str, payload: bytes) -> None:
+        """One transition: decoded and checked (a bad one counted and dropped), learned
+        once (a duplicate re-acknowledged when the ack was lost), its metrics out, a
+        checkpoint when one is due."""
+        try:
+            msg = decode(payload, Transition)
+        except MessageError as exc:
+            self.stats.rejected["decode"] += 1
+            log.warning("transition rejected: %s", exc)
+            return
+        if msg.agent_id != agent:
+            self.stats.rejected["wrong_agent"] += 1
+            return
+        pol = self._by_agent[agent]
+        try:
+            check_transition(pol.learner, msg)
+        except TransitionError as exc:
+            self.stats.rejected["shape"] += 1
+            log.warning("transition rejected: %s", exc)
+            return
+        # One policy can learn from several agents: their transitions are told apart by
+        # agent as well as by epoch and interval.
+        key = (msg.epoch if len(pol.agents) == 1 else f"{agent}/{msg.epoch}", msg.interval_id)
+        if key in pol.learned:
+            self.stats.duplicates += 1
+            if all((m.agent_id, m.epoch, m.interval_id) != (agent, msg.epoch, msg.interval_id)
+                   for m in pol.unacked):
+                self._ack(pol, [msg])  # already durable: the ack was lost
+            return
+
+        deferred: list[_Policy] = []
+
+        def ready() -> None:
+            # The policy is final. A strict bidder waits on it: the action for its next
+            # state goes out at once (a few numbers); the weights, which it needs only
+            # without that action, once the update is done (the residual learner has no
+            # action: its weights at once).
+            pol.epoch = msg.epoch
+            t = time.perf_counter()
+            mean = next_action(pol.learner, msg)
+            if mean is None:
+                self._publish_due(pol)
+                return
+            self._pubs[msg.agent_id].action.put(encode(PolicyAction(
+                agent_id=msg.agent_id, epoch=msg.epoch, interval_id=msg.interval_id + 1,
+                version=pol.learner.version, observation=msg.next_observation,
+                actor_mean=mean)))
+            self.stats.publish_s.append(time.perf_counter() - t)
+            deferred.append(pol)
+
+        published = len(self.stats.publish_s)
+        t0 = time.perf_counter()
+        u = learn(pol.learner, msg, policy_ready=ready)
+        self.stats.update_s.append(time.perf_counter() - t0 - sum(
+            self.stats.publish_s[published:]))  # (the learning alone)
+        for later in deferred:
+            self._publish_due(later)
+        pol.learned.add(key)
+        self.stats.learned += 1
+        elapsed = time.perf_counter() - self._started
+        self._pubs[agent].metrics.put(encode(TrainingMetrics(
+            agent_id=agent, version=pol.learner.version, k=msg.k, reward=msg.reward,
+            interval_id=msg.interval_id,
+            updates_per_s=self.stats.learned / elapsed if elapsed > 0 else 0.0, **u)))
+        pol.unacked.append(msg)
+        if (pol.checkpoint is None or pol.learner.version % self.checkpoint_every == 0
+                or time.monotonic() - pol.last_checkpoint >= self.checkpoint_s):
+            self._checkpoint(pol)
