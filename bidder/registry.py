@@ -22,7 +22,7 @@ if TYPE_CHECKING:  # (the controllers are imported when one is built: the comman
     from bidder.controller import Controller
 
 __all__ = ["ACTION_CONTROLLERS", "CONTROLLERS", "ControllerSpec", "Factory",
-           "LEARNED_CONTROLLERS", "PAPER_CONTROLLERS", "SPECS", "Stack", "describe",
+           "LEARNED_CONTROLLERS", "PAPER_CONTROLLERS", "SPECS", "Stack", "controllers_help", "describe",
            "make_controller", "register", "with_supervisors"]
 
 Stack = tuple[np.ndarray, np.ndarray]
@@ -209,6 +209,13 @@ ACTION_CONTROLLERS = tuple(n for n, s in SPECS.items() if s.policy == "supervise
 bidder acts on it and needs the weights only without it."""
 PAPER_CONTROLLERS = tuple(n for n, s in SPECS.items() if s.paper)
 """What ``pricemaker run`` runs by default: the paper's experiment."""
+
+
+def controllers_help() -> str:
+    """Every controller with its one line (the epilog of ``simulate --help`` and ``run
+    --help``)."""
+    width = max(map(len, SPECS))
+    return "controllers:\n" + "\n".join(f"  {n:<{width}}  {s.doc}" for n, s in SPECS.items())
 
 
 def describe(name: str) -> dict[str, str]:

@@ -8,7 +8,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from bidder.registry import CONTROLLERS, PAPER_CONTROLLERS
+from bidder.registry import CONTROLLERS, PAPER_CONTROLLERS, controllers_help
 from pricemaker.cli.common import (
     add_clock_args,
     add_rerun_args,
@@ -18,7 +18,9 @@ from pricemaker.cli.common import (
 
 
 def register(sub) -> None:
-    run = sub.add_parser("run", help="the loop as separate processes: emulator and bidder")
+    run = sub.add_parser("run", help="the loop as separate processes: emulator and bidder",
+                         epilog=controllers_help(),
+                         formatter_class=argparse.RawDescriptionHelpFormatter)
     run.add_argument("--config", required=True, type=Path)
     run.add_argument("--controllers", nargs="+", default=list(PAPER_CONTROLLERS),
                      choices=CONTROLLERS, help="default: the paper's, mpc and supervised_ac")

@@ -5,12 +5,14 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from bidder.registry import CONTROLLERS
+from bidder.registry import CONTROLLERS, controllers_help
 from pricemaker.cli.common import non_negative_int
 
 
 def register(sub) -> None:
-    sim = sub.add_parser("simulate", help="run a scenario in one process")
+    sim = sub.add_parser("simulate", help="run a scenario in one process",
+                         epilog=controllers_help(),
+                         formatter_class=argparse.RawDescriptionHelpFormatter)
     sim.add_argument("--config", required=True, type=Path)
     sim.add_argument("--controller", required=True, choices=CONTROLLERS)
     sim.add_argument("--out", required=True, type=Path, help="output directory")

@@ -49,3 +49,13 @@ def test_the_usage_text_names_every_subcommand():
     usage = cli.__doc__.split("\n\n")[1]
     listed = {line.split()[1] for line in usage.splitlines() if line.strip()}
     assert listed == set(sub.choices), (set(sub.choices) - listed, listed - set(sub.choices))
+
+
+def test_simulate_help_lists_every_controller_with_its_line():
+    from bidder.registry import SPECS
+
+    out = subprocess.run([sys.executable, "-m", "pricemaker.cli", "simulate", "--help"],
+                         cwd=ROOT, capture_output=True, text=True, check=True, timeout=60).stdout
+    lines = out.split("controllers:\n", 1)[1].splitlines()
+    assert [line.split()[0] for line in lines if line.strip()] == list(SPECS)
+    assert all(spec.doc in out for spec in SPECS.values())
