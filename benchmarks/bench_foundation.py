@@ -130,12 +130,47 @@ def bench_mpc_both(paper, q: bool) -> None:
                   "   (target median <= 5 ms, p99 <= 10 ms)" if name == "piqp" else "")
 
 
+def bench_curve(q: bool) -> None:
+    """The offer curve at the value of stored energy (``mpc.bids: curve``): the time to
+    build it from the plan each interval (V1 at every candidate, the envelope, the bands),
+    over the history market's closed loop, at H = 48."""
+    from bidder.dp_mpc import DPMPCController
+
+    print("5. offer curve from the plan's value of stored energy, H=48, history market "
+          "(seasonal_day), closed loop")
+    base = load_config(REPO / "configs" / "history.yaml")
+    for form in ("value", "supply"):
+        cfg = msgspec.structs.replace(
+            base, data=msgspec.structs.replace(base.data, end=datetime(2018, 6, 9 if q else 16)),
+            mpc=msgspec.structs.replace(base.mpc, forecast="seasonal_day", bids="curve",
+                                        curve=form))
+        scenario = build_scenario(cfg)
+        ctrl = controller_for("mpc_dp_known", scenario)
+        times: list[float] = []
+        build = ctrl.curve_bid
+
+        def timed(*args, build=build, times=times):
+            t0 = time.perf_counter()
+            out = build(*args)
+            times.append(time.perf_counter() - t0)
+            return out
+
+        ctrl.curve_bid = timed  # type: ignore[method-assign]
+        assert isinstance(ctrl, DPMPCController)
+        run_simulation(scenario, ctrl)
+        ms = np.array(times) * 1e3
+        print(f"   curve {form:6s}: per interval median {np.median(ms):5.2f} ms, p99 "
+              f"{np.percentile(ms, 99):5.2f} ms ({ms.size} intervals; the plan itself not "
+              "counted)   (target <= 5 ms)")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--quick", action="store_true", help="fewer samples")
     ap.add_argument("--mpc-only", action="store_true", help="only section 2")
     ap.add_argument("--exact-only", action="store_true", help="only section 4")
     ap.add_argument("--learner-only", action="store_true", help="only the paper learner's update")
+    ap.add_argument("--curve-only", action="store_true", help="only section 5")
     args = ap.parse_args()
     q = args.quick
     paper = load_config(REPO / "configs" / "paper.yaml")
@@ -147,6 +182,9 @@ def main() -> None:
         return
     if args.learner_only:
         bench_supervised_ac(paper, q)
+        return
+    if args.curve_only:
+        bench_curve(q)
         return
     bench_clearing(paper, 2000 if q else 20000, 10 if q else 50)
     bench_mpc_both(paper, q)
@@ -172,6 +210,7 @@ def main() -> None:
     print(f"   with data load, scenario, CSV, JSON and figures : {full:6.2f} s   (target <= 10 s)")
     bench_exact_mpc(paper, q)
     bench_supervised_ac(paper, q)
+    bench_curve(q)
 
 
 def bench_exact_mpc(paper, q: bool) -> None:

@@ -34,11 +34,14 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Literal
 
+import msgspec
 import numpy as np
 
 from bidder.controller import ControllerOutput, LearnedCurve, ModelLearner
+from bidder.curve import LEVELS_AUD_PER_MWH, curve_bands, supply_curve, value_curve
 from bidder.planner import DPPlan, DPPlanner
 from bidder.response import LearnedImpact, LearnedStack, ResponseModel
+from foundation.bands import trading_day
 from foundation.battery import dispatch_for
 from foundation.config import BatteryConfig
 from gateway.messages import Bid, MarketState, Telemetry
@@ -70,6 +73,11 @@ class DPMPCController(ModelLearner):
     terminal: Callable[[np.ndarray], np.ndarray] | None = None
     """Value (AUD) of the energy left at the horizon's end, on the planner's grid (None:
     worth nothing)."""
+    bids: Literal["pair", "curve"] = "pair"
+    """:attr:`foundation.config.MPCConfig.bids`: the plan's first step, or its value of
+    stored energy as an offer curve (the pair stays the shield's fallback)."""
+    curve: Literal["value", "supply"] = "value"
+    """:attr:`foundation.config.MPCConfig.curve`."""
     record: bool = False
     failures: int = 0
     """Kept for the summary (the planner cannot fail: idling is always a plan)."""
@@ -165,6 +173,28 @@ class DPMPCController(ModelLearner):
         return bid, plan
 
     def decide(self, state: MarketState, telemetry: Telemetry) -> ControllerOutput:
-        bid, _ = self.supervise(state, telemetry)
-        return ControllerOutput(proposed=bid, supervisor=bid)
+        bid, plan = self.supervise(state, telemetry)
+        if self.bids == "pair" or bid is None:
+            return ControllerOutput(proposed=bid, supervisor=bid)
+        return ControllerOutput(proposed=self.curve_bid(bid, plan, state, telemetry),
+                                supervisor=bid)
+
+    def curve_bid(self, pair: Bid, plan: DPPlan, state: MarketState,
+                  telemetry: Telemetry) -> Bid:
+        """The plan's value of stored energy as an offer curve (:mod:`bidder.curve`); the
+        pair's price and MW stay as the intended point."""
+        if self.curve == "supply":
+            f0 = float(state.price_forecast_aud_per_mwh[0])
+            levels = np.unique(np.append(LEVELS_AUD_PER_MWH, f0))
+            q, p = self.planner.scenario_points(
+                plan, telemetry.soe_mwh, self.response, float(state.demand_forecast_mw[0]),
+                state.price_cap_aud_per_mwh, state.price_floor_aud_per_mwh, f0, levels)
+            curve = supply_curve(q, p, int(np.searchsorted(levels, f0)))
+        else:
+            q, v = self.planner.values_after(plan, telemetry.soe_mwh)
+            curve = value_curve(q, v, self.interval_hours)
+        bands = curve_bands(curve, trading_day(state.interval_end),
+                            floor_aud_per_mwh=state.price_floor_aud_per_mwh,
+                            cap_aud_per_mwh=state.price_cap_aud_per_mwh)
+        return msgspec.structs.replace(pair, bands=bands)
 

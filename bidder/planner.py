@@ -83,6 +83,40 @@ class DPPlanner:
         return np.asarray(soe_after(self.battery, soe_mwh, np.asarray(power_mw, float),
                                     self.energy_hours))
 
+    def values_after(self, plan: DPPlan, soe_mwh: float,
+                     power_mw: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Candidate dispatches of this interval (the fine powers, every ``first_step_mw``,
+        by default) and the plan's V1 of the state each leads to (-inf where it leaves the
+        battery's limits): what an offer curve is built from (:mod:`bidder.curve`)."""
+        b = self.battery
+        cand = self._fine if power_mw is None else np.asarray(power_mw, float)
+        after = self.soe_after(soe_mwh, cand)
+        ok = (after >= b.soe_min_mwh - _SOE_TOL) & (after <= b.energy_capacity_mwh + _SOE_TOL)
+        v = np.interp(np.clip(after, self.grid[0], self.grid[-1]), self.grid,
+                      plan.value_next_aud)
+        return cand, np.where(ok, v, -np.inf)
+
+    def scenario_points(self, plan: DPPlan, soe_mwh: float, response: ResponseModel,
+                        demand_mw: float, cap: float, floor: float, forecast_price: float,
+                        levels_aud_per_mwh: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """For each price level the market may turn out at (the anchor of an anchored
+        response), the dispatch that earns the most against the response at that level
+        with the plan's V1 after it, and the price it clears at: ``(MW, $/MWh)`` per
+        level. The candidates are the fine powers and the breakpoints of the response at
+        the forecast, so the forecast's own level gives the plan's first step."""
+        cand = self.first_candidates(response, demand_mw, forecast_price)
+        q, v = self.values_after(plan, soe_mwh, cand)
+        levels = np.asarray(levels_aud_per_mwh, float)[:, None]
+        d = np.full_like(levels, demand_mw)
+        price = response.prices(d - q[None, :], d, np.full_like(levels, cap),
+                                np.full_like(levels, floor), levels)
+        total = price * q[None, :] * self.interval_hours + v[None, :]
+        unserved = (d - q[None, :] > response.served_limit_mw() + 1e-9) & (q[None, :] < 0)
+        total = np.where(unserved, -np.inf, total)
+        best = np.argmax(total, axis=1)
+        rows = np.arange(levels.shape[0])
+        return q[best], price[rows, best]
+
     def rewards(self, response: ResponseModel, demand_mw: np.ndarray, cap: np.ndarray,
                 floor: np.ndarray, powers: np.ndarray,
                 forecast_price: np.ndarray | None = None) -> np.ndarray:

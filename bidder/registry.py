@@ -139,7 +139,8 @@ def _dp(name: str, known: bool) -> Factory:
                                agent_id=cfg.services.agent_id, name=name, record=record,
                                cells=m.grid_cells, first_step_mw=m.first_step_mw,
                                offer_pricing=m.offer_pricing,
-                               margin_aud_per_mwh=m.offer_margin_aud_per_mwh)
+                               margin_aud_per_mwh=m.offer_margin_aud_per_mwh, bids=m.bids,
+                               curve=m.curve)
     return build
 
 

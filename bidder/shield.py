@@ -2,8 +2,10 @@
 
 Feasibility is :func:`foundation.feasibility.check_bid` (the market audits the cleared bid
 with the same function). :meth:`Shield.apply` keeps a feasible proposal unchanged,
-replaces an infeasible one by the supervisor's bid, and an infeasible supervisor bid by
-no bid. It reports what was wrong *before* the shield, by kind and magnitude (the
+cuts an offer curve that would move too much energy (its maximum availabilities capped at
+what the state of energy allows: then feasible at every price, its shape kept below the
+cut), replaces any other infeasible proposal by the supervisor's bid, and an infeasible
+supervisor bid by no bid. It reports what was wrong *before* the shield, by kind and magnitude (the
 learner's penalty uses them).
 """
 
@@ -13,6 +15,9 @@ from collections import Counter
 from dataclasses import dataclass
 from typing import Literal
 
+import msgspec
+
+from foundation.battery import power_range
 from foundation.config import BatteryConfig
 from foundation.feasibility import SAFE, VIOLATION_KINDS, Violations, check_bid
 from gateway.messages import Bid, MarketState, Telemetry
@@ -25,7 +30,8 @@ class ShieldDecision:
     """The bid that goes out, and why."""
 
     bid: Bid | None
-    source: Literal["proposed", "supervisor", "none"]
+    source: Literal["proposed", "cut", "supervisor", "none"]
+    """``cut``: the proposal, an offer curve, cut to what the battery can do."""
     proposed: Violations
     """Violations of the proposed bid (before the shield)."""
     supervisor: Violations
@@ -46,6 +52,23 @@ class Shield:
         self.counts: Counter[str] = Counter()
         """Violations before the shield, by kind, over every :meth:`apply`."""
 
+    def cut(self, bid: Bid | None, telemetry: Telemetry) -> Bid | None:
+        """An offer curve with its maximum availabilities capped at the most the battery
+        can discharge and charge now (None: not a curve)."""
+        if bid is None or bid.bands is None or bid.bands.kind != "curve":
+            return None
+        t = telemetry
+        sell, buy = power_range(self.battery, t.soe_mwh, self.energy_hours,
+                                soe_min_mwh=t.soe_min_mwh, soe_max_mwh=t.soe_max_mwh,
+                                max_discharge_mw=t.max_discharge_mw, max_charge_mw=t.max_charge_mw)
+        b = bid.bands
+        # (a hair inside: the cut bid must pass the same check that caught it)
+        bands = msgspec.structs.replace(
+            b, max_generation_mw=min(b.max_generation_mw, sell * (1 - 1e-12)),
+            max_load_mw=min(b.max_load_mw, buy * (1 - 1e-12)))
+        return msgspec.structs.replace(bid, bands=bands,
+                                       power_mw=min(max(bid.power_mw, -buy), sell))
+
     def check(self, bid: Bid | None, state: MarketState, telemetry: Telemetry) -> Violations:
         return check_bid(self.battery, self.energy_hours, bid, state, telemetry)
 
@@ -55,6 +78,9 @@ class Shield:
         self.counts.update(found.kinds)
         if not found.any:
             return ShieldDecision(proposed, "proposed", found, SAFE)
+        cut = self.cut(proposed, telemetry)
+        if cut is not None and not self.check(cut, state, telemetry).any:
+            return ShieldDecision(cut, "cut", found, SAFE)
         sup = self.check(supervisor, state, telemetry)
         if supervisor is not None and not sup.any:
             return ShieldDecision(supervisor, "supervisor", found, sup)

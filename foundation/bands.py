@@ -28,6 +28,11 @@ energy is :func:`foundation.feasibility.check_bid`'s, as for a single pair.
 
 The single price-quantity pair is the one-band case (:func:`pair_as_bands`): cleared as
 bands, it clears exactly as the pair does (tested bit for bit).
+
+An offer **curve** (``BandBid.kind == "curve"``) is cleared the same way, and keeps the
+same rules but two: it may have from 1 to ``MAX_CURVE_STEPS`` steps per side (not ten),
+and its prices are its own every interval (no trading day's rules: no fixed prices, no
+rebid reason). It is not a bid the NEM takes: the research upper bound of a curve.
 """
 
 from __future__ import annotations
@@ -41,12 +46,15 @@ from foundation.battery import POWER_TOLERANCE_MW
 from foundation.config import BatteryConfig
 from gateway.messages import BandBid
 
-__all__ = ["BAND_REJECTIONS", "N_BANDS", "BandBook", "Rejection", "check_bands",
+__all__ = ["BAND_REJECTIONS", "MAX_CURVE_STEPS", "N_BANDS", "BandBook", "Rejection", "check_bands",
            "effective_mw", "generation_steps", "load_steps", "most_bought", "most_sold",
            "pair_as_bands", "trading_day"]
 
 N_BANDS = 10
 """Price bands per side, as in the NEM."""
+MAX_CURVE_STEPS = 100
+"""Steps per side of an offer curve at most (a bid stays well under its 16 KiB on the
+wire)."""
 
 TRADING_DAY_START = timedelta(hours=4)
 """A NEM trading day starts at 04:00: its first interval ends at 04:05 (04:30 at 30 min)."""
@@ -114,12 +122,16 @@ def check_bands(bands: BandBid, *, floor_aud_per_mwh: float, cap_aud_per_mwh: fl
               bands.max_generation_mw, max_discharge_mw),
              ("load", bands.load_price_aud_per_mwh, bands.load_mw, bands.max_load_mw,
               max_charge_mw))
+    curve = bands.kind == "curve"
     for side, prices, mw, _, _ in sides:
-        if len(prices) != N_BANDS or len(mw) != N_BANDS:
+        if curve and not (1 <= len(prices) == len(mw) <= MAX_CURVE_STEPS):
+            return Rejection("band_count", f"{side}: {len(prices)} prices and {len(mw)} "
+                             f"availabilities, a curve takes 1 to {MAX_CURVE_STEPS} of each")
+        if not curve and (len(prices) != N_BANDS or len(mw) != N_BANDS):
             return Rejection("band_count", f"{side}: {len(prices)} prices and {len(mw)} "
                              f"availabilities, the NEM takes {N_BANDS} of each")
     for side, prices, _, _, _ in sides:
-        for i in range(1, N_BANDS):
+        for i in range(1, len(prices)):
             if not prices[i] > prices[i - 1]:
                 return Rejection("band_prices_not_increasing",
                                  f"{side} band {i + 1} at {prices[i]} $/MWh is not above band "
@@ -179,7 +191,9 @@ class BandBook:
                 or self.violation(bands, interval_end))
 
     def violation(self, bands: BandBid, interval_end: datetime | str) -> Rejection | None:
-        """The trading day's rules (no change to the book)."""
+        """The trading day's rules (no change to the book; a curve keeps none)."""
+        if bands.kind == "curve":
+            return None
         day = trading_day(interval_end)
         if bands.trading_day != day:
             return Rejection("band_trading_day", f"the bid is for trading day "
@@ -203,7 +217,10 @@ class BandBook:
         return None
 
     def count(self, bands: BandBid) -> None:
-        """The bid counted (cleared): it stands until the next one."""
+        """The bid counted (cleared): it stands until the next one (a curve stands for
+        its interval only)."""
+        if bands.kind == "curve":
+            return
         if self.day != bands.trading_day:
             self.day = bands.trading_day
             self.generation_price_aud_per_mwh = tuple(bands.generation_price_aud_per_mwh)

@@ -239,6 +239,19 @@ class MPCConfig(_Section):
     pays for it. ``nearest``: a band that clears at the predicted price when one is worth
     it, else the one nearest the predicted price that clears (possibly the floor's or the
     cap's, which clear whatever the price)."""
+    bids: Literal["pair", "curve"] = "pair"
+    """The exact MPC's bid form (``mpc_dp_known``, ``mpc_dp_learned``; :mod:`bidder.curve`):
+    ``pair``, one price and MW, the plan's first step (priced by ``offer_pricing``);
+    ``curve``, the plan's value of stored energy as an offer curve, q(p) = the dispatch
+    that maximises p q h + V1(state after q) at every price p, so that the realised price
+    chooses the dispatch (up to ``foundation.bands.MAX_CURVE_STEPS`` steps a side, no NEM
+    rule; needs ``market.battery_load_rule: demand_bid``)."""
+    curve: Literal["value", "supply"] = "value"
+    """How ``bids: curve`` is built (:mod:`bidder.curve`): ``value``, the price-taker's
+    best dispatch at each price (the marginal value of stored energy; the market clears it
+    in its stack); ``supply``, a price-maker's supply function through its best (price,
+    MW) point against its modelled response at each price level the market may turn out
+    at (needs ``response: anchored``, whose anchor is that level)."""
     response: Literal["stack", "anchored"] = "stack"
     """How the price-maker MPCs model the market's response to their MW: ``stack``, one
     merit order in the MW the others serve (a market whose other players keep their offers:
@@ -433,6 +446,18 @@ class ScenarioConfig(_Section):
     feed: FeedConfig = FeedConfig()
     """The real-market feed adapter (only ``pricemaker feed`` reads it)."""
 
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.mpc.bids == "curve" and (self.market.battery_load_rule != "demand_bid"
+                                          or self.accounting == "faithful"):
+            raise ValueError("mpc.bids: curve needs market.battery_load_rule: demand_bid and "
+                             "the corrected accounting (a curve buys only where the price "
+                             "is at or below each step's price)")
+        if self.mpc.bids == "curve" and self.mpc.curve == "supply" and \
+                self.mpc.response != "anchored":
+            raise ValueError("mpc.curve: supply needs mpc.response: anchored (its price "
+                             "levels are the anchor of the response)")
+
     @property
     def interval_hours(self) -> float:
         """Length of one interval, hours."""
@@ -471,6 +496,8 @@ def load_config(path: str | Path, **overrides: object) -> ScenarioConfig:
             # replace() skips validation: round-trip so overrides are checked like the file.
             config = msgspec.convert(msgspec.to_builtins(config), ScenarioConfig)
     except (msgspec.ValidationError, msgspec.DecodeError) as exc:
+        raise ConfigError(f"{path}: {exc}") from exc
+    except ValueError as exc:  # an override a section's own rules refuse (replace() runs them)
         raise ConfigError(f"{path}: {exc}") from exc
     except TypeError as exc:  # an override naming no field
         raise ConfigError(f"{path}: {exc}") from exc

@@ -182,6 +182,11 @@ class BandBid(_Message):
     max_load_mw: Finite
     rebid_reason: str = ""
     """Why availabilities changed from the bid before, as the NEM requires of a rebid."""
+    kind: Literal["nem", "curve"] = "nem"
+    """``nem``: the NEM's bid (ten bands per side, prices fixed for the trading day, rebids
+    with a reason). ``curve``: an offer curve of up to ``foundation.bands.MAX_CURVE_STEPS``
+    steps per side at any increasing prices, its prices free every interval: no NEM rule
+    (the research upper bound of what a curve is worth; the other rules hold)."""
 
 
 class Bid(_Message):

@@ -183,10 +183,6 @@ class MarketEnv(gym.Env):
         return (r.battery_dispatch_mw,
                 r.price_aud_per_mwh * r.battery_dispatch_mw * self.scenario.interval_hours)
 
-    def preview_revenue(self, bid: Bid | None) -> float:
-        """Revenue of :meth:`preview`."""
-        return self.preview(bid)[1]
-
     def shadow(self, bid: Bid) -> tuple[float, float] | None:
         """The shadow request a bid carries (``BidInfo.shadow_*``), cleared alone: ``(MW,
         AUD)``; None when the bid carries none."""

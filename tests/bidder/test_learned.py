@@ -142,4 +142,4 @@ def test_the_adaptive_rule_is_told_its_supervisors_bid_cleared_in_shadow(paper_c
 
     bid = Bid(agent_id="battery", interval_id=0, price_aud_per_mwh=first.bid_price_aud_per_mwh,
               power_mw=first.supervisor_bid_power_mw)
-    assert env.preview_revenue(bid) == supervisor[0]
+    assert env.preview(bid)[1] == supervisor[0]
