@@ -57,6 +57,9 @@ class ControllerSpec:
     :class:`gateway.messages.PolicyAction`; ``residual``: :mod:`trainer.residual`)."""
     paper: bool = False
     """Part of the paper's experiment (what ``pricemaker run`` runs by default)."""
+    bid_forms: tuple[str, ...] = ("pair",)
+    """The bid forms it makes (:attr:`foundation.config.MPCConfig.bids`): a controller
+    that makes ``pair`` only ignores the setting."""
 
 
 # ---------------------------------------------------------------------------- factories
@@ -187,9 +190,11 @@ for _spec in (
                    supervisor="mpc_pm_learned", policy="supervised_ac"),
     ControllerSpec("mpc_dp_known", "none", _dp("mpc_dp_known", True),
                    "the exact price-maker MPC (dynamic programming on the merit order's "
-                   "steps), given the other players' offers", knows_offers=True),
+                   "steps), given the other players' offers", knows_offers=True,
+                   bid_forms=("pair", "curve")),
     ControllerSpec("mpc_dp_learned", "model", _dp("mpc_dp_learned", False),
-                   "the exact price-maker MPC on the stack it learns online"),
+                   "the exact price-maker MPC on the stack it learns online",
+                   bid_forms=("pair", "curve")),
     ControllerSpec("mpc_dp_bands", "model", _dp_bands,
                    "mpc_dp_learned bidding as the NEM takes it: an offer curve in ten bands "
                    "priced for the trading day"),

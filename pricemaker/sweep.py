@@ -6,7 +6,10 @@ benchmark's fast path, no I/O but the summary), and the perfect-foresight oracle
 the ceiling. Points run in a pool of spawned processes, one per core.
 
 A fourth axis, ``forecasts``, runs every point under each ``mpc.forecast`` (the
-forecast's MAE, overall and on the top 1 % of prices, is in each row).
+forecast's MAE, overall and on the top 1 % of prices, is in each row), and a fifth,
+``bids``, under each bid form (``mpc.bids``: ``pair``; ``curve``, the curve at the value
+of stored energy with the config's ``mpc.curve``; ``supply``, the curve as a
+price-maker's supply function): a controller runs only under the forms it makes.
 
 Per point and controller: revenue per day, its share of the oracle's and its ratio to
 the best MPC of the point (``ratio_to_best_mpc``: what a learner must beat), the share
@@ -36,7 +39,7 @@ __all__ = ["COLUMNS", "sized", "sweep", "sweep_table"]
 
 log = logging.getLogger(__name__)
 
-COLUMNS = ("region", "power_mw", "duration_h", "energy_mwh", "forecast",
+COLUMNS = ("region", "power_mw", "duration_h", "energy_mwh", "forecast", "bids",
            "forecast_mae_aud_per_mwh", "forecast_mae_top1pct_aud_per_mwh", "controller",
            "learns", "supervisor", "seed", "revenue_per_day_aud", "ratio_to_oracle",
            "ratio_to_supervisor", "ratio_to_best_mpc", "cleared_share",
@@ -46,10 +49,14 @@ COLUMNS = ("region", "power_mw", "duration_h", "energy_mwh", "forecast",
            "sold_below_zero_share")
 
 
+BID_FORMS = ("pair", "curve", "supply")
+"""The ``bids`` axis: ``supply`` is ``mpc.bids: curve`` with ``mpc.curve: supply``."""
+
+
 def sized(config: ScenarioConfig, region: str, power_mw: float, duration_h: float,
-          forecast: str | None = None) -> ScenarioConfig:
+          forecast: str | None = None, bids: str | None = None) -> ScenarioConfig:
     """The config with another region, a battery of ``power_mw`` x ``duration_h`` and
-    (given) another ``mpc.forecast``."""
+    (given) another ``mpc.forecast`` and bid form (:data:`BID_FORMS`)."""
     b = config.battery
     battery = msgspec.structs.replace(
         b, max_discharge_mw=power_mw, max_charge_mw=power_mw,
@@ -59,6 +66,9 @@ def sized(config: ScenarioConfig, region: str, power_mw: float, duration_h: floa
     data = msgspec.structs.replace(config.data, region=region)
     mpc = config.mpc if forecast is None else msgspec.structs.replace(config.mpc,
                                                                       forecast=forecast)
+    if bids is not None:
+        mpc = msgspec.structs.replace(mpc, bids="pair" if bids == "pair" else "curve",
+                                      **({"curve": "supply"} if bids == "supply" else {}))
     cfg = msgspec.structs.replace(config, battery=battery, data=data, mpc=mpc)
     return msgspec.convert(msgspec.to_builtins(cfg), ScenarioConfig)  # validated
 
@@ -72,17 +82,20 @@ class _Point:
     controllers: tuple[str, ...]
     seeds: int = 1
     forecast: str | None = None
+    bids: str | None = None
 
 
 def _run_point(p: _Point) -> list[dict]:
-    from bidder.registry import describe
+    from bidder.registry import SPECS, describe
     from market_emulator.oracle import solve_oracle
     from market_emulator.scenario import build_scenario
     from pricemaker.simulate import controller_for, run_simulation
 
     from pricemaker.uncertainty import forecast_mae
 
-    cfg = sized(p.config, p.region, p.power_mw, p.duration_h, p.forecast)
+    cfg = sized(p.config, p.region, p.power_mw, p.duration_h, p.forecast, p.bids)
+    form = cfg.mpc.bids if cfg.mpc.bids == "pair" else ("supply" if cfg.mpc.curve == "supply"
+                                                          else "curve")
     scenario = build_scenario(cfg)
     n = scenario.n_intervals
     base = scenario.no_battery_price_aud_per_mwh[:n]
@@ -92,10 +105,14 @@ def _run_point(p: _Point) -> list[dict]:
     mae, mae_top = forecast_mae(scenario)
     common = {"region": p.region, "power_mw": p.power_mw, "duration_h": p.duration_h,
               "energy_mwh": p.power_mw * p.duration_h, "forecast": cfg.mpc.forecast,
+              "bids": form,
               "forecast_mae_aud_per_mwh": mae, "forecast_mae_top1pct_aud_per_mwh": mae_top,
               "no_battery_unserved_share": unserved}
     revenue: dict[tuple[str, int], float] = {}
+    makes = "pair" if form == "pair" else "curve"
     for c in p.controllers:
+        if makes not in SPECS[c].bid_forms:
+            continue  # (it makes no such bid: its row is under the pair)
         info = describe(c)
         # A policy learner explores with its seed; the others are deterministic: one run.
         seeds = range(cfg.seed, cfg.seed + (p.seeds if info["learns"] == "policy" else 1))
@@ -146,19 +163,22 @@ def sweep(config: ScenarioConfig, out_dir: Path, *, regions: tuple[str, ...],
           powers_mw: tuple[float, ...], durations_h: tuple[float, ...],
           controllers: tuple[str, ...], workers: int | None = None,
           seeds: int = 1, forecasts: tuple[str, ...] | None = None,
+          bids: tuple[str, ...] | None = None,
           executor: Executor | None = None, progress: Progress | None = None) -> list[dict]:
     """Every grid point (its controllers, each learner's supervisor added) one task of
     ``executor`` (default: a local pool of ``workers`` spawned processes); ``seeds`` runs
-    of each policy learner; ``forecasts``, an axis of ``mpc.forecast`` (None: the
-    config's). A point that fails is left out of sweep.csv and reported: after writing
+    of each policy learner; ``forecasts``, an axis of ``mpc.forecast``, ``bids`` one of
+    bid forms (:data:`BID_FORMS`; None: the config's). A point that fails is left out of sweep.csv and reported: after writing
     the rest, :class:`~pricemaker.executor.TasksFailed` names it."""
     from bidder.registry import with_supervisors
 
     out_dir.mkdir(parents=True, exist_ok=True)
     controllers = with_supervisors(controllers)
-    points = [_Point(config, r, p, d, controllers, seeds, f) for r in regions
-              for f in (forecasts or (None,)) for p in powers_mw for d in durations_h]
-    labels = [f"{p.region}{f' {p.forecast}' if p.forecast else ''} {p.power_mw:g} MW x "
+    points = [_Point(config, r, p, d, controllers, seeds, f, b) for r in regions
+              for f in (forecasts or (None,)) for b in (bids or (None,))
+              for p in powers_mw for d in durations_h]
+    labels = [f"{p.region}{f' {p.forecast}' if p.forecast else ''}"
+              f"{f' {p.bids}' if p.bids else ''} {p.power_mw:g} MW x "
               f"{p.duration_h:g} h" for p in points]
     results = (executor or LocalExecutor(workers)).run(_run_point, points, labels, progress)
     done, failures = split_failures(results)
@@ -170,7 +190,9 @@ def sweep(config: ScenarioConfig, out_dir: Path, *, regions: tuple[str, ...],
     axis = forecasts or (None,)
     for region in regions:
         for f in axis:  # one figure per forecast when there are several
-            mine = [r for r in rows if r["region"] == region and (f is None or r["forecast"] == f)]
+            # (with a bids axis, the figure is of its first form)
+            mine = [r for r in rows if r["region"] == region and (f is None or r["forecast"] == f)
+                    and (bids is None or r["bids"] == bids[0])]
             name = f"sweep-{region}.png" if len(axis) == 1 else f"sweep-{region}-{f}.png"
             if mine:
                 _plot(out_dir / name, region if len(axis) == 1 else f"{region}, forecast {f}",
@@ -220,8 +242,8 @@ def sweep_table(rows: list[dict]) -> str:
 
     groups: dict[tuple, list[dict]] = {}
     for r in rows:
-        groups.setdefault((r["region"], r.get("forecast", ""), r["power_mw"], r["duration_h"],
-                           r["controller"]), []).append(r)
+        groups.setdefault((r["region"], r.get("forecast", ""), r.get("bids", ""),
+                           r["power_mw"], r["duration_h"], r["controller"]), []).append(r)
 
     def cell(vals: list, fmt: str) -> str:
         vals = [v for v in vals if v is not None]
@@ -230,7 +252,7 @@ def sweep_table(rows: list[dict]) -> str:
         d = spread(vals)
         return format(d["mean"], fmt) + (f" ± {format(d['std'], fmt)}" if d["n"] > 1 else "")
 
-    body = [[region, forecast, f"{pw:g}", f"{dh:g}", c, str(len(g)),
+    body = [[region, forecast, bids, f"{pw:g}", f"{dh:g}", c, str(len(g)),
              cell([r["revenue_per_day_aud"] for r in g], ",.0f"),
              cell([r["ratio_to_oracle"] for r in g], ".1%"),
              cell([r.get("ratio_to_best_mpc") for r in g], ".3f"),
@@ -238,7 +260,7 @@ def sweep_table(rows: list[dict]) -> str:
              cell([r.get("worst_day_aud") for r in g], ",.0f"),
              cell([r["cleared_share"] for r in g], ".0%"),
              str(sum(r["mpc_failures"] for r in g))]
-            for (region, forecast, pw, dh, c), g in groups.items()]
-    return text_table(["region", "forecast", "MW", "hours", "controller", "runs", "$/day",
+            for (region, forecast, bids, pw, dh, c), g in groups.items()]
+    return text_table(["region", "forecast", "bids", "MW", "hours", "controller", "runs", "$/day",
                        "of oracle", "x best MPC", "x supervisor", "worst day $", "cleared",
                        "failed plans"], body)

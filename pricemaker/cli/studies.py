@@ -48,6 +48,10 @@ def register(sub) -> None:
                     choices=("no_battery_clearing_price", "persistence", "seasonal_day",
                              "seasonal_week", "learned"),
                     help="mpc.forecast at every point (default: the config's)")
+    sw.add_argument("--bids", nargs="+", default=None, choices=("pair", "curve", "supply"),
+                    help="bid forms at every point (mpc.bids; supply: the curve as a "
+                         "price-maker's supply function); a controller runs under the "
+                         "forms it makes (default: the config's)")
     sw.add_argument("--workers", type=positive_int, default=None, help="processes (default: cores)")
     _executor_args(sw)
     sw.add_argument("--out", required=True, type=Path)
@@ -149,7 +153,8 @@ def sweep_command(args: argparse.Namespace) -> int:
                               durations_h=tuple(args.duration_h),
                               controllers=tuple(args.controllers), workers=args.workers,
                               seeds=args.seeds,
-                              forecasts=tuple(args.forecasts) if args.forecasts else None)
+                              forecasts=tuple(args.forecasts) if args.forecasts else None,
+                              bids=tuple(args.bids) if args.bids else None)
     if rows:
         print(sweep_table(rows))
     print(f"sweep.csv and sweep-<region>.png in {args.out.resolve()}"

@@ -80,3 +80,31 @@ def test_sweep_on_the_five_minute_scenario(tmp_path):
                                                              rel=1e-12)
     assert at["mpc"]["revenue_per_day_aud"] < at["mpc_dp_learned"]["revenue_per_day_aud"] \
         <= at["oracle"]["revenue_per_day_aud"] * 1.01
+
+
+def test_the_bids_axis_runs_each_controller_under_the_forms_it_makes(tmp_path):
+    """``--bids pair curve supply`` on the history market: the exact MPCs under every form
+    (the rows say which), the price-taker MPC under the pair only, the same oracle."""
+    from foundation.config import load_config
+    from tests.conftest import REPO
+
+    cfg = load_config(REPO / "configs" / "history.yaml")
+    cfg = msgspec.structs.replace(
+        cfg, data=msgspec.structs.replace(cfg.data, start=datetime(2018, 6, 2),
+                                          end=datetime(2018, 6, 4)),
+        mpc=msgspec.structs.replace(cfg.mpc, forecast="seasonal_day"))
+    rows = sweep(cfg, tmp_path, regions=("SA1",), powers_mw=(300.0,), durations_h=(3.43,),
+                 controllers=("mpc", "mpc_dp_known"), workers=2,
+                 bids=("pair", "curve", "supply"))
+    got = {(r["bids"], r["controller"]): r for r in rows}
+    assert set(got) == {("pair", "mpc"), ("pair", "mpc_dp_known"), ("pair", "oracle"),
+                        ("curve", "mpc_dp_known"), ("curve", "oracle"),
+                        ("supply", "mpc_dp_known"), ("supply", "oracle")}
+    assert len({got[(b, "oracle")]["revenue_per_day_aud"] for b in ("pair", "curve",
+                                                                      "supply")}) == 1
+    dp = [got[(b, "mpc_dp_known")]["revenue_per_day_aud"] for b in ("pair", "curve", "supply")]
+    assert len(set(dp)) == 3  # three different bids, three different outcomes
+    assert all(got[(b, "mpc_dp_known")]["violations_after_shield"] == 0
+               for b in ("pair", "curve", "supply"))
+    saved = list(csv.DictReader((tmp_path / "sweep.csv").open()))
+    assert {r["bids"] for r in saved} == {"pair", "curve", "supply"}
