@@ -355,6 +355,17 @@ class BidderService:
                 return
             self._handle(*item)
 
+    def _drain_at_exit(self) -> None:
+        """What is still in the inbox once nothing more can come in is counted, not lost:
+        weights, actions and the rest handled (accepted or refused as ever); a state or a
+        status is not acted on any more, and counted as come after the end."""
+        while self._inbox:
+            stream, payload, arrived = self._inbox.popleft()
+            if stream in ("state", "status"):
+                self.stats.bad_input[f"{stream}_after_end"] += 1
+            else:
+                self._handle(stream, payload, arrived)
+
     def _send_transition(self, msg: Transition) -> None:
         """The sink of the learned controller: publish and keep until acknowledged. In
         strict mode the weights that include it are awaited in :meth:`_await_weights`,
@@ -626,6 +637,7 @@ class BidderService:
                 self._asker = None
             for s in subs:
                 s.undeclare()
+            self._drain_at_exit()
         self.stats.bad_input.update(self._shed)
         log.info("bidder %s stopped: %d bids sent", agent, self.stats.bids_sent)
         return self.stats

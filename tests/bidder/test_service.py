@@ -71,3 +71,15 @@ def test_a_quiet_sample_is_handled_with_the_next_one(bidder: BidderService) -> N
     bidder._drain(0.0)
     assert not bidder._inbox
     assert bidder.stats.bad_input == {"telemetry_undecodable": 1, "state_undecodable": 1}
+
+
+def test_what_is_in_the_inbox_at_exit_is_counted_not_lost(bidder: BidderService) -> None:
+    """Once the subscriptions are gone, the samples still waiting are handled (weights
+    refused or taken, counted as ever); a state or a status is not acted on, and counted
+    as come after the end."""
+    for stream in ("policy", "state", "status", "telemetry"):
+        bidder._cb(stream)(_Sample(_Payload(b"not json")))
+    bidder._drain_at_exit()
+    assert not bidder._inbox
+    assert bidder.stats.bad_input == {"policy_undecodable": 1, "state_after_end": 1,
+                                      "status_after_end": 1, "telemetry_undecodable": 1}

@@ -9,6 +9,7 @@ import json
 import queue
 import re
 import threading
+import time
 from datetime import datetime
 
 import msgspec
@@ -171,7 +172,9 @@ def test_bad_weights_are_rejected_by_a_running_bidder(tmp_path) -> None:
     genuine = [encode_weights(SupervisedAC(sac, seed=5), "battery", "x")]
     with open_session(ZenohConfig(listen=(own,), connect=(emu_ep,))) as session:
         states: queue.Queue = queue.Queue()
-        session.declare_subscriber(KEYS.state, lambda s: states.put(s.payload.to_bytes()))
+        arrived: dict[int, float] = {}  # (each state's arrival, by the callback's clock)
+        session.declare_subscriber(KEYS.state, lambda s: states.put(
+            (time.monotonic(), s.payload.to_bytes())))
         # Blocking, like the trainer's: the default (drop) loses large samples under load.
         pub = session.declare_publisher(KEYS.policy("battery"), **QOS["weights"].publisher_kwargs())
         act_pub = session.declare_publisher(KEYS.action("battery"),
@@ -188,22 +191,31 @@ def test_bad_weights_are_rejected_by_a_running_bidder(tmp_path) -> None:
                                         sha256=sha or weights_digest("battery", version, "x",
                                                                      1, blob)))
 
+        # Every payload made before the run: the attacker only puts them, a millisecond a
+        # state, so it keeps pace with the run (made per state, it fell behind the run's end
+        # and its last payloads came after the bidder had gone: a flaky count).
+        nan = {k: v.clone() for k, v in good.items()}
+        nan["actor.0.weight"][0, 0] = float("nan")
+        wrong = dict(good, **{"actor.0.weight": torch.zeros(2, 2)})
+        weights = (("non_finite", payload(nan, 10**6)), ("shape", payload(wrong, 10**6)),
+                   ("checksum", payload(good, 10**6, sha="0" * 64)),
+                   ("unreadable", payload(b"\x80\x04pickle?", 10**6)),
+                   ("stale", payload(good, 1)))
+        replayed = encode(msgspec.structs.replace(genuine[-1], version=10**6))
+        attacked: list[int] = []
+        finished: dict[int, float] = {}
+
         def attack() -> None:
             while not done.is_set():
                 try:
-                    st = decode(states.get(timeout=0.1), MarketState)
+                    at, raw = states.get(timeout=0.1)
                 except queue.Empty:
                     continue
+                st = decode(raw, MarketState)
+                arrived.setdefault(st.interval_id, at)
                 if not 5 <= st.interval_id <= 50:
                     continue  # after the real weights arrive; well before the run ends
-                nan = {k: v.clone() for k, v in good.items()}
-                nan["actor.0.weight"][0, 0] = float("nan")
-                wrong = dict(good, **{"actor.0.weight": torch.zeros(2, 2)})
-                for kind, p in (("non_finite", payload(nan, 10**6)),
-                                ("shape", payload(wrong, 10**6)),
-                                ("checksum", payload(good, 10**6, sha="0" * 64)),
-                                ("unreadable", payload(b"\x80\x04pickle?", 10**6)),
-                                ("stale", payload(good, 1))):
+                for kind, p in weights:
                     pub.put(p)
                     sent[kind] += 1
                 def action(**fields) -> bytes:
@@ -218,11 +230,10 @@ def test_bad_weights_are_rejected_by_a_running_bidder(tmp_path) -> None:
                                 ("non_finite", action().replace(b"-5.0", b"1e999"))):
                     act_pub.put(p)
                     sent[f"action_{kind}"] += 1
-                if genuine:
-                    import msgspec
-
-                    pub.put(encode(msgspec.structs.replace(genuine[-1], version=10**6)))
-                    sent["replayed"] += 1
+                pub.put(replayed)
+                sent["replayed"] += 1
+                attacked.append(st.interval_id)
+                finished[st.interval_id] = time.monotonic()
 
         worker = threading.Thread(target=attack, daemon=True)
         worker.start()
@@ -234,6 +245,12 @@ def test_bad_weights_are_rejected_by_a_running_bidder(tmp_path) -> None:
         done.set()
         worker.join(5)
     trainer.stop()
+    # What was sent first: one attack for each of the 46 states, the last done before
+    # the run's state 60 arrived (it kept pace: every payload reached the bidder while it
+    # still ran, which the counts below then hold it to).
+    assert attacked == list(range(5, 51)), attacked
+    assert finished[50] < arrived[60], ("the attacker fell behind the run",
+                                        finished[50] - arrived[60])
     out = bidder.output()
     rejected = re.search(r"rejected (\{.*?\})", out.split("transitions sent")[-1]).group(1)
     counts = eval(rejected)  # noqa: S307 - the bidder printed a dict of str -> int
