@@ -35,11 +35,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from foundation.bands import MAX_CURVE_STEPS
+from foundation.bands import MAX_CURVE_STEPS, N_BANDS
 from gateway.messages import BandBid
 
-__all__ = ["LEVELS_AUD_PER_MWH", "TICK_AUD_PER_MWH", "ValueCurve", "curve_bands",
-           "supply_curve", "value_curve"]
+__all__ = ["LEVELS_AUD_PER_MWH", "SPIKE_LEVELS_AUD_PER_MWH", "TICK_AUD_PER_MWH", "ValueCurve",
+           "curve_bands", "day_ladder", "nem_bands", "supply_curve", "value_curve"]
+
+SPIKE_LEVELS_AUD_PER_MWH = (300.0, 1000.0, 5000.0)
+"""Three of a NEM band bid's ten prices stand at these spike levels (the rest where the
+day's prices and the energy's value fall): :func:`day_ladder`."""
 
 LEVELS_AUD_PER_MWH = np.unique(np.concatenate([
     [-1000.0, -500.0, -300.0, -200.0, -150.0, -100.0, -75.0, -50.0, -40.0, -30.0, -20.0,
@@ -196,3 +200,49 @@ def curve_bands(curve: ValueCurve, trading_day: str, *, floor_aud_per_mwh: float
                    max_generation_mw=float(sum(gen_q)),
                    load_price_aud_per_mwh=tuple(load_p), load_mw=tuple(load_q),
                    max_load_mw=float(sum(load_q)))
+
+
+def day_ladder(forecast_aud_per_mwh: np.ndarray, curve: ValueCurve, *,
+               floor_aud_per_mwh: float, cap_aud_per_mwh: float) -> tuple[float, ...]:
+    """A trading day's ten band prices (the NEM fixes them for the day; both sides take
+    them): seven where the day's forecast prices and the curve's own steps fall (their
+    quantiles 1/14, 3/14 .. 13/14), and the spike levels; in cents, strictly increasing,
+    within [floor, cap). One rule for every region, battery and span."""
+    floor, cap = float(floor_aud_per_mwh), float(cap_aud_per_mwh)
+    steps = curve.price_aud_per_mwh[(curve.price_aud_per_mwh > floor)
+                                    & (curve.price_aud_per_mwh < cap)]
+    seen = np.concatenate([np.asarray(forecast_aud_per_mwh, float), steps])
+    seen = seen[(seen > floor) & (seen < cap)]
+    ordinary = (np.quantile(seen, (np.arange(7) * 2 + 1) / 14) if seen.size
+                else np.linspace(0.0, 300.0, 9)[1:8])
+    ladder = sorted({round(float(x), 2) for x in (*ordinary, *SPIKE_LEVELS_AUD_PER_MWH)
+                     if floor < x < cap})
+    # Ten strictly increasing prices: fill between the widest gaps, then trim the top.
+    while len(ladder) < N_BANDS:
+        lo = [floor + 0.01, *ladder]
+        hi = [*ladder, cap - 0.01]
+        gaps = [b - a for a, b in zip(lo, hi, strict=True)]
+        i = int(np.argmax(gaps))
+        ladder.insert(i, round((lo[i] + hi[i]) / 2, 2))
+        ladder = sorted(set(ladder))
+    return tuple(ladder[:N_BANDS])
+
+
+def nem_bands(curve: ValueCurve, prices: tuple[float, ...], trading_day: str, *,
+              soe_mwh: float) -> BandBid:
+    """The curve in the day's ten bands, a NEM bid: each generation band sells the rise of
+    the curve's sale at its price (so at any price the bid sells what the curve sells at
+    the dearest band price not above it: never more), each load band buys the fall of
+    its purchase (what the curve buys at the cheapest band price not below it). Its
+    availabilities follow the curve every interval: a rebid, with its reason."""
+    at = [curve.at(p) for p in prices]
+    sell = [max(q, 0.0) for q in at]
+    buy = [max(-q, 0.0) for q in at]
+    gen = [sell[0]] + [max(sell[i] - sell[i - 1], 0.0) for i in range(1, len(prices))]
+    load = [max(buy[i] - buy[i + 1], 0.0) for i in range(len(prices) - 1)] + [buy[-1]]
+    return BandBid(trading_day=trading_day, kind="nem",
+                   generation_price_aud_per_mwh=prices, generation_mw=tuple(gen),
+                   max_generation_mw=float(sum(gen)),
+                   load_price_aud_per_mwh=prices, load_mw=tuple(load),
+                   max_load_mw=float(sum(load)),
+                   rebid_reason=f"the value of stored energy at {soe_mwh:.1f} MWh")

@@ -38,7 +38,14 @@ import msgspec
 import numpy as np
 
 from bidder.controller import ControllerOutput, LearnedCurve, ModelLearner
-from bidder.curve import LEVELS_AUD_PER_MWH, curve_bands, supply_curve, value_curve
+from bidder.curve import (
+    LEVELS_AUD_PER_MWH,
+    curve_bands,
+    day_ladder,
+    nem_bands,
+    supply_curve,
+    value_curve,
+)
 from bidder.planner import DPPlan, DPPlanner
 from bidder.response import LearnedImpact, LearnedStack, ResponseModel
 from foundation.bands import trading_day
@@ -73,15 +80,18 @@ class DPMPCController(ModelLearner):
     terminal: Callable[[np.ndarray], np.ndarray] | None = None
     """Value (AUD) of the energy left at the horizon's end, on the planner's grid (None:
     worth nothing)."""
-    bids: Literal["pair", "curve"] = "pair"
+    bids: Literal["pair", "curve", "bands"] = "pair"
     """:attr:`foundation.config.MPCConfig.bids`: the plan's first step, or its value of
-    stored energy as an offer curve (the pair stays the shield's fallback)."""
+    stored energy as an offer curve, free or in the NEM's day bands (the pair stays the
+    shield's fallback)."""
     curve: Literal["value", "supply"] = "value"
     """:attr:`foundation.config.MPCConfig.curve`."""
     record: bool = False
     failures: int = 0
     """Kept for the summary (the planner cannot fail: idling is always a plan)."""
     last_plan: DPPlan | None = field(default=None, init=False)
+    _ladder: tuple[str, tuple[float, ...]] | None = field(default=None, init=False)
+    """``bids: bands``: the trading day and its ten band prices."""
     _last: tuple[float, float, float, float] | None = field(default=None, init=False)
     """(demand forecast, soe before, bid MW, price forecast) of the previous interval."""
 
@@ -193,8 +203,16 @@ class DPMPCController(ModelLearner):
         else:
             q, v = self.planner.values_after(plan, telemetry.soe_mwh)
             curve = value_curve(q, v, self.interval_hours)
-        bands = curve_bands(curve, trading_day(state.interval_end),
-                            floor_aud_per_mwh=state.price_floor_aud_per_mwh,
-                            cap_aud_per_mwh=state.price_cap_aud_per_mwh)
+        day = trading_day(state.interval_end)
+        floor, cap = state.price_floor_aud_per_mwh, state.price_cap_aud_per_mwh
+        if self.bids == "curve":
+            bands = curve_bands(curve, day, floor_aud_per_mwh=floor, cap_aud_per_mwh=cap)
+            return msgspec.structs.replace(pair, bands=bands)
+        if self._ladder is None or self._ladder[0] != day:  # the day's first bid sets them
+            steps = max(1, min(len(state.price_forecast_aud_per_mwh), state.steps_per_day))
+            self._ladder = (day, day_ladder(np.asarray(state.price_forecast_aud_per_mwh[:steps]),
+                                            curve, floor_aud_per_mwh=floor,
+                                            cap_aud_per_mwh=cap))
+        bands = nem_bands(curve, self._ladder[1], day, soe_mwh=telemetry.soe_mwh)
         return msgspec.structs.replace(pair, bands=bands)
 

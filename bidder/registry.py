@@ -191,10 +191,10 @@ for _spec in (
     ControllerSpec("mpc_dp_known", "none", _dp("mpc_dp_known", True),
                    "the exact price-maker MPC (dynamic programming on the merit order's "
                    "steps), given the other players' offers", knows_offers=True,
-                   bid_forms=("pair", "curve")),
+                   bid_forms=("pair", "curve", "bands")),
     ControllerSpec("mpc_dp_learned", "model", _dp("mpc_dp_learned", False),
                    "the exact price-maker MPC on the stack it learns online",
-                   bid_forms=("pair", "curve")),
+                   bid_forms=("pair", "curve", "bands")),
     ControllerSpec("mpc_dp_bands", "model", _dp_bands,
                    "mpc_dp_learned bidding as the NEM takes it: an offer curve in ten bands "
                    "priced for the trading day"),

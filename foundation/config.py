@@ -239,13 +239,16 @@ class MPCConfig(_Section):
     pays for it. ``nearest``: a band that clears at the predicted price when one is worth
     it, else the one nearest the predicted price that clears (possibly the floor's or the
     cap's, which clear whatever the price)."""
-    bids: Literal["pair", "curve"] = "pair"
+    bids: Literal["pair", "curve", "bands"] = "pair"
     """The exact MPC's bid form (``mpc_dp_known``, ``mpc_dp_learned``; :mod:`bidder.curve`):
     ``pair``, one price and MW, the plan's first step (priced by ``offer_pricing``);
     ``curve``, the plan's value of stored energy as an offer curve, q(p) = the dispatch
     that maximises p q h + V1(state after q) at every price p, so that the realised price
     chooses the dispatch (up to ``foundation.bands.MAX_CURVE_STEPS`` steps a side, no NEM
-    rule; needs ``market.battery_load_rule: demand_bid``)."""
+    rule; needs ``market.battery_load_rule: demand_bid``); ``bands``, the same curve as the
+    NEM takes it: ten band prices a side fixed for the trading day (where the day's prices
+    and the energy's value fall, and at the spike levels), availabilities rebid every
+    interval from the curve (``bidder.curve.nem_bands``)."""
     curve: Literal["value", "supply"] = "value"
     """How ``bids: curve`` is built (:mod:`bidder.curve`): ``value``, the price-taker's
     best dispatch at each price (the marginal value of stored energy; the market clears it
@@ -448,12 +451,12 @@ class ScenarioConfig(_Section):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        if self.mpc.bids == "curve" and (self.market.battery_load_rule != "demand_bid"
-                                          or self.accounting == "faithful"):
-            raise ValueError("mpc.bids: curve needs market.battery_load_rule: demand_bid and "
+        if self.mpc.bids != "pair" and (self.market.battery_load_rule != "demand_bid"
+                                         or self.accounting == "faithful"):
+            raise ValueError(f"mpc.bids: {self.mpc.bids} needs market.battery_load_rule: demand_bid and "
                              "the corrected accounting (a curve buys only where the price "
                              "is at or below each step's price)")
-        if self.mpc.bids == "curve" and self.mpc.curve == "supply" and \
+        if self.mpc.bids != "pair" and self.mpc.curve == "supply" and \
                 self.mpc.response != "anchored":
             raise ValueError("mpc.curve: supply needs mpc.response: anchored (its price "
                              "levels are the anchor of the response)")

@@ -9,7 +9,8 @@ A fourth axis, ``forecasts``, runs every point under each ``mpc.forecast`` (the
 forecast's MAE, overall and on the top 1 % of prices, is in each row), and a fifth,
 ``bids``, under each bid form (``mpc.bids``: ``pair``; ``curve``, the curve at the value
 of stored energy with the config's ``mpc.curve``; ``supply``, the curve as a
-price-maker's supply function): a controller runs only under the forms it makes.
+price-maker's supply function; ``bands``, the curve in the NEM's day bands): a
+controller runs only under the forms it makes.
 
 Per point and controller: revenue per day, its share of the oracle's and its ratio to
 the best MPC of the point (``ratio_to_best_mpc``: what a learner must beat), the share
@@ -49,8 +50,9 @@ COLUMNS = ("region", "power_mw", "duration_h", "energy_mwh", "forecast", "bids",
            "sold_below_zero_share")
 
 
-BID_FORMS = ("pair", "curve", "supply")
-"""The ``bids`` axis: ``supply`` is ``mpc.bids: curve`` with ``mpc.curve: supply``."""
+BID_FORMS = ("pair", "curve", "supply", "bands")
+"""The ``bids`` axis: ``supply`` is ``mpc.bids: curve`` with ``mpc.curve: supply``;
+``bands``, ``mpc.bids: bands`` (the config's ``mpc.curve`` in the NEM's day bands)."""
 
 
 def sized(config: ScenarioConfig, region: str, power_mw: float, duration_h: float,
@@ -67,7 +69,7 @@ def sized(config: ScenarioConfig, region: str, power_mw: float, duration_h: floa
     mpc = config.mpc if forecast is None else msgspec.structs.replace(config.mpc,
                                                                       forecast=forecast)
     if bids is not None:
-        mpc = msgspec.structs.replace(mpc, bids="pair" if bids == "pair" else "curve",
+        mpc = msgspec.structs.replace(mpc, bids="curve" if bids == "supply" else bids,
                                       **({"curve": "supply"} if bids == "supply" else {}))
     cfg = msgspec.structs.replace(config, battery=battery, data=data, mpc=mpc)
     return msgspec.convert(msgspec.to_builtins(cfg), ScenarioConfig)  # validated
@@ -94,8 +96,8 @@ def _run_point(p: _Point) -> list[dict]:
     from pricemaker.uncertainty import forecast_mae
 
     cfg = sized(p.config, p.region, p.power_mw, p.duration_h, p.forecast, p.bids)
-    form = cfg.mpc.bids if cfg.mpc.bids == "pair" else ("supply" if cfg.mpc.curve == "supply"
-                                                          else "curve")
+    form = ("supply" if cfg.mpc.bids == "curve" and cfg.mpc.curve == "supply"
+            else cfg.mpc.bids)
     scenario = build_scenario(cfg)
     n = scenario.n_intervals
     base = scenario.no_battery_price_aud_per_mwh[:n]
@@ -109,7 +111,7 @@ def _run_point(p: _Point) -> list[dict]:
               "forecast_mae_aud_per_mwh": mae, "forecast_mae_top1pct_aud_per_mwh": mae_top,
               "no_battery_unserved_share": unserved}
     revenue: dict[tuple[str, int], float] = {}
-    makes = "pair" if form == "pair" else "curve"
+    makes = cfg.mpc.bids
     for c in p.controllers:
         if makes not in SPECS[c].bid_forms:
             continue  # (it makes no such bid: its row is under the pair)

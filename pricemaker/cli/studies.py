@@ -48,7 +48,7 @@ def register(sub) -> None:
                     choices=("no_battery_clearing_price", "persistence", "seasonal_day",
                              "seasonal_week", "learned"),
                     help="mpc.forecast at every point (default: the config's)")
-    sw.add_argument("--bids", nargs="+", default=None, choices=("pair", "curve", "supply"),
+    sw.add_argument("--bids", nargs="+", default=None, choices=("pair", "curve", "supply", "bands"),
                     help="bid forms at every point (mpc.bids; supply: the curve as a "
                          "price-maker's supply function); a controller runs under the "
                          "forms it makes (default: the config's)")

@@ -216,3 +216,46 @@ def test_a_curve_needs_the_demand_bid_rule() -> None:
         load_config(REPO / "configs" / "paper.yaml",
                     mpc=msgspec.structs.replace(load_config(REPO / "configs" / "paper.yaml").mpc,
                                                 bids="curve"))
+
+
+def test_the_days_ladder_is_ten_increasing_prices_with_the_spike_levels() -> None:
+    from bidder.curve import SPIKE_LEVELS_AUD_PER_MWH, day_ladder
+
+    c = ValueCurve(np.array([-300.0, 0.0, 300.0]), np.array([35.0, 120.0]))
+    forecast = np.array([20.0, 40.0, 60.0, 80.0, 90.0, 95.0, 70.0, 50.0])
+    ladder = day_ladder(forecast, c, floor_aud_per_mwh=FLOOR, cap_aud_per_mwh=CAP)
+    assert len(ladder) == 10 and all(b > a for a, b in zip(ladder, ladder[1:]))
+    assert set(SPIKE_LEVELS_AUD_PER_MWH) <= set(ladder)
+    assert FLOOR < ladder[0] and ladder[-1] < CAP
+    # Too few distinct prices (a flat forecast, no step): still ten.
+    flat = day_ladder(np.full(48, 50.0), ValueCurve(np.array([0.0]), np.array([])),
+                      floor_aud_per_mwh=FLOOR, cap_aud_per_mwh=CAP)
+    assert len(flat) == 10 and all(b > a for a, b in zip(flat, flat[1:]))
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_the_nem_bands_keep_the_rules_and_never_move_more_than_the_curve(seed: int) -> None:
+    from bidder.curve import day_ladder, nem_bands
+    from foundation.bands import BandBook
+
+    rng = np.random.default_rng(200 + seed)
+    q = np.arange(-300.0, 300.5, 10.0)
+    s = -q * H
+    c = value_curve(q, -0.05 * s**2 + rng.normal(60, 30) * s, H)
+    ladder = day_ladder(rng.uniform(0, 200, 48), c, floor_aud_per_mwh=FLOOR,
+                        cap_aud_per_mwh=CAP)
+    book = BandBook()
+    for soe in (100.0, 500.0):  # the day's first bid, then a rebid of availabilities
+        bands = nem_bands(c, ladder, "2018-06-02", soe_mwh=soe)
+        assert book.check(bands, "2018-06-02T12:00:00", floor_aud_per_mwh=FLOOR,
+                          cap_aud_per_mwh=CAP, battery=BatteryConfig(
+                              energy_capacity_mwh=1029.0, max_discharge_mw=300.0,
+                              max_charge_mw=300.0), load_rule="demand_bid") is None
+        book.count(bands)
+    for p in rng.uniform(-200, 6000, 300):
+        if any(abs(p - x) < 1e-6 for x in ladder):
+            continue
+        got = _cleared(bands, float(p))[0]
+        want = c.at(float(p))
+        # The same side as the curve, and never more of it.
+        assert got * want >= 0 and abs(got) <= abs(want) + 1e-9, (p, got, want)

@@ -83,7 +83,7 @@ def test_sweep_on_the_five_minute_scenario(tmp_path):
 
 
 def test_the_bids_axis_runs_each_controller_under_the_forms_it_makes(tmp_path):
-    """``--bids pair curve supply`` on the history market: the exact MPCs under every form
+    """``--bids pair curve supply bands`` on the history market: the exact MPCs under every form
     (the rows say which), the price-taker MPC under the pair only, the same oracle."""
     from foundation.config import load_config
     from tests.conftest import REPO
@@ -95,16 +95,16 @@ def test_the_bids_axis_runs_each_controller_under_the_forms_it_makes(tmp_path):
         mpc=msgspec.structs.replace(cfg.mpc, forecast="seasonal_day"))
     rows = sweep(cfg, tmp_path, regions=("SA1",), powers_mw=(300.0,), durations_h=(3.43,),
                  controllers=("mpc", "mpc_dp_known"), workers=2,
-                 bids=("pair", "curve", "supply"))
+                 bids=("pair", "curve", "supply", "bands"))
     got = {(r["bids"], r["controller"]): r for r in rows}
     assert set(got) == {("pair", "mpc"), ("pair", "mpc_dp_known"), ("pair", "oracle"),
                         ("curve", "mpc_dp_known"), ("curve", "oracle"),
-                        ("supply", "mpc_dp_known"), ("supply", "oracle")}
-    assert len({got[(b, "oracle")]["revenue_per_day_aud"] for b in ("pair", "curve",
-                                                                      "supply")}) == 1
-    dp = [got[(b, "mpc_dp_known")]["revenue_per_day_aud"] for b in ("pair", "curve", "supply")]
-    assert len(set(dp)) == 3  # three different bids, three different outcomes
-    assert all(got[(b, "mpc_dp_known")]["violations_after_shield"] == 0
-               for b in ("pair", "curve", "supply"))
+                        ("supply", "mpc_dp_known"), ("supply", "oracle"),
+                        ("bands", "mpc_dp_known"), ("bands", "oracle")}
+    forms = ("pair", "curve", "supply", "bands")
+    assert len({got[(b, "oracle")]["revenue_per_day_aud"] for b in forms}) == 1
+    dp = [got[(b, "mpc_dp_known")]["revenue_per_day_aud"] for b in forms]
+    assert len(set(dp)) == 4  # four different bids, four different outcomes
+    assert all(got[(b, "mpc_dp_known")]["violations_after_shield"] == 0 for b in forms)
     saved = list(csv.DictReader((tmp_path / "sweep.csv").open()))
-    assert {r["bids"] for r in saved} == {"pair", "curve", "supply"}
+    assert {r["bids"] for r in saved} == set(forms)

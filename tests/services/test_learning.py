@@ -388,14 +388,18 @@ def test_the_adaptive_risk_rule_runs_as_services_as_in_one_process(tmp_path) -> 
     assert got == simulate_csv_controller(cfg, tmp_path / "sim", "supervised_ac")
 
 
-@pytest.mark.parametrize("controller", ["mpc_dp_known", "mpc_dp_learned"])
-def test_curve_bids_over_zenoh_equal_the_in_process_run(tmp_path, controller) -> None:
-    """An offer curve at the value of stored energy (``mpc.bids: curve``) crosses the wire,
-    passes the market's gate and clears as in one process, bit for bit."""
+@pytest.mark.parametrize(("controller", "bids"), [("mpc_dp_known", "curve"),
+                                                   ("mpc_dp_learned", "curve"),
+                                                   ("mpc_dp_learned", "bands")])
+def test_curve_bids_over_zenoh_equal_the_in_process_run(tmp_path, controller, bids) -> None:
+    """An offer curve at the value of stored energy (``mpc.bids: curve``, or in the NEM's
+    day bands: ``bands``) crosses the wire, passes the market's gate (the NEM's rules for
+    bands: prices fixed for the day, rebids with a reason) and clears as in one process,
+    bit for bit."""
     cfg = _config(tmp_path, "2018-06-04T00:00:00")  # 97 intervals
     raw = msgspec.yaml.decode(cfg.read_bytes())
     raw["market"]["battery_load_rule"] = "demand_bid"
-    raw["mpc"]["bids"] = "curve"
+    raw["mpc"]["bids"] = bids
     cfg.write_bytes(msgspec.yaml.encode(raw))
     run = start("run", tmp_path, "run", "--config", str(cfg), "--controllers", controller,
                 "--out", str(tmp_path / "run"), "--no-figures", "--no-report", "--no-view")
