@@ -26,7 +26,9 @@ curve in its stack, so this interval's impact is the market's, not chosen.
 :class:`gateway.messages.BandBid` of ``kind="curve"`` (:mod:`foundation.bands`'s rules
 for a curve), at most ``MAX_CURVE_STEPS`` steps a side: more are merged, each merged
 step at its dearest price for a sale and its cheapest for a purchase (it then moves
-energy only where every part of it would have).
+energy only where every part of it would have). :func:`supply_curve` is the price-maker's
+form. :func:`day_ladder` and :func:`nem_bands` put either into the NEM's bid: ten band
+prices a side fixed for the trading day, availabilities rebid every interval.
 """
 
 from __future__ import annotations

@@ -25,6 +25,10 @@ The offer is priced so that the planned quantity clears (``offer_pricing``):
   does; when the forecast misses, the offer clears exactly when the price still pays for
   the energy (the storage operator's opportunity-cost offer), instead of only when the
   price is on the forecast's side (``step``) or always (``floor``).
+
+With ``bids: curve`` (or ``bands``) it offers, instead of that one priced quantity, the
+plan's whole value of stored energy as an offer curve (:mod:`bidder.curve`), and the pair
+above becomes the shield's fallback.
 """
 
 from __future__ import annotations
