@@ -485,13 +485,47 @@ class ScenarioConfig(_Section):
         return 1.0 if self.accounting == "faithful" else self.interval_hours
 
 
+def duplicate_keys(text: str) -> list[str]:
+    """Every key given twice in one mapping of a YAML document, with both lines (YAML
+    parsers keep the last silently: a second ``battery:`` section would replace the
+    first). Empty for a document that does not parse (the decoder then says why)."""
+    import yaml
+
+    try:
+        root = yaml.compose(text, Loader=yaml.SafeLoader)
+    except yaml.YAMLError:
+        return []
+    found: list[str] = []
+    stack = [(root, "")]
+    while stack:
+        node, where = stack.pop()
+        if isinstance(node, yaml.MappingNode):
+            seen: dict[str, int] = {}
+            for key, value in node.value:
+                name = str(key.value)
+                line = key.start_mark.line + 1
+                if name in seen:
+                    found.append(f"`{where}{name}` is given twice (lines {seen[name]} and "
+                                 f"{line}): one of them would be ignored")
+                seen.setdefault(name, line)
+                stack.append((value, f"{where}{name}."))
+        elif isinstance(node, yaml.SequenceNode):
+            stack.extend((v, f"{where}[{i}].") for i, v in enumerate(node.value))
+    return sorted(found)
+
+
 def load_config(path: str | Path, **overrides: object) -> ScenarioConfig:
-    """Read, decode and validate a scenario YAML; ``overrides`` replace top-level fields."""
+    """Read, decode and validate a scenario YAML; ``overrides`` replace top-level fields.
+    A key given twice in one section (or a section given twice) is an error naming both
+    lines."""
     path = Path(path)
     try:
         raw = path.read_bytes()
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read ({exc.strerror})") from exc
+    twice = duplicate_keys(raw.decode("utf-8", errors="replace"))
+    if twice:
+        raise ConfigError(f"{path}: " + "; ".join(twice))
     try:
         config = msgspec.yaml.decode(raw, type=ScenarioConfig)
         if overrides:

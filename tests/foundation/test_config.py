@@ -100,3 +100,25 @@ def test_a_start_time_with_a_zone_is_refused_with_the_reason(tmp_path) -> None:
     bad.write_text(text)
     with pytest.raises(ConfigError, match="give them without a zone"):
         load_config(bad)
+
+
+@pytest.mark.parametrize(("old", "new", "says"), [
+    ("seed: 0", "seed: 0\nseed: 7", r"`seed` is given twice \(lines \d+ and \d+\)"),
+    ("  max_charge_mw: 300", "  max_charge_mw: 300\n  max_charge_mw: 10",
+     r"`battery.max_charge_mw` is given twice"),
+    ("battery:", "battery:\n  energy_capacity_mwh: 5\nbattery:",
+     r"`battery` is given twice \(lines \d+ and \d+\)"),
+])
+def test_a_key_or_section_given_twice_is_an_error_naming_both_lines(tmp_path, old, new,
+                                                                    says) -> None:
+    """YAML keeps the last of two keys silently: the second battery section would have
+    replaced the first, unseen."""
+    with pytest.raises(ConfigError, match=says):
+        load_config(_with(old, new, tmp_path))
+
+
+def test_the_shipped_configs_give_no_key_twice() -> None:
+    from foundation.config import duplicate_keys
+
+    for path in sorted(PAPER_CONFIG.parent.glob("*.yaml")):
+        assert duplicate_keys(path.read_text()) == [], path
