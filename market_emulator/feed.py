@@ -194,6 +194,13 @@ class SequencerStats:
     """(after, next published, intervals missing) for each gap."""
     filled: int = 0
     wrong_resolution: int = 0
+    conflicts: list[str] = field(default_factory=list)
+    """A second row for an interval with another price or demand: which was used (the
+    first to arrive, published or pending) and which not, with their reports."""
+
+
+_RECENT = 2016
+"""Published intervals a sequencer remembers for conflicts (a week at five minutes)."""
 
 
 class IntervalSequencer:
@@ -208,7 +215,22 @@ class IntervalSequencer:
         self._last_interval: FeedInterval | None = None
         self._pending: dict[datetime, FeedInterval] = {}
         self._missing: set[datetime] = set()
+        self._recent: dict[datetime, FeedInterval] = {}
+        """The intervals published lately (the last ``_RECENT``): a later row for one of
+        them with other values is named as a conflict."""
         self.stats = SequencerStats()
+
+    def _conflict(self, used: FeedInterval | None, other: FeedInterval) -> None:
+        """Count a duplicate; name it as a conflict when its values differ from the one
+        used (None: published already, its values not kept)."""
+        self.stats.duplicates += 1
+        if used is not None and (used.price_aud_per_mwh, used.demand_mw) != (
+                other.price_aud_per_mwh, other.demand_mw):
+            self.stats.conflicts.append(
+                f"{other.interval_end.isoformat()}: {used.price_aud_per_mwh} $/MWh, "
+                f"{used.demand_mw} MW from {used.source} used (it came first); "
+                f"{other.price_aud_per_mwh} $/MWh, {other.demand_mw} MW from "
+                f"{other.source} not")
 
     def push(self, items: Iterable[FeedInterval]) -> None:
         for it in items:
@@ -221,9 +243,9 @@ class IntervalSequencer:
                     self._missing.discard(it.interval_end)
                     self.stats.late += 1
                 else:
-                    self.stats.duplicates += 1
+                    self._conflict(self._recent.get(it.interval_end), it)
             elif it.interval_end in self._pending:
-                self.stats.duplicates += 1
+                self._conflict(self._pending[it.interval_end], it)
             else:
                 self._pending[it.interval_end] = it
 
@@ -252,6 +274,9 @@ class IntervalSequencer:
             out.append(it)
             self.last = end
             self._last_interval = it
+            self._recent[end] = it
+            if len(self._recent) > _RECENT:
+                del self._recent[next(iter(self._recent))]
         return out
 
 

@@ -76,6 +76,8 @@ __all__ = ["FeedService", "FeedSummary", "STATE_FILE"]
 log = logging.getLogger(__name__)
 
 STATE_FILE = "feed-state.json"
+MAX_DEMAND_MW = 100_000.0
+"""A region's demand above this (the whole NEM peaks near 35 GW) is not a demand."""
 _END = object()
 COLUMNS = ("interval_id", "interval_end", "price_aud_per_mwh", "demand_mw", "estimated",
            "forecast_source", "forecast_price_aud_per_mwh", "bid_price_aud_per_mwh",
@@ -93,6 +95,8 @@ class FeedSummary:
     bids: int = 0
     gaps: list = field(default_factory=list)
     duplicates: int = 0
+    conflicts: list = field(default_factory=list)
+    """Second rows for an interval with other values: which was used and which not."""
     late: int = 0
     filled: int = 0
     rows_rejected: Counter = field(default_factory=Counter)
@@ -189,6 +193,8 @@ class FeedService:
                 return name, [], [("file", f"{r.source}: {why}" + (
                     "; kept aside, fetched again" if again else ""))]
             got, bad = intervals_of_report(r, self.region, self.resolution_min)
+            got, out_of_range = self._in_range(got)
+            rejected += [("row", reason) for reason in out_of_range]
             items += got
             rejected += [("row", f"{b.source}" + (f" line {b.line}" if b.line else "")
                           + f": {b.reason}") for b in bad]
@@ -196,6 +202,24 @@ class FeedService:
                 rejected.append(("file", f"{r.source}: "
                                  f"{why_no_interval(r, self.region, self.resolution_min)}"))
         return name, items, rejected
+
+    def _in_range(self, items: list[FeedInterval]) -> tuple[list[FeedInterval], list[str]]:
+        """The intervals whose price lies within the floor and the cap in force and whose
+        demand is a demand (0 to ``MAX_DEMAND_MW``); the rest, each with its reason."""
+        keep: list[FeedInterval] = []
+        why: list[str] = []
+        for it in items:
+            floor, cap = self._limits(it.interval_end)
+            if not floor <= it.price_aud_per_mwh <= cap:
+                why.append(f"{it.source}: {it.interval_end.isoformat()} RRP "
+                           f"{it.price_aud_per_mwh} $/MWh outside the floor and cap in force "
+                           f"[{floor}, {cap}]")
+            elif not 0.0 <= it.demand_mw <= MAX_DEMAND_MW:
+                why.append(f"{it.source}: {it.interval_end.isoformat()} demand "
+                           f"{it.demand_mw} MW outside [0, {MAX_DEMAND_MW:g}]")
+            else:
+                keep.append(it)
+        return keep, why
 
     # ------------------------------------------------------------ state file
     def _load_state(self) -> dict | None:
@@ -299,6 +323,7 @@ class FeedService:
         wall = time.perf_counter() - started
         st_ = self._seq.stats
         self.summary.gaps, self.summary.duplicates = st_.gaps, st_.duplicates
+        self.summary.conflicts = list(st_.conflicts)
         self.summary.late, self.summary.filled = st_.late, st_.filled
         self.summary.shadow_revenue_aud = self._revenue
         self._write_summary(wall, self._revenue)
@@ -390,7 +415,10 @@ class FeedService:
                 if kind == "file":
                     self.summary.files_rejected[name] = reason
                 log.warning("feed: rejected %s: %s", kind, reason)
+            known = len(self._seq.stats.conflicts)
             self._seq.push(items)
+            for conflict in self._seq.stats.conflicts[known:]:
+                log.warning("feed: two rows for interval %s", conflict)
             self._ready.extend(self._seq.pop())
             if block_s == 0 or self._ready:
                 return
@@ -624,6 +652,8 @@ class FeedService:
                 "files_rejected": s.files_rejected,
                 "rows_rejected": dict(s.rows_rejected),
                 "duplicates": s.duplicates,
+                "conflicts": len(s.conflicts),
+                "conflicts_named": s.conflicts[:100],
                 "late": s.late,
                 "gaps": [{"after": a, "next": b, "missing_intervals": n} for a, b, n in s.gaps],
                 "filled_intervals": s.filled,

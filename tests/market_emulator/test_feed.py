@@ -163,3 +163,20 @@ def test_the_feed_settles_a_shadow_request_by_its_own_rule(paper_config, tmp_pat
     assert svc._shadow(plant, it, Bid(agent_id="battery", interval_id=0,
                                       price_aud_per_mwh=1.0, power_mw=1.0)) is None
     assert plant.soe_mwh == 150.0
+
+
+def test_a_second_row_with_other_values_is_named_as_a_conflict():
+    """Pending or already published, a second row for an interval is a duplicate; with
+    another price it is also named: which report's values were used, which not."""
+    seq = IntervalSequencer(30)
+    first = FeedInterval(_it(1).interval_end, "SA1", 50.0, 1500.0, 30, "report A")
+    same = FeedInterval(_it(1).interval_end, "SA1", 50.0, 1500.0, 30, "report B")
+    other = FeedInterval(_it(1).interval_end, "SA1", 99.0, 1500.0, 30, "report C")
+    seq.push([first, same, other])
+    assert seq.pop() == [first]
+    seq.push([FeedInterval(_it(1).interval_end, "SA1", 7.0, 1400.0, 30, "report D")])
+    assert seq.stats.duplicates == 3
+    assert len(seq.stats.conflicts) == 2
+    assert "50.0 $/MWh, 1500.0 MW from report A used" in seq.stats.conflicts[0]
+    assert "99.0 $/MWh, 1500.0 MW from report C not" in seq.stats.conflicts[0]
+    assert "7.0 $/MWh, 1400.0 MW from report D not" in seq.stats.conflicts[1]

@@ -137,3 +137,33 @@ def test_a_truncated_report_in_an_intact_zip_publishes_nothing(tmp_path):
     _, items, rejected = _feed(tmp_path, 5, live)._parse(
         "PUBLIC_DISPATCHIS_x.zip", _zip(DISPATCHIS.name, text))
     assert rejected == [] and len(items) == 1
+
+
+@pytest.mark.parametrize(("column", "value", "says"), [
+    ("RRP", "1e308", "outside the floor and cap in force"),
+    ("RRP", "-2000", "outside the floor and cap in force"),
+])
+def test_a_price_outside_the_limits_is_rejected_per_row(tmp_path, column, value, says):
+    """Today's DISPATCHIS with SA1's price made absurd: that row is rejected with its
+    reason, nothing of it is forecast onward; the other regions' rows do not matter."""
+    lines = DISPATCHIS.read_text().split("\n")
+    sa1 = next(i for i, r in enumerate(lines) if r.startswith("D,DISPATCH,PRICE,")
+               and ",SA1," in r)
+    fields = lines[sa1].split(",")
+    at = read_report(DISPATCHIS).table("DISPATCH.PRICE").columns.index(column) + 4
+    fields[at] = value
+    lines[sa1] = ",".join(fields)
+    _, items, rejected = _feed(tmp_path, 5)._parse("x.CSV", "\n".join(lines).encode())
+    assert items == []
+    assert any(kind == "row" and says in reason and "RRP" in reason
+               for kind, reason in rejected), rejected
+
+
+def test_a_demand_that_is_no_demand_is_rejected_per_row(tmp_path):
+    svc = _feed(tmp_path, 5)
+    from market_emulator.feed import FeedInterval
+
+    ok = FeedInterval(datetime(2025, 12, 27, 0, 5), "SA1", 80.0, 1500.0, 5, "r")
+    bad = FeedInterval(datetime(2025, 12, 27, 0, 10), "SA1", 80.0, -1e308, 5, "r")
+    keep, why = svc._in_range([ok, bad])
+    assert keep == [ok] and len(why) == 1 and "demand -1e+308 MW outside" in why[0]
