@@ -31,13 +31,14 @@ from __future__ import annotations
 import csv
 import json
 import logging
+import math
 import os
 import queue
 import threading
 import time
 from collections import Counter, deque
 from dataclasses import dataclass, field
-from datetime import datetime, timedelta
+from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
 import numpy as np
@@ -71,7 +72,7 @@ from market_emulator.price_limits import nem_price_limits
 from market_emulator.publisher import MarketPublisher, market_zenoh, open_market_session
 from market_emulator.service import new_epoch
 
-__all__ = ["FeedService", "FeedSummary", "STATE_FILE"]
+__all__ = ["FeedService", "FeedStateError", "FeedSummary", "STATE_FILE", "load_feed_state"]
 
 log = logging.getLogger(__name__)
 
@@ -84,6 +85,59 @@ COLUMNS = ("interval_id", "interval_end", "price_aud_per_mwh", "demand_mw", "est
            "bid_power_mw",
            "shadow_dispatched_power_mw", "shadow_settlement_price_aud_per_mwh",
            "shadow_revenue_aud", "soe_mwh", "shield_fired", "reason", "source")
+
+
+NEM_TIME = timedelta(hours=10)
+"""NEM time is UTC+10 all year (the state file's times are NEM time, without a zone)."""
+
+
+class FeedStateError(ValueError):
+    """A feed-state.json that cannot be resumed from (the text says why and what to do)."""
+
+
+def load_feed_state(path: Path, battery, *, now: datetime) -> dict | None:
+    """``feed-state.json`` read and checked before anything is published: a JSON object
+    with the first and last settled intervals' ends (NEM time, the last not after
+    ``now`` plus a day, the first not after the last), a finite state of energy within
+    the battery's limits and a finite revenue; each count a whole number >= 0. None when
+    there is no file; :class:`FeedStateError` naming the first problem otherwise."""
+    if not path.exists():
+        return None
+    fix = "; move it away to start afresh"
+    try:
+        state = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise FeedStateError(f"{path}: unreadable feed state ({exc}){fix}") from exc
+    if not isinstance(state, dict):
+        raise FeedStateError(f"{path}: the feed state is not a JSON object{fix}")
+    for key, kind in (("first_end", str), ("last_end", str), ("soe_mwh", (int, float)),
+                      ("shadow_revenue_aud", (int, float))):
+        if not isinstance(state.get(key), kind) or isinstance(state.get(key), bool):
+            raise FeedStateError(f"{path}: {key} is missing or not a "
+                                 f"{'time' if kind is str else 'number'}{fix}")
+    try:
+        first, last = (datetime.fromisoformat(state[k]) for k in ("first_end", "last_end"))
+    except ValueError as exc:
+        raise FeedStateError(f"{path}: {exc}{fix}") from exc
+    if first.tzinfo is not None or last.tzinfo is not None:
+        raise FeedStateError(f"{path}: the interval ends carry a zone; they are NEM time{fix}")
+    if first > last:
+        raise FeedStateError(f"{path}: first_end {first} is after last_end {last}{fix}")
+    if last > now + timedelta(days=1):
+        raise FeedStateError(f"{path}: last_end {last} is in the future (now "
+                             f"{now:%Y-%m-%d %H:%M} NEM time){fix}")
+    soe = float(state["soe_mwh"])
+    lo, hi = battery.soe_min_mwh, battery.energy_capacity_mwh
+    if not (math.isfinite(soe) and lo - 1e-6 <= soe <= hi + 1e-6):
+        raise FeedStateError(f"{path}: soe_mwh {state['soe_mwh']} is outside the battery's "
+                             f"[{lo}, {hi}] MWh{fix}")
+    if not math.isfinite(float(state["shadow_revenue_aud"])):
+        raise FeedStateError(f"{path}: shadow_revenue_aud is not finite{fix}")
+    for key in ("intervals", "cleared", "bids"):
+        v = state.get(key, 0)
+        if not isinstance(v, int) or isinstance(v, bool) or v < 0:
+            raise FeedStateError(f"{path}: {key} {v!r} is not a whole number >= 0{fix}")
+    return state
 
 
 @dataclass
@@ -223,14 +277,10 @@ class FeedService:
 
     # ------------------------------------------------------------ state file
     def _load_state(self) -> dict | None:
-        path = self.out_dir / STATE_FILE
-        if not path.exists():
-            return None
-        try:
-            return json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError) as exc:
-            raise RuntimeError(f"{path}: unreadable feed state ({exc}); move it away to "
-                               "start afresh") from exc
+        """The state file, checked (:func:`load_feed_state`); None: none yet."""
+        return load_feed_state(self.out_dir / STATE_FILE, self.config.battery,
+                               now=datetime.fromtimestamp(self._wall(), UTC).replace(tzinfo=None)
+                               + NEM_TIME)
 
     @staticmethod
     def _reconcile(state: dict, csv_path: Path) -> dict:

@@ -242,20 +242,30 @@ def view_command(args: argparse.Namespace) -> int:
 
 
 def feed_command(args: argparse.Namespace) -> int:
-    import json
-    from datetime import datetime, timedelta
+    from datetime import UTC, datetime, timedelta
 
-    from market_emulator.feed_service import STATE_FILE, FeedService
+    from market_emulator.feed_service import (
+        NEM_TIME,
+        STATE_FILE,
+        FeedService,
+        FeedStateError,
+        load_feed_state,
+    )
     from market_emulator.nemweb import DirectorySource, NemwebClient
 
     config = service_config(args)
     f = config.feed
     live = args.source.startswith(("http://", "https://"))
+    try:  # checked before anything is fetched or published
+        state = load_feed_state(args.out / STATE_FILE, config.battery,
+                                now=datetime.now(UTC).replace(tzinfo=None) + NEM_TIME)
+    except FeedStateError as exc:
+        print(f"pricemaker feed: error: {exc}", file=sys.stderr)
+        return 2
     if live:
         min_stamp = None
-        state = args.out / STATE_FILE
-        if state.exists():  # a restart: only reports from about where it stopped
-            last = datetime.fromisoformat(json.loads(state.read_text())["last_end"])
+        if state is not None:  # a restart: only reports from about where it stopped
+            last = datetime.fromisoformat(state["last_end"])
             min_stamp = (last - timedelta(days=1)).strftime("%Y%m%d%H%M")
         source = NemwebClient(base_url=args.source, prefix=args.report or f.report,
                               timeout_s=f.timeout_s, attempts=f.attempts, backoff_s=f.backoff_s,

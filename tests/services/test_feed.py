@@ -7,6 +7,7 @@ from __future__ import annotations
 import csv
 import json
 import time
+from datetime import datetime
 from pathlib import Path
 
 import msgspec
@@ -323,3 +324,50 @@ def test_a_row_written_before_the_state_was_saved_counts_as_settled(tmp_path) ->
                    "shadow_revenue_aud": 87.5, "intervals": 2, "cleared": 2, "bids": 2}
     assert path.read_text().splitlines()[-1].startswith("2,2024-06-01T04:10:00")
     assert FeedService._reconcile(got, path) == got  # nothing more to take
+
+
+GOOD_STATE = {"first_end": "2018-06-01T04:30:00", "last_end": "2018-06-02T04:00:00",
+              "soe_mwh": 10.0, "shadow_revenue_aud": 100.0, "intervals": 48, "cleared": 3,
+              "bids": 47}
+
+
+@pytest.mark.parametrize(("text", "says"), [
+    ('{"first_end": "2018-06-01T04:30:00", "last_', "unreadable feed state"),
+    ("[1, 2]", "not a JSON object"),
+    (json.dumps({k: v for k, v in GOOD_STATE.items() if k != "soe_mwh"}),
+     "soe_mwh is missing or not a number"),
+    (json.dumps({**GOOD_STATE, "soe_mwh": 1e9}), r"soe_mwh 1000000000.0 is outside"),
+    (json.dumps({**GOOD_STATE, "soe_mwh": float("nan")}), "soe_mwh nan is outside"),
+    (json.dumps({**GOOD_STATE, "last_end": "2030-01-01T00:00:00"}), "is in the future"),
+    (json.dumps({**GOOD_STATE, "first_end": "2018-07-01T00:00:00"}), "is after last_end"),
+    (json.dumps({**GOOD_STATE, "intervals": -3}), "intervals -3 is not a whole number"),
+])
+def test_a_bad_feed_state_is_a_one_line_error_before_anything_runs(tmp_path, text,
+                                                                   says) -> None:
+    """feed-state.json truncated, without a key, with an impossible state of energy or
+    a last interval in 2030: the command refuses it in one line (exit 2), publishes and
+    writes nothing, and says how to start afresh."""
+    src = tmp_path / "reports"
+    src.mkdir()
+    (src / DAYS[0]).write_bytes((REPORTS / DAYS[0]).read_bytes())
+    out = tmp_path / "feed"
+    out.mkdir()
+    (out / "feed-state.json").write_text(text)
+    feed = start("feed", tmp_path, "feed", "--config", str(feed_config(tmp_path)), "--source",
+                 str(src), "--out", str(out), "--listen", f"tcp/127.0.0.1:{free_tcp_port()}")
+    assert feed.wait(60) == 2, feed.output()[-3000:]
+    err = feed.output().strip().splitlines()
+    assert any(says in line and "move it away to start afresh" in line for line in err), err
+    assert "Traceback" not in feed.output()
+    assert not (out / "intervals.csv").exists()
+
+
+def test_a_good_feed_state_is_taken(tmp_path) -> None:
+    from foundation.config import load_config
+    from market_emulator.feed_service import load_feed_state
+
+    path = tmp_path / "feed-state.json"
+    path.write_text(json.dumps(GOOD_STATE))
+    got = load_feed_state(path, load_config(feed_config(tmp_path)).battery,
+                          now=datetime(2026, 12, 22))
+    assert got == GOOD_STATE
