@@ -42,6 +42,7 @@ from foundation.config import ScenarioConfig
 from foundation.feasibility import check_bid
 from foundation.records import (
     IntervalRecord,
+    JournalError,
     append_record,
     interval_record,
     read_journal,
@@ -182,10 +183,28 @@ class EmulatorService:
 
     # ------------------------------------------------------------ phases
     def _resumed_records(self, env: MarketEnv) -> list[IntervalRecord]:
-        """The journal's records when resuming (the environment set after them)."""
+        """The journal's records when resuming (the environment set after them), checked
+        against this run: no more intervals than it has, each at this run's interval end
+        in turn, each state of energy within this battery (:class:`JournalError` naming
+        the first that is not: another run's journal is never stitched on)."""
         if not (self.resume and self.journal is not None and self.journal.exists()):
             return []
         records = read_journal(self.journal)
+        s, b = self._scenario, self.config.battery
+        if len(records) > s.n_intervals:
+            raise JournalError(f"{self.journal}: {len(records)} intervals, this run has "
+                               f"{s.n_intervals}: it is another run's journal")
+        for i, r in enumerate(records):
+            want = str(np.datetime_as_string(s.interval_end[i], unit="s"))
+            if r.interval_end != want:
+                raise JournalError(f"{self.journal} line {i + 1}: interval {r.interval_end}, "
+                                   f"this run's interval {i} ends {want}: it is another "
+                                   "span's journal")
+            if not b.soe_min_mwh - 1e-6 <= r.soe_mwh <= b.energy_capacity_mwh + 1e-6:
+                raise JournalError(f"{self.journal} line {i + 1}: state of energy "
+                                   f"{r.soe_mwh} MWh, outside this battery's "
+                                   f"[{b.soe_min_mwh}, {b.energy_capacity_mwh}]: it is "
+                                   "another battery's journal")
         if records:
             last = records[-1]
             env.resume_at(len(records), last.soe_mwh, last.clearing_price_aud_per_mwh)
@@ -194,9 +213,18 @@ class EmulatorService:
         return records
 
     def _open_journal(self) -> IO[str] | None:
+        """The journal, to append to when resuming: a last line cut short by a crash (the
+        interval in flight, not resumed) is cut off first, so the next line starts on its
+        own."""
         if self.journal is None:
             return None
         self.journal.parent.mkdir(parents=True, exist_ok=True)
+        if self.resume and self.journal.exists():
+            data = self.journal.read_bytes()
+            if data and not data.endswith(b"\n"):
+                with self.journal.open("r+b") as f:
+                    f.truncate(data.rfind(b"\n") + 1)
+                log.warning("emulator: %s ended in a line cut short; removed", self.journal)
         return self.journal.open("a" if self.resume else "w")
 
     @staticmethod

@@ -69,13 +69,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
     from foundation.config import ConfigError
+    from foundation.records import JournalError
     from gateway.session import SessionError
     from market_emulator.dataset import DatasetError
     from pricemaker.executor import ExecutorError
 
     try:
         return int(args.func(args))
-    except (ConfigError, DatasetError, SessionError, ExecutorError) as exc:
+    except (ConfigError, DatasetError, SessionError, ExecutorError, JournalError) as exc:
         print(f"pricemaker: error: {exc}", file=sys.stderr)
         return 2
     except BrokenPipeError:  # output piped into `head` and the like: not an error

@@ -126,3 +126,54 @@ def test_a_failed_write_leaves_no_file_that_looks_complete(tmp_path) -> None:
         atomic_write(path, half_then_full)
     assert json.loads(path.read_text()) == {"intervals": 1}
     assert [p.name for p in tmp_path.iterdir()] == ["summary.json"]
+
+
+def _journal(path, records) -> None:
+    from foundation.records import append_record
+
+    with path.open("w") as f:
+        for r in records:
+            append_record(f, r)
+
+
+def test_resume_cuts_a_torn_last_line_and_refuses_another_runs_journal(tmp_path) -> None:
+    """``--resume`` on a journal whose last line a crash cut in half: the fragment is cut
+    off before appending (the run completes, every interval once); a journal of another
+    span, one longer than the run, or another battery's: refused in one line (exit 2),
+    never stitched on."""
+    import dataclasses
+
+    from foundation.config import load_config
+    from pricemaker.simulate import simulate
+
+    cfg = write_config(tmp_path, end="2018-06-02T02:00:00",  # 5 intervals
+                       clock={"gate_timeout_s": 0.05, "start_timeout_s": 0.0})
+    longer = write_config(tmp_path, end="2018-06-02T03:00:00", name="longer")  # 7
+    records = simulate(load_config(longer), "mpc", None).records
+    out = tmp_path / "torn"
+    out.mkdir()
+    _journal(out / JOURNAL, records[:3])
+    text = (out / JOURNAL).read_text()
+    (out / JOURNAL).write_text(text[:len(text) - 40])  # the third line cut in half
+    r = _emulator(tmp_path, cfg, out, "--resume")
+    assert r.returncode == 0, r.stderr
+    assert "cut short" in r.stderr and "Traceback" not in r.stderr
+    rows = read_rows(out / "intervals.csv")
+    assert [row["interval_end"] for row in rows] == [x.interval_end for x in records[:5]]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["resumed_after_intervals"] == 2 and summary["complete"] is True
+    later = [dataclasses.replace(x, interval_end=x.interval_end.replace("2018-06-02",
+                                                                        "2018-07-02"))
+             for x in records[:3]]
+    huge = [dataclasses.replace(x, soe_mwh=5000.0) for x in records[:3]]
+    for name, journal, says in (("span", later, "another span's journal"),
+                                ("long", records, "7 intervals, this run has 5"),
+                                ("battery", huge, "another battery's journal")):
+        bad = tmp_path / name
+        bad.mkdir()
+        _journal(bad / JOURNAL, journal)
+        before = (bad / JOURNAL).read_text()
+        r = _emulator(tmp_path, cfg, bad, "--resume")
+        assert r.returncode == 2 and says in r.stderr and "Traceback" not in r.stderr, r.stderr
+        assert len(r.stderr.strip().splitlines()) == 1, r.stderr
+        assert (bad / JOURNAL).read_text() == before and not (bad / "intervals.csv").exists()
