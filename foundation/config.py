@@ -491,14 +491,20 @@ def duplicate_keys(text: str) -> list[str]:
     first). Empty for a document that does not parse (the decoder then says why)."""
     import yaml
 
-    try:
-        root = yaml.compose(text, Loader=yaml.SafeLoader)
+    try:  # (libyaml's parser where it is there: a tenth of the pure one's time at start-up)
+        root = yaml.compose(text, Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
     except yaml.YAMLError:
         return []
+    from collections import deque
+
     found: list[str] = []
-    stack = [(root, "")]
-    while stack:
-        node, where = stack.pop()
+    queue = deque([(root, "")])  # in document order: an aliased node is named where it is
+    visited: set[int] = set()
+    while queue:
+        node, where = queue.popleft()
+        if id(node) in visited:  # an alias: its node was looked at (no blow-up on nested ones)
+            continue
+        visited.add(id(node))
         if isinstance(node, yaml.MappingNode):
             seen: dict[str, int] = {}
             for key, value in node.value:
@@ -508,9 +514,9 @@ def duplicate_keys(text: str) -> list[str]:
                     found.append(f"`{where}{name}` is given twice (lines {seen[name]} and "
                                  f"{line}): one of them would be ignored")
                 seen.setdefault(name, line)
-                stack.append((value, f"{where}{name}."))
+                queue.append((value, f"{where}{name}."))
         elif isinstance(node, yaml.SequenceNode):
-            stack.extend((v, f"{where}[{i}].") for i, v in enumerate(node.value))
+            queue.extend((v, f"{where}[{i}].") for i, v in enumerate(node.value))
     return sorted(found)
 
 

@@ -122,3 +122,19 @@ def test_the_shipped_configs_give_no_key_twice() -> None:
 
     for path in sorted(PAPER_CONFIG.parent.glob("*.yaml")):
         assert duplicate_keys(path.read_text()) == [], path
+
+
+def test_nested_aliases_are_checked_once_not_expanded(tmp_path) -> None:
+    """A document of aliases nested ten deep (a thousand million keys if expanded) is
+    checked in an instant, and a key twice inside an aliased section is still named."""
+    import time
+
+    from foundation.config import duplicate_keys
+
+    lines = ["a0: &a0 {x: 1, y: 2}"] + [f"a{i}: &a{i} [{', '.join([f'*a{i - 1}'] * 10)}]"
+                                        for i in range(1, 10)]
+    started = time.perf_counter()
+    assert duplicate_keys("\n".join(lines)) == []
+    assert time.perf_counter() - started < 5.0
+    assert duplicate_keys("s: &s {x: 1, x: 2}\nt: *s") == [
+        "`s.x` is given twice (lines 1 and 1): one of them would be ignored"]
