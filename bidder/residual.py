@@ -46,7 +46,7 @@ from bidder.dp_mpc import DPMPCController
 from bidder.learned import await_policy
 from bidder.planner import DPPlan
 from bidder.shield import ShieldDecision
-from foundation.battery import power_range, soe_after
+from foundation.battery import power_range_now, soe_after
 from foundation.config import BatteryConfig, ResidualConfig
 from gateway.messages import Bid, MarketState, Telemetry, Transition
 
@@ -150,10 +150,7 @@ class ResidualController(Learner):
 
     def _feasible_mw(self, power_mw: float, telemetry: Telemetry) -> float:
         """``power_mw`` within the power limits and what the state of energy allows."""
-        t = telemetry
-        up, down = power_range(self.battery, t.soe_mwh, self.energy_hours,
-                               soe_min_mwh=t.soe_min_mwh, soe_max_mwh=t.soe_max_mwh,
-                               max_discharge_mw=t.max_discharge_mw, max_charge_mw=t.max_charge_mw)
+        up, down = power_range_now(self.battery, telemetry, self.energy_hours)
         return float(min(max(power_mw, -down * (1 - 1e-12)), up * (1 - 1e-12)))
 
     # ------------------------------------------------------------------ acting

@@ -17,7 +17,7 @@ from typing import Literal
 
 import msgspec
 
-from foundation.battery import power_range
+from foundation.battery import power_range_now
 from foundation.config import BatteryConfig
 from foundation.feasibility import SAFE, VIOLATION_KINDS, Violations, check_bid
 from gateway.messages import Bid, MarketState, Telemetry
@@ -57,10 +57,7 @@ class Shield:
         can discharge and charge now (None: not a curve)."""
         if bid is None or bid.bands is None or bid.bands.kind != "curve":
             return None
-        t = telemetry
-        sell, buy = power_range(self.battery, t.soe_mwh, self.energy_hours,
-                                soe_min_mwh=t.soe_min_mwh, soe_max_mwh=t.soe_max_mwh,
-                                max_discharge_mw=t.max_discharge_mw, max_charge_mw=t.max_charge_mw)
+        sell, buy = power_range_now(self.battery, telemetry, self.energy_hours)
         b = bid.bands
         # (a hair inside: the cut bid must pass the same check that caught it)
         bands = msgspec.structs.replace(

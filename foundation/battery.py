@@ -24,9 +24,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from foundation.config import BatteryConfig
+from gateway.messages import Telemetry
 
 __all__ = ["POWER_TOLERANCE_MW", "SOE_TOLERANCE_MWH", "dispatch_for", "grid_moves",
-           "power_range", "soe_after"]
+           "power_range", "power_range_now", "soe_after"]
 
 SOE_TOLERANCE_MWH = 1e-6
 """Round-off absorbed at the energy limits (a state within it is set on the limit)."""
@@ -89,3 +90,13 @@ def power_range(spec: BatteryConfig, soe_mwh: float, energy_hours: float, *,
     return (min(dis, max(soe_mwh - lo, 0.0) * spec.discharge_efficiency / energy_hours),
             min(chg, max(hi - soe_mwh, 0.0) / (spec.charge_efficiency * energy_hours)))
 
+
+
+def power_range_now(spec: BatteryConfig, telemetry: Telemetry,
+                    energy_hours: float) -> tuple[float, float]:
+    """:func:`power_range` with the plant's own state and limits, as its telemetry reports
+    them: what a bidder can offer this interval."""
+    t = telemetry
+    return power_range(spec, t.soe_mwh, energy_hours, soe_min_mwh=t.soe_min_mwh,
+                       soe_max_mwh=t.soe_max_mwh, max_discharge_mw=t.max_discharge_mw,
+                       max_charge_mw=t.max_charge_mw)
