@@ -477,6 +477,15 @@ class ScenarioConfig(_Section):
         return (f"{b.energy_capacity_mwh:g}MWh/{b.max_discharge_mw:g}MW/{b.max_charge_mw:g}MW/"
                 f"{hashlib.sha256(shared).hexdigest()[:8]}")
 
+    def fingerprints(self) -> dict[str, str]:
+        """A fingerprint of each part a run's records depend on (``data``, ``market``,
+        ``battery``, ``accounting``): what a journal must share with the run resuming it,
+        each named so that a refusal can say which part differs."""
+        import hashlib
+
+        return {name: hashlib.sha256(msgspec.json.encode(getattr(self, name))).hexdigest()[:12]
+                for name in ("data", "market", "battery", "accounting")}
+
     @property
     def energy_hours(self) -> float:
         """Hours of energy one interval's MW move: the interval length, or 1 h under the

@@ -30,7 +30,7 @@ import numpy as np
 from gateway.messages import Bid, BidInfo
 
 __all__ = ["INTERVAL_COLUMNS", "JOURNAL", "LEARNER_COLUMNS", "IntervalRecord", "JournalError",
-           "Outcome", "append_record", "atomic_write", "daily_revenue", "interval_record",
+           "Outcome", "append_record", "atomic_write", "daily_revenue", "interval_record", "journal_stamp",
            "package_versions", "read_journal", "risk", "summarize", "write_intervals_csv",
            "write_records", "write_summary"]
 
@@ -43,14 +43,24 @@ class JournalError(ValueError):
     """A journal that cannot be resumed from (the line and the reason)."""
 
 
+def journal_stamp(journal: Path) -> Path:
+    """Beside a journal, what it was written for: the fingerprint of each part of the
+    scenario its records depend on, its span and its intervals (JSON). ``--resume``
+    refuses a journal whose stamp another scenario's run does not match."""
+    return journal.with_name(journal.name.removesuffix(".jsonl") + ".scenario.json")
+
+
 def append_record(f, record: IntervalRecord) -> None:
-    """One journal line (floats exactly, NaN as NaN), flushed to the OS."""
+    """One journal line (floats exactly, NaN as NaN) written to the OS, on a file opened
+    unbuffered in binary (``open(path, "ab", buffering=0)``): a write that fails leaves
+    nothing in a buffer that a later flush could append after the failure."""
     # (A shallow dict: the fields are numbers, strings and one tuple of strings;
     # dataclasses.asdict's deep copy was most of this hot path's time.)
-    row = {f.name: getattr(record, f.name) for f in dataclasses.fields(record)}
+    row = {field.name: getattr(record, field.name) for field in dataclasses.fields(record)}
     row["violation_kinds"] = list(record.violation_kinds)
-    f.write(json.dumps(row) + "\n")
-    f.flush()
+    data = memoryview((json.dumps(row) + "\n").encode())
+    while data:  # (a raw write may take part of it)
+        data = data[f.write(data):]
 
 
 def read_journal(path: Path) -> list[IntervalRecord]:

@@ -26,6 +26,7 @@ the interval's Dispatch goes out), and resumes a run from it.
 
 from __future__ import annotations
 
+import json
 import logging
 import threading
 import time
@@ -44,7 +45,9 @@ from foundation.records import (
     IntervalRecord,
     JournalError,
     append_record,
+    atomic_write,
     interval_record,
+    journal_stamp,
     read_journal,
     summarize,
 )
@@ -143,7 +146,7 @@ class EmulatorService:
             self._start()
             self._t0 = self._gate_closed_at = self._now()
             self._loop(session, journal)
-            complete = env.done
+            complete = env.done and self.failure is None
             self._close(journal)
             loop_s = self._now() - self._t0
             market.publish("telemetry", self._telemetry())
@@ -154,7 +157,7 @@ class EmulatorService:
         wall = time.perf_counter() - started
         return EmulatorResult(scenario, records, self._summary(wall, loop_s, complete), complete)
 
-    def _loop(self, session, journal: IO[str] | None) -> None:
+    def _loop(self, session, journal: IO[bytes] | None) -> None:
         env = self._env
         opened: _Open | None = None
         while not env.done and not self.stop.is_set():
@@ -171,7 +174,8 @@ class EmulatorService:
                 # The next state first: the bidder plans while this interval is
                 # recorded, journaled and published (off the loop's critical path).
                 opened = self._open_gate()
-            self._record(journal, outcome, bid, violated)
+            if not self._record(journal, outcome, bid, violated):
+                break  # not journaled: not published either (a resume clears it again)
             # (in lockstep the next gate's telemetry is the one after this interval)
             after = opened.telemetry if opened is not None else self._telemetry()
             self._publish_outcome(gate, bid, offer, outcome, shadow, bid_ms, after)
@@ -189,6 +193,7 @@ class EmulatorService:
         the first that is not: another run's journal is never stitched on)."""
         if not (self.resume and self.journal is not None and self.journal.exists()):
             return []
+        self._check_stamp()
         records = read_journal(self.journal)
         s, b = self._scenario, self.config.battery
         if len(records) > s.n_intervals:
@@ -212,7 +217,37 @@ class EmulatorService:
                      last.interval_end)
         return records
 
-    def _open_journal(self) -> IO[str] | None:
+    def _stamp(self) -> dict[str, object]:
+        """What this run's journal is written for (see :func:`journal_stamp`)."""
+        s = self._scenario
+        return {**self.config.fingerprints(),
+                "first_interval_end": str(np.datetime_as_string(s.interval_end[0], unit="s")),
+                "last_interval_end": str(np.datetime_as_string(s.interval_end[-1], unit="s")),
+                "intervals": int(s.n_intervals)}
+
+    def _check_stamp(self) -> None:
+        """A journal stamped for another scenario (data, market, battery, accounting or
+        span) is refused, naming what differs; one with no stamp (written before stamps
+        were) is checked by its records alone, and says so."""
+        assert self.journal is not None
+        path = journal_stamp(self.journal)
+        if not path.exists():
+            log.info("emulator: %s has no stamp (%s): checking its records only",
+                     self.journal, path.name)
+            return
+        try:
+            stamp = json.loads(path.read_text())
+            if not isinstance(stamp, dict):
+                raise ValueError("not a JSON object")
+        except (OSError, ValueError) as exc:
+            raise JournalError(f"{path}: unreadable ({exc})") from exc
+        differ = [k for k, v in self._stamp().items() if stamp.get(k) != v]
+        if differ:
+            raise JournalError(f"{self.journal} was written for another scenario (its "
+                               f"{', '.join(differ)} differ from this run's): start afresh "
+                               "with --overwrite, or resume with the config it was written with")
+
+    def _open_journal(self) -> IO[bytes] | None:
         """The journal, to append to when resuming: a last line cut short by a crash (the
         interval in flight, not resumed) is cut off first, so the next line starts on its
         own."""
@@ -225,10 +260,13 @@ class EmulatorService:
                 with self.journal.open("r+b") as f:
                     f.truncate(data.rfind(b"\n") + 1)
                 log.warning("emulator: %s ended in a line cut short; removed", self.journal)
-        return self.journal.open("a" if self.resume else "w")
+        stamp = journal_stamp(self.journal)
+        if not (self.resume and stamp.exists()):
+            atomic_write(stamp, lambda f: f.write(json.dumps(self._stamp(), indent=1) + "\n"))
+        return self.journal.open("ab" if self.resume else "wb", buffering=0)
 
     @staticmethod
-    def _close(journal: IO[str] | None) -> None:
+    def _close(journal: IO[bytes] | None) -> None:
         if journal is not None:
             try:
                 journal.close()
@@ -280,19 +318,30 @@ class EmulatorService:
         shadow = self._env.shadow(bid) if bid is not None else None
         return offer, self._env.step_bid(offer), shadow, violated
 
-    def _record(self, journal: IO[str] | None, outcome: IntervalOutcome, bid: Bid | None,
-                violated: bool) -> None:
+    def _record(self, journal: IO[bytes] | None, outcome: IntervalOutcome, bid: Bid | None,
+                violated: bool) -> bool:
         """The interval's row, appended to the journal (flushed) before its Dispatch goes
-        out; a journal that cannot be written stops the run, what is cleared kept."""
-        self._records.append(interval_record(outcome, bid, violation_after_shield=violated))
-        if journal is None:
-            return
-        try:
-            append_record(journal, self._records[-1])
-        except OSError as exc:  # a full disk: stop here, what is cleared is kept
-            self.failure = f"cannot append to {self.journal}: {exc.strerror}"
-            log.error("emulator: %s: stopping", self.failure)
-            self.stop.set()
+        out. A journal that cannot be written (a full disk) stops the run: that interval is
+        dropped from the records and never published, the line's fragment is cut off, and
+        what was journaled before is kept (False)."""
+        record = interval_record(outcome, bid, violation_after_shield=violated)
+        if journal is not None:
+            at = journal.tell()
+            try:
+                append_record(journal, record)
+            except OSError as exc:
+                self.failure = f"cannot append to {self.journal}: {exc.strerror}"
+                log.error("emulator: %s: stopping before interval %s is published",
+                          self.failure, record.interval_end)
+                self.stop.set()
+                self._no_bid -= bid is None
+                try:  # the fragment the failed write may have left
+                    journal.truncate(at)
+                except OSError:
+                    pass  # the next --resume cuts it off
+                return False
+        self._records.append(record)
+        return True
 
     def _publish_outcome(self, gate: _Open, bid: Bid | None, offer: Bid | None,
                          outcome: IntervalOutcome, shadow: tuple[float, float] | None,

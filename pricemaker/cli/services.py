@@ -122,12 +122,13 @@ def emulator_command(args: argparse.Namespace) -> int:
     from market_emulator.service import EmulatorService
     from pricemaker.simulate import SimulationResult, write_outputs
 
-    from foundation.records import JOURNAL
+    from foundation.records import JOURNAL, journal_stamp
     from pricemaker.outputs import prepare_out
 
     config = service_config(args)
-    prepare_out(args.out, resume=args.resume, overwrite=args.overwrite,
-                journal=JOURNAL, outputs=("intervals.csv", "summary.json", "figures"))
+    stamp = journal_stamp(args.out / JOURNAL)
+    prepare_out(args.out, resume=args.resume, overwrite=args.overwrite, journal=JOURNAL,
+                outputs=("intervals.csv", "summary.json", "figures", stamp.name))
     stop = install_stop_handlers()
     emulator = EmulatorService(config, stop=stop, journal=args.out / JOURNAL,
                                resume=args.resume, controller=args.controller)
@@ -139,6 +140,7 @@ def emulator_command(args: argparse.Namespace) -> int:
                                              result.summary), figures=not args.no_figures)
     if result.complete:
         (args.out / JOURNAL).unlink(missing_ok=True)  # intervals.csv holds it all now
+        stamp.unlink(missing_ok=True)
     s = result.summary
     svc = s["service"]
     print(f"emulator: {s['intervals']} intervals, revenue {s['revenue_per_day_aud']:.2f} $/day, "

@@ -6,10 +6,11 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import time
 
 import pytest
 
-from foundation.records import JOURNAL, atomic_write, read_journal, write_summary
+from foundation.records import JOURNAL, atomic_write, journal_stamp, read_journal, write_summary
 from gateway.keys import Keys
 from gateway.messages import Dispatch
 from gateway.session import ZenohConfig, free_tcp_port, open_session
@@ -131,7 +132,7 @@ def test_a_failed_write_leaves_no_file_that_looks_complete(tmp_path) -> None:
 def _journal(path, records) -> None:
     from foundation.records import append_record
 
-    with path.open("w") as f:
+    with path.open("wb", buffering=0) as f:
         for r in records:
             append_record(f, r)
 
@@ -177,3 +178,69 @@ def test_resume_cuts_a_torn_last_line_and_refuses_another_runs_journal(tmp_path)
         assert r.returncode == 2 and says in r.stderr and "Traceback" not in r.stderr, r.stderr
         assert len(r.stderr.strip().splitlines()) == 1, r.stderr
         assert (bad / JOURNAL).read_text() == before and not (bad / "intervals.csv").exists()
+
+
+def test_a_full_disk_stops_the_run_before_the_interval_is_published(tmp_path) -> None:
+    """The journal's append fails (the file-size limit of the emulator's process, so the
+    OS refuses the write): that interval is neither recorded nor published, no fragment
+    is left, the message says how to resume; ``--resume`` under another scenario is
+    refused naming the part that differs, and under the same one (with room) completes
+    the run as an uninterrupted one."""
+    import os
+    import resource
+
+    from gateway.session import open_session as session_for
+
+    noshm = tmp_path / "noshm.json5"  # (Zenoh's shared-memory segments count as files)
+    noshm.write_text("{ transport: { shared_memory: { enabled: false } } }\n")
+    waits = write_config(tmp_path, end="2018-06-02T12:00:00", name="waits",  # 25 intervals
+                         clock={"gate_timeout_s": 0.05, "start_timeout_s": 60.0},
+                         zenoh={"config_file": str(noshm)})
+    alone = write_config(tmp_path, end="2018-06-02T12:00:00", name="alone",
+                         clock={"gate_timeout_s": 0.05, "start_timeout_s": 0.0})
+    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    out = tmp_path / "out"
+
+    def small_files() -> None:  # (in the child, before it runs Python)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (6000, 6000))
+
+    with session_for(ZenohConfig(connect=(ep,))) as session:
+        dispatches = Observer(session).watch(KEYS.dispatch("battery"), Dispatch)
+        emu = subprocess.Popen(
+            [sys.executable, "-m", "pricemaker.cli", "emulator", "--config", str(waits),
+             "--out", str(out), "--no-figures", "--listen", ep],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO,
+            env=dict(os.environ, PYTHONPATH=str(REPO)), preexec_fn=small_files)
+        wait_market(session)
+        # A bidder is alive (this token) but never bids: each gate times out, the market
+        # clears without it and publishes each interval's Dispatch.
+        token = session.liveliness().declare_token(KEYS.alive("bidder", "battery"))
+        _, err = emu.communicate(timeout=120)
+        token.undeclare()
+        time.sleep(0.5)
+        seen = drain(dispatches)
+    assert emu.returncode == 1, err
+    assert "File too large" in err and "--resume" in err and "Traceback" not in err, err
+    data = (out / JOURNAL).read_bytes()
+    assert data.endswith(b"\n")  # no fragment of the failed line
+    kept = read_journal(out / JOURNAL)
+    assert 3 <= len(kept) < 25
+    # Every interval journaled was published; the one that failed was not.
+    assert sorted({d.interval_id for d in seen}) == list(range(len(kept)))
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["complete"] is False and summary["intervals"] == len(kept)
+    assert summary["service"]["intervals_without_bid"] == len(kept)
+
+    other = tmp_path / "other.yaml"
+    other.write_text(alone.read_text().replace("accounting: corrected",
+                                               "accounting: faithful"))
+    r = _emulator(tmp_path, other, out, "--resume")
+    assert r.returncode == 2 and "its accounting differ" in r.stderr, r.stderr
+    assert (out / JOURNAL).read_bytes() == data
+
+    r = _emulator(tmp_path, alone, out, "--resume")
+    assert r.returncode == 0, r.stderr
+    whole = _emulator(tmp_path, alone, tmp_path / "whole")
+    assert whole.returncode == 0, whole.stderr
+    assert (out / "intervals.csv").read_text() == (tmp_path / "whole" / "intervals.csv").read_text()
+    assert not (out / JOURNAL).exists() and not journal_stamp(out / JOURNAL).exists()
