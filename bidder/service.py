@@ -25,8 +25,9 @@ import logging
 import threading
 import time
 import uuid
-from collections import Counter, deque
+from collections import Counter, OrderedDict, deque
 from dataclasses import dataclass, field
+from datetime import datetime, timedelta
 
 import msgspec
 import numpy as np
@@ -114,6 +115,49 @@ class BidderStats:
     """Per bid: time from the state's arrival in this process to the bid's publication."""
 
 
+_CANDIDATES = 8
+"""Epochs announced and not yet confirmed by a state, kept (a flood of made-up ones
+pushes out only each other and the oldest)."""
+_TELEMETRY_KEPT = 16
+_STATUS_ASK_S = 1.0
+"""A state of an epoch no status announced asks the market's status at most this often."""
+
+
+@dataclass(frozen=True)
+class _Run:
+    """The epoch acted on: its span (None: open-ended, a feed) and its first state's id and
+    interval end, from which every later state's end follows."""
+
+    span: int | None
+    first_id: int
+    first_end: datetime
+    hours: float
+
+    @classmethod
+    def first(cls, state: MarketState, span: int | None) -> _Run | None:
+        end = _time(state.interval_end)
+        if end is None:
+            return None
+        return cls(span, state.interval_id, end, state.interval_hours)
+
+    def consistent(self, state: MarketState) -> bool:
+        end = _time(state.interval_end)
+        if end is None or state.interval_hours != self.hours:
+            return False
+        try:
+            return end == self.first_end + timedelta(
+                minutes=round(self.hours * 60) * (state.interval_id - self.first_id))
+        except OverflowError:  # (an id no calendar reaches)
+            return False
+
+
+def _time(text: str) -> datetime | None:
+    try:
+        return datetime.fromisoformat(text)
+    except (ValueError, OverflowError):
+        return None
+
+
 @dataclass(frozen=True)
 class _Awaited:
     """Strict mode: what the next act waits for, once its transition is sent."""
@@ -188,8 +232,15 @@ class BidderService:
         self._awaiting: str | None = None
         """The quiet stream the main loop waits for now (it wakes for that one too)."""
         self._epoch: str | None = None
+        self._run: _Run | None = None
+        """What the market announced of the epoch acted on (its span, its first state)."""
+        self._candidates: OrderedDict[str, MarketStatus] = OrderedDict()
+        """Epochs a status announced that no state has confirmed yet (a few, newest last)."""
+        self._status_asked = -float("inf")
         self._core: BidderCore | None = None
-        self._telemetry: Telemetry | None = None
+        self._telemetry: dict[tuple[str, int], Telemetry] = {}
+        """Recent telemetry by (epoch, interval applied): the state's is looked up by its
+        own id, so a forged one for another interval cannot take its place."""
         self._last_bid_interval = -1
         self._pending: MarketState | None = None
         self._pending_since = 0.0
@@ -216,9 +267,12 @@ class BidderService:
         self._asker = None
         """Strict mode, the paper learner: the querier of the trainer's action queryable."""
         policy = SPECS[controller].policy if controller in SPECS else ""
+        self._bounds = None
         if policy:
+            from trainer.bounds import LearnerBounds
             from trainer.holder import PolicyHolder
 
+            self._bounds = LearnerBounds.from_config(config, residual=policy == "residual")
             self._holder = PolicyHolder(config.residual if policy == "residual"
                                         else config.supervised_ac, self.agent_id)
 
@@ -268,19 +322,12 @@ class BidderService:
         if stream == "telemetry":
             tel = self._decode(stream, payload, Telemetry)
             if tel is not None and tel.agent_id == self.agent_id:
-                self._on_epoch(tel.epoch)
-                if tel.epoch == self._epoch and (self._telemetry is None
-                                                 or tel.interval_id >= self._telemetry.interval_id):
-                    self._telemetry = tel
+                self._on_telemetry(tel)
         elif stream == "state":
             state = self._decode(stream, payload, MarketState)
             if state is not None:
                 self.stats.states += 1
-                self._on_epoch(state.epoch)
-                if state.epoch == self._epoch and state.interval_id > self._last_bid_interval:
-                    if self._pending is None or state.interval_id >= self._pending.interval_id:
-                        self._pending = state  # a newer state supersedes an unanswered one
-                        self._pending_since = arrived
+                self._on_state(state, arrived)
         elif stream == "policy":
             w = self._decode(stream, payload, PolicyWeights)
             if w is not None and self._holder is not None:
@@ -317,14 +364,130 @@ class BidderService:
         elif stream == "status":
             st = self._decode(stream, payload, MarketStatus)
             if st is not None:
-                self._on_epoch(st.epoch)
-                if st.status == "finished" and st.epoch == self._epoch:
-                    self.stats.finished = True
+                self._on_status(st)
         elif stream == "error":
             rep = self._decode(stream, payload, ErrorReport)
             if rep is not None:
                 self.stats.market_errors[rep.kind] += 1
                 log.warning("the market rejected input on %s: %s", rep.source_key, rep.reason)
+
+    # ------------------------------------------------------------ what the market says
+    # The bidder checks what it hears as the market checks bids: an epoch is taken up only
+    # once its market's status announced it and a state of it followed; ids are within
+    # the span announced and each state's interval end follows from its id; a run is
+    # finished only once the telemetry of its last interval is in. Each refusal is counted
+    # in ``stats.bad_input``. (A peer that forges a consistent status, state and telemetry
+    # together can only be stopped by the access-control router: docs/services.md.)
+    def _refuse(self, kind: str, why: str) -> None:
+        self.stats.bad_input[kind] += 1
+        if self.stats.bad_input[kind] <= 3:  # (a flood logs three, counts all)
+            log.warning("refused: %s", why)
+
+    def _span_of(self, epoch: str) -> tuple[bool, int | None]:
+        """(known, span): the span announced for ``epoch`` (None: open-ended, a feed)."""
+        if self._run is not None and epoch == self._epoch:
+            return True, self._run.span
+        st = self._candidates.get(epoch)
+        if st is None:
+            return False, None
+        return True, None if st.open_ended else st.intervals
+
+    def _on_status(self, st: MarketStatus) -> None:
+        if st.epoch != self._epoch:
+            if st.status in ("waiting", "running"):
+                self._candidates[st.epoch] = st
+                self._candidates.move_to_end(st.epoch)
+                while len(self._candidates) > _CANDIDATES:
+                    self._candidates.popitem(last=False)
+            return
+        run = self._run
+        assert run is not None
+        if not st.open_ended and (run.span is None or st.intervals != run.span):
+            self._refuse("status_span_mismatch", f"a status of epoch {st.epoch} announces "
+                         f"{st.intervals} intervals, it announced {run.span}")
+        elif st.status == "finished" and not self.stats.finished:
+            if self._finished(st):
+                self.stats.finished = True
+            else:
+                self._refuse("status_finished_early",
+                             f"a status says epoch {st.epoch} finished before interval "
+                             f"{st.next_interval_id - 1}'s telemetry was heard")
+
+    def _finished(self, st: MarketStatus) -> bool:
+        """The run is over: every interval announced cleared, and the telemetry after the
+        last of them heard (asked for, if it has not come yet)."""
+        run = self._run
+        assert run is not None
+        if run.span is not None and st.next_interval_id != run.span:
+            return False
+        last = (st.epoch, st.next_interval_id - 1)
+        if last not in self._telemetry:
+            self._query(self._session, self.keys.telemetry(self.agent_id), "telemetry")
+        return last in self._telemetry
+
+    def _on_telemetry(self, tel: Telemetry) -> None:
+        known, span = self._span_of(tel.epoch)
+        if not known:
+            self._refuse("telemetry_unknown_epoch", f"telemetry of epoch {tel.epoch[:40]!r}, "
+                         "which no market status announced")
+            return
+        if tel.interval_id < -1 or (span is not None and tel.interval_id >= span):
+            self._refuse("telemetry_out_of_span", f"telemetry for interval {tel.interval_id}, "
+                         f"outside the {span} intervals announced")
+            return
+        if tel.epoch == self._epoch and tel.interval_id < self._last_bid_interval - 1:
+            return  # (a queried one repeating the past: of no use)
+        self._telemetry[(tel.epoch, tel.interval_id)] = tel
+        if len(self._telemetry) > _TELEMETRY_KEPT:
+            # The furthest ahead goes: the one a state will ask for next is the nearest.
+            del self._telemetry[max(self._telemetry, key=lambda k: k[1])]
+
+    def _on_state(self, state: MarketState, arrived: float) -> None:
+        if state.epoch != self._epoch and not self._adopt(state):
+            return
+        run = self._run
+        assert run is not None
+        t = state.interval_id
+        if t < 0 or (run.span is not None and t >= run.span):
+            self._refuse("state_out_of_span", f"a state for interval {t}, outside the "
+                         f"{run.span} intervals announced")
+            return
+        if not run.consistent(state):
+            self._refuse("state_inconsistent", f"a state for interval {t} ending "
+                         f"{state.interval_end[:40]!r}: not where interval {run.first_id} "
+                         f"ending {run.first_end} puts it")
+            return
+        if t > self._last_bid_interval and (self._pending is None
+                                            or t >= self._pending.interval_id):
+            self._pending = state  # a newer state supersedes an unanswered one
+            self._pending_since = arrived
+
+    def _adopt(self, state: MarketState) -> bool:
+        """A state of another epoch: taken up (a new run) when a status announced its
+        epoch and it lies within that span; asked for once a second when none did."""
+        if state.epoch not in self._candidates and \
+                time.monotonic() - self._status_asked >= _STATUS_ASK_S:
+            self._status_asked = time.monotonic()
+            self._query(self._session, self.keys.status, "status")
+        st = self._candidates.get(state.epoch)
+        if st is None:
+            self._refuse("state_unknown_epoch", f"a state of epoch {state.epoch[:40]!r}, "
+                         "which no market status announced")
+            return False
+        span = None if st.open_ended else st.intervals
+        if state.interval_id < 0 or (span is not None and state.interval_id >= span):
+            self._refuse("state_out_of_span", f"a state for interval {state.interval_id}, "
+                         f"outside the {span} intervals announced")
+            return False
+        run = _Run.first(state, span)
+        if run is None:
+            self._refuse("state_inconsistent", "a state whose interval end "
+                         f"{state.interval_end[:40]!r} is not a time")
+            return False
+        del self._candidates[state.epoch]
+        self._on_epoch(state.epoch)
+        self._run = run
+        return True
 
     def _on_epoch(self, epoch: str) -> None:
         if epoch == self._epoch:
@@ -334,7 +497,7 @@ class BidderService:
         self._epoch = epoch
         self.stats.epochs.append(epoch)
         self._core = self._new_core()  # a fresh run, as the in-process one starts
-        self._telemetry = None
+        self._telemetry = {k: v for k, v in self._telemetry.items() if k[0] == epoch}
         self._last_bid_interval = -1
         self._last_dispatch = -1
         self._revenue.clear()
@@ -370,6 +533,7 @@ class BidderService:
         """The sink of the learned controller: publish and keep until acknowledged. In
         strict mode the weights that include it are awaited in :meth:`_await_weights`,
         once the supervisor has planned (the trainer learns meanwhile)."""
+        msg = msgspec.structs.replace(msg, participant=self._participant)
         payload = encode(msg)
         self._transition_pub.put(payload)
         self._outbox[(msg.epoch, msg.interval_id)] = (payload, time.monotonic())
@@ -391,10 +555,24 @@ class BidderService:
             reason = "stale"
         elif a.observation != aw.observation:
             reason = "observation"
+        elif not self._action_in_bounds(a):
+            reason = "out_of_bounds"
         else:
             self._action = a
             return
         self.stats.actions_refused[reason] += 1
+
+    def _action_in_bounds(self, a: PolicyAction) -> bool:
+        """An actor mean no learner of this scenario could give (3e38: the shield would
+        clip it, but its transition would poison the trainer) is refused."""
+        from trainer.bounds import BoundsError, check_action
+
+        try:
+            check_action(self._bounds, a)
+        except BoundsError as exc:
+            log.warning("interval %d: the trainer's action refused: %s", a.interval_id, exc)
+            return False
+        return True
 
     def _await_weights(self, observation: np.ndarray | None = None) -> None:
         """Strict mode, before the policy acts: the weights that include the transition
@@ -513,16 +691,12 @@ class BidderService:
             served_max_mw=top, points=points)))
 
     def _telemetry_for(self, state: MarketState) -> Telemetry | None:
-        want = state.interval_id - 1
-
-        def ok() -> bool:
-            t = self._telemetry
-            return t is not None and t.epoch == state.epoch and t.interval_id == want
-
-        if not self._await_sample(ok, self.keys.telemetry(self.agent_id), "telemetry",
+        want = (state.epoch, state.interval_id - 1)
+        if not self._await_sample(lambda: want in self._telemetry,
+                                  self.keys.telemetry(self.agent_id), "telemetry",
                                   superseded=lambda: self._pending is not state):
             return None
-        return self._telemetry
+        return self._telemetry[want]
 
     def _await_sample(self, ok, key: str, stream: str, *, superseded=None) -> bool:
         """Samples of different keys may arrive in another order than they were sent:
@@ -629,6 +803,8 @@ class BidderService:
                 self.stats.decide_s.append(time.perf_counter() - self._pending_since)
                 self.stats.bids_sent += 1
                 self._last_bid_interval = state.interval_id
+                for old in [k for k in self._telemetry if k[1] < state.interval_id - 1]:
+                    del self._telemetry[old]
                 if state.interval_id % RESPONSE_EVERY == 0:
                     self._publish_response(response_pub, state)
             token.undeclare()

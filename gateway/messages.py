@@ -304,7 +304,9 @@ class MarketStatus(_Message):
     status: Literal["waiting", "running", "finished", "failed"]
     next_interval_id: WireInt
     intervals: WireInt
-    """Intervals in the run."""
+    """Intervals in the run (open-ended: those settled so far)."""
+    open_ended: bool = False
+    """A feed: the run has no known end, ``intervals`` does not bound its ids."""
 
 
 class Transition(_Message):
@@ -334,6 +336,9 @@ class Transition(_Message):
     policy_version: WireInt
     """The version of the weights that acted (staleness is visible in async mode)."""
     terminal: bool = False
+    participant: Text = ""
+    """The bidder's battery and scenario fingerprint (:attr:`ScenarioConfig.participant`):
+    a trainer learns only from the bidder of its own scenario."""
 
 
 class TransitionAck(_Message):

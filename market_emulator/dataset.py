@@ -36,7 +36,7 @@ import numpy as np
 import pandas as pd
 
 from market_emulator.mms import MmsFormatError, read_reports
-from market_emulator.price_limits import PriceLimits, nem_price_limits
+from foundation.price_limits import PriceLimits, nem_price_limits
 
 __all__ = [
     "COLUMNS",

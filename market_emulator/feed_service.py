@@ -68,7 +68,7 @@ from market_emulator.gate import BidGate
 from market_emulator.mms import MmsFormatError, reports_from_bytes
 from market_emulator.nemweb import FetchError, ReportSource
 from market_emulator.plant import BatteryPlant
-from market_emulator.price_limits import nem_price_limits
+from foundation.price_limits import nem_price_limits
 from market_emulator.publisher import MarketPublisher, market_zenoh, open_market_session
 from market_emulator.service import new_epoch
 
@@ -478,7 +478,7 @@ class FeedService:
 
     def _status(self, status: str) -> None:
         # A feed has no known end: the intervals settled so far.
-        self._market.status(status, self._next_t, self.summary.intervals)
+        self._market.status(status, self._next_t, self.summary.intervals, open_ended=True)
 
     def _telemetry(self, t_applied: int) -> Telemetry:
         b = self.config.battery

@@ -135,10 +135,11 @@ class MarketPublisher:
             self._latest[key] = payload
         self._pubs[port].put(payload)
 
-    def status(self, status: str, next_interval_id: int, intervals: int) -> None:
+    def status(self, status: str, next_interval_id: int, intervals: int, *,
+               open_ended: bool = False) -> None:
         self.publish("status", MarketStatus(
             market_id=self.keys.market_id, epoch=self.epoch, status=status,  # type: ignore[arg-type]
-            next_interval_id=next_interval_id, intervals=intervals))
+            next_interval_id=next_interval_id, intervals=intervals, open_ended=open_ended))
 
     def recap(self, state: MarketState, bid: Bid | None, dispatch: Dispatch,
               telemetry_after: Telemetry, clearing: Clearing | None = None,

@@ -28,7 +28,7 @@ from foundation.config import ScenarioConfig
 from foundation.stack import anchor, other_offers, sorted_shape
 from market_emulator.clearing import merit_order
 from market_emulator.dataset import DatasetError, PriceDataset, load_dataset
-from market_emulator.price_limits import PriceLimits, nem_price_limits
+from foundation.price_limits import PriceLimits, nem_price_limits
 
 __all__ = ["Scenario", "build_scenario"]
 

@@ -46,6 +46,8 @@ def _modules(learner: Learner) -> tuple[tuple[str, torch.nn.Module], ...]:
 
 
 def save_checkpoint(path: Path, learner: Learner, learned: set[tuple[str, int]]) -> None:
+    """Every tensor of ``learner`` and the transitions it holds, written atomically;
+    :class:`CheckpointError` (nothing written) when a tensor is not finite."""
     tensors: dict[str, torch.Tensor] = {}
     for prefix, module in _modules(learner):
         for k, v in module.state_dict().items():
@@ -56,6 +58,11 @@ def save_checkpoint(path: Path, learner: Learner, learned: set[tuple[str, int]])
         for idx, state in opt.state_dict()["state"].items():
             for k, v in state.items():
                 tensors[f"opt.{name}.{idx}.{k}"] = torch.as_tensor(v).clone().contiguous()
+    bad = [k for k, v in tensors.items()
+           if v.is_floating_point() and not bool(torch.isfinite(v).all())]
+    if bad:  # never written: a restart would resume the poison
+        raise CheckpointError(f"{path}: not written, {', '.join(bad[:3])} not finite "
+                              "(the last checkpoint stays)")
     meta = {"version": str(learner.version), "config": _fingerprint(learner),
             "learned": json.dumps(sorted(learned))}
     tmp = path.with_suffix(".tmp")

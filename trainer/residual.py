@@ -39,6 +39,7 @@ generator.
 from __future__ import annotations
 
 import logging
+from collections import Counter
 from dataclasses import dataclass
 
 import torch
@@ -48,11 +49,14 @@ from torch import nn
 from torchrl.data import LazyTensorStorage, ReplayBuffer
 
 from foundation.config import ResidualConfig
+from trainer.bounds import NonFiniteUpdate
 from trainer.networks import RESIDUAL_ACT_DIM as ACT_DIM
 from trainer.networks import RESIDUAL_OBS_DIM as OBS_DIM
 from trainer.networks import mlp, residual_actor
 
 __all__ = ["ACT_DIM", "OBS_DIM", "ResidualLearner", "ResidualStats", "residual_actor"]
+
+log = logging.getLogger(__name__)
 
 # torchrl announces every storage it initialises at INFO: not news for our users.
 logging.getLogger("torchrl").setLevel(logging.WARNING)
@@ -98,6 +102,8 @@ class ResidualLearner:
         self.opt_critic = torch.optim.Adam(self.critic_net.parameters(), lr=config.critic_lr)
         self.version = 0
         """Transitions learned from: the policy version."""
+        self.refused: Counter[str] = Counter()
+        """Updates undone because they would have made a weight non-finite."""
 
     # ------------------------------------------------------------------ acting
     @torch.no_grad()
@@ -109,20 +115,46 @@ class ResidualLearner:
     def learn(self, observation, action, advantage: float) -> ResidualStats:
         """Store one evaluated correction, then the batched updates."""
         f32 = torch.float32
-        self.buffer.extend(TensorDict({
+        row = TensorDict({
             "observation": torch.tensor([observation], dtype=f32),
             "action": torch.tensor([action], dtype=f32),
             "advantage": torch.tensor([[advantage]], dtype=f32),
-        }, batch_size=[1]))
+        }, batch_size=[1])
+        if not all(bool(torch.isfinite(v).all()) for v in row.values()):
+            # (stored, it would be sampled again and again: one number poisons for good)
+            raise NonFiniteUpdate("a non-finite input (in float32): not stored, nothing learned")
+        self.buffer.extend(row)
         self.version += 1
         critic_loss = actor_loss = None
         if len(self.buffer) >= self.config.warmup:
+            before = self._snapshot()
             for _ in range(self.config.updates_per_transition):
                 batch = self.buffer.sample()
                 critic_loss = self.critic_step(batch)
                 actor_loss = self.actor_step(batch)
+            if not all(bool(torch.isfinite(p).all()) for p in (
+                    *self.actor_net.parameters(), *self.critic_net.parameters())):
+                self._restore(before)
+                self.refused["update"] += 1
+                log.warning("version %d: the update would make a weight non-finite: undone, "
+                            "the last good weights kept", self.version)
+                critic_loss = actor_loss = None
         return ResidualStats(advantage=float(advantage), critic_loss=critic_loss,
                              actor_loss=actor_loss, buffer=len(self.buffer))
+
+    def _snapshot(self) -> tuple:
+        import copy
+
+        return (copy.deepcopy(self.actor_net.state_dict()),
+                copy.deepcopy(self.critic_net.state_dict()),
+                copy.deepcopy(self.opt_actor.state_dict()),
+                copy.deepcopy(self.opt_critic.state_dict()))
+
+    def _restore(self, s: tuple) -> None:
+        self.actor_net.load_state_dict(s[0])
+        self.critic_net.load_state_dict(s[1])
+        self.opt_actor.load_state_dict(s[2])
+        self.opt_critic.load_state_dict(s[3])
 
     def critic_step(self, batch: TensorDict) -> float:
         """Q(o, a) towards the advantage a earned (MSE)."""

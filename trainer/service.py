@@ -52,6 +52,13 @@ from gateway.messages import (
     too_large,
 )
 from gateway.session import QOS, ZenohConfig, direct, open_session
+from trainer.bounds import (
+    BoundsError,
+    LearnerBounds,
+    NonFiniteUpdate,
+    check_bounds,
+    check_observation,
+)
 from trainer.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from trainer.learners import (
     Learner,
@@ -62,6 +69,8 @@ from trainer.learners import (
     make_learner,
     next_action,
 )
+from trainer.networks import OBS_DIM
+from trainer.supervised_ac import SupervisedAC
 from trainer.weights import encode_weights
 
 __all__ = ["QUERY_WAIT_S", "TrainerService", "TrainerStats"]
@@ -118,6 +127,8 @@ class _Policy:
     learner: Learner
     agents: tuple[str, ...]
     checkpoint: Path | None
+    bounds: LearnerBounds
+    """What a real bidder of the scenario can send this learner."""
     learned: set[tuple[str, int]] = field(default_factory=set)
     unacked: list[Transition] = field(default_factory=list)
     epoch: str = ""
@@ -242,7 +253,9 @@ class TrainerService:
             path = self.checkpoint
             if path is not None and len(groups) > 1:
                 path = path.with_name(f"{path.stem}-{group[0]}{path.suffix}")
-            pol = _Policy(make_learner(self.controller, cfg), group, path)
+            learner = make_learner(self.controller, cfg)
+            pol = _Policy(learner, group, path, LearnerBounds.from_config(
+                cfg, residual=not isinstance(learner, SupervisedAC)))
             if path is not None and path.exists():
                 try:
                     pol.learned = load_checkpoint(path, pol.learner)
@@ -356,7 +369,7 @@ class TrainerService:
         if pol.checkpoint is not None:
             try:
                 save_checkpoint(pol.checkpoint, pol.learner, pol.learned)
-            except (OSError, SafetensorError) as exc:
+            except (OSError, SafetensorError, CheckpointError) as exc:
                 # A full disk: keep learning; acknowledge nothing not yet durable (the
                 # bidder keeps resending it), and try again later.
                 self.stats.checkpoint_errors += 1
@@ -375,7 +388,13 @@ class TrainerService:
         now (a malformed observation is counted and not answered)."""
         pol = self._by_agent[asker]
         try:
+            if len(q.observation) == OBS_DIM:
+                check_observation(pol.bounds, q.observation)
             mean = action_for(pol.learner, q.observation)
+        except BoundsError as exc:
+            self.stats.rejected["action_query_out_of_bounds"] += 1
+            log.warning("action query rejected: %s", exc)
+            mean = None
         except TransitionError as exc:
             self.stats.rejected["action_query_shape"] += 1
             log.warning("action query rejected: %s", exc)
@@ -406,12 +425,26 @@ class TrainerService:
         if msg.agent_id != agent:
             self.stats.rejected["wrong_agent"] += 1
             return
+        if msg.participant != self.config.participant:
+            # (not learned, and it cannot take the place of the real bidder's transition
+            # for its interval)
+            self.stats.rejected["participant_mismatch"] += 1
+            log.warning("transition for interval %d rejected: participant %r, this "
+                        "trainer's scenario is %s", msg.interval_id, msg.participant[:80],
+                        self.config.participant)
+            return
         pol = self._by_agent[agent]
         try:
             check_transition(pol.learner, msg)
         except TransitionError as exc:
             self.stats.rejected["shape"] += 1
             log.warning("transition rejected: %s", exc)
+            return
+        try:
+            check_bounds(pol.bounds, msg)
+        except BoundsError as exc:
+            self.stats.rejected["out_of_bounds"] += 1
+            log.warning("transition for interval %d rejected: %s", msg.interval_id, exc)
             return
         # One policy can learn from several agents: their transitions are told apart by
         # agent as well as by epoch and interval.
@@ -445,7 +478,16 @@ class TrainerService:
 
         published = len(self.stats.publish_s)
         t0 = time.perf_counter()
-        u = learn(pol.learner, msg, policy_ready=ready)
+        try:
+            u = learn(pol.learner, msg, policy_ready=ready)
+        except NonFiniteUpdate as exc:
+            # Undone, the last good weights kept; held as dealt with (and acknowledged)
+            # so that the bidder does not resend it for ever.
+            self.stats.rejected["non_finite_update"] += 1
+            log.warning("transition for interval %d not learned: %s", msg.interval_id, exc)
+            pol.learned.add(key)
+            pol.unacked.append(msg)
+            return
         self.stats.update_s.append(time.perf_counter() - t0 - sum(
             self.stats.publish_s[published:]))  # (the learning alone)
         for later in deferred:

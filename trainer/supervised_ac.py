@@ -37,10 +37,11 @@ the same time: the policy acting at t has seen s_0..s_t-1.
 
 from __future__ import annotations
 
+import logging
 import math
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
-
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -49,6 +50,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from foundation.config import SupervisedACConfig
+from trainer.bounds import NonFiniteUpdate
 from trainer.networks import (
     ACT_DIM,
     OBS_DIM,
@@ -62,6 +64,8 @@ from trainer.optim import FlatAdagrad, flat_layout, flatten_parameters
 if TYPE_CHECKING:  # (a mapping of these keys is all the learner reads)
     from tensordict import TensorDict
 
+log = logging.getLogger(__name__)
+
 __all__ = ["OBS_DIM", "ACT_DIM", "RunningNorm", "SupervisedAC", "UpdateStats", "actor_mean",
            "actor_network", "transition_tensors"]
 
@@ -71,9 +75,10 @@ class UpdateStats:
     """What one :meth:`SupervisedAC.learn` did (the training metrics)."""
 
     supervised_loss: float
-    critic_loss: float
+    critic_loss: float | None
+    """None: the critic's step was refused (it would have made a weight non-finite)."""
     delta: float
-    value: float
+    value: float | None
     log_prob: float
 
 
@@ -86,9 +91,10 @@ def transition_tensors(msg) -> tuple[torch.Tensor, ...]:
         raise ValueError(f"observation, supervisor action, actor action, next observation "
                          f"of {tuple(map(len, parts))} values, not "
                          f"{(OBS_DIM, ACT_DIM, ACT_DIM, OBS_DIM)}")
-    flat = torch.from_numpy(np.array([*msg.observation, *msg.supervisor_action,
-                                      *msg.actor_action, *msg.next_observation, msg.reward],
-                                     dtype=np.float32))
+    with np.errstate(over="ignore"):  # (beyond float32: infinite, refused by the learner)
+        flat = torch.from_numpy(np.array([*msg.observation, *msg.supervisor_action,
+                                          *msg.actor_action, *msg.next_observation,
+                                          msg.reward], dtype=np.float32))
     return (flat[0:5].view(1, 5), flat[5:7].view(1, 2), flat[7:9].view(1, 2),
             flat[9:14].view(1, 5), flat[14:15].view(1, 1), torch.tensor([[msg.terminal]]))
 
@@ -105,14 +111,18 @@ class SupervisedAC:
         self._gamma = torch.tensor(config.gamma)  # (as torchrl's TD0Estimator holds it)
         self._sigma = max(config.exploration_sigma, 1e-6)  # a zero sigma: still a density
         # Adagrad, each step in three tensor operations (trainer.optim: torch's arithmetic).
-        actor_flat = flatten_parameters(self.actor_net)
-        critic_flat = flatten_parameters(self.critic_net)
+        self._actor_flat = actor_flat = flatten_parameters(self.actor_net)
+        self._critic_flat = critic_flat = flatten_parameters(self.critic_net)
         self._actor, self._critic_mlp = _MLP(self.actor_net), _MLP(self.critic_net)
         self.opt_supervised = FlatAdagrad(self.actor_net, actor_flat, lr=config.supervised_lr)
         self.opt_policy = FlatAdagrad(self.actor_net, actor_flat, lr=config.policy_gradient_lr)
         self.opt_critic = FlatAdagrad(self.critic_net, critic_flat, lr=config.critic_lr)
         self.version = 0
         """Number of transitions learned from: the policy version."""
+        self.refused: Counter[str] = Counter()
+        """Updates refused because they would have made a weight non-finite, by part
+        (``actor``: the whole update undone; ``critic``: its step undone, the actor's
+        kept)."""
         self._next_z: torch.Tensor | None = None
         """Inside ``policy_ready``: the transition's next state, normalised."""
 
@@ -152,12 +162,22 @@ class SupervisedAC:
         on these small networks, this about 0.55. The normalised state is computed once, since
         no step changes the normaliser; each step's forward pass is its own, since each
         step moves the weights the next one uses."""
+        inputs = (observation, supervisor_action, actor_action, next_observation, reward)
+        if not all(bool(torch.isfinite(x).all()) for x in inputs):
+            raise NonFiniteUpdate("a non-finite input (in float32): nothing learned")
+        before = self._snapshot()
         self.norm.update(observation)
         both = self.norm(torch.stack([observation, next_observation]))  # (element-wise)
         z = both[0]
         supervised = self._supervised(z, supervisor_action)
         delta, target = self._td(both, reward, terminated)
         log_prob = self._policy_gradient(z, actor_action, delta)
+        if not _finite(self._actor_flat, self.opt_supervised.sum, self.opt_policy.sum,
+                       self.norm.mean, self.norm.m2, delta):
+            self._restore(before)
+            self.refused["actor"] += 1
+            raise NonFiniteUpdate("the update would make the actor non-finite: undone, "
+                                  "the last good weights kept")
         self.version += 1
         if policy_ready is not None:
             self._next_z = both[1]
@@ -166,8 +186,34 @@ class SupervisedAC:
             finally:
                 self._next_z = None
         critic, value = self._critic(z, target)
+        if not _finite(self._critic_flat, self.opt_critic.sum):
+            # (the actor's step stands: it is final, and a bidder may act on it already)
+            self._critic_flat.copy_(before[1])
+            self.opt_critic.sum.copy_(before[4])
+            self.opt_critic.steps = before[7]
+            self.refused["critic"] += 1
+            log.warning("version %d: the critic's step would make it non-finite: undone",
+                        self.version)
+            critic = value = None
         return UpdateStats(supervised_loss=supervised, critic_loss=critic,
                            delta=float(delta.sum()), value=value, log_prob=log_prob)
+
+    def _snapshot(self) -> tuple:
+        """Everything an update changes (cheap: a few thousand numbers)."""
+        opts = (self.opt_supervised, self.opt_policy, self.opt_critic)
+        return (self._actor_flat.clone(), self._critic_flat.clone(),
+                *(o.sum.clone() for o in opts), *(o.steps for o in opts),
+                self.norm.count.clone(), self.norm.mean.clone(), self.norm.m2.clone())
+
+    def _restore(self, s: tuple) -> None:
+        opts = (self.opt_supervised, self.opt_policy, self.opt_critic)
+        self._actor_flat.copy_(s[0])
+        self._critic_flat.copy_(s[1])
+        for o, total, steps in zip(opts, s[2:5], s[5:8], strict=True):
+            o.sum.copy_(total)
+            o.steps = steps
+        for buf, old in zip((self.norm.count, self.norm.mean, self.norm.m2), s[8:], strict=True):
+            buf.copy_(old)
 
     def next_actor_mean(self) -> torch.Tensor:
         """Inside ``policy_ready`` (:meth:`learn_tensors`): the actor's mean for the
@@ -241,6 +287,10 @@ class SupervisedAC:
         loss = 0.5 * diff.pow(2).sum()
         self.opt_critic.step(self._critic_mlp.backward(saved, 0.5 * (2.0 * diff)))
         return float(loss), float(value.sum())
+
+
+def _finite(*tensors: torch.Tensor) -> bool:
+    return all(bool(torch.isfinite(t).all()) for t in tensors)
 
 
 _LOG_SQRT_2PI = math.log(math.sqrt(2 * math.pi))

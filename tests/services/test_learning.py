@@ -19,7 +19,14 @@ from safetensors.torch import save as st_save
 
 from foundation.config import load_config
 from gateway.keys import Keys
-from gateway.messages import MarketState, PolicyAction, PolicyWeights, decode, encode
+from gateway.messages import (
+    MarketState,
+    PolicyAction,
+    PolicyWeights,
+    Transition,
+    decode,
+    encode,
+)
 from gateway.session import QOS, ZenohConfig, free_tcp_port, open_session
 from tests.conftest import REPO
 from tests.services.helpers import (
@@ -150,7 +157,11 @@ def test_bad_weights_are_rejected_by_a_running_bidder(tmp_path) -> None:
     """A publisher on the weights key answers each state with NaN, wrong-shape,
     bad-checksum, unreadable and stale payloads (versions far ahead, except the stale
     one), and on the action key with another agent's, a non-finite, a stale one and one
-    for another observation: the bidder refuses every one, and the run still equals the
+    for another observation; and each of the bidder's transitions with an action for
+    exactly the state the bidder awaits but a mean of 3e38, and with transitions of the
+    next interval ahead of the bidder's own (a reward of 1e39, finite on the wire; no
+    participant): the bidder refuses every action, the trainer every transition (the
+    real one is learned, not dropped as their duplicate), and the run still equals the
     in-process one."""
     cfg = _config(tmp_path, "2018-06-04T00:00:00")  # 97 intervals
     emu_ep, trainer_ep, own = _ep(), _ep(), _ep()
@@ -170,11 +181,16 @@ def test_bad_weights_are_rejected_by_a_running_bidder(tmp_path) -> None:
     from trainer.weights import encode_weights
 
     genuine = [encode_weights(SupervisedAC(sac, seed=5), "battery", "x")]
-    with open_session(ZenohConfig(listen=(own,), connect=(emu_ep,))) as session:
+    with open_session(ZenohConfig(listen=(own,), connect=(emu_ep, trainer_ep))) as session:
         states: queue.Queue = queue.Queue()
         arrived: dict[int, float] = {}  # (each state's arrival, by the callback's clock)
         session.declare_subscriber(KEYS.state, lambda s: states.put(
             (time.monotonic(), s.payload.to_bytes())))
+        heard: queue.Queue = queue.Queue()  # the bidder's own transitions
+        session.declare_subscriber(KEYS.transition("battery"),
+                                   lambda s: heard.put(s.payload.to_bytes()))
+        forge = session.declare_publisher(KEYS.transition("battery"),
+                                          **QOS["transition"].publisher_kwargs())
         # Blocking, like the trainer's: the default (drop) loses large samples under load.
         pub = session.declare_publisher(KEYS.policy("battery"), **QOS["weights"].publisher_kwargs())
         act_pub = session.declare_publisher(KEYS.action("battery"),
@@ -205,10 +221,34 @@ def test_bad_weights_are_rejected_by_a_running_bidder(tmp_path) -> None:
         attacked: list[int] = []
         finished: dict[int, float] = {}
 
+        def ahead() -> None:
+            # Each transition the bidder sends (t): the state t + 1 it now awaits is in it.
+            while True:
+                try:
+                    msg = decode(heard.get_nowait(), Transition)
+                except queue.Empty:
+                    return
+                if msg.interval_id in forged or not 5 <= msg.interval_id <= 50:
+                    continue  # (a resent one)
+                forged.add(msg.interval_id)
+                act_pub.put(encode(PolicyAction(
+                    agent_id="battery", epoch=msg.epoch, interval_id=msg.interval_id + 1,
+                    version=10**6, observation=msg.next_observation,
+                    actor_mean=(3e38, 0.0))))
+                sent["action_out_of_bounds"] += 1
+                nxt = msgspec.structs.replace(msg, interval_id=msg.interval_id + 1)
+                forge.put(encode(msgspec.structs.replace(nxt, reward=1e39)))
+                sent["transition_out_of_bounds"] += 1
+                forge.put(encode(msgspec.structs.replace(nxt, participant="")))
+                sent["transition_participant"] += 1
+
+        forged: set[int] = set()
+
         def attack() -> None:
             while not done.is_set():
+                ahead()
                 try:
-                    at, raw = states.get(timeout=0.1)
+                    at, raw = states.get(timeout=0.01)
                 except queue.Empty:
                     continue
                 st = decode(raw, MarketState)
@@ -245,6 +285,11 @@ def test_bad_weights_are_rejected_by_a_running_bidder(tmp_path) -> None:
         done.set()
         worker.join(5)
     trainer.stop()
+    learned = trainer.output().split("trainer:")[-1]
+    assert sorted(forged) == list(range(5, 51)), forged
+    t_rejected = eval(re.search(r"rejected (\{.*?\})", learned).group(1))  # noqa: S307
+    assert t_rejected == {"out_of_bounds": 46, "participant_mismatch": 46}, t_rejected
+    assert re.search(r"(\d+) transitions learned", learned).group(1) == "96", learned
     # What was sent first: one attack for each of the 46 states, the last done before
     # the run's state 60 arrived (it kept pace: every payload reached the bidder while it
     # still ran, which the counts below then hold it to).
@@ -270,6 +315,10 @@ def test_bad_weights_are_rejected_by_a_running_bidder(tmp_path) -> None:
     assert bad.get("action_undecodable", 0) == sent["action_non_finite"] == 46, (bad, sent)
     assert refused.get("stale", 0) + refused.get("observation", 0) + \
         refused.get("not_awaited", 0) >= sent["action_stale"] + sent["action_observation"] == 92
+    # The 3e38 action is for the awaited act: refused for its bounds, or (come after
+    # the trainer's own had been acted on) as not awaited.
+    assert sent["action_out_of_bounds"] == 46
+    assert refused.get("out_of_bounds", 0) >= 1, refused
     assert (tmp_path / "out" / "intervals.csv").read_text() == \
         simulate_csv_controller(cfg, tmp_path / "sim", "supervised_ac")
 

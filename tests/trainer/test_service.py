@@ -10,9 +10,11 @@ import threading
 import msgspec
 import torch
 
+from foundation.config import load_config
 from gateway.keys import Keys
 from gateway.messages import PolicyAction, PolicyWeights, Transition, decode, encode
 from gateway.session import QOS, ZenohConfig, free_tcp_port, open_session
+from tests.conftest import PAPER_CONFIG
 from tests.services.helpers import drain, wait_for
 from trainer.service import TrainerService
 from trainer.supervised_ac import SupervisedAC, transition_tensors
@@ -24,7 +26,8 @@ GOOD = Transition(agent_id="battery", epoch="e1", interval_id=7,
                   actor_action=(0.3, -0.2), applied_action=(0.3, -0.2), k=0.5,
                   shield_fired=False, violations_before_shield=(), penalty_aud=0.0,
                   revenue_aud=120.0, reward=0.12,
-                  next_observation=(80.0, 72.0, 450.0, 15.0, 1300.0), policy_version=0)
+                  next_observation=(80.0, 72.0, 450.0, 15.0, 1300.0), policy_version=0,
+                  participant=load_config(PAPER_CONFIG).participant)
 
 
 @contextlib.contextmanager

@@ -3,7 +3,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from market_emulator.price_limits import PriceLimits, PriceLimitsError, nem_price_limits
+from foundation.price_limits import PriceLimits, PriceLimitsError, nem_price_limits
 
 
 def test_cap_changes_on_1_july_2018_by_interval_start():

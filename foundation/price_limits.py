@@ -75,6 +75,6 @@ class PriceLimits:
 
 def nem_price_limits() -> PriceLimits:
     """The NEM's table, shipped with the package."""
-    path = resources.files("market_emulator") / "data" / "nem_price_limits.csv"
+    path = resources.files("foundation") / "data" / "nem_price_limits.csv"
     with resources.as_file(path) as p:
         return PriceLimits.from_csv(p)
