@@ -39,23 +39,44 @@ def _cli(*args: str) -> list[str]:
     return [sys.executable, "-m", "pricemaker.cli", *args]
 
 
-def one_run(config: Path, out: Path, flood: str) -> dict:
-    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+ZENOH = REPO / "configs" / "zenoh"
+
+
+def _creds() -> dict[str, str]:
+    return dict(line.split(":", 1) for line in (ZENOH / "credentials.txt").read_text().split())
+
+
+def one_run(config: Path, out: Path, flood: str, router: str | None = None) -> dict:
+    """One loop; ``router``: the endpoint of the access-control router, every process
+    its client as its own user (the flooder as the viewer)."""
+    ep = router or f"tcp/127.0.0.1:{free_tcp_port()}"
+
+    def join(user: str) -> list[str]:
+        if router is None:
+            return []
+        path = out.with_name(f"{out.name}-{user}.password")
+        path.write_text(_creds()[user] + "\n")
+        return ["--mode", "client", "--connect", router, "--user", user,
+                "--password-file", str(path)]
+
     emu = subprocess.Popen(_cli("emulator", "--config", str(config), "--out", str(out),
-                                "--no-figures", "--listen", ep, "--overwrite"),
+                                "--no-figures", "--overwrite",
+                                *(join("emulator") if router else ["--listen", ep])),
                            cwd=REPO, env=ENV, stdout=subprocess.DEVNULL,
                            stderr=subprocess.DEVNULL)
     flooder = None
     count = out.with_suffix(".flood")
     if flood:
+        who = ["viewer", _creds()["viewer"]] if router else []
         flooder = subprocess.Popen([sys.executable, str(REPO / "benchmarks" / "flood.py"), ep,
-                                    "3600", str(count), flood], cwd=REPO, env=ENV)
+                                    "3600", str(count), flood, *who], cwd=REPO, env=ENV)
         time.sleep(2.0)  # flooding before the loop starts
-    bidder = subprocess.Popen(_cli("bidder", "--config", str(config), "--connect", ep,
-                                   "--exit-on-finish"), cwd=REPO, env=ENV,
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    bidder = subprocess.Popen(_cli("bidder", "--config", str(config), "--exit-on-finish",
+                                   *(join("bidder-battery") if router else ["--connect", ep])),
+                              cwd=REPO, env=ENV, stdout=subprocess.PIPE,
+                              stderr=subprocess.DEVNULL, text=True)
     emu.wait(3600)
-    bidder.wait(120)
+    said, _ = bidder.communicate(timeout=120)
     sent = None
     if flooder is not None:
         flooder.terminate()
@@ -63,7 +84,9 @@ def one_run(config: Path, out: Path, flood: str) -> dict:
         sent = int(count.read_text()) if count.exists() else None
     s = json.loads((out / "summary.json").read_text())
     svc = s["service"]
+    bad = said.split("bad input ", 1)[-1].split("}", 1)[0] + "}" if "bad input" in said else "?"
     return {"rate": svc["intervals_per_s"], "p99": svc["state_to_bid_ms"].get("p99"),
+            "bidder_bad_input": bad,
             "seconds": s["intervals"] / svc["intervals_per_s"],
             "received": svc["bids_received"], "rejected": svc["bids_rejected_total"],
             "shed": sum(svc["samples_shed"].values()), "sent": sent,
@@ -77,6 +100,8 @@ def main() -> None:
     ap.add_argument("--config", type=Path, default=REPO / "configs" / "paper.yaml")
     ap.add_argument("--days", type=float, default=None, help="only the first N days")
     ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--router", action=argparse.BooleanOptionalAction, default=True,
+                    help="also the hostile cases through the access-control router")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as d:
         config = args.config
@@ -111,6 +136,42 @@ def main() -> None:
                   f"clean {clean:.1f} (target >= 50 %); intervals.csv = clean in every run: "
                   f"{all(r['csv'] == clean_csv for r in rows[flood])}; violations after "
                   f"shield: {max(r['violations'] for r in rows[flood])} (target 0)")
+        if args.router:
+            _through_router(config, Path(d), args.repeats, clean_csv)
+
+
+def _through_router(config: Path, d: Path, repeats: int, clean_csv: bytes | None) -> None:
+    """The hostile cases through the access-control router: the flooder, an
+    authenticated viewer, also forges the market's own messages to the bidder (a state
+    ahead within the span, its telemetry, "finished"), which nothing in the messages can
+    tell from the real ones; the router drops every publication off its role's keys."""
+    import contextlib
+
+    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    router = subprocess.Popen(_cli("router", "--listen", ep, "--zenoh-config",
+                                   str(ZENOH / "router-acl.json5"), "--credentials",
+                                   str(ZENOH / "credentials.txt")),
+                              cwd=REPO, env=ENV, stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL)
+    try:
+        time.sleep(3.0)
+        print("soak through the access-control router (every process its client as its own "
+              "user; the flood as the viewer, with forged market messages), alternated")
+        rates: dict[str, list[float]] = {"": [], "market": []}
+        for i in range(repeats):
+            for flood in ("", "market"):
+                r = one_run(config, d / f"router-{i}-{flood or 'clean'}", flood, router=ep)
+                rates[flood].append(r["rate"])
+                print(f"  {flood or 'clean'} {i + 1}: {r['rate']:7.1f} intervals/s; flood sent "
+                      f"{r['sent'] or '-'}, market received {r['received']}, rejected "
+                      f"{r['rejected']}; bidder's bad input {r['bidder_bad_input']}; "
+                      f"intervals.csv {'= clean' if r['csv'] == clean_csv else 'DIFFERS'}")
+        ratio = float(np.median(rates["market"])) / float(np.median(rates[""]))
+        print(f"  median through the router: flooded {ratio:.0%} of its clean rate")
+    finally:
+        router.terminate()
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            router.wait(30)
 
 if __name__ == "__main__":
     main()

@@ -113,6 +113,9 @@ class BidderStats:
     observation, for no awaited interval); the bidder waits for the weights instead."""
     decide_s: list[float] = field(default_factory=list)
     """Per bid: time from the state's arrival in this process to the bid's publication."""
+    late_bids: int = 0
+    """Bids published after their gate closed (the wall-clock gate, or in lockstep the
+    market's gate timeout): the plan takes longer than the gate gives."""
 
 
 _CANDIDATES = 8
@@ -679,6 +682,24 @@ class BidderService:
             log.warning("interval %d: no dispatch for interval %d: no transition",
                         state.interval_id, waits)
 
+    def _check_gate(self, state: MarketState) -> None:
+        """A bid that went out after its gate closed is counted, and the first says how
+        long the plan took against what the gate gives (a horizon too long for it)."""
+        took = self.stats.decide_s[-1]
+        if state.gate_closure_unix_s is not None:
+            late, gives = time.time() > state.gate_closure_unix_s, "the wall-clock gate"
+        else:
+            timeout = self.config.services.clock.gate_timeout_s
+            late, gives = took > timeout, f"the market's gate timeout of {timeout:g} s"
+        if not late:
+            return
+        self.stats.late_bids += 1
+        if self.stats.late_bids == 1:
+            log.warning("interval %d: the bid took %.3f s from the state's arrival, past %s "
+                        "(mpc.horizon %d): it will miss the gate; shorten the horizon or "
+                        "lengthen the gate", state.interval_id, took, gives,
+                        self.config.mpc.horizon)
+
     def _publish_response(self, pub, state: MarketState) -> None:
         """A model-based controller's learned merit order, for the view (best effort)."""
         got = self._core.controller.learned_curve() if self._core else None
@@ -801,6 +822,7 @@ class BidderService:
                     participant=self._participant, instance=self._instance)
                 bid_pub.put(encode(bid))
                 self.stats.decide_s.append(time.perf_counter() - self._pending_since)
+                self._check_gate(state)
                 self.stats.bids_sent += 1
                 self._last_bid_interval = state.interval_id
                 for old in [k for k in self._telemetry if k[1] < state.interval_id - 1]:

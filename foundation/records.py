@@ -112,6 +112,7 @@ INTERVAL_COLUMNS = (
     "supervisor_bid_power_mw",
     "unserved_mw",
     "no_battery_price_aud_per_mwh",
+    "bidder",
 )
 LEARNER_COLUMNS = ("actor_bid_power_mw", "k", "policy_version")
 """Written after the others when the controller learns."""
@@ -149,6 +150,10 @@ class IntervalRecord:
     """Learned controllers only (None, an empty cell, otherwise): the actor's MW."""
     k: float | None = None
     policy_version: int | None = None
+    bidder: int | None = None
+    """Which bidding process's bid counted: 1 the first whose bid counted in the run, 2 the
+    next (a restarted bidder, or another taking over once the first fell silent); empty:
+    no bid."""
 
 
 class Cleared(Protocol):
@@ -171,10 +176,12 @@ class Outcome(Protocol):
     revenue_aud: float
 
 
-def interval_record(outcome: Outcome, bid: Bid | None, *,
-                    violation_after_shield: bool) -> IntervalRecord:
+def interval_record(outcome: Outcome, bid: Bid | None, *, violation_after_shield: bool,
+                    bidder: int | None = None) -> IntervalRecord:
     """The row of one interval: the market's outcome and the bid the bidder sent (with
-    its :class:`~gateway.messages.BidInfo`); the same function for both runs."""
+    its :class:`~gateway.messages.BidInfo`) and the number of the process it came from
+    (``bidder``; default 1 when there is a bid: one process); the same function for both
+    runs."""
     info = bid.info if bid is not None and bid.info is not None else BidInfo()
     offered = bid is not None and not bid.abstain
     return IntervalRecord(
@@ -200,6 +207,7 @@ def interval_record(outcome: Outcome, bid: Bid | None, *,
         actor_bid_power_mw=info.actor_bid_power_mw,
         k=info.k,
         policy_version=info.policy_version,
+        bidder=None if bid is None else (bidder or 1),
     )
 
 

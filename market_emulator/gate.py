@@ -147,6 +147,14 @@ class BidGate:
         self._opened_at = 0.0
         self._instances: dict[int, set[str]] = {}
         """Interval id -> the bidding processes heard for it (recent intervals only)."""
+        self._owner: str | None = None
+        """The bidding process whose bids count (its ``instance``), and the last interval
+        it bid for: another process's bid is refused while the owner is live (it bid for
+        the interval before), and takes over once it has fallen silent (a restart)."""
+        self._owner_last = -1
+        self.bidders: dict[str, int] = {}
+        """Each process whose bid counted, numbered in the order it first did (1, 2...)."""
+        self.second_bidder_refused = 0
         self._reports = _RateLimit(ERROR_REPORTS_PER_S, clock)
         # What Zenoh's threads count (under this lock): read by counts().
         self._callback_lock = threading.Lock()
@@ -249,6 +257,7 @@ class BidGate:
             "samples_shed": shed,
             "error_reports_suppressed": self.error_reports_suppressed,
             "duplicate_bidder_intervals": self.duplicate_bidder_intervals,
+            "bidder_processes": dict(self.bidders),
         }
 
     # ------------------------------------------------------------ inside
@@ -339,6 +348,9 @@ class BidGate:
         elif t > open_interval:
             self._reject(session, key_agent, sample.key, "future_interval",
                          f"bid for interval {t}, the gate is open for {open_interval}", t)
+        elif (clash := self._other_process(bid, t)):
+            self.second_bidder_refused += 1
+            self._reject(session, key_agent, sample.key, "second_bidder", clash, t)
         elif bid.sequence // SEQUENCE_PER_INTERVAL != t:
             self._reject(session, key_agent, sample.key, "sequence_out_of_range",
                          f"sequence {bid.sequence} cannot belong to interval {t} (it must be "
@@ -356,8 +368,34 @@ class BidGate:
                          f"the bid breaks {broken}: a battery cannot follow it", t)
         else:
             self._last_sequence[bid.agent_id] = bid.sequence
+            if bid.instance:
+                if self._owner is not None and bid.instance != self._owner:
+                    log.warning("bidder process %s takes over %s from %s (silent since "
+                                "interval %d)", quote(bid.instance), bid.agent_id,
+                                self._owner, self._owner_last)
+                self._owner, self._owner_last = bid.instance, t
+                self.bidders.setdefault(bid.instance, len(self.bidders) + 1)
             return bid
         return None
+
+    def _other_process(self, bid: Bid, t: int) -> str:
+        """Why ``bid`` comes from a second bidder of the agent ("" when it does not): its
+        process is not the one whose bids count, and that one bid for the interval
+        before (it is live)."""
+        owner = self._owner
+        if not bid.instance or owner is None or bid.instance == owner \
+                or self._owner_last < t - 1:
+            return ""
+        return (f"bidder process {quote(bid.instance)} bids as {bid.agent_id}, whose bids "
+                f"come from process {owner} (it bid for interval {self._owner_last}): one "
+                "bidder per agent; stop one")
+
+    def bidder_of(self, bid: Bid | None) -> int | None:
+        """The number of the process whose bid this is (1 the first to count, ...; None:
+        no bid)."""
+        if bid is None:
+            return None
+        return self.bidders.get(bid.instance, 1)
 
     def _note_instance(self, bid: Bid) -> None:
         """Note which process bid for this interval; two for one agent are reported (a

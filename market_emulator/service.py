@@ -324,7 +324,8 @@ class EmulatorService:
         out. A journal that cannot be written (a full disk) stops the run: that interval is
         dropped from the records and never published, the line's fragment is cut off, and
         what was journaled before is kept (False)."""
-        record = interval_record(outcome, bid, violation_after_shield=violated)
+        record = interval_record(outcome, bid, violation_after_shield=violated,
+                                 bidder=self.gate.bidder_of(bid))
         if journal is not None:
             at = journal.tell()
             try:

@@ -172,7 +172,8 @@ def bidder_command(args: argparse.Namespace) -> int:
     ms = np.asarray(stats.decide_s) * 1e3
     timing = (f"; state in to bid out p50 {np.median(ms):.3f} ms, p99 "
               f"{np.percentile(ms, 99):.3f} ms" if ms.size else "")
-    print(f"bidder: {stats.bids_sent} bids sent over {len(stats.epochs)} epoch(s); "
+    late = f" ({stats.late_bids} after their gate closed)" if stats.late_bids else ""
+    print(f"bidder: {stats.bids_sent} bids sent{late} over {len(stats.epochs)} epoch(s); "
           f"market rejections {dict(stats.market_errors)}; bad input {dict(stats.bad_input)}"
           f"{timing}; {memory_line()}")
     if args.controller in LEARNED_CONTROLLERS:
@@ -187,6 +188,9 @@ def bidder_command(args: argparse.Namespace) -> int:
         print(f"pricemaker bidder: error: no market heard in {args.no_market_s:.0f} s "
               "(the run may have ended, or nothing listens at the address)", file=sys.stderr)
         return 1
+    if args.exit_on_finish and not stats.finished:
+        # (`pricemaker run` reads exit 0 as "saw the run finish")
+        return stop.exit_code or 1
     return stop.exit_code if stop.is_set() else 0
 
 

@@ -83,8 +83,11 @@ def test_no_session_without_valid_credentials(acl_router, user, password) -> Non
 
 def test_only_the_agents_bidder_gets_a_bid_accepted(acl_router, tmp_path) -> None:
     """An authenticated intruder (the viewer's credentials) answers every market state
-    with a bid on agent battery's key before the real bidder can: the router drops them
-    all, so the run equals the in-process one and the market never saw a foreign bid."""
+    with a bid on agent battery's key before the real bidder can, and forges what only
+    the router can stop (nothing in the messages tells them from the real ones): a state
+    three intervals ahead within the span with its telemetry, and a "finished" status.
+    The router drops them all: the market never saw a foreign bid, the bidder never a
+    forged market message, and the run equals the in-process one."""
     cfg = write_config(tmp_path, end="2018-06-04T00:00:00")  # 97 intervals
     emu = start("emulator", tmp_path, "emulator", "--config", str(cfg), "--out",
                 str(tmp_path / "out"), "--no-figures", "--mode", "client", "--connect",
@@ -94,10 +97,18 @@ def test_only_the_agents_bidder_gets_a_bid_accepted(acl_router, tmp_path) -> Non
         states: queue.Queue = queue.Queue()
         session.declare_subscriber(KEYS.state, lambda s: states.put(s.payload.to_bytes()))
         pub = session.declare_publisher(KEYS.bid("battery"), **QOS["bid"].publisher_kwargs())
+        market = {k: session.declare_publisher(k, **QOS["market"].publisher_kwargs())
+                  for k in (KEYS.state, KEYS.status, KEYS.telemetry("battery"))}
         done = threading.Event()
         forged = [0]
 
         def forge() -> None:
+            from datetime import datetime, timedelta
+
+            import msgspec
+
+            from gateway.messages import MarketStatus, Telemetry
+
             while not done.is_set():
                 try:
                     st = decode(states.get(timeout=0.1), MarketState)
@@ -106,6 +117,18 @@ def test_only_the_agents_bidder_gets_a_bid_accepted(acl_router, tmp_path) -> Non
                 pub.put(encode(Bid(agent_id="battery", interval_id=st.interval_id,
                                    price_aud_per_mwh=st.price_cap_aud_per_mwh, power_mw=-300.0,
                                    sequence=st.interval_id * 1000 + 999, epoch=st.epoch)))
+                if st.interval_id < 90:
+                    ahead = st.interval_id + 3
+                    end = datetime.fromisoformat(st.interval_end) + timedelta(minutes=90)
+                    market[KEYS.telemetry("battery")].put(encode(Telemetry(
+                        agent_id="battery", interval_id=ahead - 1, soe_mwh=1000.0,
+                        soe_min_mwh=0.0, soe_max_mwh=1029.0, max_discharge_mw=300.0,
+                        max_charge_mw=300.0, epoch=st.epoch)))
+                    market[KEYS.state].put(encode(msgspec.structs.replace(
+                        st, interval_id=ahead, interval_end=end.isoformat())))
+                    market[KEYS.status].put(encode(MarketStatus(
+                        market_id=st.market_id, epoch=st.epoch, status="finished",
+                        next_interval_id=97, intervals=97)))
                 forged[0] += 1
 
         worker = threading.Thread(target=forge, daemon=True)
@@ -118,6 +141,8 @@ def test_only_the_agents_bidder_gets_a_bid_accepted(acl_router, tmp_path) -> Non
         done.set()
         worker.join(5)
     assert forged[0] >= 96  # the viewer may read the market: it did, and tried every time
+    assert "97 bids sent over 1 epoch(s)" in bidder.output(), bidder.output()
+    assert "bad input {}" in bidder.output(), bidder.output()
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert summary["service"]["bids_received"] == 97  # the real bidder's, nothing else
     assert summary["service"]["bids_rejected_total"] == 0

@@ -146,3 +146,12 @@ def test_a_bidder_of_another_battery_is_refused_and_two_bidders_are_reported(tmp
     summary = json.loads((tmp_path / "out2" / "summary.json").read_text())
     assert summary["service"]["duplicate_bidder_intervals"] > 0
     assert "two bidder processes bid as battery" in emu.output()
+    # The first process whose bid counted keeps the agent: the other's every bid is a
+    # named refusal, and intervals.csv says whose bid counted (always the first's).
+    service = summary["service"]
+    assert len(service["bidder_processes"]) == 1, service
+    refused = service["bids_rejected"].get("second_bidder", 0)
+    assert refused >= 20, service["bids_rejected"]
+    rows = read_rows(tmp_path / "out2" / "intervals.csv")
+    assert {r["bidder"] for r in rows if r["bid_price_aud_per_mwh"] != ""} == {"1"}
+    assert "second_bidder" in one.output() + two.output()

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import threading
 import time
 
@@ -121,6 +122,10 @@ def test_bidder_killed_and_restarted(tmp_path) -> None:
     assert no_bid[0] > 50 and all(r["bid_price_aud_per_mwh"] != "" for r in rows[-20:]), \
         "the restarted bidder did not resume"
     assert any(i >= killed_at for i in no_bid)
+    # Whose bid counted: the first process's until the kill, the restarted one's after.
+    bidders = [r["bidder"] for r in rows if r["bid_price_aud_per_mwh"] != ""]
+    assert set(bidders[:50]) == {"1"} and set(bidders[-20:]) == {"2"}
+    assert bidders == sorted(bidders)
     accepted = {d.interval_id: d for d in seen if d.accepted}
     assert len(accepted) == len(rows) - len(no_bid)
     for i, d in accepted.items():
@@ -402,3 +407,24 @@ def test_run_interrupted(tmp_path) -> None:
     assert summary["complete"] is False and 0 < summary["intervals"] < 5809
     rows = read_rows(tmp_path / "o" / "mpc" / "intervals.csv")
     assert len(rows) == summary["intervals"]
+
+
+def test_a_plan_slower_than_the_gate_is_a_warning_with_its_time(tmp_path) -> None:
+    """A gate the plan cannot meet (here a lockstep gate of a millisecond; in the field a
+    horizon of 2,016 intervals whose plan takes 30-90 s): the bidder warns once with the
+    time its bid took, the horizon and the gate, and counts each late bid."""
+    cfg = write_config(tmp_path, end="2018-06-02T06:00:00",  # 13 intervals
+                       clock={"gate_timeout_s": 0.001})
+    ep = _endpoint()
+    bidder = start("bidder", tmp_path, "bidder", "--config", str(cfg), "--connect", ep,
+                   "--exit-on-finish")
+    wait_for(lambda: "bidder battery up" in bidder.output(), 120, "the bidder")
+    emu = start("emulator", tmp_path, "emulator", "--config", str(cfg), "--out",
+                str(tmp_path / "out"), "--no-figures", "--listen", ep)
+    assert emu.wait(120) == 0, emu.output()
+    assert bidder.wait(60) == 0, bidder.output()
+    out = bidder.output()
+    assert out.count("it will miss the gate") == 1, out
+    assert "(mpc.horizon 48)" in out and "the market's gate timeout of 0.001 s" in out, out
+    late = int(re.search(r"bids sent \((\d+) after their gate closed\)", out).group(1))
+    assert late >= 1, out
