@@ -315,10 +315,12 @@ def test_bad_weights_are_rejected_by_a_running_bidder(tmp_path) -> None:
     assert bad.get("action_undecodable", 0) == sent["action_non_finite"] == 46, (bad, sent)
     assert refused.get("stale", 0) + refused.get("observation", 0) + \
         refused.get("not_awaited", 0) >= sent["action_stale"] + sent["action_observation"] == 92
-    # The 3e38 action is for the awaited act: refused for its bounds, or (come after
-    # the trainer's own had been acted on) as not awaited.
+    # The 3e38 action is for exactly the act awaited: refused for its bounds when it
+    # comes before the act, as not awaited when after (mostly, the trainer's own action
+    # is quicker: tests/bidder/test_service.py holds the refusal itself); never acted on
+    # (the run below is the in-process one).
     assert sent["action_out_of_bounds"] == 46
-    assert refused.get("out_of_bounds", 0) >= 1, refused
+    assert refused.get("out_of_bounds", 0) + refused.get("not_awaited", 0) >= 46, refused
     assert (tmp_path / "out" / "intervals.csv").read_text() == \
         simulate_csv_controller(cfg, tmp_path / "sim", "supervised_ac")
 
