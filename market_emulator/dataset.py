@@ -11,7 +11,8 @@ column             unit      meaning
 interval_end       NEM time  end of the interval (AEMO SETTLEMENTDATE), UTC+10, no DST
 region             --        NEM region id (NSW1, QLD1, SA1, TAS1, VIC1)
 resolution_min     minutes   5 (DREGION, dispatch) or 30 (TREGION, trading interval)
-demand_mw          MW        AEMO TOTALDEMAND of the region
+demand_mw          MW        AEMO TOTALDEMAND of the region (empty in every row: a
+                             dataset of prices alone, from AEMO's monthly tables)
 rrp_aud_per_mwh    $/MWh     AEMO regional reference price (RRP)
 =================  ========  ==========================================================
 
@@ -45,7 +46,9 @@ __all__ = [
     "PriceSeries",
     "REGIONS",
     "build_dataset",
+    "dataset_path",
     "load_dataset",
+    "predispatch_path",
     "shipped_dataset_path",
 ]
 
@@ -65,9 +68,28 @@ class DatasetError(ValueError):
     """A dataset (or a source report) that fails validation, with where and why."""
 
 
-def shipped_dataset_path() -> Path:
-    """Where the dataset shipped with the package lives."""
-    return Path(str(resources.files("market_emulator") / "data" / SHIPPED_NAME))
+def shipped_dataset_path(name: str | None = None) -> Path:
+    """Where a dataset shipped with the package lives (default: the 2018 one; ``name``:
+    another by its stem, e.g. ``aemo_prices_2021_01``)."""
+    return Path(str(resources.files("market_emulator") / "data" /
+                    (SHIPPED_NAME if name is None else f"{name}.csv.gz")))
+
+
+def dataset_path(dataset: str | Path | None) -> Path:
+    """``data.dataset`` as a file: None the shipped 2018 dataset; a bare name (no
+    directory, no suffix) a shipped one of that stem; otherwise a path."""
+    if dataset is None:
+        return shipped_dataset_path()
+    text = str(dataset)
+    if "/" not in text and "." not in text:
+        return shipped_dataset_path(text)
+    return Path(text)
+
+
+def predispatch_path(dataset: str | Path | None) -> Path:
+    """The pre-dispatch table beside a dataset: ``<stem>_predispatch.csv.gz``."""
+    path = dataset_path(dataset)
+    return path.with_name(path.name.removesuffix(".csv.gz") + "_predispatch.csv.gz")
 
 
 # --------------------------------------------------------------------------- build
@@ -231,6 +253,11 @@ class PriceDataset:
     frame: pd.DataFrame
     path: Path
 
+    @property
+    def has_demand(self) -> bool:
+        """False for a dataset of prices alone (every ``demand_mw`` empty)."""
+        return not bool(self.frame["demand_mw"].isna().all())
+
     def series(self, region: str, resolution_min: int) -> PriceSeries:
         sel = self.frame[(self.frame["region"] == region)
                          & (self.frame["resolution_min"] == resolution_min)]
@@ -276,7 +303,7 @@ def load_dataset(
     ``DEMAND_RANGE_MW`` and prices outside the floor and cap in force on that date. With
     ``check_provenance`` the file's SHA-256 must match its provenance file.
     """
-    path = Path(path) if path is not None else shipped_dataset_path()
+    path = dataset_path(path)
     if not path.exists():
         raise DatasetError(f"{path}: dataset not found (build it with `pricemaker data build`)")
     if check_provenance:
@@ -297,9 +324,15 @@ def load_dataset(
     line = np.arange(len(frame)) + 2  # file line of each row (line 1 is the header)
 
     ends = pd.to_datetime(frame["interval_end"], format="%Y-%m-%dT%H:%M:%S", errors="coerce")
+    # A dataset of prices alone (AEMO's monthly DISPATCHPRICE has no demand) leaves
+    # demand_mw empty in every row: NaN, a dataset without demand (PriceDataset.has_demand).
+    no_demand = bool((frame["demand_mw"] == "").all()) and len(frame) > 0
     for name, values in (("demand_mw", frame["demand_mw"]),
                          ("rrp_aud_per_mwh", frame["rrp_aud_per_mwh"])):
         parsed = pd.to_numeric(values, errors="coerce")
+        if name == "demand_mw" and no_demand:
+            frame[name] = parsed.astype(float)
+            continue
         bad = np.flatnonzero(~np.isfinite(parsed.to_numpy(dtype=float)))
         if bad.size:
             _fail(path, line[bad[0]], f"{name} = {values.iloc[bad[0]]!r} is not a finite number")
@@ -321,7 +354,8 @@ def load_dataset(
                                   f"expected one of {REGIONS}")
 
     demand = frame["demand_mw"].to_numpy()
-    bad = np.flatnonzero((demand < DEMAND_RANGE_MW[0]) | (demand > DEMAND_RANGE_MW[1]))
+    bad = np.flatnonzero(((demand < DEMAND_RANGE_MW[0]) | (demand > DEMAND_RANGE_MW[1]))
+                         & ~np.isnan(demand))
     if bad.size:
         i = bad[0]
         _fail(path, line[i], f"demand_mw = {demand[i]} outside the plausible range "

@@ -90,6 +90,9 @@ class Scenario:
             return (self.no_battery_price_aud_per_mwh[w], self.demand_mw[w],
                     "no_battery_price")
         k = w.stop - w.start
+        row = self.price_forecast_aud_per_mwh[t, :k]
+        if np.isnan(row[-1]):  # (pre-dispatch: the run ends before the horizon does)
+            k = int(np.argmax(np.isnan(row)))
         return (self.price_forecast_aud_per_mwh[t, :k], self.demand_forecast_mw[t, :k],
                 self.forecast_source[t])
 
@@ -125,7 +128,15 @@ def build_scenario(config: ScenarioConfig, dataset: PriceDataset | None = None,
     cap = limits.cap_for(starts).astype(float)
     floor = limits.floor_for(starts).astype(float)
     offer_price, offer_mw = other_offers(config)
-    demand = series.demand_mw[first:stop]
+    demand_series = series.demand_mw
+    if not dataset.has_demand:
+        # Prices alone (AEMO's monthly tables): the history-anchored market needs only
+        # the RRP; its "demand" is the MW its shape serves at the real price.
+        if config.market.other_players != "history":
+            raise DatasetError(f"{dataset.path.name} has prices but no demand: it drives "
+                               "only market.other_players: history")
+        demand_series = anchor(*sorted_shape(offer_price, offer_mw), series.rrp_aud_per_mwh)[0]
+    demand = demand_series[first:stop]
     rrp = series.rrp_aud_per_mwh[first:stop]
     served, shift = None, None
     if config.market.other_players == "history":
@@ -136,8 +147,11 @@ def build_scenario(config: ScenarioConfig, dataset: PriceDataset | None = None,
         base = merit_order(offer_price, offer_mw, demand, cap, floor)
     interval_hours = d.resolution_min / 60.0
     steps_per_day = int(24 * 60 // d.resolution_min)
-    forecast = _forecasts(config, series, first, n, base.price_aud_per_mwh, steps_per_day,
-                          limits)
+    if config.mpc.forecast == "predispatch":
+        forecast = _predispatch(config, ends[:n], offer_price, offer_mw)
+    else:
+        forecast = _forecasts(config, series, first, n, base.price_aud_per_mwh,
+                              steps_per_day, limits, demand_series)
     return Scenario(
         config=config,
         interval_end=ends,
@@ -165,8 +179,54 @@ _WARMUP_DAYS = 60
 """History a forecaster known at bid time may have from before ``data.start``."""
 
 
+def _predispatch(config: ScenarioConfig, ends: np.ndarray, offer_price: np.ndarray,
+                 offer_mw: np.ndarray) -> dict:
+    """AEMO's pre-dispatch as the forecast known at bid time. The rule: the bid for an
+    interval is due at its start (the gate); the run used is the latest published
+    (``LASTCHANGED``) at or before it, in practice the one whose first period ends at
+    that start, published about 29 minutes earlier (a run whose first period is the
+    interval itself is published about a minute after its gate). Its periods from the
+    interval on are the forecast: as many as the run has, up to the horizon (the rest
+    NaN, cut off in :meth:`Scenario.forecasts`). The demand forecast is the MW the
+    market's shape serves at each forecast price (the table has no demand)."""
+    from market_emulator.dataset import predispatch_path
+    from market_emulator.monthly import MonthlyTableError, load_predispatch
+
+    d = config.data
+    if d.resolution_min != 30:
+        raise DatasetError("mpc.forecast: predispatch forecasts half-hours: data.resolution_min "
+                           "must be 30 (AEMO's P5MIN is not in the data)")
+    try:
+        pd_ = load_predispatch(predispatch_path(d.dataset), d.region)
+    except MonthlyTableError as exc:
+        raise DatasetError(f"mpc.forecast: predispatch: {exc}") from exc
+    horizon = config.mpc.horizon
+    n = len(ends)
+    price = np.full((n, horizon), np.nan)
+    gates = (ends - np.timedelta64(d.resolution_min, "m")).astype("datetime64[s]")
+    runs = np.searchsorted(pd_.published, gates, side="right") - 1
+    shape = sorted_shape(offer_price, offer_mw)
+    for i in range(n):
+        r = int(runs[i])
+        if r < 0:
+            raise DatasetError(f"mpc.forecast: predispatch: no {d.region} run was published "
+                               f"before the bid for the interval ending {ends[i]} was due")
+        periods = pd_.period_end[r]
+        j = int(np.searchsorted(periods, ends[i].astype("datetime64[s]")))
+        if j >= periods.size or periods[j] != ends[i]:
+            raise DatasetError(f"mpc.forecast: predispatch: the {d.region} run ending "
+                               f"{pd_.run_end[r]} does not forecast the interval ending "
+                               f"{ends[i]}")
+        k = min(horizon, periods.size - j)
+        price[i, :k] = pd_.rrp_aud_per_mwh[r][j:j + k]
+    demand = np.where(np.isnan(price), np.nan, anchor(*shape, np.nan_to_num(price))[0])
+    return {"price_forecast_aud_per_mwh": price, "demand_forecast_mw": demand,
+            "forecast_source": ("predispatch",) * n}
+
+
 def _forecasts(config: ScenarioConfig, series, first: int, n: int,
-               no_battery: np.ndarray, steps_per_day: int, limits: PriceLimits) -> dict:
+               no_battery: np.ndarray, steps_per_day: int, limits: PriceLimits,
+               demand_series: np.ndarray) -> dict:
     """The forecast fields of a scenario: none for the paper's perfect forecast, else the
     forecaster's over the run, from the no-battery price and the demand it has seen."""
     name = config.mpc.forecast
@@ -188,7 +248,7 @@ def _forecasts(config: ScenarioConfig, series, first: int, n: int,
                              limits.cap_for(starts).astype(float),
                              limits.floor_for(starts).astype(float)).price_aud_per_mwh
     price_series = np.concatenate([before, no_battery[:n]])
-    demand_series = series.demand_mw[start:first + n]
+    demand_series = demand_series[start:first + n]
     ends = series.interval_end[start]
     weekday = int(((ends - np.timedelta64(config.data.resolution_min, "m"))
                    .astype("datetime64[D]").astype(np.int64) + 3) % 7)  # 1970-01-01: Thursday

@@ -129,9 +129,9 @@ class _Dataset:
 
 
 def _read_dataset(path: str | None) -> _Dataset:
-    from market_emulator.dataset import PROVENANCE_SUFFIX, shipped_dataset_path
+    from market_emulator.dataset import PROVENANCE_SUFFIX, dataset_path
 
-    p = Path(path) if path is not None else shipped_dataset_path()
+    p = dataset_path(path)
     prov = p.with_name(p.name + PROVENANCE_SUFFIX)
     try:
         data, provenance = p.read_bytes(), prov.read_bytes()

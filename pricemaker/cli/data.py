@@ -1,4 +1,6 @@
-"""``pricemaker data build``: the compact dataset from AEMO's PUBLIC_PRICES reports."""
+"""``pricemaker data build``: the compact dataset from AEMO's PUBLIC_PRICES reports;
+``pricemaker data monthly``: a month's prices and pre-dispatch forecasts from AEMO's
+monthly MMSDM tables."""
 
 from __future__ import annotations
 
@@ -15,6 +17,19 @@ def register(sub) -> None:
     build.add_argument("--out", type=Path, default=None,
                        help="output file (default: the dataset shipped in the package)")
     build.set_defaults(func=build_command)
+    monthly = data_sub.add_parser(
+        "monthly", help="a month's prices and pre-dispatch forecasts from AEMO's monthly "
+                        "DISPATCHPRICE and PREDISPATCHPRICE tables (NEMOSIS parquet or AEMO's "
+                        "zipped MMS CSV)")
+    monthly.add_argument("--dispatch", required=True, type=Path,
+                         help="PUBLIC_DVD_DISPATCHPRICE_<yyyymm>010000.parquet or .zip")
+    monthly.add_argument("--predispatch", required=True, type=Path,
+                         help="PUBLIC_DVD_PREDISPATCHPRICE_<yyyymm>010000.parquet or .zip")
+    monthly.add_argument("--stem", required=True,
+                         help="output name, e.g. aemo_prices_2021_01 (and <stem>_predispatch)")
+    monthly.add_argument("--out", type=Path, default=None,
+                         help="output directory (default: the package's data directory)")
+    monthly.set_defaults(func=monthly_command)
 
 
 def build_command(args: argparse.Namespace) -> int:
@@ -29,4 +44,15 @@ def build_command(args: argparse.Namespace) -> int:
     for key, cov in prov["coverage"].items():
         print(f"  {key:12s} {cov['first_interval_end']} .. {cov['last_interval_end']} "
               f"({cov['intervals']} intervals)")
+    return 0
+
+
+def monthly_command(args: argparse.Namespace) -> int:
+    from market_emulator.dataset import shipped_dataset_path
+    from market_emulator.monthly import build_monthly
+
+    out = args.out or shipped_dataset_path().parent
+    for name, prov in build_monthly(args.dispatch, args.predispatch, out,
+                                    stem=args.stem).items():
+        print(f"wrote {out / name}: {prov['rows']} rows (sha256 {prov['file_sha256'][:16]}...)")
     return 0
