@@ -7,7 +7,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 RUN_DIR ?= runs/paper
 
-.PHONY: run test test-browser test-slow bench soak scale beyond uncertainty data clean
+.PHONY: run test test-browser test-slow bench soak scale beyond uncertainty predispatch data clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -90,6 +90,19 @@ uncertainty: $(STAMP)
 		--regions NSW1 QLD1 SA1 VIC1 --power-mw 300 --duration-h 3.43 --seeds 3 \
 		--forecasts learned \
 		--controllers mpc supervised_ac mpc_dp_known mpc_dp_learned residual_ac
+
+# January 2021 on AEMO's own pre-dispatch forecasts (docs/history.md#aemos-own-forecasts):
+# the forecasts' errors, then every controller under pre-dispatch, the learned and the
+# seasonal forecasts and perfect foresight, as a schedule (pair) and as a curve, in the
+# four mainland regions.
+predispatch: $(STAMP)
+	$(BIN)/pricemaker forecasts --config configs/history-2021-01.yaml \
+		--out runs/predispatch/forecasts \
+		--forecasts predispatch learned seasonal_day persistence
+	$(BIN)/pricemaker sweep --config configs/history-2021-01.yaml --out runs/predispatch/sweep \
+		--regions NSW1 QLD1 SA1 VIC1 --power-mw 300 --duration-h 3.43 \
+		--forecasts predispatch learned seasonal_day no_battery_clearing_price \
+		--bids pair curve --controllers $(ALL_CONTROLLERS) mpc_dp_bands
 
 # Rebuild the shipped dataset from the raw AEMO reports (needs ../shared/data/aemo).
 data: $(STAMP)

@@ -64,7 +64,7 @@ from market_emulator.feed import (
     why_no_interval,
 )
 from market_emulator.forecast import Forecaster, make_forecaster
-from market_emulator.gate import BidGate
+from market_emulator.gate import LATE_MOST_S, LATE_QUIET_S, BidGate
 from market_emulator.mms import MmsFormatError, reports_from_bytes
 from market_emulator.nemweb import FetchError, ReportSource
 from market_emulator.plant import BatteryPlant
@@ -367,7 +367,8 @@ class FeedService:
             market.publish("telemetry", self._telemetry(self._next_t - 1))
             market.recaps.flush()
             self._status("finished" if not self.stop.is_set() else "failed")
-            self.gate.drain_late(session, self._next_t)
+            self.gate.drain_late(session, self._next_t, quiet_s=LATE_QUIET_S,
+                                 most_s=LATE_MOST_S)
         self.stop.set()  # the source thread ends with us
         csv_file.close()
         wall = time.perf_counter() - started

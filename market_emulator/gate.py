@@ -61,7 +61,12 @@ from gateway.messages import (
 )
 from gateway.session import QOS
 
-__all__ = ["ERROR_REPORTS_PER_S", "BidGate", "quote"]
+__all__ = ["ERROR_REPORTS_PER_S", "LATE_MOST_S", "LATE_QUIET_S", "BidGate", "quote"]
+
+LATE_QUIET_S = 0.2
+"""After the run, bids are still counted until the bid keys have been quiet this long..."""
+LATE_MOST_S = 2.0
+"""... or for at most this long (a flood beside the run cannot hold the market open)."""
 
 log = logging.getLogger(__name__)
 
@@ -240,10 +245,20 @@ class BidGate:
             time.sleep(0.02)
         return False
 
-    def drain_late(self, session, next_interval: int) -> None:
-        """Count what arrived after the last gate (it is rejected, with its reason)."""
-        while self._inbox:
-            self._validate(session, self._inbox.popleft(), next_interval)
+    def drain_late(self, session, next_interval: int, *, quiet_s: float = 0.0,
+                   most_s: float = 0.0) -> None:
+        """Count what arrived after the last gate (it is rejected, with its reason), and
+        what still arrives until the bid keys have been quiet for ``quiet_s`` (at most
+        ``most_s``): a sample a peer sent just before the run ended is counted, not lost
+        with the session."""
+        end = self._now() + most_s
+        while True:
+            left = end - self._now()
+            item = self._next(min(quiet_s, left)) if quiet_s > 0 and left > 0 else (
+                self._inbox.popleft() if self._inbox else None)
+            if item is None:
+                return
+            self._validate(session, item, next_interval)
 
     def counts(self) -> dict[str, object]:
         """What the gate saw, for the summary's ``service`` block."""

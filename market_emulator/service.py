@@ -55,7 +55,7 @@ from gateway.keys import Keys
 from gateway.messages import Bid, Clearing, Dispatch, MarketState, MeritOrder, Telemetry
 from gateway.session import ZenohConfig
 from market_emulator.env import IntervalOutcome, MarketEnv
-from market_emulator.gate import BidGate
+from market_emulator.gate import LATE_MOST_S, LATE_QUIET_S, BidGate
 from market_emulator.publisher import MarketPublisher, market_zenoh, open_market_session
 from market_emulator.scenario import Scenario, build_scenario
 
@@ -152,8 +152,10 @@ class EmulatorService:
             market.publish("telemetry", self._telemetry())
             market.recaps.flush()  # (before the status: a watcher then has every interval)
             self._status("finished" if complete else "failed")
-            # Bids that arrived after the last gate are counted too.
-            self.gate.drain_late(session, env.interval_id)
+            # Bids that arrived after the last gate are counted too (and those still on
+            # their way: until the bid keys have been quiet for a fifth of a second).
+            self.gate.drain_late(session, env.interval_id, quiet_s=LATE_QUIET_S,
+                                 most_s=LATE_MOST_S)
         wall = time.perf_counter() - started
         return EmulatorResult(scenario, records, self._summary(wall, loop_s, complete), complete)
 

@@ -270,7 +270,7 @@ class TrainerService:
     def run(self) -> TrainerStats:
         """Learn until stopped: each inbox item is a transition to learn
         (:meth:`_learn`), or a bidder's query to answer (:meth:`_answer_action`,
-        :meth:`_answer_weights`); idle, the checkpoints fall due."""
+        :meth:`_answer_weights`); between items, the checkpoints that are due."""
         k = self.keys
         self._by_agent = policies = self._policies()
         self._by_key = {k.policy(a): pol for a, pol in policies.items()}
@@ -285,12 +285,15 @@ class TrainerService:
                          for a in self.agents]
             self._started = time.perf_counter()
             while not self.stop.is_set():
+                # A checkpoint falls due by time whether or not the inbox is idle: under a
+                # stream of resent duplicates (two bidders resending what a checkpoint has
+                # not acknowledged yet) it never was, and nothing more was ever acknowledged.
+                for pol in unique:
+                    if pol.unacked and \
+                            time.monotonic() - pol.last_checkpoint >= self.checkpoint_s:
+                        self._checkpoint(pol)
                 item = self._next(0.1)
                 if item is None:
-                    for pol in unique:
-                        if pol.unacked and \
-                                time.monotonic() - pol.last_checkpoint >= self.checkpoint_s:
-                            self._checkpoint(pol)
                     continue
                 agent, payload = item
                 if agent is _ASKED:  # a bidder's question: the action for its state

@@ -46,8 +46,9 @@ def register(sub) -> None:
                     help="runs of each policy learner (seed, seed+1, ...)")
     sw.add_argument("--forecasts", "--forecast", nargs="+", default=None,
                     choices=("no_battery_clearing_price", "persistence", "seasonal_day",
-                             "seasonal_week", "learned"),
-                    help="mpc.forecast at every point (default: the config's)")
+                             "seasonal_week", "learned", "predispatch"),
+                    help="mpc.forecast at every point (default: the config's; predispatch "
+                         "where the dataset has AEMO's: configs/history-2021-01.yaml)")
     sw.add_argument("--bids", nargs="+", default=None, choices=("pair", "curve", "supply", "bands"),
                     help="bid forms at every point (mpc.bids; supply: the curve as a "
                          "price-maker's supply function); a controller runs under the "
@@ -79,7 +80,9 @@ def register(sub) -> None:
     fc.add_argument("--config", type=Path, default=Path("configs/history.yaml"))
     fc.add_argument("--regions", nargs="+", default=list(MAINLAND), choices=REGIONS)
     fc.add_argument("--forecasts", nargs="+", default=list(FORECASTERS),
-                    choices=("no_battery_clearing_price", *FORECASTERS))
+                    choices=("no_battery_clearing_price", *FORECASTERS, "predispatch"),
+                    help="predispatch: AEMO's own, where the dataset has it "
+                         "(configs/history-2021-01.yaml)")
     fc.add_argument("--out", required=True, type=Path)
     fc.set_defaults(func=forecasts_command)
 

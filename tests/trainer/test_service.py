@@ -157,3 +157,28 @@ def test_an_action_query_is_answered_with_the_weights_of_now(paper_config) -> No
         assert (got.agent_id, got.epoch, got.interval_id, got.version, got.observation) == \
             ("battery", "e1", 8, version, obs)
         assert got.actor_mean == want
+
+
+def test_a_stream_of_duplicates_does_not_hold_back_the_checkpoint(paper_config, tmp_path) -> None:
+    """A transition learned but not yet in a checkpoint is acknowledged once one falls
+    due, even while resent duplicates keep the trainer's inbox from ever being idle
+    (two bidders resending under load did: 62 transitions never acknowledged)."""
+    from gateway.messages import TransitionAck
+
+    with running_trainer(paper_config, checkpoint=tmp_path / "t.ckpt",
+                         checkpoint_every=10_000) as (trainer, session, pub, _):
+        acks: queue.Queue = queue.Queue()
+        session.declare_subscriber(KEYS.transition_ack("battery"),
+                                   lambda s: acks.put(decode(s.payload.to_bytes(), TransitionAck)))
+        pub.put(encode(GOOD))
+        wait_for(lambda: trainer.stats.learned == 1, 30, "the transition learned")
+        got: list = []
+        deadline = threading.Event()
+        for _ in range(250):  # a duplicate every 20 ms for 5 s: never 0.1 s idle
+            pub.put(encode(GOOD))
+            got.extend(drain(acks))
+            if got:
+                break
+            deadline.wait(0.02)
+        assert got and GOOD.interval_id in got[0].interval_ids, got
+        assert trainer.stats.duplicates >= 1
