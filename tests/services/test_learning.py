@@ -460,3 +460,25 @@ def test_curve_bids_over_zenoh_equal_the_in_process_run(tmp_path, controller, bi
     summary = json.loads((tmp_path / "run" / controller / "summary.json").read_text())
     assert summary["service"]["bids_rejected_total"] == 0
     assert summary["violations_after_shield"] == 0 and summary["cleared_share"] > 0.1
+
+
+@pytest.mark.parametrize("bids", ["pair", "curve"])
+def test_aemos_predispatch_across_processes_equals_the_in_process_run(tmp_path, bids) -> None:
+    """January 2021 on AEMO's own pre-dispatch forecast (configs/history-2021-01.yaml,
+    prices without demand): the learned price-maker DP, as a schedule and as a curve,
+    gives the in-process run's intervals.csv bit for bit."""
+    raw = msgspec.yaml.decode((REPO / "configs" / "history-2021-01.yaml").read_bytes())
+    raw["data"]["end"] = datetime(2021, 1, 11, 0, 0)  # 144 intervals
+    raw["mpc"]["bids"] = bids
+    cfg = tmp_path / "predispatch.yaml"
+    cfg.write_bytes(msgspec.yaml.encode(raw))
+    load_config(cfg)
+    run = start("run", tmp_path, "run", "--config", str(cfg), "--controllers", "mpc_dp_learned",
+                "--out", str(tmp_path / "run"), "--no-figures", "--no-report", "--no-view")
+    assert run.wait(600) == 0, run.output()
+    got = (tmp_path / "run" / "mpc_dp_learned" / "intervals.csv").read_text()
+    assert got == simulate_csv_controller(cfg, tmp_path / "sim", "mpc_dp_learned")
+    rows = list(csv.DictReader(io.StringIO(got)))
+    assert len(rows) == 144
+    assert {r["forecast_price_aud_per_mwh"] for r in rows} != {r["no_battery_price_aud_per_mwh"]
+                                                              for r in rows}
