@@ -49,6 +49,8 @@ __all__ = [
     "dataset_path",
     "load_dataset",
     "predispatch_path",
+    "read_table_file",
+    "sha256_of",
     "shipped_dataset_path",
 ]
 
@@ -138,7 +140,7 @@ def _rows_of_report(path: Path) -> tuple[list[tuple[str, str, int, str, str]], d
     return rows, versions
 
 
-def _sha256(path: Path) -> str:
+def sha256_of(path: Path) -> str:
     h = hashlib.sha256()
     with path.open("rb") as f:
         for chunk in iter(lambda: f.read(1 << 20), b""):
@@ -175,7 +177,7 @@ def build_dataset(
         rows.extend(file_rows)
         for table, version in versions.items():
             versions_seen.setdefault(table, set()).add(version)
-        sources.append({"name": path.name, "bytes": path.stat().st_size, "sha256": _sha256(path)})
+        sources.append({"name": path.name, "bytes": path.stat().st_size, "sha256": sha256_of(path)})
 
     rows.sort(key=lambda r: (r[2], r[1], r[0]))
     text = io.StringIO()
@@ -210,7 +212,7 @@ def build_dataset(
         "coverage": dataset.coverage(),
         "rows": int(len(dataset.frame)),
         "file": out.name,
-        "file_sha256": _sha256(out),
+        "file_sha256": sha256_of(out),
         "source_files": sources,
         "built_by": "pricemaker data build",
     }
@@ -286,6 +288,29 @@ class PriceDataset:
         return out
 
 
+def read_table_file(path: Path, columns: tuple[str, ...], error: type[Exception], *,
+                    check_provenance: bool = True) -> pd.DataFrame:
+    """A shipped table (gzip CSV, every cell as text) with exactly ``columns``; with
+    ``check_provenance`` its SHA-256 must be the one its provenance file records.
+    ``error`` (the caller's exception type) says what is wrong, naming the file."""
+    if check_provenance:
+        prov = path.with_name(path.name + PROVENANCE_SUFFIX)
+        if not prov.exists():
+            raise error(f"{path.name}: provenance file {prov.name} is missing")
+        recorded = json.loads(prov.read_text()).get("file_sha256")
+        actual = sha256_of(path)
+        if recorded != actual:
+            raise error(f"{path.name}: SHA-256 {actual} does not match its provenance "
+                        f"({recorded}): the file was changed after it was built")
+    try:
+        frame = pd.read_csv(path, dtype=str, keep_default_na=False)
+    except (OSError, EOFError, pd.errors.ParserError, UnicodeDecodeError) as exc:
+        raise error(f"{path.name}: unreadable ({exc})") from exc
+    if tuple(frame.columns) != columns:
+        raise error(f"{path.name}: columns {list(frame.columns)}, expected {list(columns)}")
+    return frame
+
+
 def _fail(path: Path, line: int, what: str) -> None:
     raise DatasetError(f"{path.name} line {line}: {what}")
 
@@ -306,21 +331,7 @@ def load_dataset(
     path = dataset_path(path)
     if not path.exists():
         raise DatasetError(f"{path}: dataset not found (build it with `pricemaker data build`)")
-    if check_provenance:
-        prov = path.with_name(path.name + PROVENANCE_SUFFIX)
-        if not prov.exists():
-            raise DatasetError(f"{path.name}: provenance file {prov.name} is missing")
-        recorded = json.loads(prov.read_text()).get("file_sha256")
-        actual = _sha256(path)
-        if recorded != actual:
-            raise DatasetError(f"{path.name}: SHA-256 {actual} does not match its provenance "
-                               f"({recorded}): the file was changed after it was built")
-    try:
-        frame = pd.read_csv(path, dtype=str, keep_default_na=False)
-    except (OSError, EOFError, pd.errors.ParserError, UnicodeDecodeError) as exc:
-        raise DatasetError(f"{path.name}: unreadable ({exc})") from exc
-    if tuple(frame.columns) != COLUMNS:
-        raise DatasetError(f"{path.name}: columns {list(frame.columns)}, expected {list(COLUMNS)}")
+    frame = read_table_file(path, COLUMNS, DatasetError, check_provenance=check_provenance)
     line = np.arange(len(frame)) + 2  # file line of each row (line 1 is the header)
 
     ends = pd.to_datetime(frame["interval_end"], format="%Y-%m-%dT%H:%M:%S", errors="coerce")

@@ -31,7 +31,6 @@ table.
 
 from __future__ import annotations
 
-import hashlib
 import logging
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,6 +38,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from market_emulator.dataset import PROVENANCE_SUFFIX, read_table_file, sha256_of
 from market_emulator.mms import MmsFormatError, read_reports
 
 __all__ = ["MMS_KEYS", "MonthlyTable", "MonthlyTableError", "dispatch_prices", "predispatch_runs",
@@ -64,14 +64,6 @@ class MonthlyTable:
     provenance: dict[str, object]
 
 
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with path.open("rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
 def read_table(path: str | Path, table: str) -> MonthlyTable:
     """``table`` (e.g. ``"DISPATCHPRICE"``) from a NEMOSIS parquet or AEMO's zipped (or
     plain) MMS CSV; :class:`MonthlyTableError` for a file that is not that table whole."""
@@ -79,7 +71,7 @@ def read_table(path: str | Path, table: str) -> MonthlyTable:
     if not path.exists():
         raise MonthlyTableError(f"{path}: no such file")
     prov: dict[str, object] = {"name": path.name, "bytes": path.stat().st_size,
-                               "sha256": _sha256(path), "table": table}
+                               "sha256": sha256_of(path), "table": table}
     suffix = path.suffix.lower()
     if suffix == ".parquet":
         try:
@@ -243,7 +235,7 @@ def build_monthly(dispatch: str | Path, predispatch: str | Path, out_dir: str | 
     pre-dispatch table ``<stem>_predispatch.csv.gz``, each beside its provenance."""
     import json
 
-    from market_emulator.dataset import COLUMNS, PROVENANCE_SUFFIX
+    from market_emulator.dataset import COLUMNS
 
     out_dir = Path(out_dir)
     d_table = read_table(dispatch, "DISPATCHPRICE")
@@ -279,7 +271,7 @@ def build_monthly(dispatch: str | Path, predispatch: str | Path, out_dir: str | 
         prov = {"data": "AEMO", "description": what,
                 "licence": "AEMO copyright permissions notice (public MMS data)",
                 "timezone": "NEM time (UTC+10:00, no daylight saving)",
-                "file": path.name, "file_sha256": _sha256(path),
+                "file": path.name, "file_sha256": sha256_of(path),
                 "rows": int(len(rows) if path == prices else len(runs)),
                 "source_files": sources, "built_by": "pricemaker data monthly"}
         path.with_name(path.name + PROVENANCE_SUFFIX).write_text(json.dumps(prov, indent=1) + "\n")
@@ -311,25 +303,11 @@ def load_predispatch(path: str | Path, region: str, *,
     """One region of a shipped pre-dispatch table, checked (columns, times, numbers, one
     row per key, each run's periods 30 minutes apart from its first, published before
     its first period ends; the file's SHA-256 that of its provenance)."""
-    import json
-
-    from market_emulator.dataset import PROVENANCE_SUFFIX
-
     path = Path(path)
     if not path.exists():
         raise MonthlyTableError(f"{path}: no such pre-dispatch table")
-    if check_provenance:
-        prov = path.with_name(path.name + PROVENANCE_SUFFIX)
-        if not prov.exists() or json.loads(prov.read_text()).get("file_sha256") != _sha256(path):
-            raise MonthlyTableError(f"{path.name}: its SHA-256 does not match its provenance "
-                                    f"({prov.name})")
-    try:
-        frame = pd.read_csv(path, dtype=str, keep_default_na=False)
-    except (OSError, EOFError, pd.errors.ParserError, UnicodeDecodeError) as exc:
-        raise MonthlyTableError(f"{path.name}: unreadable ({exc})") from exc
-    if tuple(frame.columns) != PREDISPATCH_COLUMNS:
-        raise MonthlyTableError(f"{path.name}: columns {list(frame.columns)}, expected "
-                                f"{list(PREDISPATCH_COLUMNS)}")
+    frame = read_table_file(path, PREDISPATCH_COLUMNS, MonthlyTableError,
+                            check_provenance=check_provenance)
     frame = frame[frame["region"] == region]
     if frame.empty:
         raise MonthlyTableError(f"{path.name}: no pre-dispatch run for {region}")
