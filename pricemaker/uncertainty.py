@@ -61,14 +61,16 @@ def _errors(s, name: str, region: str) -> dict:
     top = truth_p[:n] >= np.quantile(truth_p[:n], 0.99)
     top_rows = top[:rows]
     top_targets = np.isin(idx, np.flatnonzero(top))
+    # (NaN where a forecast ends before the horizon: AEMO's pre-dispatch runs end at the
+    # end of the next trading day; the horizon's error is over the periods forecast.)
     return {
         "region": region, "forecast": name, "intervals": int(n),
-        "price_mae_next_aud_per_mwh": float(err_p[:, 0].mean()),
-        "price_mae_horizon_aud_per_mwh": float(err_p.mean()),
-        "price_mae_top1pct_next_aud_per_mwh": float(err_p[top_rows, 0].mean()),
-        "price_mae_top1pct_horizon_aud_per_mwh": float(err_p[top_targets].mean()),
-        "demand_mae_next_mw": float(err_d[:, 0].mean()),
-        "demand_mae_horizon_mw": float(err_d.mean()),
+        "price_mae_next_aud_per_mwh": float(np.nanmean(err_p[:, 0])),
+        "price_mae_horizon_aud_per_mwh": float(np.nanmean(err_p)),
+        "price_mae_top1pct_next_aud_per_mwh": float(np.nanmean(err_p[top_rows, 0])),
+        "price_mae_top1pct_horizon_aud_per_mwh": float(np.nanmean(err_p[top_targets])),
+        "demand_mae_next_mw": float(np.nanmean(err_d[:, 0])),
+        "demand_mae_horizon_mw": float(np.nanmean(err_d)),
     }
 
 
