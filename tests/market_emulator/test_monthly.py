@@ -29,7 +29,7 @@ from market_emulator.monthly import (
     read_table,
     trading_prices,
 )
-from tests.conftest import REPO
+from tests.conftest import AEMO_DIR, REPO
 
 DATA = REPO / "tests" / "data" / "mmsdm"
 DISPATCH, PREDISPATCH = (f"PUBLIC_DVD_{t}_202101010000" for t in ("DISPATCHPRICE",
@@ -109,7 +109,7 @@ def test_duplicates_a_cut_file_and_a_foreign_file_are_refused(tmp_path) -> None:
 def test_the_shipped_month_is_the_source_tables_rebuilt(tmp_path) -> None:
     """`pricemaker data monthly` on the real tables gives the shipped files byte for
     byte (when the source is on this machine)."""
-    src = REPO.parent / "shared" / "data" / "aemo" / "predispatch_2021_01"
+    src = AEMO_DIR / "predispatch_2021_01"
     if not src.is_dir():
         pytest.skip(f"the January 2021 tables are not at {src}")
     from market_emulator.monthly import build_monthly
