@@ -142,19 +142,24 @@ class ResidualLearner:
         return ResidualStats(advantage=float(advantage), critic_loss=critic_loss,
                              actor_loss=actor_loss, buffer=len(self.buffer))
 
-    def _snapshot(self) -> tuple:
-        import copy
+    def _snapshot(self) -> tuple[list[torch.Tensor], list[dict]]:
+        """The weights and both optimisers' state, cloned tensor by tensor (a deepcopy of
+        the state dicts cost a third of an update)."""
+        params = [p.detach().clone() for p in (*self.actor_net.parameters(),
+                                                *self.critic_net.parameters())]
+        states = [{p: {k: v.clone() if torch.is_tensor(v) else v for k, v in st.items()}
+                   for p, st in opt.state.items()} for opt in (self.opt_actor, self.opt_critic)]
+        return params, states
 
-        return (copy.deepcopy(self.actor_net.state_dict()),
-                copy.deepcopy(self.critic_net.state_dict()),
-                copy.deepcopy(self.opt_actor.state_dict()),
-                copy.deepcopy(self.opt_critic.state_dict()))
-
-    def _restore(self, s: tuple) -> None:
-        self.actor_net.load_state_dict(s[0])
-        self.critic_net.load_state_dict(s[1])
-        self.opt_actor.load_state_dict(s[2])
-        self.opt_critic.load_state_dict(s[3])
+    @torch.no_grad()
+    def _restore(self, snapshot: tuple[list[torch.Tensor], list[dict]]) -> None:
+        params, states = snapshot
+        for p, saved in zip((*self.actor_net.parameters(), *self.critic_net.parameters()),
+                            params, strict=True):
+            p.copy_(saved)
+        for opt, saved in zip((self.opt_actor, self.opt_critic), states, strict=True):
+            opt.state.clear()
+            opt.state.update(saved)
 
     def critic_step(self, batch: TensorDict) -> float:
         """Q(o, a) towards the advantage a earned (MSE)."""

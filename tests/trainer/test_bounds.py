@@ -120,3 +120,22 @@ def test_a_non_finite_checkpoint_is_never_written(paper_config, tmp_path) -> Non
     with pytest.raises(CheckpointError, match="not finite"):
         save_checkpoint(path, sac, {("e1", 0), ("e1", 1)})
     assert path.read_bytes() == kept
+
+
+def test_the_residual_learner_undoes_an_update_that_goes_non_finite(paper_config) -> None:
+    """A finite advantage too large for the update (3e38: its squared error overflows)
+    is stored, but the update it causes is undone: weights and optimiser state exactly
+    as before."""
+    cfg = msgspec.structs.replace(paper_config.residual, warmup=2, batch_size=2)
+    r = ResidualLearner(cfg, seed=0)
+    obs = (0.1,) * 9
+    for a in (0.5, 0.4, 0.3):
+        r.learn(obs, (0.1, -0.1), a)
+    before = [p.detach().clone() for p in (*r.actor_net.parameters(), *r.critic_net.parameters())]
+    adam = {k: v.clone() for st in r.opt_critic.state.values() for k, v in st.items()}
+    stats = r.learn(obs, (0.1, -0.1), 3e38)
+    after = [p.detach() for p in (*r.actor_net.parameters(), *r.critic_net.parameters())]
+    assert r.refused["update"] >= 1 and stats.critic_loss is None
+    assert all(torch.equal(a, b) for a, b in zip(before, after, strict=True))
+    now = {k: v for st in r.opt_critic.state.values() for k, v in st.items()}
+    assert all(torch.equal(adam[k], now[k]) for k in adam)
