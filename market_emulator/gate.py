@@ -159,7 +159,6 @@ class BidGate:
         self._owner_last = -1
         self.bidders: dict[str, int] = {}
         """Each process whose bid counted, numbered in the order it first did (1, 2...)."""
-        self.second_bidder_refused = 0
         self._reports = _RateLimit(ERROR_REPORTS_PER_S, clock)
         # What Zenoh's threads count (under this lock): read by counts().
         self._callback_lock = threading.Lock()
@@ -252,12 +251,7 @@ class BidGate:
         ``most_s``): a sample a peer sent just before the run ended is counted, not lost
         with the session."""
         end = self._now() + most_s
-        while True:
-            left = end - self._now()
-            item = self._next(min(quiet_s, left)) if quiet_s > 0 and left > 0 else (
-                self._inbox.popleft() if self._inbox else None)
-            if item is None:
-                return
+        while (item := self._next(max(0.0, min(quiet_s, end - self._now())))) is not None:
             self._validate(session, item, next_interval)
 
     def counts(self) -> dict[str, object]:
@@ -364,7 +358,6 @@ class BidGate:
             self._reject(session, key_agent, sample.key, "future_interval",
                          f"bid for interval {t}, the gate is open for {open_interval}", t)
         elif (clash := self._other_process(bid, t)):
-            self.second_bidder_refused += 1
             self._reject(session, key_agent, sample.key, "second_bidder", clash, t)
         elif bid.sequence // SEQUENCE_PER_INTERVAL != t:
             self._reject(session, key_agent, sample.key, "sequence_out_of_range",
@@ -407,10 +400,8 @@ class BidGate:
 
     def bidder_of(self, bid: Bid | None) -> int | None:
         """The number of the process whose bid this is (1 the first to count, ...; None:
-        no bid)."""
-        if bid is None:
-            return None
-        return self.bidders.get(bid.instance, 1)
+        no bid, or one that names no process: :func:`interval_record` counts it as 1)."""
+        return None if bid is None else self.bidders.get(bid.instance)
 
     def _note_instance(self, bid: Bid) -> None:
         """Note which process bid for this interval; two for one agent are reported (a
