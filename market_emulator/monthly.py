@@ -291,12 +291,6 @@ class Predispatch:
     """Per run, its periods' ends (increasing, 30 minutes apart)."""
     rrp_aud_per_mwh: list[np.ndarray]
 
-    def latest_before(self, gate: np.datetime64) -> int | None:
-        """The run a bid due at ``gate`` can know: the latest published at or before it
-        (None: none yet)."""
-        ok = np.flatnonzero(self.published <= gate)
-        return int(ok[-1]) if ok.size else None
-
 
 def load_predispatch(path: str | Path, region: str, *,
                      check_provenance: bool = True) -> Predispatch:

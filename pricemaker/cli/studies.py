@@ -20,7 +20,10 @@ MAINLAND = ("NSW1", "QLD1", "SA1", "VIC1")
 
 
 def register(sub) -> None:
+    from market_emulator.forecast import FORECASTERS
     from pricemaker.heldout import LEARNING, REFERENCE
+
+    forecasts = ("no_battery_clearing_price", *FORECASTERS, "predispatch")
 
     ho = sub.add_parser("heldout", help="learn on the first months, freeze, evaluate on the rest")
     ho.add_argument("--config", required=True, type=Path)
@@ -45,8 +48,7 @@ def register(sub) -> None:
     sw.add_argument("--seeds", type=positive_int, default=1,
                     help="runs of each policy learner (seed, seed+1, ...)")
     sw.add_argument("--forecasts", "--forecast", nargs="+", default=None,
-                    choices=("no_battery_clearing_price", "persistence", "seasonal_day",
-                             "seasonal_week", "learned", "predispatch"),
+                    choices=forecasts,
                     help="mpc.forecast at every point (default: the config's; predispatch "
                          "where the dataset has AEMO's: configs/history-2021-01.yaml)")
     sw.add_argument("--bids", nargs="+", default=None, choices=("pair", "curve", "supply", "bands"),
@@ -74,13 +76,11 @@ def register(sub) -> None:
     pl.add_argument("--out", required=True, type=Path)
     pl.set_defaults(func=players_command)
 
-    from market_emulator.forecast import FORECASTERS
-
     fc = sub.add_parser("forecasts", help="each forecast's error against what happened")
     fc.add_argument("--config", type=Path, default=Path("configs/history.yaml"))
     fc.add_argument("--regions", nargs="+", default=list(MAINLAND), choices=REGIONS)
     fc.add_argument("--forecasts", nargs="+", default=list(FORECASTERS),
-                    choices=("no_battery_clearing_price", *FORECASTERS, "predispatch"),
+                    choices=forecasts,
                     help="predispatch: AEMO's own, where the dataset has it "
                          "(configs/history-2021-01.yaml)")
     fc.add_argument("--out", required=True, type=Path)
