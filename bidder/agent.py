@@ -74,6 +74,7 @@ class BidderCore:
                                       else None),
             predicted_price_aud_per_mwh=out.predicted_price_aud_per_mwh,
             trust_score_aud=out.trust_score_aud,
+            controller=self.controller.name,
         )
         self.last_decision = decision
         self.last_output = out

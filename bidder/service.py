@@ -91,6 +91,9 @@ class BidderStats:
     """Inputs this bidder could not use, by stream (undecodable, missing telemetry, late)."""
     finished: bool = False
     no_market: bool = False
+    refused_market: str = ""
+    """Why this bidder would not bid into the market it heard ("" when it did): a
+    controller given the other players' offers on a real market's feed."""
     """It gave up: no market was heard within ``no_market_s`` (``exit_on_finish`` only)."""
     transitions_sent: int = 0
     transitions_resent: int = 0
@@ -481,6 +484,17 @@ class BidderService:
         if state.interval_id < 0 or (span is not None and state.interval_id >= span):
             self._refuse("state_out_of_span", f"a state for interval {state.interval_id}, "
                          f"outside the {span} intervals announced")
+            return False
+        spec = SPECS.get(self.controller_name)
+        if st.open_ended and spec is not None and spec.knows_offers:
+            # A feed: a real market, whose other players' offers nobody is given.
+            self.stats.refused_market = (
+                f"{self.controller_name} is given the other players' offers, which a real "
+                f"market's feed does not publish (it would bid on the config's made-up "
+                f"stack); on a feed use a controller that learns the market's response, "
+                f"e.g. mpc_dp_learned")
+            log.error("%s", self.stats.refused_market)
+            self.stop.set()
             return False
         run = _Run.first(state, span)
         if run is None:

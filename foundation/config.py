@@ -402,6 +402,11 @@ class FeedConfig(_Section):
     live_gate_s: PositiveFloat = 600.0
     """Live: longest wait for the next interval's report after its state is published
     (the gate stays open for bids until that report arrives)."""
+    uncleared_warning_hours: PositiveFloat = 12.0
+    """Warn (and count, ``summary.json`` ``uncleared``) when the bids' MW clear nothing for
+    this long in a row although a price-taker offering the same MW at the floor (buying
+    at the cap) would have cleared: bids priced where the market never goes, or planned
+    for another load rule."""
     forecast: Literal["persistence", "seasonal_day", "seasonal_week", "learned"] = \
         "seasonal_day"
     """The price and demand forecast the adapter publishes, made from the stream itself by

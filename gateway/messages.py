@@ -155,6 +155,8 @@ class BidInfo(_Message):
     trust_score_aud: Finite | None = None
     """The residual learner: its advantage over its supervisor, summed over the trust
     window (AUD; it acts while this is positive)."""
+    controller: Text = ""
+    """The controller's name (``mpc_dp_learned``, ...): a feed's record says who bid."""
 
 
 class BandBid(_Message):

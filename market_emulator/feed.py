@@ -21,19 +21,22 @@ Times are NEM time (UTC+10), naive ``datetime`` of the interval's end (SETTLEMEN
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from datetime import datetime, timedelta
 
 from foundation.bands import generation_steps, load_steps
 from gateway.messages import BandBid
-from market_emulator.mms import MmsReport, MmsTable
+from market_emulator.mms import MmsFormatError, MmsReport, MmsTable, reports_from_bytes
 
 __all__ = [
+    "MAX_DEMAND_MW",
     "FeedInterval",
+    "FileIntervals",
     "IntervalSequencer",
     "RowRejection",
     "ShadowResult",
+    "intervals_of_file",
     "intervals_of_report",
     "parse_mms_time",
     "shadow_settle",
@@ -186,6 +189,58 @@ def why_no_interval(report: MmsReport, region: str, resolution_min: int) -> str:
     return f"no {resolution_min}-minute interval for {region} in it (it has {tables})"
 
 
+MAX_DEMAND_MW = 100_000.0
+"""A region's demand above this (the whole NEM peaks near 35 GW) is not a demand."""
+
+
+@dataclass(frozen=True)
+class FileIntervals:
+    """What one fetched file gives: its intervals and what was rejected, ``("row",
+    reason)`` for a row and ``("file", reason)`` for a file that yields no interval (every
+    such file is named: none is silently "read")."""
+
+    items: list[FeedInterval]
+    rejected: list[tuple[str, str]]
+    truncated: bool = False
+    """Cut short: nothing of it is published (a live source may fetch it again)."""
+
+
+def intervals_of_file(name: str, data: bytes, region: str, resolution_min: int,
+                      limits: Callable[[datetime], tuple[float, float]]) -> FileIntervals:
+    """One file's intervals for ``region`` (a zip of reports or one CSV), each price within
+    ``limits(interval_end)`` (floor, cap) and each demand within 0 to ``MAX_DEMAND_MW``."""
+    try:
+        reports = reports_from_bytes(name, data)
+    except MmsFormatError as exc:
+        return FileIntervals([], [("file", str(exc))])
+    items: list[FeedInterval] = []
+    rejected: list[tuple[str, str]] = []
+    for r in reports:
+        if not r.complete:
+            return FileIntervals([], [("file", f"{r.source}: "
+                                       f"{why_no_interval(r, region, resolution_min)}")],
+                                 truncated=True)
+        got, bad = intervals_of_report(r, region, resolution_min)
+        kept = len(items)
+        for it in got:
+            floor, cap = limits(it.interval_end)
+            if not floor <= it.price_aud_per_mwh <= cap:
+                rejected.append(("row", f"{it.source}: {it.interval_end.isoformat()} RRP "
+                                 f"{it.price_aud_per_mwh} $/MWh outside the floor and cap "
+                                 f"in force [{floor}, {cap}]"))
+            elif not 0.0 <= it.demand_mw <= MAX_DEMAND_MW:
+                rejected.append(("row", f"{it.source}: {it.interval_end.isoformat()} demand "
+                                 f"{it.demand_mw} MW outside [0, {MAX_DEMAND_MW:g}]"))
+            else:
+                items.append(it)
+        rejected += [("row", f"{b.source}" + (f" line {b.line}" if b.line else "")
+                      + f": {b.reason}") for b in bad]
+        if len(items) == kept:
+            rejected.append(("file", f"{r.source}: "
+                             f"{why_no_interval(r, region, resolution_min)}"))
+    return FileIntervals(items, rejected)
+
+
 @dataclass
 class SequencerStats:
     duplicates: int = 0
@@ -295,7 +350,8 @@ def shadow_settle(price_aud_per_mwh: float, bid_price_aud_per_mwh: float | None,
                   impact_aud_per_mwh_per_mw: float = 0.0,
                   floor_aud_per_mwh: float = -1000.0,
                   cap_aud_per_mwh: float = 15000.0,
-                  bands: BandBid | None = None) -> ShadowResult:
+                  bands: BandBid | None = None,
+                  load_rule: str = "demand_bid") -> ShadowResult:
     """Settle one bid against a published price.
 
     Price-taker (the default): an offer to generate at or below the price is dispatched
@@ -307,12 +363,19 @@ def shadow_settle(price_aud_per_mwh: float, bid_price_aud_per_mwh: float | None,
 
     A band bid (``bands``; the pair is then only its intended point): every generation
     band priced at or below the price and every load band at or above it, within their
-    maximum availabilities."""
+    maximum availabilities.
+
+    ``load_rule`` is the market's (``market.battery_load_rule``, the emulator's too):
+    ``demand_bid``, the NEM's, as above; ``add_to_demand``, the paper's, a charge is added
+    to the demand and served whatever its bid price (every load band, for a band bid)."""
+    if load_rule not in ("demand_bid", "add_to_demand"):
+        raise ValueError(f"unknown battery load rule {load_rule!r}")
+    any_price = load_rule == "add_to_demand"
     if bid_price_aud_per_mwh is None:
         return ShadowResult(0.0, price_aud_per_mwh, 0.0, "no bid")
     if bands is not None:
         sold = sum(q for p, q in generation_steps(bands) if p <= price_aud_per_mwh)
-        bought = sum(q for p, q in load_steps(bands) if p >= price_aud_per_mwh)
+        bought = sum(q for p, q in load_steps(bands) if any_price or p >= price_aud_per_mwh)
         bid_power_mw = sold - bought
         if bid_power_mw == 0.0:
             return ShadowResult(0.0, price_aud_per_mwh, 0.0, "no band cleared at the "
@@ -323,7 +386,7 @@ def shadow_settle(price_aud_per_mwh: float, bid_price_aud_per_mwh: float | None,
     if bid_power_mw > 0:
         cleared = bid_price_aud_per_mwh <= price_aud_per_mwh
     else:
-        cleared = price_aud_per_mwh <= bid_price_aud_per_mwh
+        cleared = any_price or price_aud_per_mwh <= bid_price_aud_per_mwh
     if not cleared:
         return ShadowResult(0.0, price_aud_per_mwh, 0.0, "not cleared at the published price")
     settle = price_aud_per_mwh - impact_aud_per_mwh_per_mw * bid_power_mw

@@ -41,10 +41,8 @@ from dataclasses import dataclass, field
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
-import numpy as np
 
 from foundation.config import ScenarioConfig
-from foundation.feasibility import check_bid
 from gateway.keys import Keys
 from gateway.messages import (
     Bid,
@@ -56,35 +54,20 @@ from gateway.messages import (
     encode,
 )
 from gateway.session import QOS, ZenohConfig
-from market_emulator.feed import (
-    FeedInterval,
-    IntervalSequencer,
-    intervals_of_report,
-    shadow_settle,
-    why_no_interval,
-)
-from market_emulator.forecast import Forecaster, make_forecaster
+from market_emulator.feed import FeedInterval, IntervalSequencer, intervals_of_file
+from market_emulator.forecast import Forecaster
 from market_emulator.gate import LATE_MOST_S, LATE_QUIET_S, BidGate
-from market_emulator.mms import MmsFormatError, reports_from_bytes
 from market_emulator.nemweb import FetchError, ReportSource
-from market_emulator.plant import BatteryPlant
-from foundation.price_limits import nem_price_limits
 from market_emulator.publisher import MarketPublisher, market_zenoh, open_market_session
 from market_emulator.service import new_epoch
+from market_emulator.shadow import COLUMNS, ShadowMarket
 
 __all__ = ["FeedService", "FeedStateError", "FeedSummary", "STATE_FILE", "load_feed_state"]
 
 log = logging.getLogger(__name__)
 
 STATE_FILE = "feed-state.json"
-MAX_DEMAND_MW = 100_000.0
-"""A region's demand above this (the whole NEM peaks near 35 GW) is not a demand."""
 _END = object()
-COLUMNS = ("interval_id", "interval_end", "price_aud_per_mwh", "demand_mw", "estimated",
-           "forecast_source", "forecast_price_aud_per_mwh", "bid_price_aud_per_mwh",
-           "bid_power_mw",
-           "shadow_dispatched_power_mw", "shadow_settlement_price_aud_per_mwh",
-           "shadow_revenue_aud", "soe_mwh", "shield_fired", "reason", "source")
 
 
 NEM_TIME = timedelta(hours=10)
@@ -197,7 +180,10 @@ class FeedService:
         self.summary = FeedSummary()
         self._incoming: queue.Queue = queue.Queue(maxsize=64)
         self._source_errors: Counter = Counter()
-        self._price_limits = nem_price_limits()
+        self._controllers: Counter = Counter()
+        """Bids by controller name (``BidInfo.controller``), for summary.json."""
+        self.shadow = ShadowMarket(config, market_id=self.keys.market_id,
+                                   agent_id=self.agent_id, epoch=self.epoch)
         self._lockstep = self.clock_cfg.mode == "lockstep"
 
     # ------------------------------------------------------------ the source thread
@@ -230,50 +216,15 @@ class FeedService:
                 continue
 
     def _parse(self, name: str, data: bytes) -> tuple[str, list[FeedInterval], list]:
-        """A file's intervals and what was rejected: ``("row", reason)`` for a row,
-        ``("file", reason)`` for a file that yields no interval (every such file is
-        counted and named: none is silently "read"). A truncated file publishes nothing:
-        it is kept aside, and read again if its source can fetch it again."""
-        try:
-            reports = reports_from_bytes(name, data)
-        except MmsFormatError as exc:
-            return name, [], [("file", str(exc))]
-        items: list[FeedInterval] = []
-        rejected: list = []
-        for r in reports:
-            if not r.complete:
-                again = self.source.retry(name)
-                why = why_no_interval(r, self.region, self.resolution_min)
-                return name, [], [("file", f"{r.source}: {why}" + (
-                    "; kept aside, fetched again" if again else ""))]
-            got, bad = intervals_of_report(r, self.region, self.resolution_min)
-            got, out_of_range = self._in_range(got)
-            rejected += [("row", reason) for reason in out_of_range]
-            items += got
-            rejected += [("row", f"{b.source}" + (f" line {b.line}" if b.line else "")
-                          + f": {b.reason}") for b in bad]
-            if not got:
-                rejected.append(("file", f"{r.source}: "
-                                 f"{why_no_interval(r, self.region, self.resolution_min)}"))
-        return name, items, rejected
-
-    def _in_range(self, items: list[FeedInterval]) -> tuple[list[FeedInterval], list[str]]:
-        """The intervals whose price lies within the floor and the cap in force and whose
-        demand is a demand (0 to ``MAX_DEMAND_MW``); the rest, each with its reason."""
-        keep: list[FeedInterval] = []
-        why: list[str] = []
-        for it in items:
-            floor, cap = self._limits(it.interval_end)
-            if not floor <= it.price_aud_per_mwh <= cap:
-                why.append(f"{it.source}: {it.interval_end.isoformat()} RRP "
-                           f"{it.price_aud_per_mwh} $/MWh outside the floor and cap in force "
-                           f"[{floor}, {cap}]")
-            elif not 0.0 <= it.demand_mw <= MAX_DEMAND_MW:
-                why.append(f"{it.source}: {it.interval_end.isoformat()} demand "
-                           f"{it.demand_mw} MW outside [0, {MAX_DEMAND_MW:g}]")
-            else:
-                keep.append(it)
-        return keep, why
+        """A file's intervals and what was rejected (:func:`intervals_of_file`). A
+        truncated file publishes nothing: it is kept aside, and read again if its source
+        can fetch it again."""
+        got = intervals_of_file(name, data, self.region, self.resolution_min,
+                                self.shadow.limits)
+        if got.truncated and self.source.retry(name):
+            return name, [], [(kind, why + "; kept aside, fetched again")
+                              for kind, why in got.rejected]
+        return name, got.items, got.rejected
 
     # ------------------------------------------------------------ state file
     def _load_state(self) -> dict | None:
@@ -350,7 +301,7 @@ class FeedService:
             self._next_t = 0
             if state is not None:
                 self._next_t = self._interval_id(self._last) + 1  # type: ignore[arg-type]
-                self._fc = self._forecaster(self._first_end)  # type: ignore[arg-type]
+                self._fc = self.shadow.forecaster(self._first_end)  # type: ignore[arg-type]
                 self._warm(self._fc, csv_path)
             self._status("waiting")
             if self.clock_cfg.start_timeout_s > 0:
@@ -376,8 +327,8 @@ class FeedService:
         self.summary.gaps, self.summary.duplicates = st_.gaps, st_.duplicates
         self.summary.conflicts = list(st_.conflicts)
         self.summary.late, self.summary.filled = st_.late, st_.filled
-        self.summary.shadow_revenue_aud = self._revenue
-        self._write_summary(wall, self._revenue)
+        self.summary.shadow_revenue_aud = self.shadow.revenue_aud
+        self._write_summary(wall, self.shadow.revenue_aud)
         return self.summary
 
     def _step(self, session) -> bool:
@@ -392,7 +343,7 @@ class FeedService:
         if self._first_end is None:
             self._first_end = ready[0].interval_end
         if self._fc is None:
-            self._fc = self._forecaster(self._first_end)
+            self._fc = self.shadow.forecaster(self._first_end)
         if not self._fc.history.ready:
             self._observe_first(ready.popleft())
             return True
@@ -425,19 +376,17 @@ class FeedService:
     def _restore(self) -> dict | None:
         """The state file (brought up to date with intervals.csv), and the plant, the
         interval-id origin and the counts it holds; None: a fresh start."""
-        cfg = self.config
         state = self._load_state()
         if state is not None:
             state = self._reconcile(state, self.out_dir / "intervals.csv")
-        self._plant = BatteryPlant.from_config(cfg.battery, self.hours)
+        self._plant = self.shadow.plant
         self._first_end: datetime | None = None
         self._last: datetime | None = None
-        self._revenue = 0.0
         if state is not None:
             self._first_end = datetime.fromisoformat(state["first_end"])
             self._last = datetime.fromisoformat(state["last_end"])
             self._plant.soe_mwh = float(state["soe_mwh"])
-            self._revenue = float(state["shadow_revenue_aud"])
+            self.shadow.revenue_aud = float(state["shadow_revenue_aud"])
             self.summary.resumed_from = state["last_end"]
             # The counts cover the whole intervals.csv, not just this process's part.
             for name in ("intervals", "cleared", "bids"):
@@ -482,11 +431,7 @@ class FeedService:
         self._market.status(status, self._next_t, self.summary.intervals, open_ended=True)
 
     def _telemetry(self, t_applied: int) -> Telemetry:
-        b = self.config.battery
-        return Telemetry(agent_id=self.agent_id, interval_id=t_applied,
-                         soe_mwh=self._plant.soe_mwh, soe_min_mwh=b.soe_min_mwh,
-                         soe_max_mwh=b.energy_capacity_mwh, max_discharge_mw=b.max_discharge_mw,
-                         max_charge_mw=b.max_charge_mw, epoch=self.epoch)
+        return self.shadow.telemetry(t_applied)
 
     def _observe_first(self, it: FeedInterval) -> None:
         """The first interval: nothing to forecast from yet; observed only."""
@@ -500,23 +445,12 @@ class FeedService:
     def _open_gate(self, t: int, end: datetime) -> tuple[MarketState, Telemetry]:
         """Interval ``t``'s Telemetry and MarketState (the forecast made from the stream so
         far) out, its gate open."""
-        k, fc = self.keys, self._fc
-        assert fc is not None
-        p_fc, d_fc, how = fc.forecast(t, self.config.mpc.horizon)
-        floor, cap = self._limits(end)
-        st = MarketState(
-            market_id=k.market_id, interval_id=t, interval_end=end.isoformat(),
-            interval_hours=self.hours, step_of_day=self._step_of_day(end),
-            steps_per_day=self.steps_per_day,
-            price_forecast_aud_per_mwh=tuple(p_fc.tolist()),
-            demand_forecast_mw=tuple(d_fc.tolist()),
-            last_clearing_price_aud_per_mwh=fc.history.price[-1],
-            price_cap_aud_per_mwh=cap, price_floor_aud_per_mwh=floor,
-            epoch=self.epoch, forecast_source=how,
+        assert self._fc is not None
+        st, tel = self.shadow.open(
+            t, end, self._fc,
             gate_closure_unix_s=None if self._lockstep or self.live else
             self._wall() + max(0.0, self._t0 + (self._published + 1) * self._window_s
                                - self._now()))
-        tel = self._telemetry(t - 1)
         self._market.publish("telemetry", tel)
         self._market.publish("state", st)
         self.gate.open(st, tel, self.hours)
@@ -555,62 +489,42 @@ class FeedService:
                          it: FeedInterval, t: int, bid_ms: float | None) -> None:
         """Interval ``t`` settled in shadow at its published price: the plant follows, the
         Dispatch and Clearing go out, the row is written and the state file saved."""
-        cfg, plant = self.config, self._plant
         offer = None if bid is None or bid.abstain else bid
         self.summary.bids += offer is not None
-        after = check_bid(cfg.battery, self.hours, offer, st, tel)
-        # A learner's shadow request, settled by the same rule on the same price,
-        # before the plant moves (never applied).
-        other = self._shadow(plant, it, bid)
-        res, rejected = self._settle(plant, it, offer)
-        self._revenue += res.revenue_aud
+        done = self.shadow.settle(st, tel, bid, it, t)
+        if offer is not None:
+            self._controllers[done.row["controller"] or "unnamed"] += 1
+        res, other = done.result, done.other
         self.summary.cleared += res.dispatched_power_mw != 0.0
         self.summary.intervals += 1
         self._fc.observe(t, it.price_aud_per_mwh, it.demand_mw)  # type: ignore[union-attr]
         clearing = self._clearing(it, t, bid_ms)
-        reason = "no bid" if bid is None else "abstained" if bid.abstain else \
-            rejected or res.reason
         settled = Dispatch(
             market_id=self.keys.market_id, epoch=self.epoch, agent_id=self.agent_id,
             interval_id=t, dispatched_power_mw=res.dispatched_power_mw,
             clearing_price_aud_per_mwh=res.settlement_price_aud_per_mwh,
             revenue_aud=res.revenue_aud, accepted=res.dispatched_power_mw != 0.0,
-            reason="" if res.dispatched_power_mw != 0.0 else reason,
+            reason=done.reason,
             shadow_dispatched_mw=other.dispatched_power_mw if other else None,
             shadow_revenue_aud=other.revenue_aud if other else None)
         self._market.publish("dispatch", settled)
         self._market.recap(st, bid, settled, self._telemetry(t), clearing)
-        self._writer.writerow({
-            "interval_id": t, "interval_end": it.interval_end.isoformat(),
-            "price_aud_per_mwh": it.price_aud_per_mwh, "demand_mw": it.demand_mw,
-            "estimated": int(it.estimated), "forecast_source": st.forecast_source,
-            "forecast_price_aud_per_mwh": st.price_forecast_aud_per_mwh[0],
-            "bid_price_aud_per_mwh": offer.price_aud_per_mwh if offer else "",
-            "bid_power_mw": offer.power_mw if offer else 0.0,
-            "shadow_dispatched_power_mw": res.dispatched_power_mw,
-            "shadow_settlement_price_aud_per_mwh": res.settlement_price_aud_per_mwh,
-            "shadow_revenue_aud": res.revenue_aud, "soe_mwh": plant.soe_mwh,
-            "shield_fired": int(bool(bid and bid.info and bid.info.shield_fired)),
-            "reason": reason if res.dispatched_power_mw == 0.0 else "",
-            "source": it.source})
+        self._writer.writerow(done.row)
         self._csv_file.flush()
-        if after.any:
+        if done.broke_limit:
             log.warning("interval %d: the bid broke a limit after the shield", t)
+        if done.warning:
+            log.warning("interval %d: %s", t, done.warning)
         self._last = it.interval_end
         self._next_t = t + 1
         self._save_state({"first_end": self._first_end.isoformat(),  # type: ignore[union-attr]
                           "last_end": self._last.isoformat(),
-                          "soe_mwh": plant.soe_mwh, "shadow_revenue_aud": self._revenue,
+                          "soe_mwh": self._plant.soe_mwh,
+                          "shadow_revenue_aud": self.shadow.revenue_aud,
                           "epoch": self.epoch, "intervals": self.summary.intervals,
                           "cleared": self.summary.cleared, "bids": self.summary.bids})
 
     # ------------------------------------------------------------ helpers
-    def _forecaster(self, first_end: datetime) -> Forecaster:
-        """The configured forecaster, its interval 0 ending at ``first_end``."""
-        first_start = first_end - self.step
-        return make_forecaster(self.feed_cfg.forecast, self.steps_per_day,
-                               weekday_of_first=first_start.weekday())
-
     def _warm(self, fc: Forecaster, csv_path: Path) -> None:
         """A resumed forecaster: what this adapter already settled (the last 60 days: what
         the learned forecaster may learn from; the others need a week at most)."""
@@ -621,17 +535,6 @@ class FeedService:
         for r in rows:
             fc.observe(int(r["interval_id"]), float(r["price_aud_per_mwh"]), float(r["demand_mw"]))
 
-    def _limits(self, end: datetime) -> tuple[float, float]:
-        """(floor, cap) in force for the interval ending ``end``."""
-        start = np.datetime64(end - self.step, "m")
-        return (float(self._price_limits.floor_for(start)),
-                float(self._price_limits.cap_for(start)))
-
-    def _step_of_day(self, end: datetime) -> int:
-        """0 for the interval ending at 00:00 + one interval (as the emulator counts)."""
-        start = end - self.step
-        return (start.hour * 60 + start.minute) // self.resolution_min
-
     def _clearing(self, it: FeedInterval, t: int, bid_ms: float | None) -> Clearing:
         k = self.keys
         clearing = Clearing(
@@ -641,37 +544,6 @@ class FeedService:
             dispatched_total_mw=it.demand_mw, unserved_mw=0.0, state_to_bid_ms=bid_ms)
         self._market.publish("clearing", clearing)
         return clearing
-
-    def _settle(self, plant: BatteryPlant, it: FeedInterval, offer: Bid | None):
-        floor, cap = self._limits(it.interval_end)
-        if offer is not None:
-            problem = plant.check(offer.power_mw)
-            if problem is None and not floor <= offer.price_aud_per_mwh <= cap:
-                problem = f"bid price {offer.price_aud_per_mwh} outside [{floor}, {cap}]"
-            if problem is not None:
-                return shadow_settle(it.price_aud_per_mwh, None, 0.0, self.hours), problem
-        res = shadow_settle(it.price_aud_per_mwh, offer.price_aud_per_mwh if offer else None,
-                            offer.power_mw if offer else 0.0, self.hours,
-                            impact_aud_per_mwh_per_mw=self.feed_cfg.impact_aud_per_mwh_per_mw,
-                            floor_aud_per_mwh=floor, cap_aud_per_mwh=cap,
-                            bands=offer.bands if offer else None)
-        plant.apply(res.dispatched_power_mw)
-        return res, None
-
-    def _shadow(self, plant: BatteryPlant, it: FeedInterval, bid: Bid | None):
-        """The settlement of a bid's shadow request (``BidInfo.shadow_*``), the plant
-        untouched; None when there is none."""
-        info = bid.info if bid is not None else None
-        if info is None or info.shadow_power_mw is None or info.shadow_price_aud_per_mwh is None:
-            return None
-        floor, cap = self._limits(it.interval_end)
-        if plant.check(info.shadow_power_mw) is not None or \
-                not floor <= info.shadow_price_aud_per_mwh <= cap:
-            return shadow_settle(it.price_aud_per_mwh, None, 0.0, self.hours)
-        return shadow_settle(it.price_aud_per_mwh, info.shadow_price_aud_per_mwh,
-                             info.shadow_power_mw, self.hours,
-                             impact_aud_per_mwh_per_mw=self.feed_cfg.impact_aud_per_mwh_per_mw,
-                             floor_aud_per_mwh=floor, cap_aud_per_mwh=cap)
 
     def _error(self, session, kind: str, reason: str, t: int | None) -> None:
         session.put(self.keys.error("_feed"), encode(ErrorReport(
@@ -698,6 +570,9 @@ class FeedService:
             "shadow_revenue_per_day_aud": revenue / days if days > 0 else 0.0,
             "shadow_cleared_share": s.cleared / s.intervals if s.intervals else 0.0,
             "bids": s.bids,
+            "controllers": dict(self._controllers),
+            "uncleared": self.shadow.uncleared(),
+            "load_rule": self.config.market.battery_load_rule,
             "feed": {
                 "files_read": s.files_read,
                 "files_rejected": s.files_rejected,

@@ -7,6 +7,7 @@
     pricemaker bidder --config FILE [--connect EP] [--mode M] [--exit-on-finish]
     pricemaker trainer --config FILE [--connect EP] [--checkpoint FILE]
     pricemaker feed --config FILE --source URL|DIR --out DIR     (the real market, shadow)
+    pricemaker replay --config FILE --source DIR --controller C --out DIR   (the feed, in process)
     pricemaker view --config FILE [--rerun save FILE|spawn|connect URL|serve-web [PORT]]
     pricemaker router --listen EP [--zenoh-config FILE]
     pricemaker sweep --config FILE --out DIR [--regions ..] [--power-mw ..] [--duration-h ..]

@@ -184,6 +184,9 @@ def bidder_command(args: argparse.Namespace) -> int:
               f"trainer's action ({stats.actions_asked} asked for), refused "
               f"{dict(stats.actions_refused)}; torch "
               f"{'loaded' if 'torch' in sys.modules else 'never loaded'}")
+    if stats.refused_market:
+        print(f"pricemaker bidder: error: {stats.refused_market}", file=sys.stderr)
+        return 2
     if stats.no_market:
         print(f"pricemaker bidder: error: no market heard in {args.no_market_s:.0f} s "
               "(the run may have ended, or nothing listens at the address)", file=sys.stderr)

@@ -23,6 +23,18 @@ def register(sub) -> None:
     sim.add_argument("--no-progress", action="store_true")
     sim.set_defaults(func=simulate_command)
 
+    rep = sub.add_parser("replay", help="a controller on archived AEMO reports in one "
+                                        "process, settled in shadow as the feed settles it")
+    rep.add_argument("--config", required=True, type=Path)
+    rep.add_argument("--source", required=True, type=Path,
+                     help="a directory of archived reports (as `pricemaker feed --source`)")
+    rep.add_argument("--controller", required=True, choices=CONTROLLERS)
+    rep.add_argument("--out", required=True, type=Path,
+                     help="intervals.csv (the feed's columns) and summary.json")
+    rep.add_argument("--region", default=None, help="NEM region (default: the config's)")
+    rep.add_argument("--max-intervals", type=non_negative_int, default=None)
+    rep.set_defaults(func=replay_command)
+
 
 def simulate_command(args: argparse.Namespace) -> int:
     from tqdm import tqdm
@@ -43,4 +55,30 @@ def simulate_command(args: argparse.Namespace) -> int:
     )
     print(summary_table(result.summary))
     print(f"intervals.csv, summary.json and figures/ in {Path(args.out).resolve()}")
+    return 0
+
+
+def replay_command(args: argparse.Namespace) -> int:
+    import json
+    import sys
+
+    from foundation.config import load_config
+    from pricemaker.replay import FeedControllerError, replay
+
+    config = load_config(args.config)
+    if not args.source.is_dir():
+        print(f"pricemaker replay: error: {args.source} is not a directory", file=sys.stderr)
+        return 2
+    try:
+        got = replay(config, args.source, args.controller, region=args.region,
+                     max_intervals=args.max_intervals, out=args.out)
+    except FeedControllerError as exc:
+        print(f"pricemaker replay: error: {exc}", file=sys.stderr)
+        return 2
+    (args.out / "summary.json").write_text(json.dumps(got.summary, indent=2) + "\n")
+    s = got.summary
+    print(f"replay {s['region']} with {args.controller}: {s['intervals']} intervals settled "
+          f"in SHADOW (+{s['observed_only_intervals']} observed only), shadow revenue "
+          f"{s['shadow_revenue_aud']:.2f} $ ({s['shadow_revenue_per_day_aud']:.2f} $/day), "
+          f"{s['gaps']} gaps; intervals.csv and summary.json in {args.out.resolve()}")
     return 0

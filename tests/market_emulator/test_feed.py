@@ -125,6 +125,29 @@ def test_price_taker_shadow_settlement(price, bid_price, mw, dispatched, revenue
     assert r.settlement_price_aud_per_mwh == price
 
 
+def test_the_papers_load_rule_serves_a_charge_whatever_its_price():
+    """``add_to_demand`` (the paper's, the emulator's under that config): a charge is
+    added to the demand, so the shadow buys at any published price, as the emulator
+    would; a sale still clears only at or below the price; every load band is bought."""
+    from gateway.messages import BandBid
+
+    got = shadow_settle(30.0, -999.99, -50.0, 0.5, load_rule="add_to_demand")
+    assert (got.dispatched_power_mw, got.revenue_aud) == (-50.0, 30.0 * -50.0 * 0.5)
+    assert shadow_settle(30.0, -999.99, -50.0, 0.5).dispatched_power_mw == 0.0  # demand_bid
+    assert shadow_settle(80.0, 90.0, 100.0, 0.5,
+                         load_rule="add_to_demand").dispatched_power_mw == 0.0
+    bands = BandBid(trading_day="2018-06-02",
+                    generation_price_aud_per_mwh=(300.0,) + (10000.0,) * 9,
+                    generation_mw=(0.0,) * 10, max_generation_mw=0.0,
+                    load_price_aud_per_mwh=(-1000.0, 10.0) + (20.0,) * 8,
+                    load_mw=(100.0, 50.0) + (0.0,) * 8, max_load_mw=150.0)
+    assert shadow_settle(30.0, 0.0, 0.0, 0.5, bands=bands).reason.startswith("no band")
+    every = shadow_settle(30.0, 0.0, 0.0, 0.5, bands=bands, load_rule="add_to_demand")
+    assert every.dispatched_power_mw == -150.0
+    with pytest.raises(ValueError, match="unknown battery load rule"):
+        shadow_settle(30.0, 10.0, -50.0, 0.5, load_rule="sometimes")
+
+
 def test_estimated_price_impact_moves_the_settlement_price_against_the_battery():
     sell = shadow_settle(100.0, 50.0, 200.0, 0.5, impact_aud_per_mwh_per_mw=0.1)
     assert sell.settlement_price_aud_per_mwh == 100.0 - 0.1 * 200
@@ -136,33 +159,38 @@ def test_estimated_price_impact_moves_the_settlement_price_against_the_battery()
     assert shadow_settle(50.0, None, 0.0, 0.5).reason == "no bid"
 
 
-def test_the_feed_settles_a_shadow_request_by_its_own_rule(paper_config, tmp_path):
+def test_the_feed_settles_a_shadow_request_by_its_own_rule(paper_config):
     """A learner's second bid, on a real feed: settled like the applied one (price-taker
     at the published price), the plant untouched."""
-    from datetime import datetime
+    from datetime import datetime, timedelta
 
     from gateway.messages import Bid, BidInfo
     from market_emulator.feed import FeedInterval
-    from market_emulator.feed_service import FeedService
-    from market_emulator.nemweb import DirectorySource
-    from market_emulator.plant import BatteryPlant
+    from market_emulator.shadow import ShadowMarket
 
-    svc = FeedService(paper_config, DirectorySource(tmp_path), tmp_path / "out", live=False)
-    plant = BatteryPlant.from_config(paper_config.battery, 0.5)
-    plant.apply(-300.0)  # 150 MWh in
+    market = ShadowMarket(paper_config, market_id="m", agent_id="battery", epoch="e")
+    market.plant.apply(-300.0)  # 150 MWh in
     it = FeedInterval(datetime(2018, 6, 2, 12, 0), "SA1", 80.0, 1500.0, 30, "test")
+    fc = market.forecaster(it.interval_end - timedelta(minutes=30))
+    fc.observe(0, 70.0, 1500.0)
 
-    def bid(power: float, price: float) -> Bid:
-        return Bid(agent_id="battery", interval_id=0, price_aud_per_mwh=70.0, power_mw=-50.0,
-                   info=BidInfo(shadow_power_mw=power, shadow_price_aud_per_mwh=price))
+    def other(power: float, price: float, **bid):
+        st, tel = market.open(1, it.interval_end, fc)
+        info = BidInfo(shadow_power_mw=power, shadow_price_aud_per_mwh=price)
+        got = market.settle(st, tel, Bid(agent_id="battery", interval_id=1,
+                                         price_aud_per_mwh=70.0, power_mw=0.0, abstain=True,
+                                         info=info, **bid), it, 1)
+        assert got.result.dispatched_power_mw == 0.0 and got.reason == "abstained"
+        return got.other
 
-    sold = svc._shadow(plant, it, bid(100.0, 75.0))
+    sold = other(100.0, 75.0)
     assert (sold.dispatched_power_mw, sold.revenue_aud) == (100.0, 100.0 * 80.0 * 0.5)
-    assert svc._shadow(plant, it, bid(100.0, 85.0)).dispatched_power_mw == 0.0  # above RRP
-    assert svc._shadow(plant, it, bid(400.0, 75.0)).dispatched_power_mw == 0.0  # infeasible
-    assert svc._shadow(plant, it, Bid(agent_id="battery", interval_id=0,
-                                      price_aud_per_mwh=1.0, power_mw=1.0)) is None
-    assert plant.soe_mwh == 150.0
+    assert other(100.0, 85.0).dispatched_power_mw == 0.0  # above RRP
+    assert other(400.0, 75.0).dispatched_power_mw == 0.0  # infeasible
+    st, tel = market.open(1, it.interval_end, fc)
+    assert market.settle(st, tel, Bid(agent_id="battery", interval_id=1, price_aud_per_mwh=1.0,
+                                      power_mw=1.0), it, 1).other is None
+    assert market.plant.soe_mwh == 150.0 - 1.0 * 0.5  # only the applied 1 MW moved it
 
 
 def test_a_second_row_with_other_values_is_named_as_a_conflict():

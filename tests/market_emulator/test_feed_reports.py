@@ -27,11 +27,13 @@ DISPATCH = "PUBLIC_DISPATCH_202403151945_20240315194011_LEGACY.zip"
 DISPATCHIS = REPORTS / "PUBLIC_DISPATCHIS_202512270005_0000000495867501.CSV"
 
 
-def _feed(tmp_path: Path, resolution_min: int, source=None) -> FeedService:
+def _feed(tmp_path: Path, resolution_min: int, source=None, region: str | None = None
+          ) -> FeedService:
     cfg = load_config(PAPER_CONFIG)
     cfg = msgspec.structs.replace(cfg, data=msgspec.structs.replace(
         cfg.data, resolution_min=resolution_min))
-    return FeedService(cfg, source or DirectorySource(tmp_path), tmp_path / "out", live=False)
+    return FeedService(cfg, source or DirectorySource(tmp_path), tmp_path / "out", live=False,
+                       region=region)
 
 
 @pytest.mark.parametrize("name, resolution, says", [
@@ -160,10 +162,19 @@ def test_a_price_outside_the_limits_is_rejected_per_row(tmp_path, column, value,
 
 
 def test_a_demand_that_is_no_demand_is_rejected_per_row(tmp_path):
-    svc = _feed(tmp_path, 5)
-    from market_emulator.feed import FeedInterval
-
-    ok = FeedInterval(datetime(2025, 12, 27, 0, 5), "SA1", 80.0, 1500.0, 5, "r")
-    bad = FeedInterval(datetime(2025, 12, 27, 0, 10), "SA1", 80.0, -1e308, 5, "r")
-    keep, why = svc._in_range([ok, bad])
-    assert keep == [ok] and len(why) == 1 and "demand -1e+308 MW outside" in why[0]
+    """SA1's TOTALDEMAND made -1e308 in today's DISPATCHIS: that row is rejected with its
+    reason; another region's interval from the same file is kept."""
+    lines = DISPATCHIS.read_text().split("\n")
+    sa1 = next(i for i, r in enumerate(lines) if r.startswith("D,DISPATCH,REGIONSUM,")
+               and ",SA1," in r)
+    fields = lines[sa1].split(",")
+    fields[read_report(DISPATCHIS).table("DISPATCH.REGIONSUM").columns.index("TOTALDEMAND")
+           + 4] = "-1e308"
+    lines[sa1] = ",".join(fields)
+    data = "\n".join(lines).encode()
+    _, items, rejected = _feed(tmp_path, 5)._parse("x.CSV", data)
+    assert items == []
+    assert any(kind == "row" and "demand -1e+308 MW outside [0, 100000]" in reason
+               for kind, reason in rejected), rejected
+    _, vic, _ = _feed(tmp_path, 5, region="VIC1")._parse("x.CSV", data)
+    assert len(vic) == 1 and vic[0].region == "VIC1"

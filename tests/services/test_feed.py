@@ -60,8 +60,11 @@ def real_prices(names: list[str]) -> dict[str, float]:
     return out
 
 
-def check_accounting(out: Path, names: list[str]) -> list[dict[str, str]]:
-    """Every row: the published price, the price-taker rule, revenue = price x MW x h."""
+def check_accounting(out: Path, names: list[str], load_rule: str = "add_to_demand"
+                     ) -> list[dict[str, str]]:
+    """Every row: the published price, the price-taker rule (a charge under the paper's
+    ``add_to_demand``, the test configs', is served whatever its bid price, as in the
+    emulator), revenue = price x MW x h."""
     table = rows(out)
     prices = real_prices(names)
     for r in table:
@@ -70,7 +73,7 @@ def check_accounting(out: Path, names: list[str]) -> list[dict[str, str]]:
         mw = float(r["shadow_dispatched_power_mw"])
         if mw > 0:
             assert float(r["bid_price_aud_per_mwh"]) <= price
-        elif mw < 0:
+        elif mw < 0 and load_rule == "demand_bid":
             assert price <= float(r["bid_price_aud_per_mwh"])
         assert float(r["shadow_revenue_aud"]) == float(
             r["shadow_settlement_price_aud_per_mwh"]) * mw * 0.5
@@ -299,7 +302,8 @@ def test_a_row_written_before_the_state_was_saved_counts_as_settled(tmp_path) ->
     in intervals.csv but the state file still names the interval before. On restart the
     row is taken as settled (state of energy, revenue, counts), so the interval is not
     published or written again; a row cut short by the kill is removed."""
-    from market_emulator.feed_service import COLUMNS, FeedService
+    from market_emulator.feed_service import FeedService
+    from market_emulator.shadow import COLUMNS
 
     path = tmp_path / "intervals.csv"
 

@@ -1,0 +1,225 @@
+"""The feed's shadow market, without the network: one battery on AEMO's published prices.
+
+What the feed adapter does each interval, as a pure object, so that the adapter
+(:class:`~market_emulator.feed_service.FeedService`, over Zenoh) and the in-process replay
+(:mod:`pricemaker.replay`) are the same market, bit for bit:
+
+- :meth:`ShadowMarket.open` makes interval ``t``'s MarketState (the forecast from the
+  stream so far, the floor and cap in force, the step of the day) and the Telemetry of the
+  shadow plant;
+- :meth:`ShadowMarket.settle` settles the bid at the published price
+  (:func:`~market_emulator.feed.shadow_settle`, by the config's battery load rule: the one
+  the emulator clears with), moves the plant, and gives the row of ``intervals.csv``.
+
+The load rule. ``market.battery_load_rule`` is one rule for the emulator and the feed:
+``demand_bid`` (the NEM's: a charge bid buys where the price is at or below its bid
+price) or ``add_to_demand`` (the paper's: the charging MW are added to the demand and
+always served, whatever the bid price says). A controller planning under one rule bids
+for it, so settling its bids by the other would clear nothing it meant to buy.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from datetime import datetime, timedelta
+
+import numpy as np
+
+from foundation.bands import generation_steps, load_steps
+from foundation.config import ScenarioConfig
+from foundation.feasibility import check_bid
+from foundation.price_limits import nem_price_limits
+from gateway.messages import Bid, MarketState, Telemetry
+from market_emulator.feed import FeedInterval, ShadowResult, shadow_settle
+from market_emulator.forecast import Forecaster, make_forecaster
+from market_emulator.plant import BatteryPlant
+
+__all__ = ["COLUMNS", "Settled", "ShadowMarket"]
+
+COLUMNS = ("interval_id", "interval_end", "price_aud_per_mwh", "demand_mw", "estimated",
+           "forecast_source", "forecast_price_aud_per_mwh", "controller",
+           "bid_price_aud_per_mwh", "bid_power_mw", "bid_bands",
+           "shadow_dispatched_power_mw", "shadow_settlement_price_aud_per_mwh",
+           "shadow_revenue_aud", "soe_mwh", "shield_fired", "reason", "source")
+"""``intervals.csv`` of a feed run and of its in-process replay (docs/feed.md)."""
+
+
+@dataclass(frozen=True)
+class Settled:
+    """One interval settled in shadow."""
+
+    result: ShadowResult
+    """The bid's settlement (0 MW: not dispatched, ``reason`` says why)."""
+    reason: str
+    """Why nothing was dispatched ("" when something was)."""
+    other: ShadowResult | None
+    """A learner's shadow request settled by the same rule (never applied); None: none."""
+    broke_limit: bool
+    """The applied bid broke a battery limit after the shield (the market's own check)."""
+    row: dict[str, object]
+    """The ``intervals.csv`` row (:data:`COLUMNS`)."""
+    warning: str = ""
+    """Said once the bids have cleared nothing for ``feed.uncleared_warning_hours`` in a
+    row (and again after as long again)."""
+
+
+def bands_summary(bid: Bid | None) -> str:
+    """A band bid in one field: ``price:MW`` of each band with MW (capped by the
+    maximum), generation in dispatch order then load (``g`` / ``l``), e.g.
+    ``g 120:50 300:250 | l -10:300``; "" for a single pair."""
+    if bid is None or bid.bands is None:
+        return ""
+
+    def side(steps) -> str:
+        return " ".join(f"{p:g}:{q:g}" for p, q in steps if q > 0)
+
+    return f"g {side(generation_steps(bid.bands))} | l {side(load_steps(bid.bands))}"
+
+
+class ShadowMarket:
+    """The market one battery meets on the feed: published prices, a forecast from them,
+    a shadow plant, settlement as a price-taker (with an optional estimated impact)."""
+
+    def __init__(self, config: ScenarioConfig, *, market_id: str, agent_id: str,
+                 epoch: str) -> None:
+        self.config = config
+        self.market_id, self.agent_id, self.epoch = market_id, agent_id, epoch
+        self.resolution_min = config.data.resolution_min
+        self.hours = self.resolution_min / 60.0
+        self.step = timedelta(minutes=self.resolution_min)
+        self.steps_per_day = 24 * 60 // self.resolution_min
+        self.plant = BatteryPlant.from_config(config.battery, self.hours)
+        self.revenue_aud = 0.0
+        self._price_limits = nem_price_limits()
+        self.uncleared_run = 0
+        """Intervals in a row whose bid offered MW and cleared none."""
+        self.uncleared_longest = 0
+        self.uncleared_warnings = 0
+        self.uncleared_warn_after = max(1, math.ceil(
+            config.feed.uncleared_warning_hours * 60 / self.resolution_min))
+
+    def forecaster(self, first_end: datetime) -> Forecaster:
+        """The configured forecaster (``feed.forecast``), its interval 0 ending at
+        ``first_end``."""
+        first_start = first_end - self.step
+        return make_forecaster(self.config.feed.forecast, self.steps_per_day,
+                               weekday_of_first=first_start.weekday())
+
+    def limits(self, end: datetime) -> tuple[float, float]:
+        """(floor, cap) in force for the interval ending ``end``."""
+        start = np.datetime64(end - self.step, "m")
+        return (float(self._price_limits.floor_for(start)),
+                float(self._price_limits.cap_for(start)))
+
+    def step_of_day(self, end: datetime) -> int:
+        """0 for the interval ending at 00:00 + one interval (as the emulator counts)."""
+        start = end - self.step
+        return (start.hour * 60 + start.minute) // self.resolution_min
+
+    def telemetry(self, t_applied: int) -> Telemetry:
+        b = self.config.battery
+        return Telemetry(agent_id=self.agent_id, interval_id=t_applied,
+                         soe_mwh=self.plant.soe_mwh, soe_min_mwh=b.soe_min_mwh,
+                         soe_max_mwh=b.energy_capacity_mwh, max_discharge_mw=b.max_discharge_mw,
+                         max_charge_mw=b.max_charge_mw, epoch=self.epoch)
+
+    def open(self, t: int, end: datetime, fc: Forecaster, *,
+             gate_closure_unix_s: float | None = None) -> tuple[MarketState, Telemetry]:
+        """Interval ``t``'s MarketState (the forecast made from the stream so far) and the
+        plant's Telemetry after interval ``t - 1``."""
+        p_fc, d_fc, how = fc.forecast(t, self.config.mpc.horizon)
+        floor, cap = self.limits(end)
+        st = MarketState(
+            market_id=self.market_id, interval_id=t, interval_end=end.isoformat(),
+            interval_hours=self.hours, step_of_day=self.step_of_day(end),
+            steps_per_day=self.steps_per_day,
+            price_forecast_aud_per_mwh=tuple(p_fc.tolist()),
+            demand_forecast_mw=tuple(d_fc.tolist()),
+            last_clearing_price_aud_per_mwh=fc.history.price[-1],
+            price_cap_aud_per_mwh=cap, price_floor_aud_per_mwh=floor,
+            epoch=self.epoch, forecast_source=how, gate_closure_unix_s=gate_closure_unix_s)
+        return st, self.telemetry(t - 1)
+
+    def _settle(self, it: FeedInterval, price: float | None, power_mw: float,
+                bands=None) -> ShadowResult:
+        floor, cap = self.limits(it.interval_end)
+        return shadow_settle(it.price_aud_per_mwh, price, power_mw, self.hours,
+                             impact_aud_per_mwh_per_mw=self.config.feed.impact_aud_per_mwh_per_mw,
+                             floor_aud_per_mwh=floor, cap_aud_per_mwh=cap, bands=bands,
+                             load_rule=self.config.market.battery_load_rule)
+
+    def _refusal(self, it: FeedInterval, power_mw: float, price: float) -> str | None:
+        """Why the plant or the price limits refuse a bid (None: they do not)."""
+        floor, cap = self.limits(it.interval_end)
+        problem = self.plant.check(power_mw)
+        if problem is None and not floor <= price <= cap:
+            problem = f"bid price {price} outside [{floor}, {cap}]"
+        return problem
+
+    def settle(self, st: MarketState, tel: Telemetry, bid: Bid | None,
+               it: FeedInterval, t: int) -> Settled:
+        """Interval ``t`` settled at its published price; the plant follows."""
+        offer = None if bid is None or bid.abstain else bid
+        after = check_bid(self.config.battery, self.hours, offer, st, tel)
+        other = None  # a learner's shadow request, settled before the plant moves
+        info = bid.info if bid is not None else None
+        if info is not None and info.shadow_power_mw is not None and \
+                info.shadow_price_aud_per_mwh is not None:
+            other = (self._settle(it, None, 0.0) if self._refusal(
+                it, info.shadow_power_mw, info.shadow_price_aud_per_mwh) is not None else
+                self._settle(it, info.shadow_price_aud_per_mwh, info.shadow_power_mw))
+        refused = None if offer is None else self._refusal(it, offer.power_mw,
+                                                           offer.price_aud_per_mwh)
+        if offer is None or refused is not None:
+            res = self._settle(it, None, 0.0)
+        else:
+            res = self._settle(it, offer.price_aud_per_mwh, offer.power_mw, offer.bands)
+        self.plant.apply(res.dispatched_power_mw)
+        self.revenue_aud += res.revenue_aud
+        reason = "no bid" if bid is None else "abstained" if bid.abstain else \
+            refused or res.reason
+        reason = reason if res.dispatched_power_mw == 0.0 else ""
+        row = {
+            "interval_id": t, "interval_end": it.interval_end.isoformat(),
+            "price_aud_per_mwh": it.price_aud_per_mwh, "demand_mw": it.demand_mw,
+            "estimated": int(it.estimated), "forecast_source": st.forecast_source,
+            "forecast_price_aud_per_mwh": st.price_forecast_aud_per_mwh[0],
+            "controller": (info.controller if info is not None else ""),
+            "bid_price_aud_per_mwh": offer.price_aud_per_mwh if offer else "",
+            "bid_power_mw": offer.power_mw if offer else 0.0,
+            "bid_bands": bands_summary(offer),
+            "shadow_dispatched_power_mw": res.dispatched_power_mw,
+            "shadow_settlement_price_aud_per_mwh": res.settlement_price_aud_per_mwh,
+            "shadow_revenue_aud": res.revenue_aud, "soe_mwh": self.plant.soe_mwh,
+            "shield_fired": int(bool(info and info.shield_fired)),
+            "reason": reason, "source": it.source}
+        return Settled(res, reason, other, after.any, row,
+                       self._count_uncleared(offer, res, it, reason))
+
+    def _count_uncleared(self, offer: Bid | None, res: ShadowResult, it: FeedInterval,
+                         reason: str) -> str:
+        """The run of intervals whose bid meant to move MW (its intended point, for a band
+        bid) and cleared none; a warning each time it reaches a multiple of
+        ``uncleared_warn_after``."""
+        if offer is None or offer.power_mw == 0.0 or res.dispatched_power_mw != 0.0:
+            self.uncleared_run = 0
+            return ""
+        self.uncleared_run += 1
+        self.uncleared_longest = max(self.uncleared_longest, self.uncleared_run)
+        if self.uncleared_run % self.uncleared_warn_after:
+            return ""
+        self.uncleared_warnings += 1
+        rule = self.config.market.battery_load_rule
+        return (f"the bids have cleared nothing for {self.uncleared_run} intervals in a row "
+                f"(to {it.interval_end.isoformat()}; the last: {offer.power_mw:+g} MW at "
+                f"{offer.price_aud_per_mwh:g} $/MWh, {reason}) although a price-taker "
+                f"offering those MW would have cleared: are the bids priced where this "
+                f"market goes, and planned for its load rule ({rule})?")
+
+    def uncleared(self) -> dict[str, int]:
+        """``summary.json``'s ``uncleared`` block."""
+        return {"warn_after_intervals": self.uncleared_warn_after,
+                "warnings": self.uncleared_warnings,
+                "longest_run_intervals": self.uncleared_longest,
+                "current_run_intervals": self.uncleared_run}
