@@ -1,7 +1,7 @@
 """``pricemaker run``'s loop as OS processes: for each controller, the emulator, the
 bidder, the trainer (learned controllers) and the live view.
 
-Each service runs in its own process (:mod:`pricemaker.processes`: a fresh interpreter,
+Each service runs in its own process (:mod:`foundation.processes`: a fresh interpreter,
 its own process group, dead with its parent), opens its Zenoh session there, and stops
 cleanly on SIGINT or SIGTERM (the emulator then writes what it has cleared, marked
 incomplete). :func:`run_loop` waits for them, and stops them all on Ctrl-C, SIGTERM or
@@ -19,7 +19,7 @@ from pathlib import Path
 
 from bidder.registry import ACTION_CONTROLLERS, LEARNED_CONTROLLERS
 from gateway.session import free_tcp_port
-from pricemaker.processes import Child, start
+from foundation.processes import Child, start
 
 __all__ = ["RunFailed", "run_loop"]
 
@@ -157,28 +157,3 @@ def run_loop(config: Path, controllers: Sequence[str], out_dir: Path, *,
                             name, viewer.popen.returncode)
         outputs[name] = out
     return outputs
-
-
-def rerun_binary() -> Path:
-    """The Rerun viewer binary that rerun-sdk's wheel ships (its ``rerun`` script is a
-    Python wrapper that would leave the binary running if only the wrapper were stopped)."""
-    import rerun_cli
-
-    return Path(rerun_cli.__file__).with_name("rerun")
-
-
-def start_viewer(kind: str, web_port: int = 9090) -> tuple[Child, str, str | None]:
-    """A Rerun viewer for every loop of a run: ``spawn`` (a native window, its gRPC server
-    on a free port) or ``serve-web`` (the web viewer on ``web_port``, gRPC on a free
-    port). Returns the child (stop it: :meth:`Child.stop`), the URL the views connect
-    to, and the address a browser opens (serve-web)."""
-    grpc_port = free_tcp_port()
-    url = f"rerun+http://127.0.0.1:{grpc_port}/proxy"
-    if kind == "spawn":
-        child = start("viewer", [str(rerun_binary()), "--port", str(grpc_port),
-                                 "--hide-welcome-screen", "--expect-data-soon"])
-        return child, url, None
-    child = start("viewer", [str(rerun_binary()), "--serve-web", "--port", str(grpc_port),
-                             "--web-viewer-port", str(web_port),
-                             "--server-memory-limit", "1GB"])
-    return child, url, f"http://127.0.0.1:{web_port}/?url={url}"

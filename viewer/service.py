@@ -103,8 +103,9 @@ class ViewService:
                  baseline: Path | None = None, flush_s: float = 1.0,
                  ring_capacity: int = 1 << 14, ready_file: Path | None = None,
                  finish_grace_s: float = 1.0, trainer_wait_s: float = 10.0,
-                 window: int = 0) -> None:
+                 window: int = 0, web_listen: str = "127.0.0.1") -> None:
         svc = config.services
+        self.web_listen = web_listen
         self.battery = config.battery
         self.window = window
         self.keys = Keys(svc.prefix, svc.market_id)
@@ -166,7 +167,8 @@ class ViewService:
             if self.ready_file is not None:
                 self.ready_file.write_text("ready\n")
             cpu_at_ready = time.process_time()
-            sink = RerunSink(self.target, recording_name=self.label, blueprint=layout)
+            sink = RerunSink(self.target, recording_name=self.label, blueprint=layout,
+                             bind=self.web_listen)
             self.summary.web_url = getattr(sink, "web_url", None)
             log.info("view %s: subscribed to %d keys, writing to %s", self.label,
                      len(subs), self.summary.target)

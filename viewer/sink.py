@@ -103,7 +103,7 @@ class RerunSink:
     """One Rerun recording fed from a :class:`ViewModel`."""
 
     def __init__(self, target: RerunTarget, *, recording_name: str, blueprint=None,
-                 web_port: int = 9090, grpc_port: int = 9876) -> None:
+                 web_port: int = 9090, bind: str = "127.0.0.1") -> None:
         import rerun as rr
 
         self.rr = rr
@@ -111,6 +111,8 @@ class RerunSink:
         self.rec = rr.RecordingStream(APP_ID, recording_id=None)
         self.rec.send_recording_name(recording_name)
         self.url: str | None = None
+        self._server = None
+        """serve-web: the viewer process this sink started (stopped on close)."""
         if target.kind == "save":
             path = Path(target.arg or "recording.rrd")
             path.parent.mkdir(parents=True, exist_ok=True)
@@ -120,14 +122,18 @@ class RerunSink:
             self.url = target.arg
         elif target.kind == "spawn":
             # A viewer that fails to start (no display, no binary) leaves the view logging
-            # into the void; the run is never affected.
-            self.rec.spawn(default_blueprint=blueprint, hide_welcome_screen=True)
-        else:  # serve-web: Rerun's gRPC server and its web viewer, in this process
+            # into the void; the run is never affected. (Not rr.spawn: it takes no
+            # address and listens on every interface.)
+            from viewer.server import spawn_detached
+
+            self.url = spawn_detached(bind)
+            self.rec.connect_grpc(self.url, default_blueprint=blueprint)
+        else:  # serve-web: the rerun binary's web viewer on ``bind`` (viewer.server)
+            from viewer.server import start_viewer
+
             port = int(target.arg) if target.arg else web_port
-            self.url = self.rec.serve_grpc(grpc_port=grpc_port, default_blueprint=blueprint,
-                                           server_memory_limit="512MiB")
-            rr.serve_web_viewer(web_port=port, open_browser=False, connect_to=self.url)
-            self.web_url = f"http://127.0.0.1:{port}/?url={self.url}"
+            self._server, self.url, self.web_url = start_viewer("serve-web", port, bind=bind)
+            self.rec.connect_grpc(self.url, default_blueprint=blueprint)
         self._styled: set[str] = set()
         self._index_cache: dict[bytes, list] = {}
         """A flush's time columns by the intervals they index (cleared each write)."""
@@ -178,6 +184,8 @@ class RerunSink:
             self.rec.disconnect()
         except Exception:  # noqa: BLE001
             log.exception("view: disconnect failed")
+        if self._server is not None:
+            self._server.stop()
 
     # ------------------------------------------------------------------ helpers
     def _indexes(self, ids: list[int], model: ViewModel):

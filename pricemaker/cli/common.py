@@ -105,6 +105,10 @@ def add_rerun_args(p: argparse.ArgumentParser) -> None:
                    help="where the live view goes: save FILE.rrd | spawn (a local viewer) | "
                         "connect URL (a viewer elsewhere) | serve-web [PORT] (a web viewer); "
                         "default: spawn with a display, else save DIR/recording.rrd")
+    p.add_argument("--web-listen", default="127.0.0.1", metavar="ADDRESS",
+                   help="the address the viewer (serve-web, spawn) listens on: loopback by "
+                        "default; 0.0.0.0 lets other hosts connect (anyone who can reach "
+                        "the port sees the run)")
 
 
 def service_config(args: argparse.Namespace) -> ScenarioConfig:

@@ -48,7 +48,7 @@ def run_command(args: argparse.Namespace) -> int:
     from foundation.config import load_config
     from pricemaker.experiment import Experiment, run_experiment
     from pricemaker.launch import RunFailed
-    from pricemaker.processes import Terminated, terminate_on_sigterm
+    from foundation.processes import Terminated, terminate_on_sigterm
     from pricemaker.report import comparison_table
     from viewer.sink import RerunTarget, TargetError
 
@@ -77,9 +77,10 @@ def run_command(args: argparse.Namespace) -> int:
             view = () if (not args.rerun and target.kind == "save") else tuple(target.words())
             if target.kind in ("spawn", "serve-web"):
                 # One viewer for every loop of the run, stopped with the run.
-                from pricemaker.launch import start_viewer
+                from viewer.server import start_viewer
 
-                viewer, url, web = start_viewer(target.kind, int(target.arg or 9090))
+                viewer, url, web = start_viewer(target.kind, int(target.arg or 9090),
+                                                bind=args.web_listen)
                 view = ("connect", url)
                 if web:
                     print(f"pricemaker run: web viewer at {web}", flush=True)

@@ -15,7 +15,7 @@ from pricemaker.cli.common import (
     memory_line,
     service_config,
 )
-from pricemaker.processes import install_stop_handlers
+from foundation.processes import install_stop_handlers
 
 
 def register(sub) -> None:
@@ -238,10 +238,12 @@ def view_command(args: argparse.Namespace) -> int:
     stop = install_stop_handlers()
     svc = ViewService(config, target, stop=stop, label=args.label,
                       exit_on_finish=args.exit_on_finish, baseline=args.baseline,
-                      flush_s=args.flush_s, ready_file=args.ready_file, window=args.window)
+                      flush_s=args.flush_s, ready_file=args.ready_file, window=args.window,
+                      web_listen=args.web_listen)
     if target.kind == "serve-web":
-        print("view: web viewer at http://127.0.0.1:"
-              f"{target.arg or 9090} (open it in a browser)", flush=True)
+        host = "127.0.0.1" if args.web_listen in ("0.0.0.0", "::") else args.web_listen
+        print(f"view: web viewer at http://{host}:{target.arg or 9090} (open it in a browser; "
+              f"listening on {args.web_listen})", flush=True)
     s = svc.run()
     print(f"view: {args.label}, {s.samples} samples, {s.rows_sent} rows in {s.flushes} flushes "
           f"to {s.target}; missed {s.missed or 0}, rejected {s.rejected or 0}, "

@@ -21,8 +21,8 @@ import numpy as np
 import pytest
 
 from gateway.session import free_tcp_port
-from pricemaker.launch import rerun_binary
-from pricemaker.processes import start as start_child
+from viewer.server import rerun_binary
+from foundation.processes import start as start_child
 from tests.conftest import REPO
 from tests.services.helpers import serves_http, start, wait_for, write_config
 from viewer.readback import read_recording

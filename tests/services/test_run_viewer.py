@@ -59,6 +59,8 @@ def test_run_stops_the_viewer_it_started(tmp_path, how) -> None:
         wait_for(lambda: serves_http(web), 60, "the web viewer")
         viewers = _viewers(web)
         assert len(viewers) == 1, _processes()
+        assert _listen_addresses(web) == {"127.0.0.1"}  # loopback: the default
+        assert _listen_addresses(_grpc_port(web)) == {"127.0.0.1"}
         if mid_run:
             wait_for(lambda: "bidder battery is alive" in run.output(), 60, "the loop running")
             time.sleep(1.0)
@@ -79,3 +81,46 @@ def test_run_stops_the_viewer_it_started(tmp_path, how) -> None:
         run.stop()
         for pid in _viewers(web):
             os.kill(pid, signal.SIGKILL)
+
+
+def _listen_addresses(port: int) -> set[str]:
+    """The local addresses with a socket listening on ``port`` (``/proc/net/tcp*``)."""
+    out = set()
+    for name, width in (("/proc/net/tcp", 8), ("/proc/net/tcp6", 32)):
+        for line in open(name).read().splitlines()[1:]:
+            local, state = line.split()[1], line.split()[3]
+            addr, p = local.split(":")
+            if state == "0A" and int(p, 16) == port:  # 0A: LISTEN
+                raw = bytes.fromhex(addr)
+                if width == 8:
+                    out.add(socket.inet_ntop(socket.AF_INET, raw[::-1]))
+                else:
+                    words = b"".join(raw[i:i + 4][::-1] for i in range(0, 16, 4))
+                    out.add(socket.inet_ntop(socket.AF_INET6, words))
+    return out
+
+
+def _grpc_port(web_port: int) -> int:
+    cmd = next(c for c in _processes().values()
+               if "--serve-web" in c and f"--web-viewer-port {web_port}" in c).split()
+    return int(cmd[cmd.index("--port") + 1])
+
+
+@pytest.mark.parametrize("listen, expect", [(None, {"127.0.0.1"}), ("0.0.0.0", {"0.0.0.0"})])
+def test_the_web_viewer_listens_on_loopback_unless_told(tmp_path, listen, expect) -> None:
+    """``pricemaker view --rerun serve-web`` (and ``run``, through the same function): the
+    web page and the gRPC server listen on 127.0.0.1 only, as the router does;
+    ``--web-listen 0.0.0.0`` opens both to other hosts."""
+    cfg = write_config(tmp_path, end="2018-06-03T00:00:00")
+    web = free_tcp_port()
+    view = start("view", tmp_path, "view", "--config", str(cfg), "--rerun", "serve-web",
+                 str(web), "--listen", f"tcp/127.0.0.1:{free_tcp_port()}",
+                 *(("--web-listen", listen) if listen else ()))
+    try:
+        wait_for(lambda: serves_http(web), 60, "the web viewer")
+        assert _listen_addresses(web) == expect
+        assert _listen_addresses(_grpc_port(web)) == expect
+        assert f"listening on {listen or '127.0.0.1'}" in view.output()
+    finally:
+        view.stop()
+    wait_for(lambda: not _viewers(web), 20, "the viewer to stop with the view")
