@@ -23,6 +23,7 @@ from collections import Counter
 from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
+from collections.abc import Sequence
 from typing import Protocol
 
 import numpy as np
@@ -31,7 +32,7 @@ from gateway.messages import Bid, BidInfo
 
 __all__ = ["INTERVAL_COLUMNS", "JOURNAL", "LEARNER_COLUMNS", "IntervalRecord", "JournalError",
            "Outcome", "append_record", "atomic_write", "daily_revenue", "interval_record", "journal_stamp",
-           "package_versions", "read_journal", "risk", "summarize", "write_intervals_csv",
+           "package_versions", "read_journal", "risk", "risk_of", "summarize", "write_intervals_csv",
            "write_records", "write_summary"]
 
 JOURNAL = "intervals.journal.jsonl"
@@ -322,13 +323,23 @@ def risk(records: list[IntervalRecord], interval_hours: float,
          cap_aud_per_mwh: np.ndarray | None = None) -> dict[str, float | int | None]:
     """What an operator fears: the distribution of daily revenue and the trades that hurt
     (buying near the cap, selling below zero)."""
-    n = len(records)
+    return risk_of([r.interval_end for r in records], [r.revenue_aud for r in records],
+                   [r.clearing_price_aud_per_mwh for r in records],
+                   [r.dispatched_power_mw for r in records], interval_hours, cap_aud_per_mwh)
+
+
+def risk_of(interval_end: Sequence[str], revenue_aud: Sequence[float],
+            price_aud_per_mwh: Sequence[float], dispatched_power_mw: Sequence[float],
+            interval_hours: float, cap_aud_per_mwh: Sequence[float] | np.ndarray | None = None
+            ) -> dict[str, float | int | None]:
+    """:func:`risk` of columns (one value per interval): the emulator's records and the
+    feed's rows alike."""
+    n = len(revenue_aud)
     if n == 0:
         return {}
-    days, daily = daily_revenue([r.interval_end for r in records],
-                                [r.revenue_aud for r in records], interval_hours)
-    price = np.array([r.clearing_price_aud_per_mwh for r in records])
-    mw = np.array([r.dispatched_power_mw for r in records])
+    days, daily = daily_revenue(list(interval_end), list(revenue_aud), interval_hours)
+    price = np.asarray(price_aud_per_mwh, float)
+    mw = np.asarray(dispatched_power_mw, float)
     out: dict[str, float | int | None] = {
         "days": int(daily.size),
         "daily_revenue_mean_aud": float(daily.mean()),

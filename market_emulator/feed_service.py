@@ -37,6 +37,7 @@ import queue
 import threading
 import time
 from collections import Counter, deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
@@ -60,7 +61,7 @@ from market_emulator.gate import LATE_MOST_S, LATE_QUIET_S, BidGate
 from market_emulator.nemweb import FetchError, ReportSource
 from market_emulator.publisher import MarketPublisher, market_zenoh, open_market_session
 from market_emulator.service import new_epoch
-from market_emulator.shadow import COLUMNS, ShadowMarket
+from market_emulator.shadow import COLUMNS, ShadowMarket, record_figures
 
 __all__ = ["FeedService", "FeedStateError", "FeedSummary", "STATE_FILE", "load_feed_state"]
 
@@ -154,7 +155,8 @@ class FeedService:
     def __init__(self, config: ScenarioConfig, source: ReportSource, out_dir: Path, *,
                  live: bool, region: str | None = None, zenoh: ZenohConfig | None = None,
                  stop: threading.Event | None = None, max_intervals: int | None = None,
-                 poll_s: float | None = None) -> None:
+                 poll_s: float | None = None,
+                 on_interval: Callable[[dict, float, str], None] | None = None) -> None:
         self.config = config
         svc = config.services
         self.zenoh = market_zenoh(zenoh or svc.zenoh)
@@ -177,6 +179,9 @@ class FeedService:
         self.max_intervals = max_intervals
         self.poll_s = poll_s if poll_s is not None else config.feed.poll_s
         self.feed_cfg = config.feed
+        self.on_interval = on_interval
+        """Called with each settled row, the running shadow revenue and any warning (the
+        command line's trader's terminal)."""
         self.summary = FeedSummary()
         self._incoming: queue.Queue = queue.Queue(maxsize=64)
         self._source_errors: Counter = Counter()
@@ -515,6 +520,8 @@ class FeedService:
             log.warning("interval %d: the bid broke a limit after the shield", t)
         if done.warning:
             log.warning("interval %d: %s", t, done.warning)
+        if self.on_interval is not None:
+            self.on_interval(done.row, self.shadow.revenue_aud, done.warning)
         self._last = it.interval_end
         self._next_t = t + 1
         self._save_state({"first_end": self._first_end.isoformat(),  # type: ignore[union-attr]
@@ -570,9 +577,11 @@ class FeedService:
             "shadow_revenue_per_day_aud": revenue / days if days > 0 else 0.0,
             "shadow_cleared_share": s.cleared / s.intervals if s.intervals else 0.0,
             "bids": s.bids,
+            "controller": ", ".join(sorted(self._controllers)) or None,
             "controllers": dict(self._controllers),
             "uncleared": self.shadow.uncleared(),
             "load_rule": self.config.market.battery_load_rule,
+            **record_figures(self._rows_on_record(), self.shadow),
             "feed": {
                 "files_read": s.files_read,
                 "files_rejected": s.files_rejected,
@@ -593,6 +602,14 @@ class FeedService:
             "wall_time_s": wall_s,
         }
         (self.out_dir / "summary.json").write_text(json.dumps(out, indent=2) + "\n")
+
+    def _rows_on_record(self) -> list[dict]:
+        """Every settled row of ``intervals.csv`` (a resumed run's too)."""
+        path = self.out_dir / "intervals.csv"
+        if not path.exists():
+            return []
+        with path.open(newline="") as f:
+            return list(csv.DictReader(f))
 
     def _source_stats(self) -> dict:
         src = self.source

@@ -30,12 +30,14 @@ from foundation.bands import generation_steps, load_steps
 from foundation.config import ScenarioConfig
 from foundation.feasibility import check_bid
 from foundation.price_limits import nem_price_limits
+from foundation.records import risk_of
 from gateway.messages import Bid, MarketState, Telemetry
 from market_emulator.feed import FeedInterval, ShadowResult, shadow_settle
 from market_emulator.forecast import Forecaster, make_forecaster
 from market_emulator.plant import BatteryPlant
 
-__all__ = ["COLUMNS", "Settled", "ShadowMarket"]
+__all__ = ["COLUMNS", "Settled", "ShadowMarket", "bands_summary", "record_figures",
+           "trader_line"]
 
 COLUMNS = ("interval_id", "interval_end", "price_aud_per_mwh", "demand_mw", "estimated",
            "forecast_source", "forecast_price_aud_per_mwh", "controller",
@@ -75,6 +77,56 @@ def bands_summary(bid: Bid | None) -> str:
         return " ".join(f"{p:g}:{q:g}" for p, q in steps if q > 0)
 
     return f"g {side(generation_steps(bid.bands))} | l {side(load_steps(bid.bands))}"
+
+
+def trader_line(row: dict[str, object], revenue_aud: float, warning: str = "") -> str:
+    """One settled interval as a trader reads it: the interval's end (NEM time), the
+    published price and what was forecast for it, the bid (a band bid: its bands with
+    MW), the shadow dispatch, the state of energy after, the running shadow revenue, and
+    why nothing cleared or a warning."""
+    bid = ("no bid" if row["bid_price_aud_per_mwh"] == "" else
+           f"bid {float(row['bid_power_mw']):+7.1f} MW @ "
+           f"{float(row['bid_price_aud_per_mwh']):9.2f}")
+    if row.get("bid_bands"):
+        bid += f" [{row['bid_bands']}]"
+    note = (f"WARNING: {warning.split(' (to ')[0]}" if warning else
+            str(row.get("reason") or ""))
+    return (f"{str(row['interval_end']).replace('T', ' ')[:16]}  price "
+            f"{float(row['price_aud_per_mwh']):9.2f}  forecast "
+            f"{float(row['forecast_price_aud_per_mwh']):9.2f}  {bid}  dispatched "
+            f"{float(row['shadow_dispatched_power_mw']):+7.1f} MW  SoE "
+            f"{float(row['soe_mwh']):7.1f} MWh  revenue {revenue_aud:12,.0f} $"
+            + (f"  ({note})" if note else ""))
+
+
+def record_figures(rows: list[dict[str, object]], market: "ShadowMarket"
+                   ) -> dict[str, object]:
+    """What ``summary.json`` says of a run's rows (``intervals.csv``, read back or in
+    memory): the risk block (:func:`foundation.records.risk_of`, on the published price
+    and the shadow dispatch), the forecast's error on the interval it forecast next, and
+    the price impact the settlement assumed."""
+    if not rows:
+        return {"risk": {}, "forecast_error": {}, "price_impact": market.impact_statement()}
+    ends = [str(r["interval_end"]) for r in rows]
+    price = np.array([float(r["price_aud_per_mwh"]) for r in rows])
+    fc = np.array([float(r["forecast_price_aud_per_mwh"]) for r in rows])
+    caps = [market.limits(datetime.fromisoformat(e))[1] for e in ends]
+    error = np.abs(fc - price)
+    top = price >= np.quantile(price, 0.99)
+    return {
+        "risk": risk_of(ends, [float(r["shadow_revenue_aud"]) for r in rows], price,
+                        [float(r["shadow_dispatched_power_mw"]) for r in rows], market.hours,
+                        caps),
+        "forecast_error": {
+            "method": market.config.feed.forecast,
+            "mae_next_aud_per_mwh": float(error.mean()),
+            "mae_next_top_1pct_aud_per_mwh": float(error[top].mean()),
+            "intervals": len(rows),
+            "note": "the forecast the MarketState carried for the interval it was made for "
+                    "(the next), against the published price; top 1 %: the intervals "
+                    "with the run's highest 1 % of prices"},
+        "price_impact": market.impact_statement(),
+    }
 
 
 class ShadowMarket:
@@ -216,6 +268,22 @@ class ShadowMarket:
                 f"{offer.price_aud_per_mwh:g} $/MWh, {reason}) although a price-taker "
                 f"offering those MW would have cleared: are the bids priced where this "
                 f"market goes, and planned for its load rule ({rule})?")
+
+    def impact_statement(self) -> dict[str, object]:
+        """The price impact the settlement assumes, said plainly (0 is a choice too)."""
+        k = self.config.feed.impact_aud_per_mwh_per_mw
+        b = self.config.battery
+        return {
+            "impact_aud_per_mwh_per_mw": k,
+            "at_full_discharge_aud_per_mwh": -k * b.max_discharge_mw if k else 0.0,
+            "at_full_charge_aud_per_mwh": k * b.max_charge_mw,
+            "note": ("price-taker: settled at the published price as if the battery "
+                     "moved it by nothing (a 300 MW battery moves SA1's price by about "
+                     "20 $/MWh; docs/history.md; set feed.impact_aud_per_mwh_per_mw)"
+                     if k == 0 else
+                     "each MW sold lowers (bought raises) the settlement price by this "
+                     "much, within the floor and cap; the dispatch is still decided at "
+                     "the published price")}
 
     def uncleared(self) -> dict[str, int]:
         """``summary.json``'s ``uncleared`` block."""

@@ -19,6 +19,7 @@ from __future__ import annotations
 import csv
 import logging
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -29,7 +30,7 @@ from bidder.shield import Shield
 from foundation.config import ScenarioConfig
 from market_emulator.feed import FeedInterval, IntervalSequencer, intervals_of_file
 from market_emulator.nemweb import DirectorySource
-from market_emulator.shadow import COLUMNS, ShadowMarket
+from market_emulator.shadow import COLUMNS, ShadowMarket, record_figures
 
 __all__ = ["FEED_CONTROLLERS", "FeedControllerError", "ReplayResult", "replay"]
 
@@ -68,7 +69,8 @@ class ReplayResult:
 
 def replay(config: ScenarioConfig, source: Path, controller: str, *,
            region: str | None = None, max_intervals: int | None = None,
-           out: Path | None = None) -> ReplayResult:
+           out: Path | None = None,
+           on_interval: Callable[[dict, float, str], None] | None = None) -> ReplayResult:
     """``controller`` on every interval of the reports in ``source`` (a directory), as the
     feed adapter and a bidder service run it; ``intervals.csv`` into ``out`` when given."""
     check_feed_controller(controller)
@@ -107,6 +109,8 @@ def replay(config: ScenarioConfig, source: Path, controller: str, *,
         done = market.settle(st, tel, bid, it, t)
         if done.warning:
             log.warning("interval %d: %s", t, done.warning)
+        if on_interval is not None:
+            on_interval(done.row, market.revenue_aud, done.warning)
         other = done.other
         core.observe(Outcome(t, done.result.revenue_aud, done.result.dispatched_power_mw,
                              None if other is None else
@@ -132,6 +136,7 @@ def replay(config: ScenarioConfig, source: Path, controller: str, *,
         "shadow_cleared_share": (sum(r["shadow_dispatched_power_mw"] != 0.0
                                      for r in result.rows) / n if n else 0.0),
         "uncleared": market.uncleared(), "rows_rejected": dict(result.rejected),
+        **record_figures(result.rows, market),
         **core.summary()}
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)

@@ -165,3 +165,27 @@ def memory_line() -> str:
     except (OSError, StopIteration, ValueError, IndexError):
         pass  # (not Linux)
     return line
+
+
+def add_every_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--every", type=non_negative_int, default=1, metavar="N",
+                   help="print a trader's line every N settled intervals (time, price, "
+                        "forecast, bid, dispatch, state of energy, running revenue; a "
+                        "warning always); 0: none")
+
+
+def trader_printer(every: int):
+    """The callback that prints :func:`market_emulator.shadow.trader_line` every
+    ``every`` settled intervals, and at every warning (None: ``every`` is 0)."""
+    if every == 0:
+        return None
+    from market_emulator.shadow import trader_line
+
+    seen = [0]
+
+    def show(row: dict, revenue_aud: float, warning: str) -> None:
+        seen[0] += 1
+        if warning or seen[0] % every == 0:
+            print(trader_line(row, revenue_aud, warning), flush=True)
+
+    return show

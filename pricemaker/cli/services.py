@@ -10,10 +10,12 @@ import sys
 from pathlib import Path
 
 from pricemaker.cli.common import (
+    add_every_arg,
     add_network_args,
     add_rerun_args,
     memory_line,
     service_config,
+    trader_printer,
 )
 from foundation.processes import install_stop_handlers
 
@@ -104,6 +106,7 @@ def register(sub) -> None:
                       help="stop after settling N intervals")
     feed.add_argument("--poll-s", type=float, default=None,
                       help="live: seconds between listing polls (default: the config's)")
+    add_every_arg(feed)
     feed.set_defaults(func=feed_command)
 
     router = sub.add_parser("router", help="a Zenoh router (for runs across hosts)")
@@ -290,7 +293,8 @@ def feed_command(args: argparse.Namespace) -> int:
         source = DirectorySource(directory)
     stop = install_stop_handlers()
     svc = FeedService(config, source, args.out, live=live, region=args.region, stop=stop,
-                      max_intervals=args.max_intervals, poll_s=args.poll_s)
+                      max_intervals=args.max_intervals, poll_s=args.poll_s,
+                      on_interval=trader_printer(args.every))
     s = svc.run()
     print(f"feed {svc.region}: {s.intervals} intervals settled in SHADOW (+{s.observed_only} "
           f"observed only), shadow revenue {s.shadow_revenue_aud:.2f} $; {s.files_read} "

@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from bidder.registry import CONTROLLERS, controllers_help
-from pricemaker.cli.common import non_negative_int
+from pricemaker.cli.common import add_every_arg, non_negative_int, trader_printer
 
 
 def register(sub) -> None:
@@ -33,6 +33,7 @@ def register(sub) -> None:
                      help="intervals.csv (the feed's columns) and summary.json")
     rep.add_argument("--region", default=None, help="NEM region (default: the config's)")
     rep.add_argument("--max-intervals", type=non_negative_int, default=None)
+    add_every_arg(rep)
     rep.set_defaults(func=replay_command)
 
 
@@ -71,7 +72,8 @@ def replay_command(args: argparse.Namespace) -> int:
         return 2
     try:
         got = replay(config, args.source, args.controller, region=args.region,
-                     max_intervals=args.max_intervals, out=args.out)
+                     max_intervals=args.max_intervals, out=args.out,
+                     on_interval=trader_printer(args.every))
     except FeedControllerError as exc:
         print(f"pricemaker replay: error: {exc}", file=sys.stderr)
         return 2

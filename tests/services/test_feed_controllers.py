@@ -95,6 +95,37 @@ def test_the_papers_load_rule_on_the_feed_is_the_emulators(tmp_path) -> None:
     assert max(r["soe_mwh"] for r in got.rows) > 0
 
 
+def test_the_record_says_risk_forecast_error_and_the_impact_assumed(tmp_path) -> None:
+    """summary.json of a replay: the risk block by NEM day from the rows, the forecast's
+    error on the interval it was made for, and the price impact assumed, by hand."""
+    import numpy as np
+
+    cfg = load_config(HISTORY)
+    got = replay(cfg, reports(tmp_path, DAYS), "mpc")
+    s, rows = got.summary, got.rows
+    err = [abs(r["forecast_price_aud_per_mwh"] - r["price_aud_per_mwh"]) for r in rows]
+    assert s["forecast_error"]["mae_next_aud_per_mwh"] == pytest.approx(np.mean(err))
+    assert s["forecast_error"]["method"] == "seasonal_day"
+    from collections import defaultdict
+    from datetime import timedelta
+
+    by_day: dict = defaultdict(float)  # NEM day of the interval's start
+    for r in rows:
+        start = datetime.fromisoformat(r["interval_end"]) - timedelta(minutes=30)
+        by_day[start.date()] += r["shadow_revenue_aud"]
+    daily = s["risk"]
+    assert daily["days"] == len(by_day) == 4  # 1 June 04:30 .. 4 June 03:30
+    assert daily["worst_day_aud"] == pytest.approx(min(by_day.values()), rel=1e-12)
+    assert daily["best_day_aud"] == pytest.approx(max(by_day.values()), rel=1e-12)
+    assert daily["daily_revenue_mean_aud"] == pytest.approx(np.mean(list(by_day.values())))
+    assert s["price_impact"]["impact_aud_per_mwh_per_mw"] == 0.0
+    assert "price-taker" in s["price_impact"]["note"]
+    impact = msgspec.structs.replace(cfg, feed=msgspec.structs.replace(
+        cfg.feed, impact_aud_per_mwh_per_mw=0.067))
+    p = replay(impact, reports(tmp_path, DAYS[:1]), "mpc").summary["price_impact"]
+    assert p["at_full_discharge_aud_per_mwh"] == pytest.approx(-0.067 * 300)
+
+
 def test_bids_that_never_clear_are_named(tmp_path) -> None:
     """``mpc_dp_bands`` under the paper's rule offers its charge in bands whose value is
     below every band price: nothing clears although it meant to move 300 MW; the replay
@@ -130,9 +161,15 @@ def test_the_feed_over_zenoh_settles_what_the_replay_settles(tmp_path, controlle
     alone = replay(load_config(cfg), src, controller)
     assert (out / "intervals.csv").read_bytes().decode() == as_csv(alone.rows)
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["controllers"] == {controller: 47}
+    assert summary["controller"] == controller and summary["controllers"] == {controller: 47}
     assert summary["shadow_revenue_aud"] == alone.revenue_aud
-    assert summary["uncleared"] == alone.summary["uncleared"]
+    for block in ("uncleared", "risk", "forecast_error", "price_impact"):
+        assert summary[block] == alone.summary[block], block
+    # The trader's terminal: a line per settled interval, the last with the run's revenue.
+    lines = [x for x in feed.output().splitlines() if "  SoE " in x]
+    assert len(lines) == 47
+    assert lines[-1].startswith("2018-06-02 04:00  price ")
+    assert f"revenue {alone.revenue_aud:12,.0f} $" in lines[-1]
 
 
 def test_a_bidder_given_the_offers_refuses_a_feed(tmp_path) -> None:
