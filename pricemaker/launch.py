@@ -21,7 +21,7 @@ from bidder.registry import ACTION_CONTROLLERS, LEARNED_CONTROLLERS
 from gateway.session import free_tcp_port
 from foundation.processes import Child, start
 
-__all__ = ["RunFailed", "run_loop"]
+__all__ = ["RunFailed", "live_loop", "run_loop"]
 
 log = logging.getLogger(__name__)
 
@@ -157,3 +157,74 @@ def run_loop(config: Path, controllers: Sequence[str], out_dir: Path, *,
                             name, viewer.popen.returncode)
         outputs[name] = out
     return outputs
+
+
+def live_loop(config: Path, controller: str, source: str, out: Path, *,
+              feed_args: Sequence[str] = (), service_args: Sequence[str] = (),
+              verbose: bool = False, view: Sequence[str] | None = None,
+              poll_s: float = 0.05) -> int:
+    """``pricemaker live``: the feed adapter, the bidder, the trainer (a learned
+    controller) and the live view, wired as :func:`run_loop` wires the emulator's loop
+    (the bidder connects to every other process, every process to the view), into
+    ``out``. The feed resumes from its state file in ``out`` and the trainer from
+    ``out/trainer.ckpt``. Returns the feed's exit code once every service has stopped:
+    the bidder ends when it sees the feed finish, the trainer is then stopped (writing
+    its checkpoint), the view ends by itself. :class:`RunFailed` when a service fails."""
+    out.mkdir(parents=True, exist_ok=True)
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    common = ["--config", str(config), *service_args]
+    flags = ["-v"] if verbose else []
+    viewer, view_ep = (None, None) if view is None else \
+        _start_view(controller, out, common, flags, list(view), None)
+    to_view = ["--connect", view_ep] if view_ep else []
+    connects = ["--connect", endpoint, *to_view]
+    trainer = None
+    if controller in LEARNED_CONTROLLERS:
+        trainer_ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+        every = ["--publish-every", str(STRICT_PUBLISH_EVERY)] \
+            if controller in ACTION_CONTROLLERS else []
+        trainer = start("trainer", _cli(
+            *flags, "trainer", *common, "--controller", controller, "--listen", trainer_ep,
+            "--connect", endpoint, *to_view, "--checkpoint", str(out / "trainer.ckpt"),
+            *every))
+        connects += ["--connect", trainer_ep]
+    feed = start("feed", _cli(*flags, "feed", *common, "--source", source, "--out", str(out),
+                              "--listen", endpoint, *to_view, *feed_args))
+    bid = start("bidder", _cli(*flags, "bidder", *common, "--controller", controller,
+                               *connects, "--exit-on-finish"))
+    procs = tuple(p for p in (feed, bid, trainer) if p is not None)
+    try:
+        while True:
+            rc_feed, rc_bid = feed.poll(), bid.poll()
+            if rc_feed is not None:
+                try:  # the bidder ends by itself once it sees the feed finish
+                    bid.wait(15.0)
+                except subprocess.TimeoutExpired:
+                    bid.stop()
+                if trainer is not None:
+                    trainer.stop()  # writes its last checkpoint
+                if rc_feed != 0:
+                    raise RunFailed(f"{controller}: the feed exited with code {rc_feed}")
+                break
+            if rc_bid is not None and rc_bid != 0:
+                for p in (feed, trainer):
+                    if p is not None:
+                        p.stop()
+                raise RunFailed(f"{controller}: the bidder exited with code {rc_bid} "
+                                "before the feed ended")
+            if trainer is not None and trainer.poll() is not None:
+                feed.stop()
+                bid.stop()
+                raise RunFailed(f"{controller}: the trainer exited with code "
+                                f"{trainer.popen.returncode} before the feed ended")
+            time.sleep(poll_s)
+    except BaseException:
+        for p in (*procs, *([viewer] if viewer else [])):
+            p.stop()
+        raise
+    if viewer is not None:
+        try:
+            viewer.wait(15.0)
+        except subprocess.TimeoutExpired:
+            viewer.stop()
+    return rc_feed

@@ -32,13 +32,18 @@ from market_emulator.feed import FeedInterval, IntervalSequencer, intervals_of_f
 from market_emulator.nemweb import DirectorySource
 from market_emulator.shadow import COLUMNS, ShadowMarket, record_figures
 
-__all__ = ["FEED_CONTROLLERS", "FeedControllerError", "ReplayResult", "replay"]
+__all__ = ["FEED_CONTROLLERS", "RECOMMENDED", "FeedControllerError", "ReplayResult", "replay"]
 
 log = logging.getLogger(__name__)
 
 FEED_CONTROLLERS = tuple(n for n, s in SPECS.items() if not s.knows_offers)
 """The controllers the feed runs: not those given the other players' offers (a real
 market publishes no one's offers at bid time)."""
+
+
+RECOMMENDED = "mpc_dp_learned"
+"""The controller ``pricemaker live`` runs unless told: the best the feed offers on the
+2018 replay (docs/feed.md has the table)."""
 
 
 class FeedControllerError(ValueError):

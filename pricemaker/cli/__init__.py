@@ -8,6 +8,7 @@
     pricemaker trainer --config FILE [--connect EP] [--checkpoint FILE]
     pricemaker feed --config FILE --source URL|DIR --out DIR     (the real market, shadow)
     pricemaker replay --config FILE --source DIR --controller C --out DIR   (the feed, in process)
+    pricemaker live --config FILE --source URL|DIR --out DIR     (feed, bidder, trainer, view)
     pricemaker view --config FILE [--rerun save FILE|spawn|connect URL|serve-web [PORT]]
     pricemaker router --listen EP [--zenoh-config FILE]
     pricemaker sweep --config FILE --out DIR [--regions ..] [--power-mw ..] [--duration-h ..]

@@ -11,6 +11,7 @@ from pathlib import Path
 from bidder.registry import CONTROLLERS, PAPER_CONTROLLERS, controllers_help
 from pricemaker.cli.common import (
     add_clock_args,
+    add_every_arg,
     add_rerun_args,
     non_negative_int,
     positive_int,
@@ -42,6 +43,36 @@ def register(sub) -> None:
     add_rerun_args(run)
     add_clock_args(run.add_argument_group("clock"))
     run.set_defaults(func=run_command)
+
+    from pricemaker.replay import FEED_CONTROLLERS, RECOMMENDED
+
+    live = sub.add_parser("live", help="the whole live setup on the real market: feed, "
+                                       "bidder, trainer (a learned controller), view",
+                          epilog=controllers_help(),
+                          formatter_class=argparse.RawDescriptionHelpFormatter)
+    live.add_argument("--config", required=True, type=Path)
+    live.add_argument("--source", required=True,
+                      help="a NEMWEB base URL (live, e.g. https://nemweb.com.au) or a "
+                           "directory of archived reports (replay)")
+    live.add_argument("--controller", default=RECOMMENDED, choices=FEED_CONTROLLERS,
+                      help=f"default: {RECOMMENDED}, the best on the 2018 replay "
+                           "(docs/feed.md)")
+    live.add_argument("--out", required=True, type=Path,
+                      help="the feed's intervals.csv, summary.json and restart state, the "
+                           "trainer's checkpoint, the view's recording")
+    live.add_argument("--resume", action="store_true",
+                      help="continue the run whose state is in --out (without it, an --out "
+                           "that holds one is refused)")
+    for flag, kw in (("--region", {}), ("--report", {"choices": ("PUBLIC_DISPATCHIS_",
+                                                                 "PUBLIC_PRICES_")}),
+                     ("--backfill", {"type": positive_int}),
+                     ("--max-intervals", {"type": positive_int}),
+                     ("--poll-s", {"type": float})):
+        live.add_argument(flag, default=None, help="as `pricemaker feed`", **kw)
+    add_every_arg(live)
+    add_rerun_args(live)
+    add_clock_args(live.add_argument_group("clock"))
+    live.set_defaults(func=live_command)
 
 
 def run_command(args: argparse.Namespace) -> int:
@@ -116,3 +147,71 @@ def run_command(args: argparse.Namespace) -> int:
     finally:
         if viewer is not None:
             viewer.stop(5.0)
+
+
+def live_command(args: argparse.Namespace) -> int:
+    from foundation.config import load_config
+    from foundation.processes import Terminated, terminate_on_sigterm
+    from market_emulator.feed_service import STATE_FILE
+    from pricemaker.launch import RunFailed, live_loop
+    from viewer.sink import RerunTarget, TargetError
+
+    load_config(args.config)  # fail here, with the reason, before any process starts
+    if (args.out / STATE_FILE).exists() and not args.resume:
+        print(f"pricemaker live: error: {args.out} holds a feed run ({STATE_FILE}); "
+              "--resume continues it, or choose another --out", file=sys.stderr)
+        return 2
+    if args.resume and not (args.out / STATE_FILE).exists():
+        print(f"pricemaker live: error: --resume, but {args.out} holds no feed run",
+              file=sys.stderr)
+        return 2
+    if not args.resume:
+        (args.out / "trainer.ckpt").unlink(missing_ok=True)  # a new run learns afresh
+    feed_args = ["--every", str(args.every)]
+    for flag in ("region", "report", "backfill", "max_intervals", "poll_s"):
+        value = getattr(args, flag)
+        if value is not None:
+            feed_args += [f"--{flag.replace('_', '-')}", str(value)]
+    service_args: list[str] = []
+    for flag in ("clock", "gate_timeout_s", "speed"):
+        value = getattr(args, flag)
+        if value is not None:
+            service_args += [f"--{flag.replace('_', '-')}", str(value)]
+    terminate_on_sigterm()  # SIGTERM unwinds like Ctrl-C: every child is stopped
+    viewer, view = None, None
+    try:
+        if args.rerun:
+            try:
+                target = RerunTarget.parse(args.rerun, args.out / "recording.rrd")
+            except TargetError as exc:
+                print(f"pricemaker live: error: {exc}", file=sys.stderr)
+                return 2
+            view = tuple(target.words())
+            if target.kind in ("spawn", "serve-web"):
+                from viewer.server import start_viewer
+
+                viewer, url, web = start_viewer(target.kind, int(target.arg or 9090),
+                                                bind=args.web_listen)
+                view = ("connect", url)
+                if web:
+                    print(f"pricemaker live: web viewer at {web}", flush=True)
+        rc = live_loop(args.config, args.controller, args.source, args.out,
+                       feed_args=feed_args, service_args=service_args,
+                       verbose=args.verbose, view=view)
+    except RunFailed as exc:
+        print(f"pricemaker live: {exc}", file=sys.stderr)
+        return 1
+    except Terminated:
+        print(f"pricemaker live: terminated; services stopped (`pricemaker live --resume "
+              f"--out {args.out} ...` continues)", file=sys.stderr)
+        return 143
+    except KeyboardInterrupt:
+        print(f"pricemaker live: interrupted; services stopped (`pricemaker live --resume "
+              f"--out {args.out} ...` continues)", file=sys.stderr)
+        return 130
+    finally:
+        if viewer is not None:
+            viewer.stop(5.0)
+    print(f"pricemaker live: the feed ended; {args.out.resolve()} holds intervals.csv and "
+          "summary.json")
+    return rc
