@@ -1,8 +1,12 @@
-# The paper's battery and supervisor on the real SA1 market, 5-minute dispatch intervals,
-# through the feed adapter (`pricemaker feed`): AEMO's DISPATCHIS reports from NEMWEB,
-# bids settled in shadow. The market section (the other players' offers) is not used by
-# the feed: prices are AEMO's. Only `data.region` and `data.resolution_min` are read
-# from `data` (the dates are the emulator's).
+# Today's NEM: the paper's battery on the real SA1 market at five minutes, through the
+# feed (`pricemaker live` / `pricemaker feed`): AEMO's DISPATCHIS reports from NEMWEB,
+# bids settled in shadow, set up for the recommended controller, mpc_dp_learned (the
+# exact price-maker MPC, its price response learned online; docs/feed.md): a charge is a
+# price-responsive bid (demand_bid, as the NEM takes a load's bid), a 24 h plan (288
+# five-minute intervals) on a forecast known at bid time, offers priced at the value of
+# the energy, and a non-zero price impact in the shadow settlement. The market
+# section's other players are not used by the feed (prices are AEMO's); only
+# `data.region` and `data.resolution_min` are read from `data`.
 name: nemweb-sa1-5min
 seed: 0
 accounting: corrected        # or faithful: the authors' code's accounting (see README)
@@ -15,7 +19,9 @@ data:
   dataset: null                # null = the dataset shipped with the package
 
 market:
-  battery_load_rule: add_to_demand   # the paper: charging MW are added to the demand
+  # A purchase buys only while the price is at or below its bid, as the NEM clears a
+  # load's bid (the paper's add_to_demand would buy at any price, spikes included).
+  battery_load_rule: demand_bid
   offers:                            # the other players, the same every interval
     - {power_mw: 200, price_aud_per_mwh: 5}
     - {power_mw: 100, price_aud_per_mwh: 9}
@@ -68,8 +74,14 @@ supervised_ac:
   supervised_lr: 0.001         # beta_1; the authors' code: 5e-3
 
 mpc:
-  horizon: 48                  # 24 h of 30-minute intervals
-  forecast: no_battery_clearing_price
+  horizon: 288                 # 24 h of 5-minute intervals
+  # The MarketState's forecast on the feed is the feed's (feed.forecast below): known at
+  # bid time, made from the reports already in. (This field is the emulator's.)
+  forecast: seasonal_day
+  solver: piqp                 # the price-taker MPC (mpc): banded QP, O(H) per iteration
+  response: anchored           # the price-maker MPCs learn the price change they cause by
+                               # price level (the offers move with the price level)
+  offer_pricing: value         # offers at the value of the energy they move
 
 feed:
   base_url: https://nemweb.com.au
@@ -79,4 +91,10 @@ feed:
   attempts: 5
   backoff_s: 0.5
   max_fill_intervals: 0        # never invent a price for a missing interval
-  impact_aud_per_mwh_per_mw: 0 # price-taker shadow settlement
+  # Estimated from the history-anchored market (`pricemaker impact --config
+  # configs/history.yaml`, docs/history.md): SA1 moves by a median 20 $/MWh when this
+  # battery sells or buys 300 MW, so 20 / 300 $/MWh per MW. 0 would settle as a
+  # price-taker, as if 300 MW moved SA1's price by nothing.
+  impact_aud_per_mwh_per_mw: 0.067
+  forecast: seasonal_day       # the same 5 minutes a day earlier (learned: trees refitted
+                               # weekly; slower to warm up)

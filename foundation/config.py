@@ -402,6 +402,15 @@ class FeedConfig(_Section):
     live_gate_s: PositiveFloat = 600.0
     """Live: longest wait for the next interval's report after its state is published
     (the gate stays open for bids until that report arrives)."""
+    aemo_bids: bool = True
+    """Also write every bid that counted in AEMO's layout (BIDDAYOFFER_D, BIDPEROFFER_D in
+    ``OUT/aemo_bids/``; :mod:`market_emulator.aemo_bids`)."""
+    duid_generation: Annotated[str, Meta(pattern=r"^[A-Z0-9_]{1,10}$")] = "PMKRG1"
+    """The battery's generating unit in those tables (its discharge; an MMS DUID)."""
+    duid_load: Annotated[str, Meta(pattern=r"^[A-Z0-9_]{1,10}$")] = "PMKRL1"
+    """The battery's load unit (its charge)."""
+    participant_id: Annotated[str, Meta(pattern=r"^[A-Z0-9_]{1,10}$")] = "PRICEMKR"
+    """The participant the units belong to."""
     uncleared_warning_hours: PositiveFloat = 12.0
     """Warn (and count, ``summary.json`` ``uncleared``) when the bids' MW clear nothing for
     this long in a row although a price-taker offering the same MW at the floor (buying

@@ -55,6 +55,7 @@ from gateway.messages import (
     encode,
 )
 from gateway.session import QOS, ZenohConfig
+from market_emulator.aemo_bids import AemoBidWriter, BidUnits
 from market_emulator.feed import FeedInterval, IntervalSequencer, intervals_of_file
 from market_emulator.forecast import Forecaster
 from market_emulator.gate import LATE_MOST_S, LATE_QUIET_S, BidGate
@@ -281,6 +282,12 @@ class FeedService:
     def run(self) -> FeedSummary:
         self.out_dir.mkdir(parents=True, exist_ok=True)
         state = self._restore()
+        f = self.feed_cfg
+        self._aemo = AemoBidWriter(
+            self.out_dir, BidUnits(f.duid_generation, f.duid_load, f.participant_id),
+            max_power_mw=max(self.config.battery.max_discharge_mw,
+                             self.config.battery.max_charge_mw),
+            resolution_min=self.resolution_min) if f.aemo_bids else None
         settled_before = self.summary.intervals  # --max-intervals counts this process's
         self._seq = IntervalSequencer(self.resolution_min,
                                       max_fill_intervals=self.feed_cfg.max_fill_intervals,
@@ -333,6 +340,8 @@ class FeedService:
         self.summary.conflicts = list(st_.conflicts)
         self.summary.late, self.summary.filled = st_.late, st_.filled
         self.summary.shadow_revenue_aud = self.shadow.revenue_aud
+        if self._aemo is not None:
+            self._aemo.finish()
         self._write_summary(wall, self.shadow.revenue_aud)
         return self.summary
 
@@ -499,6 +508,10 @@ class FeedService:
         done = self.shadow.settle(st, tel, bid, it, t)
         if offer is not None:
             self._controllers[done.row["controller"] or "unnamed"] += 1
+            if self._aemo is not None and done.refused is None:
+                self._aemo.add(offer, it.interval_end,
+                               floor_aud_per_mwh=st.price_floor_aud_per_mwh,
+                               cap_aud_per_mwh=st.price_cap_aud_per_mwh)
         res, other = done.result, done.other
         self.summary.cleared += res.dispatched_power_mw != 0.0
         self.summary.intervals += 1
@@ -541,6 +554,8 @@ class FeedService:
             rows = list(csv.DictReader(f))[-60 * self.steps_per_day:]
         for r in rows:
             fc.observe(int(r["interval_id"]), float(r["price_aud_per_mwh"]), float(r["demand_mw"]))
+        if rows:  # the price the battery met last (with its estimated impact)
+            self.shadow.last_price = float(rows[-1]["shadow_settlement_price_aud_per_mwh"])
 
     def _clearing(self, it: FeedInterval, t: int, bid_ms: float | None) -> Clearing:
         k = self.keys
@@ -582,6 +597,12 @@ class FeedService:
             "uncleared": self.shadow.uncleared(),
             "load_rule": self.config.market.battery_load_rule,
             **record_figures(self._rows_on_record(), self.shadow),
+            "aemo_bids": None if self._aemo is None else {
+                "directory": str(self._aemo.dir), "offers": self._aemo.offers,
+                "price_changes": self._aemo.price_changes,
+                "note": "BIDDAYOFFER_D and BIDPEROFFER_D as AEMO's MMS tables; an offer "
+                        "that changes its trading day's band prices (price_changes) is "
+                        "one the NEM refuses as a rebid; nothing was submitted to AEMO"},
             "feed": {
                 "files_read": s.files_read,
                 "files_rejected": s.files_rejected,

@@ -61,6 +61,8 @@ class Settled:
     """The applied bid broke a battery limit after the shield (the market's own check)."""
     row: dict[str, object]
     """The ``intervals.csv`` row (:data:`COLUMNS`)."""
+    refused: str | None = None
+    """Why the plant or the price limits refused the bid (None: they did not)."""
     warning: str = ""
     """Said once the bids have cleared nothing for ``feed.uncleared_warning_hours`` in a
     row (and again after as long again)."""
@@ -144,6 +146,11 @@ class ShadowMarket:
         self.plant = BatteryPlant.from_config(config.battery, self.hours)
         self.revenue_aud = 0.0
         self._price_limits = nem_price_limits()
+        self.last_price: float | None = None
+        """The last settled interval's price as the battery met it (its settlement price:
+        the published one moved by the estimated impact of its own dispatch): the
+        MarketState's last clearing price, from which a price-maker learns its impact.
+        None before the first settlement (the published price is used)."""
         self.uncleared_run = 0
         """Intervals in a row whose bid offered MW and cleared none."""
         self.uncleared_longest = 0
@@ -188,7 +195,8 @@ class ShadowMarket:
             steps_per_day=self.steps_per_day,
             price_forecast_aud_per_mwh=tuple(p_fc.tolist()),
             demand_forecast_mw=tuple(d_fc.tolist()),
-            last_clearing_price_aud_per_mwh=fc.history.price[-1],
+            last_clearing_price_aud_per_mwh=(fc.history.price[-1] if self.last_price is None
+                                             else self.last_price),
             price_cap_aud_per_mwh=cap, price_floor_aud_per_mwh=floor,
             epoch=self.epoch, forecast_source=how, gate_closure_unix_s=gate_closure_unix_s)
         return st, self.telemetry(t - 1)
@@ -229,6 +237,7 @@ class ShadowMarket:
             res = self._settle(it, offer.price_aud_per_mwh, offer.power_mw, offer.bands)
         self.plant.apply(res.dispatched_power_mw)
         self.revenue_aud += res.revenue_aud
+        self.last_price = res.settlement_price_aud_per_mwh
         reason = "no bid" if bid is None else "abstained" if bid.abstain else \
             refused or res.reason
         reason = reason if res.dispatched_power_mw == 0.0 else ""
@@ -246,7 +255,7 @@ class ShadowMarket:
             "shadow_revenue_aud": res.revenue_aud, "soe_mwh": self.plant.soe_mwh,
             "shield_fired": int(bool(info and info.shield_fired)),
             "reason": reason, "source": it.source}
-        return Settled(res, reason, other, after.any, row,
+        return Settled(res, reason, other, after.any, row, refused,
                        self._count_uncleared(offer, res, it, reason))
 
     def _count_uncleared(self, offer: Bid | None, res: ShadowResult, it: FeedInterval,

@@ -37,12 +37,16 @@ positive_float = _number(float, lambda v: v > 0, "a positive number")
 non_negative_float = _number(float, lambda v: v >= 0, "zero or a positive number")
 
 
-def add_network_args(p: argparse.ArgumentParser) -> None:
+def add_network_args(p: argparse.ArgumentParser, *, controller: bool = True) -> None:
+    """The flags every service takes; ``controller=False``: a service with no use for
+    ``--controller`` and ``--accounting`` (the feed: its bidder names the controller, its
+    settlement is the shadow one) does not accept them."""
     p.add_argument("--config", required=True, type=Path)
     from bidder.registry import CONTROLLERS
 
-    p.add_argument("--controller", default="mpc", choices=CONTROLLERS)
-    p.add_argument("--accounting", choices=("corrected", "faithful"), default=None)
+    if controller:
+        p.add_argument("--controller", default="mpc", choices=CONTROLLERS)
+        p.add_argument("--accounting", choices=("corrected", "faithful"), default=None)
     p.add_argument("--mode", choices=("peer", "client", "router"), default=None,
                    help="Zenoh mode (default: the config's, peer)")
     p.add_argument("--listen", action="append", help="Zenoh endpoint to listen on (repeatable)")

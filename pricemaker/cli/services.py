@@ -91,7 +91,7 @@ def register(sub) -> None:
 
     feed = sub.add_parser("feed", help="the real market (AEMO NEMWEB) on the market's keys, "
                                        "bids settled in shadow")
-    add_network_args(feed)
+    add_network_args(feed, controller=False)
     feed.add_argument("--source", required=True,
                       help="a NEMWEB base URL (live, e.g. https://nemweb.com.au) or a directory "
                            "of archived reports (replay)")

@@ -208,3 +208,31 @@ def test_a_second_row_with_other_values_is_named_as_a_conflict():
     assert "50.0 $/MWh, 1500.0 MW from report A used" in seq.stats.conflicts[0]
     assert "99.0 $/MWh, 1500.0 MW from report C not" in seq.stats.conflicts[0]
     assert "7.0 $/MWh, 1400.0 MW from report D not" in seq.stats.conflicts[1]
+
+
+def test_the_next_state_carries_the_price_the_battery_met(paper_config):
+    """With an estimated impact, the MarketState's last clearing price is the battery's
+    settlement price (what a price-maker learns its impact from), not the published one;
+    the forecaster still learns the published price."""
+    from datetime import datetime, timedelta
+
+    import msgspec
+
+    from gateway.messages import Bid
+    from market_emulator.shadow import ShadowMarket
+
+    cfg = msgspec.structs.replace(paper_config, feed=msgspec.structs.replace(
+        paper_config.feed, impact_aud_per_mwh_per_mw=0.1))
+    market = ShadowMarket(cfg, market_id="m", agent_id="battery", epoch="e")
+    market.plant.soe_mwh = 500.0
+    it = FeedInterval(datetime(2018, 6, 2, 12, 0), "SA1", 80.0, 1500.0, 30, "test")
+    fc = market.forecaster(it.interval_end - timedelta(minutes=30))
+    fc.observe(0, 70.0, 1500.0)
+    st, tel = market.open(1, it.interval_end, fc)
+    assert st.last_clearing_price_aud_per_mwh == 70.0  # nothing settled yet: published
+    done = market.settle(st, tel, Bid(agent_id="battery", interval_id=1,
+                                      price_aud_per_mwh=50.0, power_mw=200.0), it, 1)
+    assert done.result.settlement_price_aud_per_mwh == 80.0 - 0.1 * 200
+    fc.observe(1, it.price_aud_per_mwh, it.demand_mw)
+    st, _ = market.open(2, it.interval_end + timedelta(minutes=30), fc)
+    assert st.last_clearing_price_aud_per_mwh == 60.0 and fc.history.price[-1] == 80.0

@@ -165,6 +165,15 @@ def test_the_feed_over_zenoh_settles_what_the_replay_settles(tmp_path, controlle
     assert summary["shadow_revenue_aud"] == alone.revenue_aud
     for block in ("uncleared", "risk", "forecast_error", "price_impact"):
         assert summary[block] == alone.summary[block], block
+    # Every bid that counted, in AEMO's layout, read back by the MMS reader.
+    from market_emulator.mms import read_report
+
+    per = read_report(out / "aemo_bids" / "PUBLIC_DVD_BIDPEROFFER_D.CSV")
+    assert per.complete and len(per.table("BID.BIDPEROFFER_D").rows) == 47 * 2 * 6
+    day = read_report(out / "aemo_bids" / "PUBLIC_DVD_BIDDAYOFFER_D.CSV")
+    assert len(day.table("BID.BIDDAYOFFER_D").rows) == summary["aemo_bids"]["offers"] > 0
+    changes = summary["aemo_bids"]["price_changes"]
+    assert changes == 0 if controller == "mpc_dp_bands" else changes > 0  # a pair's move
     # The trader's terminal: a line per settled interval, the last with the run's revenue.
     lines = [x for x in feed.output().splitlines() if "  SoE " in x]
     assert len(lines) == 47
