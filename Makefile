@@ -7,7 +7,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 RUN_DIR ?= runs/paper
 
-.PHONY: run test test-browser test-slow bench soak scale beyond uncertainty predispatch data clean
+.PHONY: run test test-browser test-slow bench soak scale beyond uncertainty predispatch replay data clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -95,6 +95,19 @@ uncertainty: $(STAMP)
 # the forecasts' errors, then every controller under pre-dispatch, the learned and the
 # seasonal forecasts and perfect foresight, as a schedule (pair) and as a curve, in the
 # four mainland regions.
+# Every controller the feed offers on the 2018 reports (June-October, SA1), settled in
+# shadow as the feed settles them: as a price-taker, then with the estimated impact.
+REPORTS ?= ../shared/data/aemo/PUBLIC_PRICES
+FEED_CONTROLLERS = mpc supervised_ac mpc_pm_learned supervised_ac_pm mpc_dp_learned \
+	mpc_dp_bands residual_ac
+replay: $(STAMP)
+	$(BIN)/pricemaker replay --config configs/history.yaml --source $(REPORTS) \
+		--controllers $(FEED_CONTROLLERS) --out runs/replay-2018/price-taker --impact 0
+	$(BIN)/pricemaker replay --config configs/history.yaml --source $(REPORTS) \
+		--controllers $(FEED_CONTROLLERS) --out runs/replay-2018/impact --impact 0.067
+	$(BIN)/pricemaker replay --config configs/paper.yaml --source $(REPORTS) \
+		--controllers mpc mpc_dp_learned --out runs/replay-2018/paper-config --impact 0
+
 predispatch: $(STAMP)
 	$(BIN)/pricemaker forecasts --config configs/history-2021-01.yaml \
 		--out runs/predispatch/forecasts \

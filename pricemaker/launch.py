@@ -17,7 +17,7 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from bidder.registry import ACTION_CONTROLLERS, LEARNED_CONTROLLERS
+from bidder.registry import ACTION_CONTROLLERS, LEARNED_CONTROLLERS, SPECS
 from gateway.session import free_tcp_port
 from foundation.processes import Child, start
 
@@ -48,8 +48,12 @@ def _start_view(name: str, out: Path, common: list[str], flags: list[str],
     out.mkdir(parents=True, exist_ok=True)
     ready.unlink(missing_ok=True)
     words = list(view) or ["save", str(out / "recording.rrd")]
+    spec = SPECS.get(name)
+    about = ["--learns", spec.learns, *(["--supervisor", spec.supervisor]
+                                        if spec.supervisor else [])] if spec else []
     proc = start("view", _cli(
         *flags, "view", *common, "--listen", endpoint, "--label", name, "--exit-on-finish",
+        *about,
         "--ready-file", str(ready), "--rerun", *words,
         *(["--baseline", str(baseline)] if baseline else [])))
     # Only the start waits for the view (so that it sees the first interval), and not long.

@@ -32,7 +32,8 @@ from market_emulator.feed import FeedInterval, IntervalSequencer, intervals_of_f
 from market_emulator.nemweb import DirectorySource
 from market_emulator.shadow import COLUMNS, ShadowMarket, record_figures
 
-__all__ = ["FEED_CONTROLLERS", "RECOMMENDED", "FeedControllerError", "ReplayResult", "replay"]
+__all__ = ["FEED_CONTROLLERS", "RECOMMENDED", "FeedControllerError", "ReplayResult",
+           "check_feed_controller", "replay"]
 
 log = logging.getLogger(__name__)
 

@@ -20,9 +20,18 @@ from __future__ import annotations
 from foundation.config import BatteryConfig
 from gateway.keys import Keys
 
-__all__ = ["MERIT_ORDER", "TIMELINE", "blueprint", "view_contents"]
+__all__ = ["LEARNING_PANELS", "MERIT_ORDER", "PRICE", "TIMELINE", "blueprint", "view_contents"]
 
-MERIT_ORDER = "Merit order, $/MWh by MW (orange battery, red demand, green learned)"
+PRICE = "Market price ($/MWh; + beyond the panel, its value in Events)"
+LEARNING_PANELS = ("Risk factor k, or authority (0 = supervisor, 1 = learner)",
+                   "Learner vs its supervisor (AUD over the trust window)",
+                   "Learning (signed log10(1 + |x|))",
+                   "Policy version (line: in use, +: published)")
+"""The row of a controller that learns a policy (hidden for the others: they have none
+of it)."""
+
+MERIT_ORDER = ("Merit order around the demand, $/MWh by MW (orange battery, red demand, "
+               "green learned; heights within the price panel's range)")
 TIMELINE = "interval"
 """The timeline the viewer opens on (``nem_time`` is the other)."""
 
@@ -34,7 +43,8 @@ def view_contents(keys: Keys, agent_id: str, label: str) -> dict[str, list[str]]
     tel, met = keys.telemetry(agent_id), keys.metrics(agent_id)
     pol = keys.policy_published(agent_id)
     return {
-        "Market price ($/MWh)": [f"{m}/clearing/clearing_price_aud_per_mwh",
+        PRICE: [f"{m}/clearing/clearing_price_aud_per_mwh",
+                                 f"{m}/clearing/beyond_panel_aud_per_mwh",
                                  f"{bid}/price_aud_per_mwh",
                                  f"{m}/state/price_forecast_aud_per_mwh",
                                  f"{bid}/predicted_price_aud_per_mwh"],
@@ -66,10 +76,14 @@ def view_contents(keys: Keys, agent_id: str, label: str) -> dict[str, list[str]]
 
 
 def blueprint(keys: Keys, agent_id: str, label: str, *, battery: BatteryConfig | None = None,
-              window: int = 0):  # -> rerun.blueprint.Blueprint
+              window: int = 0, price_range: tuple[float, float] | None = None,
+              learning: bool = True, recording: bool = False):  # -> rerun.blueprint.Blueprint
     """The layout. ``battery`` fixes the power and energy panels' ranges to its limits;
+    ``price_range`` the price panel's (a spike beyond it is marked at the edge);
     ``window`` > 0 shows only the last ``window`` intervals up to the cursor (live: the
-    newest), 0 the whole run."""
+    newest), 0 the whole run; ``learning`` False leaves out the learning row (a controller
+    that learns no policy has nothing to show there); ``recording``: a file to look at
+    afterwards opens paused on the whole run, a live view follows the newest interval."""
     import rerun.blueprint as rrb
 
     c = view_contents(keys, agent_id, label)
@@ -93,33 +107,35 @@ def blueprint(keys: Keys, agent_id: str, label: str, *, battery: BatteryConfig |
         power = (-battery.max_charge_mw - margin, battery.max_discharge_mw + margin)
         energy = (min(0.0, battery.soe_min_mwh), battery.energy_capacity_mwh * 1.05)
     m = f"{keys.prefix}/market/{keys.market_id}"
+    price = None
+    if price_range is not None:
+        lo, hi = price_range
+        pad = 0.04 * (hi - lo)
+        price = (lo - pad, hi + pad)
+    rows = [
+        rrb.Horizontal(series(PRICE, price), series("Demand (MW)"),
+                       rrb.BarChartView(name=MERIT_ORDER, origin="/", contents=c[MERIT_ORDER],
+                                        # Bar charts take no series names: the title says
+                                        # which colour is what.
+                                        plot_legend=rrb.PlotLegend(visible=False))),
+        rrb.Horizontal(series("Battery power (MW, + discharge)", power),
+                       series("State of energy (MWh)", energy),
+                       series("Cumulative revenue ($)"))]
+    if learning:
+        rows.append(rrb.Horizontal(series(LEARNING_PANELS[0], (-0.02, 1.02)),
+                                   *(series(n) for n in LEARNING_PANELS[1:])))
+    rows.append(rrb.Horizontal(
+        rrb.StateTimelineView(name="Services alive", origin="/", contents=c["Services alive"],
+                              time_view=axis_x),
+        series("Rejected messages, missed gates (count)"),
+        series("State to bid (ms)"),
+        rrb.TextLogView(name="Events", origin="/",
+                        contents=[f"{m}/status", f"{m}/error/**", f"{keys.prefix}/alive",
+                                  f"{m}/clearing/spikes"])))
     return rrb.Blueprint(
-        rrb.Vertical(
-            rrb.Horizontal(series("Market price ($/MWh)"), series("Demand (MW)"),
-                           rrb.BarChartView(name=MERIT_ORDER,
-                                            origin="/",
-                                            contents=c[MERIT_ORDER],
-                                            # Bar charts take no series names: the title
-                                            # says which colour is what.
-                                            plot_legend=rrb.PlotLegend(visible=False))),
-            rrb.Horizontal(series("Battery power (MW, + discharge)", power),
-                           series("State of energy (MWh)", energy),
-                           series("Cumulative revenue ($)")),
-            rrb.Horizontal(series("Risk factor k, or authority (0 = supervisor, 1 = learner)",
-                                  (-0.02, 1.02)),
-                           series("Learner vs its supervisor (AUD over the trust window)"),
-                           series("Learning (signed log10(1 + |x|))"),
-                           series("Policy version (line: in use, +: published)")),
-            rrb.Horizontal(rrb.StateTimelineView(name="Services alive", origin="/",
-                                                 contents=c["Services alive"],
-                                                 time_view=axis_x),
-                           series("Rejected messages, missed gates (count)"),
-                           series("State to bid (ms)"),
-                           rrb.TextLogView(name="Events", origin="/",
-                                           contents=[f"{m}/status", f"{m}/error/**",
-                                                     f"{keys.prefix}/alive"])),
-        ),
+        rrb.Vertical(*rows),
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
-        rrb.TimePanel(timeline=TIMELINE, state="collapsed", play_state="following"),
+        rrb.TimePanel(timeline=TIMELINE, state="collapsed",
+                      play_state="paused" if recording else "following"),
     )

@@ -52,13 +52,16 @@ from gateway.messages import (
 )
 from viewer.recap import BatchView, decode_batch
 
-__all__ = ["CurveSnapshot", "Series", "SeriesKind", "Snapshot", "TextRow", "ViewModel", "nem_time_ns",
+__all__ = ["PRICE_RANGE", "CurveSnapshot", "Series", "SeriesKind", "Snapshot", "TextRow", "ViewModel", "nem_time_ns",
            "signed_log10"]
 
 log = logging.getLogger(__name__)
 
 SeriesKind = Literal["line", "points", "state"]
 NEM_TZ = timezone(timedelta(hours=10))
+PRICE_RANGE = (-100.0, 500.0)
+"""The price panel's default range ($/MWh): the ordinary NEM prices of 2018 and 2021 (a
+spike to the cap, 14,000 $/MWh, is marked, not drawn to scale)."""
 LEARNING_SERIES = ("supervised_loss", "critic_loss", "actor_loss", "delta")
 """Learner metrics that also get a signed-log series (their raw values can span 1e-3 to
 1e11 in one run)."""
@@ -147,8 +150,20 @@ class ViewModel:
     # sample the view lost. (The merit order comes as the last of each recap batch.)
     _PER_INTERVAL = ("state", "clearing", "dispatch", "telemetry")
 
-    def __init__(self, keys: Keys, *, agent_id: str = "battery", label: str = "running") -> None:
+    def __init__(self, keys: Keys, *, agent_id: str = "battery", label: str = "running",
+                 price_range: tuple[float, float] = PRICE_RANGE,
+                 supervisor: str = "") -> None:
         self.keys = keys
+        self.price_range = price_range
+        """The price panel's fixed range ($/MWh): a price beyond it is marked at its edge
+        and told in Events, so one spike does not flatten the ordinary range."""
+        self.supervisor = supervisor
+        """The running learner's supervisor, named on its revenue line ("" : none known)."""
+        self._authority: dict[int, float | None] = {}
+        """Per interval: the learner's k (its authority; 0: the supervisor's bid applied)."""
+        self._supervisor_revenue = 0.0
+        self._supervisor_known = True
+        self._shadow_seen = False
         self.agent_id = agent_id
         self.label = label
         self.stats = ViewStats()
@@ -312,6 +327,9 @@ class ViewModel:
         self.stats.epochs += 1
         self._streams.clear()
         self._revenue.clear()
+        self._authority.clear()
+        self._supervisor_revenue, self._shadow_seen = 0.0, False
+        self._supervisor_known = True
         self._first_clearing_seen = False
         self._no_bid.clear()
         self.finished = False
@@ -356,6 +374,12 @@ class ViewModel:
         self._times.setdefault(c.interval_id, ns)
         t = c.interval_id
         self._add(f"{key}/clearing_price_aud_per_mwh", t, c.clearing_price_aud_per_mwh)
+        lo, hi = self.price_range
+        p = c.clearing_price_aud_per_mwh
+        if not lo <= p <= hi:  # marked at the panel's edge, its value in Events
+            self._add(f"{key}/beyond_panel_aud_per_mwh", t, min(max(p, lo), hi), "points")
+            self._text.append(TextRow(f"{key}/spikes", t, f"clearing price {p:,.2f} $/MWh, "
+                                      f"beyond the price panel's [{lo:g}, {hi:g}]", "WARN"))
         self._add(f"{key}/demand_mw", t, c.demand_mw)
         self._add(f"{key}/unserved_mw", t, c.unserved_mw)
         # The first clearing of an epoch times the services' start-up (the bidder waiting
@@ -387,6 +411,9 @@ class ViewModel:
             self._add(f"{key}/price_aud_per_mwh", t, b.price_aud_per_mwh)
         self._add(f"{key}/power_mw", t, 0.0 if b.abstain else b.power_mw)
         i = b.info
+        self._authority[t] = i.k if i is not None else None
+        if len(self._authority) > 4096:  # only the intervals awaiting their dispatch matter
+            del self._authority[next(iter(self._authority))]
         if i is None:
             return
         self._add(f"{key}/supervisor_bid_power_mw", t, i.supervisor_bid_power_mw)
@@ -407,9 +434,32 @@ class ViewModel:
         self._add(f"{key}/revenue_aud", t, d.revenue_aud)
         self._revenue[key] += d.revenue_aud
         self._add(f"{key}/cumulative_revenue_aud/{self.label}", t, self._revenue[key])
+        self._supervisor_line(key, d)
         if d.reason == "no bid":  # the gate closed without a valid bid from this agent
             self._no_bid[key] += 1
         self._add(f"{key}/intervals_without_bid", t, self._no_bid[key])
+
+    def _supervisor_line(self, key: str, d: Dispatch) -> None:
+        """A learner's supervisor, on the same intervals: its revenue is the applied one
+        where the learner had no say (k = 0: the supervisor's bid went in), else the
+        market's shadow clearing of the supervisor's bid (what a learner with a say asks
+        for). Drawn once the market has cleared a shadow bid, and only while every
+        interval's is known."""
+        k = self._authority.pop(d.interval_id, None)
+        self._shadow_seen = self._shadow_seen or d.shadow_revenue_aud is not None
+        if k is None or not self._supervisor_known:
+            return  # not a learner (no k), or a gap in what is known
+        if k == 0.0:
+            self._supervisor_revenue += d.revenue_aud
+        elif d.shadow_revenue_aud is not None:
+            self._supervisor_revenue += d.shadow_revenue_aud
+        else:
+            self._supervisor_known = False  # not cleared in shadow: unknown from here
+            return
+        if self._shadow_seen:
+            name = f"supervisor {self.supervisor}" if self.supervisor else "supervisor"
+            self._add(f"{key}/cumulative_revenue_aud/{name.replace(' ', '_')}",
+                      d.interval_id, self._supervisor_revenue)
 
     def _telemetry(self, key: str, m: Telemetry) -> None:
         if m.interval_id < 0:  # before the first interval: the initial state

@@ -75,6 +75,8 @@ class DispatchView(_Part):
     dispatched_power_mw: Finite
     revenue_aud: Finite
     reason: str = ""
+    shadow_dispatched_mw: Finite | None = None
+    shadow_revenue_aud: Finite | None = None
 
 
 class TelemetryView(_Part):

@@ -34,7 +34,7 @@ from foundation.config import ScenarioConfig
 from gateway.keys import Keys
 from gateway.session import ZenohConfig, open_session
 from viewer.blueprint import blueprint
-from viewer.model import ViewModel
+from viewer.model import PRICE_RANGE, ViewModel
 from viewer.sink import RerunSink, RerunTarget
 
 __all__ = ["ViewService", "ViewSummary", "read_baseline"]
@@ -103,9 +103,14 @@ class ViewService:
                  baseline: Path | None = None, flush_s: float = 1.0,
                  ring_capacity: int = 1 << 14, ready_file: Path | None = None,
                  finish_grace_s: float = 1.0, trainer_wait_s: float = 10.0,
-                 window: int = 0, web_listen: str = "127.0.0.1") -> None:
+                 window: int = 0, web_listen: str = "127.0.0.1",
+                 price_range: tuple[float, float] = PRICE_RANGE, learning: bool = True,
+                 supervisor: str = "") -> None:
         svc = config.services
         self.web_listen = web_listen
+        self.price_range = price_range
+        self.learning = learning
+        self.supervisor = supervisor
         self.battery = config.battery
         self.window = window
         self.keys = Keys(svc.prefix, svc.market_id)
@@ -142,7 +147,8 @@ class ViewService:
     def run(self) -> ViewSummary:
         import zenoh
 
-        model = ViewModel(self.keys, agent_id=self.agent_id, label=self.label)
+        model = ViewModel(self.keys, agent_id=self.agent_id, label=self.label,
+                          price_range=self.price_range, supervisor=self.supervisor)
         if self.baseline is not None:
             label = self.baseline.parent.name or "baseline"
             try:
@@ -163,12 +169,15 @@ class ViewService:
             # first seconds); connecting after (a viewer URL that does not answer takes
             # Rerun seconds, which the ring buffers bridge).
             layout = blueprint(self.keys, self.agent_id, self.label, battery=self.battery,
-                               window=self.window)
+                               window=self.window, price_range=self.price_range,
+                               learning=self.learning, recording=self.target.kind == "save")
             if self.ready_file is not None:
                 self.ready_file.write_text("ready\n")
             cpu_at_ready = time.process_time()
             sink = RerunSink(self.target, recording_name=self.label, blueprint=layout,
-                             bind=self.web_listen)
+                             bind=self.web_listen,
+                             battery_mw=max(self.battery.max_discharge_mw,
+                                            self.battery.max_charge_mw))
             self.summary.web_url = getattr(sink, "web_url", None)
             log.info("view %s: subscribed to %d keys, writing to %s", self.label,
                      len(subs), self.summary.target)

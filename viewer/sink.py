@@ -17,7 +17,7 @@ import numpy as np
 
 from viewer.model import CurveSnapshot, Series, Snapshot, TextRow, ViewModel
 
-__all__ = ["RerunSink", "RerunTarget", "TargetError", "default_target"]
+__all__ = ["RerunSink", "RerunTarget", "TargetError", "default_target", "merit_window"]
 
 log = logging.getLogger(__name__)
 
@@ -103,7 +103,8 @@ class RerunSink:
     """One Rerun recording fed from a :class:`ViewModel`."""
 
     def __init__(self, target: RerunTarget, *, recording_name: str, blueprint=None,
-                 web_port: int = 9090, bind: str = "127.0.0.1") -> None:
+                 web_port: int = 9090, bind: str = "127.0.0.1",
+                 battery_mw: float = 0.0) -> None:
         import rerun as rr
 
         self.rr = rr
@@ -111,6 +112,11 @@ class RerunSink:
         self.rec = rr.RecordingStream(APP_ID, recording_id=None)
         self.rec.send_recording_name(recording_name)
         self.url: str | None = None
+        self.battery_mw = battery_mw
+        """The battery's largest power: the merit order is drawn around the demand this far
+        and more (:func:`merit_window`)."""
+        self._window: tuple[float, float] | None = None
+        """The last merit order's MW window (the learned curve is cut to it)."""
         self._server = None
         """serve-web: the viewer process this sink started (stopped on close)."""
         if target.kind == "save":
@@ -248,7 +254,12 @@ class RerunSink:
     def _merit(self, snap: Snapshot, model: ViewModel) -> None:
         """The stack sorted by price (bar width = MW), the battery's offer in orange, and
         a red bar at demand as tall as the clearing price. Rerun draws a bar from its
-        abscissa to abscissa + width, so each bar's abscissa is its offer's first MW."""
+        abscissa to abscissa + width, so each bar's abscissa is its offer's first MW.
+
+        Only the stack around the demand is drawn (:func:`merit_window`: the MW the battery
+        can move the clearing across, and some), each bar's height within the price
+        panel's range: a real fleet's stack runs to thousands of MW and $/MWh, which would
+        leave the battery's bar a sliver."""
         rr, m = self.rr, snap.order
         offers = [(p, q, False) for p, q in zip(m.offer_price_aud_per_mwh, m.offer_mw,
                                                 strict=True) if q > 0]
@@ -260,40 +271,78 @@ class RerunSink:
         width = np.asarray([q for _, q, _ in offers])
         price = np.asarray([p for p, _, _ in offers])
         mine = np.asarray([b for _, _, b in offers], dtype=bool)
-        total = float(width.sum()) or 1.0
         demand = m.demand_mw
+        load = -m.battery_power_mw if (m.battery_price_aud_per_mwh is not None
+                                       and m.battery_power_mw < 0) else 0.0
+        own = (float(left[mine][0]), float(left[mine][0] + width[mine][0])) if mine.any() \
+            else None
+        lo_mw, hi_mw = merit_window(demand + load, float(left[-1] + width[-1]) if width.size
+                                    else 0.0, self.battery_mw, own)
+        self._window = (lo_mw, hi_mw)
+        left, width, keep = _within(left, width, lo_mw, hi_mw)
+        price, mine = np.clip(price[keep], *model.price_range), mine[keep]
         self._at(m.interval_id, model)
         self.rec.log(f"{snap.path}/offers", rr.BarChart(
             price[~mine], abscissa=left[~mine], widths=width[~mine],
             color=(120, 144, 176)))
-        if gen:
+        if gen and mine.any():
             self.rec.log(f"{snap.path}/battery", rr.BarChart(
                 price[mine], abscissa=left[mine], widths=width[mine],
                 color=(255, 127, 14)))
-        elif m.battery_price_aud_per_mwh is not None and m.battery_power_mw < 0:
-            load = -m.battery_power_mw  # a charge bid sits on top of the native demand
+        elif load > 0:  # a charge bid sits on top of the native demand
             self.rec.log(f"{snap.path}/battery", rr.BarChart(
-                np.asarray([m.battery_price_aud_per_mwh]), abscissa=np.asarray([demand]),
-                widths=np.asarray([load]), color=(255, 127, 14)))
+                np.clip([m.battery_price_aud_per_mwh], *model.price_range),
+                abscissa=np.asarray([demand]), widths=np.asarray([load]),
+                color=(255, 127, 14)))
             demand += load
         else:
             self.rec.log(f"{snap.path}/battery", rr.Clear(recursive=False))
-        mark = total * 0.004  # a thin bar, centred on the demand
+        mark = (hi_mw - lo_mw) * 0.004  # a thin bar, centred on the demand
         self.rec.log(f"{snap.path}/demand", rr.BarChart(
-            np.asarray([m.clearing_price_aud_per_mwh]), abscissa=np.asarray([demand - mark / 2]),
-            widths=np.asarray([mark]), color=(214, 39, 40)))
+            np.clip([m.clearing_price_aud_per_mwh], *model.price_range),
+            abscissa=np.asarray([demand - mark / 2]), widths=np.asarray([mark]),
+            color=(214, 39, 40)))
         self.rec.reset_time()
 
     def _learned(self, snap: CurveSnapshot, model: ViewModel) -> None:
         """The bidder's learned merit order as translucent green bars: each step from its
-        first MW to the next step's."""
+        first MW to the next step's (within the drawn window, heights within the range)."""
         c = snap.curve
         start = np.asarray(c.served_mw, dtype=float)
         if start.size == 0:
             return
         end = np.append(start[1:], max(c.served_max_mw, start[-1]))
+        left, width = start, np.maximum(end - start, 1e-3)
+        if self._window is not None:
+            left, width, keep = _within(left, width, *self._window)
+            price = np.asarray(c.price_aud_per_mwh, dtype=float)[keep]
+        else:
+            price = np.asarray(c.price_aud_per_mwh, dtype=float)
+        if left.size == 0:
+            return
         self._at(c.interval_id, model)
         self.rec.log(f"{snap.path}/bars", self.rr.BarChart(
-            np.asarray(c.price_aud_per_mwh, dtype=float), abscissa=start,
-            widths=np.maximum(end - start, 1e-3), color=(44, 160, 44, 110)))
+            np.clip(price, *model.price_range), abscissa=left, widths=width,
+            color=(44, 160, 44, 110)))
         self.rec.reset_time()
+
+
+def merit_window(demand_mw: float, stack_mw: float, battery_mw: float,
+                 battery_bar: tuple[float, float] | None = None) -> tuple[float, float]:
+    """The MW of the stack drawn: from well below the demand to well above it (four times
+    the battery's MW, or a quarter of the demand, each side), within the stack, and
+    always the battery's own bar (``battery_bar``: its first and last MW)."""
+    half = max(4.0 * battery_mw, 0.25 * demand_mw)
+    lo, hi = demand_mw - half, demand_mw + half
+    if battery_bar is not None:
+        lo, hi = min(lo, battery_bar[0]), max(hi, battery_bar[1])
+    lo = max(0.0, lo)
+    return lo, max(min(stack_mw, hi), lo + 1.0)
+
+
+def _within(left: np.ndarray, width: np.ndarray, lo: float, hi: float):
+    """Bars cut to ``[lo, hi]``: their abscissas, widths and which were kept."""
+    right = left + width
+    keep = (right > lo) & (left < hi)
+    a = np.maximum(left[keep], lo)
+    return a, np.minimum(right[keep], hi) - a, keep

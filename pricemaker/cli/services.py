@@ -85,6 +85,15 @@ def register(sub) -> None:
     view.add_argument("--window", type=int, default=0,
                       help="show the last N intervals up to the cursor (0: the whole run)")
     view.add_argument("--ready-file", type=Path, default=None, help=argparse.SUPPRESS)
+    view.add_argument("--price-range", type=float, nargs=2, default=None,
+                      metavar=("LO", "HI"),
+                      help="the price panel's range, $/MWh (default -100 500): a price "
+                           "beyond it is marked at the edge and its value told in Events")
+    view.add_argument("--learns", choices=("none", "model", "policy"), default="policy",
+                      help="what the running controller learns: the learning panels are "
+                           "shown for a policy learner only")
+    view.add_argument("--supervisor", default="",
+                      help="the learner's supervisor, named on its revenue line")
     view.add_argument("--nice", type=int, default=10,
                       help="lower the view's CPU priority by this much (0: not at all)")
     view.set_defaults(func=view_command)
@@ -242,7 +251,9 @@ def view_command(args: argparse.Namespace) -> int:
     svc = ViewService(config, target, stop=stop, label=args.label,
                       exit_on_finish=args.exit_on_finish, baseline=args.baseline,
                       flush_s=args.flush_s, ready_file=args.ready_file, window=args.window,
-                      web_listen=args.web_listen)
+                      web_listen=args.web_listen, learning=args.learns == "policy",
+                      supervisor=args.supervisor,
+                      **({"price_range": tuple(args.price_range)} if args.price_range else {}))
     if target.kind == "serve-web":
         host = "127.0.0.1" if args.web_listen in ("0.0.0.0", "::") else args.web_listen
         print(f"view: web viewer at http://{host}:{target.arg or 9090} (open it in a browser; "

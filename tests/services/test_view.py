@@ -26,7 +26,7 @@ from viewer.readback import read_recording
 K = Keys()
 # Entities that have a row only when something happens (a shield event, a failure, a
 # rejection): the model tests cover them.
-EVENTS = ("shield_fired", "controller_failed", "error/**")
+EVENTS = ("shield_fired", "controller_failed", "error/**", "beyond_panel")
 # Learning entities exist only in the learned run.
 LEARNING = ("actor_bid_power_mw", "/k", "policy_version", "metrics/", "policy_published/")
 # Only model-based controllers (the exact MPC and the residual learner on it) have these.

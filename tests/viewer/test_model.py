@@ -307,3 +307,46 @@ def test_a_recap_batch_draws_what_its_messages_draw_on_their_keys():
     bad = msgspec.json.encode({"recaps": [{"state": {}, "bid": None}]})
     via_recap.ingest(K.recap, bad)
     assert via_recap.stats.rejected["recap"] == 1
+
+
+def test_a_spike_beyond_the_price_panel_is_marked_at_its_edge_and_told():
+    """SA1's 8,823.81 $/MWh of 9 July 2018 beside ordinary prices: the panel keeps its
+    range; the spike is a marker at the top edge and an event with its value."""
+    m = ViewModel(K, label="mpc", price_range=(-100.0, 500.0))
+    for t, price in enumerate((80.0, 8823.81, 95.0, -250.0)):
+        m.ingest(K.state, state(t))
+        m.ingest(K.clearing, clearing(t, price))
+    rows, text, _ = m.take()
+    assert values(rows, f"{M}/clearing/clearing_price_aud_per_mwh") == [
+        (0, 80.0), (1, 8823.81), (2, 95.0), (3, -250.0)]  # the true values stay
+    assert values(rows, f"{M}/clearing/beyond_panel_aud_per_mwh") == [(1, 500.0), (3, -100.0)]
+    assert m.kinds[f"{M}/clearing/beyond_panel_aud_per_mwh"] == "points"
+    told = [r.text for r in text if r.path.endswith("/spikes")]
+    assert told == ["clearing price 8,823.81 $/MWh, beyond the price panel's [-100, 500]",
+                    "clearing price -250.00 $/MWh, beyond the price panel's [-100, 500]"]
+
+
+def test_a_learners_supervisor_gets_its_revenue_line():
+    """The residual learner: where it had no authority (k = 0) its supervisor's bid was
+    applied, and the supervisor earned the applied revenue; where it had authority, the
+    supervisor's bid was cleared in shadow. The line is the sum of both, named."""
+    m = ViewModel(K, label="residual_ac", supervisor="mpc_dp_learned")
+    plan = [(0.0, 100.0, None), (0.0, 50.0, 20.0), (1.0, 70.0, 40.0), (1.0, -10.0, 5.0)]
+    for t, (k, revenue, shadow) in enumerate(plan):
+        m.ingest(K.state, state(t))
+        m.ingest(K.bid("battery"), encode(Bid(
+            agent_id="battery", interval_id=t, price_aud_per_mwh=50.0, power_mw=100.0,
+            epoch="e1", info=BidInfo(k=k, supervisor_bid_power_mw=90.0))))
+        m.ingest(K.dispatch("battery"), encode(Dispatch(
+            market_id="emulated", epoch="e1", agent_id="battery", interval_id=t,
+            dispatched_power_mw=100.0, clearing_price_aud_per_mwh=80.0, revenue_aud=revenue,
+            accepted=True, shadow_dispatched_mw=None if shadow is None else 90.0,
+            shadow_revenue_aud=shadow)))
+    rows, _, _ = m.take()
+    line = f"{M}/dispatch/battery/cumulative_revenue_aud/supervisor_mpc_dp_learned"
+    # (the first interval counts, though no shadow had come yet: the line starts with it)
+    assert values(rows, line) == [(1, 150.0), (2, 190.0), (3, 195.0)]
+    assert values(rows, f"{M}/dispatch/battery/cumulative_revenue_aud/residual_ac")[-1] == \
+        (3, 210.0)
+    plain = model_with((K.state, state(0)), (K.dispatch("battery"), dispatch(0, 5.0)))
+    assert not any("supervisor" in p for p in plain.take()[0])  # no learner: no line

@@ -19,7 +19,7 @@ K = Keys()
 def test_a_saved_recording_reads_back_row_for_row(tmp_path):
     path = tmp_path / "rec.rrd"
     sink = RerunSink(RerunTarget("save", str(path)), recording_name="t",
-                     blueprint=blueprint(K, "battery", "mpc"))
+                     blueprint=blueprint(K, "battery", "mpc"), battery_mw=300.0)
     m = ViewModel(K, label="mpc")
     m.alive(K.alive("emulator", "emulated"), True)
     n = 30
@@ -56,15 +56,17 @@ def test_a_saved_recording_reads_back_row_for_row(tmp_path):
     for bars in ("offers", "battery", "demand"):  # one merit order per flush
         assert rec.rows[f"pm/market/emulated/merit_order/{bars}"] == 3
     # Each bar spans its offer's MW (Rerun draws abscissa .. abscissa + width): the cheapest
-    # offer from 0 to 1,000 MW, the battery's 100 MW at $40 next, then the $50 offer.
+    # offer to 1,000 MW, the battery's 100 MW at $40 next, then the $50 offer; drawn from
+    # 1,200 MW (four times the 300 MW battery) below the 1,500 MW demand, so the cheapest
+    # starts at 300 MW.
     offers = rec.bars["pm/market/emulated/merit_order/offers"][-1]
-    np.testing.assert_array_equal(offers["abscissa"], [0.0, 1100.0])
-    np.testing.assert_array_equal(offers["widths"], [1000.0, 800.0])
+    np.testing.assert_array_equal(offers["abscissa"], [300.0, 1100.0])
+    np.testing.assert_array_equal(offers["widths"], [700.0, 800.0])
     np.testing.assert_array_equal(offers["values"], [10.0, 50.0])
     battery = rec.bars["pm/market/emulated/merit_order/battery"][-1]
     np.testing.assert_array_equal(battery["abscissa"], [1000.0])
     learned = rec.bars["pm/agent/battery/response/bars"][-1]  # the bidder's learned stack
-    np.testing.assert_array_equal(learned["abscissa"], [0.0, 1000.0])
-    np.testing.assert_array_equal(learned["widths"], [1000.0, 800.0])
+    np.testing.assert_array_equal(learned["abscissa"], [300.0, 1000.0])
+    np.testing.assert_array_equal(learned["widths"], [700.0, 800.0])
     demand = rec.bars["pm/market/emulated/merit_order/demand"][-1]
     assert demand["abscissa"][0] + demand["widths"][0] / 2 == pytest.approx(1500.0)  # float32
