@@ -69,6 +69,57 @@ def _start_view(name: str, out: Path, common: list[str], flags: list[str],
     return proc, endpoint
 
 
+def _start_trainer(name: str, out: Path, common: list[str], flags: list[str], market_ep: str,
+                   to_view: list[str]) -> tuple[Child, str]:
+    """The trainer of learned controller ``name``, listening on a free port, its
+    checkpoint ``out/trainer.ckpt`` (resumed from when it is there); (it, its endpoint)."""
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    # The bidder runs strict: the paper learner's acts on the trainer's actions, so its
+    # weights (28 KB to encode, send, check and load) go out every tenth version (and on
+    # a query, and at the end), not every one.
+    every = ["--publish-every", str(STRICT_PUBLISH_EVERY)] if name in ACTION_CONTROLLERS else []
+    return start("trainer", _cli(
+        *flags, "trainer", *common, "--controller", name, "--listen", endpoint,
+        "--connect", market_ep, *to_view, "--checkpoint", str(out / "trainer.ckpt"),
+        *every)), endpoint
+
+
+def _supervise(name: str, what: str, market: Child, bid: Child, trainer: Child | None,
+               poll_s: float) -> int:
+    """Wait for one loop: the market process (``what``: the emulator or the feed) ends it;
+    the bidder then ends by itself once it has seen the run finish (15 s at most), and the
+    trainer is stopped (writing its last checkpoint). :class:`RunFailed` when a service
+    exits before its time or the market fails (the others are stopped first)."""
+    while True:
+        rc_market, rc_bid = market.poll(), bid.poll()
+        if rc_market is not None:
+            if rc_market != 0:
+                for p in (bid, trainer):
+                    if p is not None:
+                        p.stop()
+                raise RunFailed(f"{name}: the {what} exited with code {rc_market}")
+            try:
+                bid.wait(15.0)
+            except subprocess.TimeoutExpired:
+                bid.stop()
+            if trainer is not None:
+                trainer.stop()
+            return rc_market
+        if rc_bid is not None and rc_bid != 0:
+            for p in (market, trainer):
+                if p is not None:
+                    p.stop()
+            raise RunFailed(f"{name}: the bidder exited with code {rc_bid} before the run "
+                            "finished")
+        if trainer is not None and trainer.poll() is not None:
+            market.stop()
+            bid.stop()
+            raise RunFailed(f"{name}: the trainer exited with code "
+                            f"{trainer.popen.returncode} before the run finished")
+        # rc_bid == 0: the bidder saw the run finish; the market is writing its outputs.
+        time.sleep(poll_s)
+
+
 def run_loop(config: Path, controllers: Sequence[str], out_dir: Path, *,
              extra_args: Sequence[str] = (), verbose: bool = False,
              figures: bool = True, poll_s: float = 0.05,
@@ -102,54 +153,19 @@ def run_loop(config: Path, controllers: Sequence[str], out_dir: Path, *,
         if learns:
             # A new run learns from scratch: a checkpoint left by an earlier one is not resumed.
             (out / "trainer.ckpt").unlink(missing_ok=True)
-            trainer_ep = f"tcp/127.0.0.1:{free_tcp_port()}"
-            # The bidder runs strict: the paper learner's acts on the trainer's actions,
-            # so its weights (28 KB to encode, send, check and load) go out every tenth
-            # version (and on a query, and at the end), not every one.
-            every = ["--publish-every", str(STRICT_PUBLISH_EVERY)] \
-                if name in ACTION_CONTROLLERS else []
-            trainer = start("trainer", _cli(
-                *flags, "trainer", *common, "--controller", name, "--listen", trainer_ep,
-                "--connect", endpoint, *to_view, "--checkpoint", str(out / "trainer.ckpt"),
-                *every))
+            trainer, trainer_ep = _start_trainer(name, out, common, flags, endpoint, to_view)
             connects += ["--connect", trainer_ep]
         emu = start("emulator", _cli(
             *flags, "emulator", *common, "--controller", name, "--out", str(out), "--overwrite",
             "--listen", endpoint, *to_view, *([] if figures else ["--no-figures"])))
         bid = start("bidder", _cli(
             *flags, "bidder", *common, "--controller", name, *connects, "--exit-on-finish"))
-        procs = tuple(p for p in (emu, bid, trainer) if p is not None)
         try:
-            while True:
-                rc_emu, rc_bid = emu.poll(), bid.poll()
-                if rc_emu is not None:
-                    if rc_emu != 0:
-                        for p in procs[1:]:
-                            p.stop()
-                        raise RunFailed(f"{name}: the emulator exited with code {rc_emu}")
-                    try:  # the bidder ends by itself once it sees the run finished
-                        bid.wait(15.0)
-                    except subprocess.TimeoutExpired:
-                        bid.stop()
-                    if trainer is not None:
-                        trainer.stop()  # writes its last checkpoint
-                    break
-                if rc_bid is not None and rc_bid != 0:
-                    for p in (emu, trainer):
-                        if p is not None:
-                            p.stop()
-                    raise RunFailed(f"{name}: the bidder exited with code {rc_bid} "
-                                    "before the run finished")
-                if trainer is not None and trainer.poll() is not None:
-                    emu.stop()
-                    bid.stop()
-                    raise RunFailed(f"{name}: the trainer exited with code "
-                                    f"{trainer.popen.returncode} before the run finished")
-                # rc_bid == 0: the bidder saw the run finish; the emulator is writing.
-                time.sleep(poll_s)
+            _supervise(name, "emulator", emu, bid, trainer, poll_s)
         except BaseException:
-            for p in (*procs, *([viewer] if viewer else [])):
-                p.stop()
+            for p in (emu, bid, trainer, viewer):
+                if p is not None:
+                    p.stop()
             raise
         if viewer is not None:
             try:  # it ends by itself once it has seen the run finish
@@ -184,47 +200,19 @@ def live_loop(config: Path, controller: str, source: str, out: Path, *,
     connects = ["--connect", endpoint, *to_view]
     trainer = None
     if controller in LEARNED_CONTROLLERS:
-        trainer_ep = f"tcp/127.0.0.1:{free_tcp_port()}"
-        every = ["--publish-every", str(STRICT_PUBLISH_EVERY)] \
-            if controller in ACTION_CONTROLLERS else []
-        trainer = start("trainer", _cli(
-            *flags, "trainer", *common, "--controller", controller, "--listen", trainer_ep,
-            "--connect", endpoint, *to_view, "--checkpoint", str(out / "trainer.ckpt"),
-            *every))
+        trainer, trainer_ep = _start_trainer(controller, out, common, flags, endpoint,
+                                             to_view)
         connects += ["--connect", trainer_ep]
     feed = start("feed", _cli(*flags, "feed", *common, "--source", source, "--out", str(out),
                               "--listen", endpoint, *to_view, *feed_args))
     bid = start("bidder", _cli(*flags, "bidder", *common, "--controller", controller,
                                *connects, "--exit-on-finish"))
-    procs = tuple(p for p in (feed, bid, trainer) if p is not None)
     try:
-        while True:
-            rc_feed, rc_bid = feed.poll(), bid.poll()
-            if rc_feed is not None:
-                try:  # the bidder ends by itself once it sees the feed finish
-                    bid.wait(15.0)
-                except subprocess.TimeoutExpired:
-                    bid.stop()
-                if trainer is not None:
-                    trainer.stop()  # writes its last checkpoint
-                if rc_feed != 0:
-                    raise RunFailed(f"{controller}: the feed exited with code {rc_feed}")
-                break
-            if rc_bid is not None and rc_bid != 0:
-                for p in (feed, trainer):
-                    if p is not None:
-                        p.stop()
-                raise RunFailed(f"{controller}: the bidder exited with code {rc_bid} "
-                                "before the feed ended")
-            if trainer is not None and trainer.poll() is not None:
-                feed.stop()
-                bid.stop()
-                raise RunFailed(f"{controller}: the trainer exited with code "
-                                f"{trainer.popen.returncode} before the feed ended")
-            time.sleep(poll_s)
+        rc_feed = _supervise(controller, "feed", feed, bid, trainer, poll_s)
     except BaseException:
-        for p in (*procs, *([viewer] if viewer else [])):
-            p.stop()
+        for p in (feed, bid, trainer, viewer):
+            if p is not None:
+                p.stop()
         raise
     if viewer is not None:
         try:

@@ -8,9 +8,13 @@ arrives (no trainer, a real feed without a merit order) leaves its view empty an
 nothing else changes.
 
 Every time series shows the whole run on the ``interval`` timeline (or, with ``window``,
-the last ``window`` intervals up to the cursor), live and from a file; their time axes
-are linked, so zooming one zooms all. Panels whose values are bounded by the battery
-(power, state of energy, k) have fixed vertical ranges, so an outlier cannot flatten them.
+the last ``window`` intervals up to the cursor), live and from a file; live, their time
+axes are linked, so zooming one zooms all (a saved recording's are not: Rerun's linked
+range opens on a window around the cursor). Panels whose values are bounded by the
+battery (power, state of energy, k) have fixed vertical ranges, so an outlier cannot
+flatten them; the price panel has a fixed range too (``price_range``), a price beyond it
+marked at its edge and told in Events; the merit order is drawn around the demand. A
+controller that learns no policy gets no learning row.
 Rerun 0.41 has no axis titles: each panel's title names its quantity and unit, and the
 legends name the series.
 """
@@ -83,7 +87,8 @@ def blueprint(keys: Keys, agent_id: str, label: str, *, battery: BatteryConfig |
     ``window`` > 0 shows only the last ``window`` intervals up to the cursor (live: the
     newest), 0 the whole run; ``learning`` False leaves out the learning row (a controller
     that learns no policy has nothing to show there); ``recording``: a file to look at
-    afterwards opens paused on the whole run, a live view follows the newest interval."""
+    afterwards opens on the whole run in every panel (their axes then not linked), the
+    cursor on its last interval; live, the linked panels follow the newest interval."""
     import rerun.blueprint as rrb
 
     c = view_contents(keys, agent_id, label)
@@ -93,7 +98,12 @@ def blueprint(keys: Keys, agent_id: str, label: str, *, battery: BatteryConfig |
     else:
         span = rrb.TimeRange(start=rrb.TimeRangeBoundary.infinite(),
                              end=rrb.TimeRangeBoundary.infinite())
-    axis_x = rrb.TimeAxis(link="LinkToGlobal", view_range=span)
+    # Linked to the global range, a view ignores its own range, and Rerun 0.41 opens the
+    # global one on a window around the cursor (a 6,000-interval file showed its last
+    # thousand and empty space past the end): a recording to look at afterwards has each
+    # panel on its own range, the whole run; live, the panels are linked.
+    axis_x = rrb.TimeAxis(link="Independent" if recording else "LinkToGlobal",
+                          view_range=span)
 
     def series(name: str, y_range: tuple[float, float] | None = None) -> rrb.TimeSeriesView:
         return rrb.TimeSeriesView(
@@ -137,5 +147,5 @@ def blueprint(keys: Keys, agent_id: str, label: str, *, battery: BatteryConfig |
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
         rrb.TimePanel(timeline=TIMELINE, state="collapsed",
-                      play_state="paused" if recording else "following"),
+                      play_state="following"),
     )

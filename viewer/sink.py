@@ -40,6 +40,7 @@ NAMES = {
     "state_to_bid_ms": "state to bid", "battery_dispatched_mw": "battery dispatched",
     "predicted_price_aud_per_mwh": "model's predicted price",
     "trust_score_aud": "learner's advantage over its window", "points": "points learned",
+    "beyond_panel_aud_per_mwh": "beyond the panel (value in Events)",
 }
 
 _COLORS = {
@@ -50,6 +51,7 @@ _COLORS = {
     "controller_failed": (0, 0, 0), "soe_mwh": (44, 160, 44), "soe_min_mwh": (214, 39, 40),
     "soe_max_mwh": (214, 39, 40), "policy_version": (148, 103, 189), "version": (255, 127, 14),
     "predicted_price_aud_per_mwh": (23, 190, 207), "trust_score_aud": (44, 160, 44),
+    "beyond_panel_aud_per_mwh": (214, 39, 40),
 }
 # The version in use is a wide line under the published version's small markers: when
 # they are equal (strict learning) both stay visible. So is the bid under its

@@ -75,6 +75,20 @@ def register(sub) -> None:
     live.set_defaults(func=live_command)
 
 
+def _one_viewer(target, view: tuple[str, ...], bind: str, command: str):
+    """For ``spawn`` and ``serve-web``, one viewer for every loop of the run, stopped with
+    it, the views connecting to it: (the viewer, the views' ``--rerun`` words); else
+    (None, ``view``)."""
+    if target.kind not in ("spawn", "serve-web"):
+        return None, view
+    from viewer.server import start_viewer
+
+    viewer, url, web = start_viewer(target.kind, int(target.arg or 9090), bind=bind)
+    if web:
+        print(f"pricemaker {command}: web viewer at {web}", flush=True)
+    return viewer, ("connect", url)
+
+
 def run_command(args: argparse.Namespace) -> int:
     from foundation.config import load_config
     from pricemaker.experiment import Experiment, run_experiment
@@ -106,15 +120,7 @@ def run_command(args: argparse.Namespace) -> int:
                 print(f"pricemaker run: error: {exc}", file=sys.stderr)
                 return 2
             view = () if (not args.rerun and target.kind == "save") else tuple(target.words())
-            if target.kind in ("spawn", "serve-web"):
-                # One viewer for every loop of the run, stopped with the run.
-                from viewer.server import start_viewer
-
-                viewer, url, web = start_viewer(target.kind, int(target.arg or 9090),
-                                                bind=args.web_listen)
-                view = ("connect", url)
-                if web:
-                    print(f"pricemaker run: web viewer at {web}", flush=True)
+            viewer, view = _one_viewer(target, view, args.web_listen, "run")
         exp = Experiment(config=args.config, controllers=tuple(args.controllers), out=args.out,
                          seeds=args.seeds, first_seed=args.seed,
                          service_args=tuple(service_args), accounting=args.accounting,
@@ -186,15 +192,7 @@ def live_command(args: argparse.Namespace) -> int:
             except TargetError as exc:
                 print(f"pricemaker live: error: {exc}", file=sys.stderr)
                 return 2
-            view = tuple(target.words())
-            if target.kind in ("spawn", "serve-web"):
-                from viewer.server import start_viewer
-
-                viewer, url, web = start_viewer(target.kind, int(target.arg or 9090),
-                                                bind=args.web_listen)
-                view = ("connect", url)
-                if web:
-                    print(f"pricemaker live: web viewer at {web}", flush=True)
+            viewer, view = _one_viewer(target, tuple(target.words()), args.web_listen, "live")
         rc = live_loop(args.config, args.controller, args.source, args.out,
                        feed_args=feed_args, service_args=service_args,
                        verbose=args.verbose, view=view)

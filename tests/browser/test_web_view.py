@@ -15,6 +15,7 @@ import base64
 import shutil
 import signal
 import time
+from datetime import datetime
 from pathlib import Path
 
 import numpy as np
@@ -57,8 +58,36 @@ def recordings(tmp_path_factory) -> Path:
     return tmp
 
 
-@pytest.fixture(params=["supervised_ac", "residual_ac"])
-def recording(request, recordings) -> Path:
+@pytest.fixture(scope="module")
+def history_week(tmp_path_factory) -> Path:
+    """A week of the history-anchored market on SA1's real 2018 prices, the week of the
+    8,823.81 $/MWh interval (9 July 12:30): the exact price-maker MPC (it learns no
+    policy) and the residual learner on it, recorded as ``pricemaker run`` does."""
+    import msgspec
+
+    from foundation.config import load_config
+
+    tmp = tmp_path_factory.mktemp("browser-history")
+    cfg = msgspec.to_builtins(load_config(REPO / "configs" / "history.yaml"),
+                              builtin_types=(datetime,))
+    cfg["name"] = "history-week"
+    cfg["data"]["start"] = datetime(2018, 7, 6, 0, 0)
+    cfg["data"]["end"] = datetime(2018, 7, 13, 0, 0)
+    cfg["mpc"]["forecast"] = "seasonal_day"  # (the learned forecaster needs weeks of past)
+    path = tmp / "history-week.yaml"
+    path.write_bytes(msgspec.yaml.encode(cfg))
+    run = start("run", tmp, "run", "--config", str(path), "--controllers", "mpc_dp_learned",
+                "residual_ac", "--out", str(tmp / "o"), "--no-figures", "--no-report",
+                "--rerun", "save", str(tmp / "view.rrd"))
+    assert run.wait(600) == 0, run.output()[-3000:]
+    return tmp
+
+
+@pytest.fixture(params=["supervised_ac", "residual_ac", "history-mpc_dp_learned",
+                        "history-residual_ac"])
+def recording(request, recordings, history_week) -> Path:
+    if request.param.startswith("history-"):
+        return history_week / f"view-{request.param.removeprefix('history-')}.rrd"
     return recordings / f"view-{request.param}.rrd"
 
 
@@ -133,26 +162,38 @@ def test_the_web_viewer_shows_the_recording(served, recording, tmp_path) -> None
                                     args=CHROMIUM_ARGS)
         try:
             page = Page(browser, served)
-            page.loaded()
+            # Loaded when the viewer's own store holds every row of the file (a store that
+            # merely stopped growing for a while can be one the page is still filling on
+            # a loaded machine: seen once).
+            deadline = time.monotonic() + 300.0
+            while True:
+                page.loaded()
+                seen = read_recording(page.store(tmp_path / "viewer-store.rrd"))
+                if seen.rows == expected.rows or time.monotonic() > deadline:
+                    break
+                time.sleep(3.0)
             time.sleep(5.0)  # let the software rasteriser draw the last frame
             label = recording.stem.removeprefix("view-")
+            if recording.parent.name.startswith("browser-history"):
+                label = f"history-{label}"
             page.page.screenshot(path=SHOTS / f"dashboard-{label}.png")
             # The merit order is the top-right panel of the layout's first row.
             page.page.screenshot(path=SHOTS / f"merit_order-{label}.png",
                                  clip={"x": 1200, "y": 35, "width": 600, "height": 265})
             assert not page.page.evaluate("() => window._handle.has_panicked()")
-            seen = read_recording(page.store(tmp_path / "viewer-store.rrd"))
             assert not page.own_errors(), page.own_errors()
         finally:
             browser.close()
     # Every entity of the recording is in the viewer, with every row.
-    assert len(expected.rows) > 40
+    assert len(expected.rows) > (25 if label == "history-mpc_dp_learned" else 40)
     missing = {e: n for e, n in expected.rows.items() if seen.rows.get(e) != n}
     assert not missing, missing
-    # The merit order's bars start where their offers start: the first at 0 MW, each next
-    # one where the one before ends (the battery's offer, when it sells, in between).
+    # The merit order's bars start where their offers start, each next one where the one
+    # before ends (the battery's offer, when it sells, in between), from the left of the
+    # window drawn around the demand; every height within the price panel's range.
     offers = seen.bars[MERIT][-1]
-    assert offers["abscissa"][0] == 0.0
+    assert offers["abscissa"][0] >= 0.0
+    assert ((-100.0 <= offers["values"]) & (offers["values"] <= 500.0)).all()
     ends = offers["abscissa"] + offers["widths"]
     gaps = offers["abscissa"][1:] - ends[:-1]
     holes = np.flatnonzero(np.abs(gaps) > 1e-3 * ends[-1])
@@ -162,8 +203,20 @@ def test_the_web_viewer_shows_the_recording(served, recording, tmp_path) -> None
                 if b["interval"] == offers["interval"]][-1]
         np.testing.assert_allclose([sold["abscissa"][0], sold["widths"][0]],
                                    [ends[holes[0]], gaps[holes[0]]], rtol=1e-6)
+    demand = [b for b in seen.bars[MERIT.replace("offers", "demand")]
+              if b["interval"] == offers["interval"]][-1]
+    assert offers["abscissa"][0] <= demand["abscissa"][0] <= ends[-1]
     assert (SHOTS / f"dashboard-{label}.png").stat().st_size > 50_000
-    if label == "residual_ac":  # its supervisor's learned stack came through too
+    spikes = "pm/market/emulated/clearing/beyond_panel_aud_per_mwh"
+    if label.startswith("history-"):  # the week of 9 July 2018: its spikes are marked
+        assert seen.rows[spikes] == expected.rows[spikes] >= 3
+        assert max(seen.scalars[spikes]) == 500.0
+    supervisor = ("pm/market/emulated/dispatch/battery/cumulative_revenue_aud/"
+                  "supervisor_mpc_dp_learned")
+    if label.endswith("residual_ac"):  # its supervisor's revenue beside its own
+        assert seen.rows[supervisor] == expected.rows[supervisor] > 300
+    if label.endswith("residual_ac") and not label.startswith("history-"):
+        # its supervisor's learned stack came through too
         assert seen.bars["pm/agent/battery/response/bars"]
         assert seen.rows["pm/market/emulated/bid/battery/trust_score_aud"] == \
             expected.rows["pm/market/emulated/bid/battery/trust_score_aud"] > 400
