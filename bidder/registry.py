@@ -213,6 +213,12 @@ ACTION_CONTROLLERS = tuple(n for n, s in SPECS.items() if s.policy == "supervise
 """The learned controllers whose trainer sends the actor's mean for the bidder's next state
 (the paper's learner, :class:`gateway.messages.PolicyAction`): in strict mode their
 bidder acts on it and needs the weights only without it."""
+FEED_CONTROLLERS = tuple(n for n, s in SPECS.items() if not s.knows_offers)
+"""The controllers a real market's feed runs: not those given the other players' offers
+(a real market publishes no one's offers at bid time)."""
+RECOMMENDED_ON_FEED = "mpc_dp_learned"
+"""The controller ``pricemaker live`` runs unless told: the best or near it in every
+setting measured on the 2018 replay (docs/feed.md has the table)."""
 PAPER_CONTROLLERS = tuple(n for n, s in SPECS.items() if s.paper)
 """What ``pricemaker run`` runs by default: the paper's experiment."""
 

@@ -431,15 +431,24 @@ class BidderService:
             self._query(self._session, self.keys.telemetry(self.agent_id), "telemetry")
         return last in self._telemetry
 
+    def _within(self, interval_id: int, span: int | None, what: str, *, first: int = 0) -> bool:
+        """An interval id within the run's announced span (``first`` .. ``span`` - 1; an
+        open-ended run has no end); else refused as ``<what>_out_of_span``. (Telemetry
+        starts at -1: the state of energy before the first interval.)"""
+        if interval_id >= first and (span is None or interval_id < span):
+            return True
+        kind = "telemetry" if what == "telemetry" else f"a {what}"
+        self._refuse(f"{what}_out_of_span", f"{kind} for interval {interval_id}, outside the "
+                     f"{span} intervals announced")
+        return False
+
     def _on_telemetry(self, tel: Telemetry) -> None:
         known, span = self._span_of(tel.epoch)
         if not known:
             self._refuse("telemetry_unknown_epoch", f"telemetry of epoch {tel.epoch[:40]!r}, "
                          "which no market status announced")
             return
-        if tel.interval_id < -1 or (span is not None and tel.interval_id >= span):
-            self._refuse("telemetry_out_of_span", f"telemetry for interval {tel.interval_id}, "
-                         f"outside the {span} intervals announced")
+        if not self._within(tel.interval_id, span, "telemetry", first=-1):
             return
         if tel.epoch == self._epoch and tel.interval_id < self._last_bid_interval - 1:
             return  # (a queried one repeating the past: of no use)
@@ -454,9 +463,7 @@ class BidderService:
         run = self._run
         assert run is not None
         t = state.interval_id
-        if t < 0 or (run.span is not None and t >= run.span):
-            self._refuse("state_out_of_span", f"a state for interval {t}, outside the "
-                         f"{run.span} intervals announced")
+        if not self._within(t, run.span, "state"):
             return
         if not run.consistent(state):
             self._refuse("state_inconsistent", f"a state for interval {t} ending "
@@ -481,9 +488,7 @@ class BidderService:
                          "which no market status announced")
             return False
         span = None if st.open_ended else st.intervals
-        if state.interval_id < 0 or (span is not None and state.interval_id >= span):
-            self._refuse("state_out_of_span", f"a state for interval {state.interval_id}, "
-                         f"outside the {span} intervals announced")
+        if not self._within(state.interval_id, span, "state"):
             return False
         spec = SPECS.get(self.controller_name)
         if st.open_ended and spec is not None and spec.knows_offers:

@@ -315,6 +315,10 @@ class FeedService:
                 self._next_t = self._interval_id(self._last) + 1  # type: ignore[arg-type]
                 self._fc = self.shadow.forecaster(self._first_end)  # type: ignore[arg-type]
                 self._warm(self._fc, csv_path)
+            if self.feed_cfg.impact_aud_per_mwh_per_mw == 0:
+                log.warning("feed: bids are settled as a price-taker at the published price "
+                            "(feed.impact_aud_per_mwh_per_mw 0): as if the battery moved the "
+                            "price by nothing; docs/feed.md gives an estimate")
             self._status("waiting")
             if self.clock_cfg.start_timeout_s > 0:
                 self.gate.wait_for_bidder(self.clock_cfg.start_timeout_s)

@@ -25,27 +25,17 @@ from pathlib import Path
 
 from bidder.agent import BidderCore
 from bidder.controller import Outcome
-from bidder.registry import SPECS, make_controller
+from bidder.registry import FEED_CONTROLLERS, SPECS, make_controller
 from bidder.shield import Shield
 from foundation.config import ScenarioConfig
 from market_emulator.feed import FeedInterval, IntervalSequencer, intervals_of_file
 from market_emulator.nemweb import DirectorySource
 from market_emulator.shadow import COLUMNS, ShadowMarket, record_figures
 
-__all__ = ["FEED_CONTROLLERS", "RECOMMENDED", "FeedControllerError", "ReplayResult",
+__all__ = ["FEED_CONTROLLERS", "FeedControllerError", "ReplayResult",
            "check_feed_controller", "replay"]
 
 log = logging.getLogger(__name__)
-
-FEED_CONTROLLERS = tuple(n for n, s in SPECS.items() if not s.knows_offers)
-"""The controllers the feed runs: not those given the other players' offers (a real
-market publishes no one's offers at bid time)."""
-
-
-RECOMMENDED = "mpc_dp_learned"
-"""The controller ``pricemaker live`` runs unless told: the best the feed offers on the
-2018 replay (docs/feed.md has the table)."""
-
 
 class FeedControllerError(ValueError):
     """A controller the feed cannot run (the text says why)."""

@@ -44,7 +44,7 @@ def register(sub) -> None:
     add_clock_args(run.add_argument_group("clock"))
     run.set_defaults(func=run_command)
 
-    from pricemaker.replay import FEED_CONTROLLERS, RECOMMENDED
+    from bidder.registry import FEED_CONTROLLERS, RECOMMENDED_ON_FEED as RECOMMENDED
 
     live = sub.add_parser("live", help="the whole live setup on the real market: feed, "
                                        "bidder, trainer (a learned controller), view",

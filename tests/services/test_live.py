@@ -8,6 +8,8 @@ import csv
 import json
 import signal
 
+import pytest
+
 from foundation.config import load_config
 from pricemaker.replay import replay
 from tests.services.helpers import start, wait_for
@@ -25,16 +27,17 @@ def _gone(cfg) -> bool:
     return not any(f"--config {cfg}" in cmd for cmd in _processes().values())
 
 
-def test_one_command_runs_a_learner_on_the_feed(tmp_path) -> None:
-    """residual_ac: its trainer is started, heard (the bidder connects to it and to the
-    feed), learns from every interval, and stops when the feed ends; the run equals the
-    in-process replay row for row (the strict learner over the network is the one in
-    process)."""
+@pytest.mark.parametrize("controller", ["residual_ac", "supervised_ac", "supervised_ac_pm"])
+def test_one_command_runs_a_learner_on_the_feed(tmp_path, controller) -> None:
+    """Each policy learner the feed offers: its trainer is started, heard (the bidder
+    connects to it and to the feed), learns from every interval, and stops when the feed
+    ends; the run equals the in-process replay row for row (the strict learner over the
+    network is the one in process)."""
     cfg = config_file(tmp_path, HISTORY)
     src = reports(tmp_path, DAYS[:1])
     out = tmp_path / "live"
     live = start("live", tmp_path, "live", "--config", str(cfg), "--source", str(src),
-                 "--out", str(out), "--controller", "residual_ac", "--every", "12")
+                 "--out", str(out), "--controller", controller, "--every", "12")
     try:
         assert live.wait(240) == 0, live.output()[-3000:]
     finally:
@@ -45,9 +48,9 @@ def test_one_command_runs_a_learner_on_the_feed(tmp_path) -> None:
     assert sum("  SoE " in line for line in text.splitlines()) == 47 // 12
     assert (out / "trainer.ckpt").exists()
     wait_for(lambda: _gone(cfg), 20, "every service to exit")
-    alone = replay(load_config(cfg), src, "residual_ac")
+    alone = replay(load_config(cfg), src, controller)
     assert (out / "intervals.csv").read_bytes().decode() == as_csv(alone.rows)
-    assert json.loads((out / "summary.json").read_text())["controller"] == "residual_ac"
+    assert json.loads((out / "summary.json").read_text())["controller"] == controller
 
 
 def test_sigterm_stops_every_service_and_resume_continues(tmp_path) -> None:
