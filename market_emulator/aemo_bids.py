@@ -95,6 +95,21 @@ def _num(x: float) -> str:
     return f"{x:.6f}".rstrip("0").rstrip(".") if x != int(x) else str(int(x))
 
 
+def _pair(bid: Bid, day: str, floor: float, cap: float) -> BandBid:
+    """A single pair as bands: :func:`pair_as_bands`, or, for a pair at the cap (a
+    purchase at any price), its MW in the tenth band at the cap, the nine below it a cent
+    apart."""
+    if bid.price_aud_per_mwh < cap:
+        return pair_as_bands(bid.price_aud_per_mwh, bid.power_mw, day,
+                             floor_aud_per_mwh=floor, cap_aud_per_mwh=cap)
+    prices = tuple(round(cap - (N_BANDS - 1 - i) * 0.01, 2) for i in range(N_BANDS))
+    zero = (0.0,) * (N_BANDS - 1)
+    gen, load = max(bid.power_mw, 0.0), max(-bid.power_mw, 0.0)
+    return BandBid(trading_day=day, generation_price_aud_per_mwh=prices,
+                   generation_mw=zero + (gen,), max_generation_mw=gen,
+                   load_price_aud_per_mwh=prices, load_mw=zero + (load,), max_load_mw=load)
+
+
 class AemoBidWriter:
     """Collects the bids of a run into ``out/aemo_bids/`` and writes the two tables."""
 
@@ -120,9 +135,8 @@ class AemoBidWriter:
             cap_aud_per_mwh: float) -> None:
         """The bid that counted for the interval ending ``interval_end``."""
         day = trading_day(interval_end)
-        bands = bid.bands if bid.bands is not None else pair_as_bands(
-            bid.price_aud_per_mwh, bid.power_mw, day, floor_aud_per_mwh=floor_aud_per_mwh,
-            cap_aud_per_mwh=cap_aud_per_mwh)
+        bands = bid.bands if bid.bands is not None else _pair(bid, day, floor_aud_per_mwh,
+                                                              cap_aud_per_mwh)
         gate = interval_end - self.step
         day_rows, per_rows = [], []
         for duid, prices, mw, max_mw in self._sides(bands):

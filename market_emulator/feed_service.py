@@ -34,6 +34,7 @@ import logging
 import math
 import os
 import queue
+import shutil
 import threading
 import time
 from collections import Counter, deque
@@ -283,6 +284,8 @@ class FeedService:
         self.out_dir.mkdir(parents=True, exist_ok=True)
         state = self._restore()
         f = self.feed_cfg
+        if state is None:  # a fresh run: an earlier run's bids are not this one's
+            shutil.rmtree(self.out_dir / "aemo_bids", ignore_errors=True)
         self._aemo = AemoBidWriter(
             self.out_dir, BidUnits(f.duid_generation, f.duid_load, f.participant_id),
             max_power_mw=max(self.config.battery.max_discharge_mw,

@@ -33,6 +33,7 @@ import time
 import uuid
 from collections.abc import Callable
 from dataclasses import dataclass
+from datetime import datetime
 from pathlib import Path
 from typing import IO
 
@@ -100,8 +101,14 @@ class EmulatorService:
                  epoch: str | None = None, stop: threading.Event | None = None,
                  clock: Callable[[], float] = time.monotonic,
                  wall_clock: Callable[[], float] = time.time,
-                 journal: Path | None = None, resume: bool = False, controller: str = ""):
+                 journal: Path | None = None, resume: bool = False, controller: str = "",
+                 aemo_bids: Path | None = None):
         self.config = config
+        self.aemo_bids = aemo_bids
+        """A directory to write every bid that counted into, in AEMO's BIDDAYOFFER_D /
+        BIDPEROFFER_D layout (``DIR/aemo_bids/``; :mod:`market_emulator.aemo_bids`); None:
+        not written."""
+        self._aemo = None
         self.controller = controller
         """The bidder's controller, as the run's summary names it ("" when not told)."""
         self.journal = journal
@@ -133,6 +140,14 @@ class EmulatorService:
         env.reset(seed=cfg.seed)
         self._scenario, self._env = scenario, env
         self._window_s = scenario.interval_hours * 3600.0 / self.clock_cfg.speed
+        if self.aemo_bids is not None:
+            from market_emulator.aemo_bids import AemoBidWriter, BidUnits
+
+            f, b = cfg.feed, cfg.battery
+            self._aemo = AemoBidWriter(
+                self.aemo_bids, BidUnits(f.duid_generation, f.duid_load, f.participant_id),
+                max_power_mw=max(b.max_discharge_mw, b.max_charge_mw),
+                resolution_min=cfg.data.resolution_min)
         self._records = records = self._resumed_records(env)
         self._resumed = len(records)
         self._no_bid = 0
@@ -151,6 +166,8 @@ class EmulatorService:
             loop_s = self._now() - self._t0
             market.publish("telemetry", self._telemetry())
             market.recaps.flush()  # (before the status: a watcher then has every interval)
+            if self._aemo is not None:
+                self._aemo.finish()
             self._status("finished" if complete else "failed")
             # Bids that arrived after the last gate are counted too (and those still on
             # their way: until the bid keys have been quiet for a fifth of a second).
@@ -366,6 +383,10 @@ class EmulatorService:
             t, self._records[-1].interval_end, outcome,
             offer if outcome.bid is not None else None, bid_ms)
         self._market.recap(gate.state, bid, dispatch, telemetry_after, clearing, merit)
+        if self._aemo is not None and offer is not None and outcome.bid is not None:
+            self._aemo.add(offer, datetime.fromisoformat(self._records[-1].interval_end),
+                           floor_aud_per_mwh=gate.state.price_floor_aud_per_mwh,
+                           cap_aud_per_mwh=gate.state.price_cap_aud_per_mwh)
 
     def _publish_clearing(self, t: int, interval_end: str, outcome: IntervalOutcome,
                           battery: Bid | None, bid_ms: float | None

@@ -31,6 +31,9 @@ def register(sub) -> None:
     again.add_argument("--overwrite", action="store_true",
                        help="replace the outputs of an earlier run in --out")
     emu.add_argument("--no-figures", action="store_true")
+    emu.add_argument("--aemo-bids", action="store_true",
+                     help="also write every bid that counted in AEMO's BIDDAYOFFER_D / "
+                          "BIDPEROFFER_D layout into OUT/aemo_bids/ (docs/feed.md)")
     emu.set_defaults(func=emulator_command)
 
     bid = sub.add_parser("bidder", help="the bidder service")
@@ -140,10 +143,11 @@ def emulator_command(args: argparse.Namespace) -> int:
     config = service_config(args)
     stamp = journal_stamp(args.out / JOURNAL)
     prepare_out(args.out, resume=args.resume, overwrite=args.overwrite, journal=JOURNAL,
-                outputs=("intervals.csv", "summary.json", "figures", stamp.name))
+                outputs=("intervals.csv", "summary.json", "figures", stamp.name, "aemo_bids"))
     stop = install_stop_handlers()
     emulator = EmulatorService(config, stop=stop, journal=args.out / JOURNAL,
-                               resume=args.resume, controller=args.controller)
+                               resume=args.resume, controller=args.controller,
+                               aemo_bids=args.out if args.aemo_bids else None)
     result = emulator.run()
     if args.controller in SPECS:
         result.summary.update(describe(args.controller))

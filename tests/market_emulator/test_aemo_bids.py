@@ -149,3 +149,15 @@ def test_column_by_column_as_aemos_real_tables(tmp_path, key, real) -> None:
         seen = {_form(r[column]) for r in energy}
         mine = {_form(r[column]) for r in rows(ours)}
         assert mine <= seen, (column, mine, seen)
+
+
+def test_a_purchase_at_the_cap_is_written_in_the_tenth_band(tmp_path) -> None:
+    """A pair at the cap (the ``floor`` offer pricing buys at the cap) has no band above
+    it: its MW go in band 10 at the cap."""
+    buy = Bid(agent_id="battery", interval_id=0, price_aud_per_mwh=14200.0, power_mw=-300.0)
+    _, (days, pers) = write(tmp_path, [(buy, datetime(2018, 6, 2, 12, 0))])
+    d = rows(table(days, "BID.BIDDAYOFFER_D")[1])
+    load = next(r for r in d if r["DUID"] == "PMKRL1")
+    assert float(load["PRICEBAND10"]) == 14200.0 and float(load["PRICEBAND9"]) == 14199.99
+    p = next(r for r in rows(table(pers, "BID.BIDPEROFFER_D")[1]) if r["DUID"] == "PMKRL1")
+    assert (p["BANDAVAIL10"], p["MAXAVAIL"]) == ("300", "300")

@@ -68,3 +68,57 @@ def test_band_bids_through_the_gate(tmp_path) -> None:
         [-100.0, -100.0, -200.0, -200.0, 0.0, -200.0, -200.0]
     assert float(rows[-1]["soe_mwh"]) == 500.0
     assert summary["violations_after_shield"] == 0
+
+
+def test_the_emulator_writes_the_bids_that_counted_in_aemos_layout(tmp_path) -> None:
+    """``pricemaker emulator --aemo-bids`` with the band bidder on a day and a half of the
+    history market (two trading days): every bid that counted is in BIDPEROFFER_D, six
+    dispatch intervals and two units each, its MAXAVAIL the bid's; each trading day's
+    band prices are set once (no rebid changes them: NEM-legal as written)."""
+    from datetime import datetime
+
+    from foundation.config import ScenarioConfig, load_config
+    from market_emulator.mms import read_report
+    from tests.conftest import REPO
+
+    cfg = msgspec.to_builtins(load_config(REPO / "configs" / "history.yaml"),
+                              builtin_types=(datetime,))
+    cfg["data"]["end"] = datetime(2018, 6, 3, 12, 0)
+    cfg["mpc"]["forecast"] = "seasonal_day"
+    path = tmp_path / "history.yaml"
+    path.write_bytes(msgspec.yaml.encode(cfg))
+    msgspec.yaml.decode(path.read_bytes(), type=ScenarioConfig)
+    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    out = tmp_path / "out"
+    emu = start("emulator", tmp_path, "emulator", "--config", str(path), "--out", str(out),
+                "--no-figures", "--listen", ep, "--aemo-bids")
+    bid = start("bidder", tmp_path, "bidder", "--config", str(path), "--connect", ep,
+                "--controller", "mpc_dp_bands", "--exit-on-finish")
+    try:
+        assert emu.wait(120) == 0, emu.output()[-3000:]
+        assert bid.wait(30) == 0, bid.output()[-3000:]
+    finally:
+        emu.stop()
+        bid.stop()
+    rows = read_rows(out / "intervals.csv")
+    counted = [r for r in rows if r["bid_price_aud_per_mwh"] != ""]
+    assert len(rows) == 73 and len(counted) == 73
+    per = read_report(out / "aemo_bids" / "PUBLIC_DVD_BIDPEROFFER_D.CSV")
+    t = per.table("BID.BIDPEROFFER_D")
+    assert per.complete and len(t.rows) == 73 * 2 * 6
+    col = {c: i for i, c in enumerate(t.columns)}
+    gen = [r for r in t.rows if r[col["DUID"]] == "PMKRG1"][5::6]  # each interval's last
+    assert [float(r[col["MAXAVAIL"]]) for r in gen] == \
+        [max(float(r["bid_power_mw"]), 0.0) for r in counted]
+    day = read_report(out / "aemo_bids" / "PUBLIC_DVD_BIDDAYOFFER_D.CSV")
+    d = day.table("BID.BIDDAYOFFER_D")
+    dc = {c: i for i, c in enumerate(d.columns)}
+    prices: dict = {}
+    for r in d.rows:
+        key = (r[dc["SETTLEMENTDATE"]], r[dc["DUID"]])
+        bands = tuple(r[dc[f"PRICEBAND{i}"]] for i in range(1, 11))
+        assert prices.setdefault(key, bands) == bands  # set once a trading day
+        assert r[dc["ENTRYTYPE"]] == ("DAILY" if r is next(
+            x for x in d.rows if (x[dc["SETTLEMENTDATE"]], x[dc["DUID"]]) == key) else "REBID")
+    assert {k[0] for k in prices} == {"2018/06/01 00:00:00", "2018/06/02 00:00:00",
+                                      "2018/06/03 00:00:00"}
