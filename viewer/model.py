@@ -52,7 +52,7 @@ from gateway.messages import (
 )
 from viewer.recap import BatchView, decode_batch
 
-__all__ = ["PRICE_RANGE", "CurveSnapshot", "Series", "SeriesKind", "Snapshot", "TextRow", "ViewModel", "nem_time_ns",
+__all__ = ["PRICE_RANGE", "price_range_for", "CurveSnapshot", "Series", "SeriesKind", "Snapshot", "TextRow", "ViewModel", "nem_time_ns",
            "signed_log10"]
 
 log = logging.getLogger(__name__)
@@ -60,8 +60,20 @@ log = logging.getLogger(__name__)
 SeriesKind = Literal["line", "points", "state"]
 NEM_TZ = timezone(timedelta(hours=10))
 PRICE_RANGE = (-100.0, 500.0)
-"""The price panel's default range ($/MWh): the ordinary NEM prices of 2018 and 2021 (a
-spike to the cap, 14,000 $/MWh, is marked, not drawn to scale)."""
+"""The price panel's range ($/MWh) on real prices (the history market, the feed): the
+ordinary NEM prices of 2018 and 2021 (a spike to the cap, 14,000 $/MWh, is marked, not
+drawn to scale). A market of fixed offers gets its own (:func:`price_range_for`)."""
+
+
+def price_range_for(offer_prices_aud_per_mwh: Iterable[float]) -> tuple[float, float]:
+    """The price panel's range for a market whose other players' offers are fixed: from
+    the cheapest offer (or 0) to a tenth above the dearest; only a price set beyond the
+    stack (unserved demand at the cap) falls outside. No offers: :data:`PRICE_RANGE`."""
+    prices = [float(p) for p in offer_prices_aud_per_mwh]
+    if not prices:
+        return PRICE_RANGE
+    lo, hi = min(0.0, min(prices)), max(prices)
+    return lo, hi + 0.1 * max(hi - lo, 1.0)
 LEARNING_SERIES = ("supervised_loss", "critic_loss", "actor_loss", "delta")
 """Learner metrics that also get a signed-log series (their raw values can span 1e-3 to
 1e11 in one run)."""

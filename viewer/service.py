@@ -34,7 +34,7 @@ from foundation.config import ScenarioConfig
 from gateway.keys import Keys
 from gateway.session import ZenohConfig, open_session
 from viewer.blueprint import blueprint
-from viewer.model import PRICE_RANGE, ViewModel
+from viewer.model import PRICE_RANGE, ViewModel, price_range_for
 from viewer.sink import RerunSink, RerunTarget
 
 __all__ = ["ViewService", "ViewSummary", "read_baseline"]
@@ -104,11 +104,15 @@ class ViewService:
                  ring_capacity: int = 1 << 14, ready_file: Path | None = None,
                  finish_grace_s: float = 1.0, trainer_wait_s: float = 10.0,
                  window: int = 0, web_listen: str = "127.0.0.1",
-                 price_range: tuple[float, float] = PRICE_RANGE, learning: bool = True,
+                 price_range: tuple[float, float] | None = None, learning: bool = True,
                  supervisor: str = "") -> None:
         svc = config.services
         self.web_listen = web_listen
-        self.price_range = price_range
+        m = config.market
+        self.price_range = price_range or (
+            price_range_for(o.price_aud_per_mwh for o in m.offers)
+            if m.other_players == "fixed" else PRICE_RANGE)
+        """The price panel's range: given, or the fixed offers' span, or real prices'."""
         self.learning = learning
         self.supervisor = supervisor
         self.battery = config.battery

@@ -90,8 +90,9 @@ def register(sub) -> None:
     view.add_argument("--ready-file", type=Path, default=None, help=argparse.SUPPRESS)
     view.add_argument("--price-range", type=float, nargs=2, default=None,
                       metavar=("LO", "HI"),
-                      help="the price panel's range, $/MWh (default -100 500): a price "
-                           "beyond it is marked at the edge and its value told in Events")
+                      help="the price panel's range, $/MWh (default: the fixed offers' "
+                           "span, or -100 500 on real prices): a price beyond it is marked "
+                           "at the edge and its value told in Events")
     view.add_argument("--learns", choices=("none", "model", "policy"), default="policy",
                       help="what the running controller learns: the learning panels are "
                            "shown for a policy learner only")

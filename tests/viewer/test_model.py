@@ -350,3 +350,17 @@ def test_a_learners_supervisor_gets_its_revenue_line():
         (3, 210.0)
     plain = model_with((K.state, state(0)), (K.dispatch("battery"), dispatch(0, 5.0)))
     assert not any("supervisor" in p for p in plain.take()[0])  # no learner: no line
+
+
+def test_the_price_panel_range_fits_the_market():
+    """Real prices: -100 to 500 $/MWh; the paper's 32 fixed offers (5 to 97 $/MWh): 0 to a
+    tenth above the dearest, so the paper's prices fill the panel."""
+    from foundation.config import load_config
+    from tests.conftest import REPO
+    from viewer.model import PRICE_RANGE, price_range_for
+
+    paper = load_config(REPO / "configs" / "paper.yaml")
+    lo, hi = price_range_for(o.price_aud_per_mwh for o in paper.market.offers)
+    assert (lo, hi) == (0.0, pytest.approx(97.0 * 1.1))
+    assert price_range_for([]) == PRICE_RANGE == (-100.0, 500.0)
+    assert price_range_for([-40.0, 300.0]) == (-40.0, pytest.approx(334.0))
