@@ -111,10 +111,11 @@ replay: $(STAMP)
 predispatch: $(STAMP)
 	$(BIN)/pricemaker forecasts --config configs/history-2021-01.yaml \
 		--out runs/predispatch/forecasts \
-		--forecasts predispatch learned seasonal_day persistence
+		--forecasts predispatch predispatch_corrected learned seasonal_day persistence
 	$(BIN)/pricemaker sweep --config configs/history-2021-01.yaml --out runs/predispatch/sweep \
 		--regions NSW1 QLD1 SA1 VIC1 --power-mw 300 --duration-h 3.43 \
-		--forecasts predispatch learned seasonal_day no_battery_clearing_price \
+		--forecasts predispatch predispatch_corrected learned seasonal_day \
+		no_battery_clearing_price \
 		--bids pair curve --controllers $(ALL_CONTROLLERS) mpc_dp_bands
 
 # Rebuild the shipped dataset from the raw AEMO reports (needs ../shared/data/aemo).

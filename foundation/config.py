@@ -198,7 +198,8 @@ class MPCConfig(_Section):
     horizon: Annotated[int, Meta(ge=1, le=2016)] = 48
     """Intervals planned ahead, the current one included (48 x 30 min = 24 h)."""
     forecast: Literal["no_battery_clearing_price", "persistence", "seasonal_day",
-                      "seasonal_week", "learned", "predispatch"] = "no_battery_clearing_price"
+                      "seasonal_week", "learned", "predispatch",
+                      "predispatch_corrected"] = "no_battery_clearing_price"
     """The price and demand forecast the market publishes, over the horizon:
     ``no_battery_clearing_price``, the paper's perfect foresight of the no-battery price
     and of the demand; or one known at bid time, from the intervals before only
@@ -206,7 +207,9 @@ class MPCConfig(_Section):
     ``seasonal_week`` (the same time a day / a week earlier), ``learned`` (gradient-boosted
     trees refitted weekly on the past); or ``predispatch``, AEMO's own: the latest
     pre-dispatch run published before the interval's gate (a dataset with its pre-dispatch
-    table beside it, 30-minute intervals; its horizon the run's own periods)."""
+    table beside it, 30-minute intervals; its horizon the run's own periods);
+    ``predispatch_corrected``, the same runs with pre-dispatch's error learned by price
+    level from the intervals already cleared (it over-forecasts spikes)."""
     regularization: Annotated[float, Meta(ge=0, le=0.1)] = 1e-3
     """Weight of the quadratic term that makes each QP strictly convex, in scaled units
     (power / max power, price / max |price| of the window); small enough that the plan's

@@ -43,7 +43,7 @@ from typing import Protocol
 import numpy as np
 
 __all__ = ["FORECASTERS", "Forecaster", "LearnedForecaster", "Persistence", "SeasonalNaive",
-           "forecast_matrix", "make_forecaster"]
+           "corrected_by_level", "forecast_matrix", "make_forecaster"]
 
 FORECASTERS: tuple[str, ...] = ("persistence", "seasonal_day", "seasonal_week", "learned")
 """The forecasters known at bid time (``mpc.forecast``), beside the paper's perfect one."""
@@ -347,3 +347,55 @@ def forecast_matrix(forecaster: Forecaster, price: np.ndarray, demand: np.ndarra
             forecaster.observe(int(t), float(price[t]), float(demand[t]))
         i = end
     return p_out, d_out, how
+
+
+LEVEL_EDGES_AUD_PER_MWH = (0.0, 50.0, 100.0, 150.0, 300.0, 1000.0)
+"""The price levels a pre-dispatch error is learned by: below 0, 0-50, ..., above 1,000."""
+LEVEL_LEAD_EDGES = (1, 6, 24)
+"""The leads (intervals ahead) the error is learned apart for: the interval itself,
+the next 2.5 hours, the rest of the day, beyond (pre-dispatch's first period is close
+to right; its day-ahead spikes are not)."""
+LEVEL_MIN_SAMPLES = 20
+"""A cell's correction is used once it rests on this many errors (else none)."""
+
+
+def corrected_by_level(forecast: np.ndarray, realised: np.ndarray, *,
+                       floor_aud_per_mwh: np.ndarray, cap_aud_per_mwh: np.ndarray
+                       ) -> np.ndarray:
+    """AEMO's pre-dispatch with its error learned by price level, known at bid time.
+
+    ``forecast[i, h]`` is the price forecast at interval ``i``'s gate for interval
+    ``i + h`` (NaN past the run), ``realised[j]`` the price interval ``j`` cleared at.
+    Interval ``i``'s row is corrected by what was known at its gate (the end of interval
+    ``i - 1``): every earlier forecast of an interval up to ``i - 1`` against its price.
+    Each value moves by the median error (realised - forecast) of the forecasts at its
+    lead and level (:data:`LEVEL_LEAD_EDGES`, :data:`LEVEL_EDGES_AUD_PER_MWH`), once that
+    cell has :data:`LEVEL_MIN_SAMPLES`; within each interval's floor and cap. Pre-dispatch
+    over-forecasts spikes (SA1, January 2021: its top 1 % error is 935 $/MWh): the
+    correction learns how much. The median, not the mean: one realised spike does not
+    drag a level."""
+    n, horizon = forecast.shape
+    edges = np.asarray(LEVEL_EDGES_AUD_PER_MWH)
+    leads = np.searchsorted(np.asarray(LEVEL_LEAD_EDGES), np.arange(horizon), side="right")
+    n_lead, n_level = len(LEVEL_LEAD_EDGES) + 1, edges.size + 1
+    errors: list[list[float]] = [[] for _ in range(n_lead * n_level)]
+    out = forecast.copy()
+    shift = np.zeros(n_lead * n_level)
+    for i in range(n):
+        j = i - 1  # the interval whose price became known at this gate
+        if j >= 0:
+            for h in range(min(horizon, j + 1)):
+                f = forecast[j - h, h]
+                if math.isfinite(f):
+                    cell = leads[h] * n_level + int(np.searchsorted(edges, f, side="right"))
+                    errors[cell].append(float(realised[j]) - float(f))
+            shift = np.array([float(np.median(e)) if len(e) >= LEVEL_MIN_SAMPLES else 0.0
+                              for e in errors])
+        row = forecast[i]
+        ok = np.isfinite(row)
+        cells = leads * n_level + np.searchsorted(edges, np.where(ok, row, 0.0), side="right")
+        corrected = row + shift[cells]
+        lo = floor_aud_per_mwh[min(i, floor_aud_per_mwh.size - 1)]
+        hi = cap_aud_per_mwh[min(i, cap_aud_per_mwh.size - 1)]
+        out[i] = np.where(ok, np.clip(corrected, lo, hi), np.nan)
+    return out

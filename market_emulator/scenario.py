@@ -147,8 +147,9 @@ def build_scenario(config: ScenarioConfig, dataset: PriceDataset | None = None,
         base = merit_order(offer_price, offer_mw, demand, cap, floor)
     interval_hours = d.resolution_min / 60.0
     steps_per_day = int(24 * 60 // d.resolution_min)
-    if config.mpc.forecast == "predispatch":
-        forecast = _predispatch(config, ends[:n], offer_price, offer_mw)
+    if config.mpc.forecast in ("predispatch", "predispatch_corrected"):
+        forecast = _predispatch(config, ends[:n], offer_price, offer_mw,
+                                realised=base.price_aud_per_mwh[:n], floor=floor, cap=cap)
     else:
         forecast = _forecasts(config, series, first, n, base.price_aud_per_mwh,
                               steps_per_day, limits, demand_series)
@@ -180,7 +181,8 @@ _WARMUP_DAYS = 60
 
 
 def _predispatch(config: ScenarioConfig, ends: np.ndarray, offer_price: np.ndarray,
-                 offer_mw: np.ndarray) -> dict:
+                 offer_mw: np.ndarray, *, realised: np.ndarray, floor: np.ndarray,
+                 cap: np.ndarray) -> dict:
     """AEMO's pre-dispatch as the forecast known at bid time. The rule: the bid for an
     interval is due at its start (the gate); the run used is the latest published
     (``LASTCHANGED``) at or before it, in practice the one whose first period ends at
@@ -188,8 +190,13 @@ def _predispatch(config: ScenarioConfig, ends: np.ndarray, offer_price: np.ndarr
     interval itself is published about a minute after its gate). Its periods from the
     interval on are the forecast: as many as the run has, up to the horizon (the rest
     NaN, cut off in :meth:`Scenario.forecasts`). The demand forecast is the MW the
-    market's shape serves at each forecast price (the table has no demand)."""
+    market's shape serves at each forecast price (the table has no demand).
+
+    ``predispatch_corrected``: the same runs, each value moved by pre-dispatch's error at
+    its price level as known at the gate (:func:`~market_emulator.forecast.corrected_by_level`,
+    from ``realised``, the no-battery prices of the intervals already cleared)."""
     from market_emulator.dataset import predispatch_path
+    from market_emulator.forecast import corrected_by_level
     from market_emulator.monthly import MonthlyTableError, load_predispatch
 
     d = config.data
@@ -219,9 +226,14 @@ def _predispatch(config: ScenarioConfig, ends: np.ndarray, offer_price: np.ndarr
                                f"{ends[i]}")
         k = min(horizon, periods.size - j)
         price[i, :k] = pd_.rrp_aud_per_mwh[r][j:j + k]
+    how = config.mpc.forecast
+    if how == "predispatch_corrected":
+        price = corrected_by_level(price, np.asarray(realised, float),
+                                   floor_aud_per_mwh=np.asarray(floor, float),
+                                   cap_aud_per_mwh=np.asarray(cap, float))
     demand = np.where(np.isnan(price), np.nan, anchor(*shape, np.nan_to_num(price))[0])
     return {"price_forecast_aud_per_mwh": price, "demand_forecast_mw": demand,
-            "forecast_source": ("predispatch",) * n}
+            "forecast_source": (how,) * n}
 
 
 def _forecasts(config: ScenarioConfig, series, first: int, n: int,

@@ -23,7 +23,8 @@ def register(sub) -> None:
     from market_emulator.forecast import FORECASTERS
     from pricemaker.heldout import LEARNING, REFERENCE
 
-    forecasts = ("no_battery_clearing_price", *FORECASTERS, "predispatch")
+    forecasts = ("no_battery_clearing_price", *FORECASTERS, "predispatch",
+                 "predispatch_corrected")
 
     ho = sub.add_parser("heldout", help="learn on the first months, freeze, evaluate on the rest")
     ho.add_argument("--config", required=True, type=Path)

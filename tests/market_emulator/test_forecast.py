@@ -137,3 +137,35 @@ def test_learned_beats_seasonal_naive_on_a_series_with_a_learnable_shape():
 def test_unknown_forecaster_is_named():
     with pytest.raises(ValueError, match="unknown forecast 'tomorrow'"):
         make_forecaster("tomorrow", SPD)
+
+
+def test_a_level_correction_by_hand_and_never_from_the_future():
+    """Pre-dispatch said 400 $/MWh a step ahead and the price came in at 100, twenty
+    times: from then on a 400 forecast a step ahead is corrected by the median error,
+    -300; the interval's own step (lead 0) and other levels are left alone; a price not
+    yet cleared at an interval's gate (its own, or later) changes nothing of its row."""
+    from market_emulator import forecast as fc
+
+    n, h = 60, 3
+    f = np.full((n, h), np.nan)
+    f[:, 0] = 100.0   # the interval itself: right
+    f[:, 1] = 400.0   # a step ahead: a spike that never comes
+    realised = np.full(n, 100.0)
+    floor, cap = np.full(n, -1000.0), np.full(n, 15000.0)
+    got = fc.corrected_by_level(f, realised, floor_aud_per_mwh=floor, cap_aud_per_mwh=cap)
+    np.testing.assert_array_equal(got[:, 0], 100.0)  # lead 0: its errors are 0
+    assert np.isnan(got[:, 2]).all()                  # past the run: NaN stays
+    # Interval i knows the errors of forecasts for intervals up to i - 1: the lead-1
+    # forecasts made at 0 .. i - 2, i - 1 of them; 20 of them at i = 21.
+    assert (got[:21, 1] == 400.0).all() and (got[21:, 1] == 100.0).all()
+    # Never from the future: any change of the prices from interval i on leaves rows
+    # 0 .. i as they were.
+    for i in (5, 21, 40):
+        other = realised.copy()
+        other[i:] = 9999.0
+        moved = fc.corrected_by_level(f, other, floor_aud_per_mwh=floor, cap_aud_per_mwh=cap)
+        np.testing.assert_array_equal(moved[:i + 1], got[:i + 1])
+    # Within the floor and the cap in force.
+    low_cap = np.full(n, 50.0)
+    assert np.nanmax(fc.corrected_by_level(f, realised, floor_aud_per_mwh=floor,
+                                           cap_aud_per_mwh=low_cap)) == 50.0

@@ -137,15 +137,18 @@ def test_a_dataset_of_prices_alone_drives_only_the_history_market() -> None:
         build_scenario(fixed)
 
 
-def test_each_bid_knows_the_latest_run_published_before_its_gate(tmp_path) -> None:
+@pytest.mark.parametrize("forecast", ["predispatch", "predispatch_corrected"])
+def test_each_bid_knows_the_latest_run_published_before_its_gate(tmp_path, forecast) -> None:
     """The run used for an interval is the latest published at or before its start
     (on January 2021's data: the one whose first period ends there); every run
     published after an interval's gate changed (prices x 10) changes neither that
-    interval's forecast nor any bid up to it."""
+    interval's forecast nor any bid up to it (pre-dispatch as published, and with its
+    error learned by level: that learns from earlier runs and cleared prices only)."""
     from market_emulator.scenario import build_scenario
     from pricemaker.simulate import simulate
 
     cfg = load_config(CONFIG)
+    cfg = msgspec.structs.replace(cfg, mpc=msgspec.structs.replace(cfg.mpc, forecast=forecast))
     short = msgspec.structs.replace(cfg, data=msgspec.structs.replace(
         cfg.data, end=cfg.data.start.replace(hour=12)))  # 24 intervals
     s = build_scenario(short)
@@ -157,6 +160,7 @@ def test_each_bid_knows_the_latest_run_published_before_its_gate(tmp_path) -> No
     assert np.all(table.published[used + 1] > gates)  # the next one came after
     first = s.price_forecast_aud_per_mwh[0, 0]
     assert first == table.rrp_aud_per_mwh[used[0]][1]  # its second period: this interval
+    # (the correction has learned nothing at the first interval: nothing had cleared)
 
     # The same month with every run published after interval 11's gate altered.
     i = 11
