@@ -5,7 +5,8 @@ join one; Ray is the optional extra ``pip install -e '.[ray]'``).
 A task is one grid point, seed or split: a picklable item with a ``config`` field (a
 :class:`~foundation.config.ScenarioConfig`) and a module-level function of it that
 returns its rows. Inputs travel by value: on Ray the dataset the configs name (the
-shipped one by default) is read here once, put in the object store with its provenance,
+shipped one by default) is read here once, put in the object store with its provenance
+(and its pre-dispatch table, where it has one),
 and written out on each worker that runs a task, so every node computes on the same
 bytes (its SHA-256 is checked when it loads) and no task needs a path only this machine
 has. Results come back in the items' order, identical to the local pool's (tested bit
@@ -126,18 +127,27 @@ class _Dataset:
     provenance_name: str
     provenance: bytes
     sha256: str
+    beside: tuple[tuple[str, bytes], ...] = ()
+    """Files that go with it, by name: its pre-dispatch table and that table's provenance
+    (``mpc.forecast: predispatch`` finds them beside the dataset)."""
 
 
 def _read_dataset(path: str | None) -> _Dataset:
-    from market_emulator.dataset import PROVENANCE_SUFFIX, dataset_path
+    from market_emulator.dataset import PROVENANCE_SUFFIX, dataset_path, predispatch_path
 
     p = dataset_path(path)
     prov = p.with_name(p.name + PROVENANCE_SUFFIX)
+    pre = predispatch_path(path)
     try:
         data, provenance = p.read_bytes(), prov.read_bytes()
+        beside = tuple((f.name, f.read_bytes()) for f in
+                       (pre, pre.with_name(pre.name + PROVENANCE_SUFFIX)) if f.exists())
     except OSError as exc:
         raise ExecutorError(f"cannot read the dataset to send to the cluster: {exc}") from exc
-    return _Dataset(p.name, data, prov.name, provenance, hashlib.sha256(data).hexdigest())
+    digest = hashlib.sha256(data)
+    for name, blob in beside:  # the folder written holds them too
+        digest.update(name.encode() + hashlib.sha256(blob).digest())
+    return _Dataset(p.name, data, prov.name, provenance, digest.hexdigest(), beside)
 
 
 _WRITTEN: dict[str, Path] = {}
@@ -150,6 +160,8 @@ def _materialise(ds: _Dataset) -> Path:
         folder = Path(tempfile.mkdtemp(prefix=f"pricemaker-data-{ds.sha256[:12]}-"))
         path = folder / ds.name
         (folder / ds.provenance_name).write_bytes(ds.provenance)
+        for name, blob in ds.beside:
+            (folder / name).write_bytes(blob)
         path.write_bytes(ds.data)
         _WRITTEN[ds.sha256] = path
     return path

@@ -98,6 +98,28 @@ def test_the_sweep_on_ray_writes_the_local_pools_csv(paper_config, tmp_path, ray
                                    "VIC1 300 MW x 2 h"])  # progress, as tasks finished
 
 
+def test_aemos_predispatch_travels_with_its_dataset_to_the_cluster(tmp_path, ray_cluster):
+    """January 2021 on AEMO's pre-dispatch (and corrected): the table beside the dataset
+    goes to the workers with it (before, a worker's config pointed at a copy of the
+    dataset with no table beside it), and the sweep equals the local pool's."""
+    import msgspec
+
+    from foundation.config import load_config
+    from tests.conftest import REPO
+
+    cfg = load_config(REPO / "configs" / "history-2021-01.yaml")
+    cfg = msgspec.structs.replace(cfg, data=msgspec.structs.replace(
+        cfg.data, end=cfg.data.start.replace(day=cfg.data.start.day + 2)))
+    grid = dict(regions=("SA1",), powers_mw=(300.0,), durations_h=(3.43,),
+                controllers=("mpc_dp_learned",),
+                forecasts=("predispatch", "predispatch_corrected"))
+    sweep(cfg, tmp_path / "local", executor=LocalExecutor(2), **grid)
+    sweep(cfg, tmp_path / "ray", executor=RayExecutor(ray_cluster), **grid)
+    local = (tmp_path / "local" / "sweep.csv").read_text()
+    assert (tmp_path / "ray" / "sweep.csv").read_text() == local
+    assert local.count("predispatch_corrected") >= 1 and local.count("\n") == 1 + 2 * 2
+
+
 def test_ray_tasks_run_on_both_nodes_with_the_dataset_sent_by_value(ray_cluster):
     from pricemaker.executor import _read_dataset
 
