@@ -85,11 +85,30 @@ def _start_trainer(name: str, out: Path, common: list[str], flags: list[str], ma
 
 
 def _supervise(name: str, what: str, market: Child, bid: Child, trainer: Child | None,
-               poll_s: float) -> int:
+               viewer: Child | None, poll_s: float) -> int:
     """Wait for one loop: the market process (``what``: the emulator or the feed) ends it;
-    the bidder then ends by itself once it has seen the run finish (15 s at most), and the
-    trainer is stopped (writing its last checkpoint). :class:`RunFailed` when a service
-    exits before its time or the market fails (the others are stopped first)."""
+    the bidder then ends by itself once it has seen the run finish (15 s at most), the
+    trainer is stopped (writing its last checkpoint), and the view ends by itself once it
+    has seen the finish (15 s at most). The market's exit code; :class:`RunFailed` when a
+    service exits before its time or the market fails; on that or Ctrl-C, every process
+    of the loop is stopped first."""
+    try:
+        rc = _wait_loop(name, what, market, bid, trainer, poll_s)
+    except BaseException:
+        for p in (market, bid, trainer, viewer):
+            if p is not None:
+                p.stop()
+        raise
+    if viewer is not None:
+        try:
+            viewer.wait(15.0)
+        except subprocess.TimeoutExpired:
+            viewer.stop()
+    return rc
+
+
+def _wait_loop(name: str, what: str, market: Child, bid: Child, trainer: Child | None,
+               poll_s: float) -> int:
     while True:
         rc_market, rc_bid = market.poll(), bid.poll()
         if rc_market is not None:
@@ -160,18 +179,8 @@ def run_loop(config: Path, controllers: Sequence[str], out_dir: Path, *,
             "--listen", endpoint, *to_view, *([] if figures else ["--no-figures"])))
         bid = start("bidder", _cli(
             *flags, "bidder", *common, "--controller", name, *connects, "--exit-on-finish"))
-        try:
-            _supervise(name, "emulator", emu, bid, trainer, poll_s)
-        except BaseException:
-            for p in (emu, bid, trainer, viewer):
-                if p is not None:
-                    p.stop()
-            raise
+        _supervise(name, "emulator", emu, bid, trainer, viewer, poll_s)
         if viewer is not None:
-            try:  # it ends by itself once it has seen the run finish
-                viewer.wait(15.0)
-            except subprocess.TimeoutExpired:
-                viewer.stop()
             if viewer.popen.returncode != 0:
                 log.warning("%s: the live view exited with code %d (the run is unaffected)",
                             name, viewer.popen.returncode)
@@ -207,16 +216,4 @@ def live_loop(config: Path, controller: str, source: str, out: Path, *,
                               "--listen", endpoint, *to_view, *feed_args))
     bid = start("bidder", _cli(*flags, "bidder", *common, "--controller", controller,
                                *connects, "--exit-on-finish"))
-    try:
-        rc_feed = _supervise(controller, "feed", feed, bid, trainer, poll_s)
-    except BaseException:
-        for p in (feed, bid, trainer, viewer):
-            if p is not None:
-                p.stop()
-        raise
-    if viewer is not None:
-        try:
-            viewer.wait(15.0)
-        except subprocess.TimeoutExpired:
-            viewer.stop()
-    return rc_feed
+    return _supervise(controller, "feed", feed, bid, trainer, viewer, poll_s)
