@@ -46,7 +46,8 @@ from pathlib import Path
 from foundation.bands import N_BANDS, TRADING_DAY_START, pair_as_bands, trading_day
 from gateway.messages import BandBid, Bid
 
-__all__ = ["BIDDAYOFFER_COLUMNS", "BIDPEROFFER_COLUMNS", "AemoBidWriter", "BidUnits"]
+__all__ = ["BIDDAYOFFER_COLUMNS", "BIDPEROFFER_COLUMNS", "AemoBidWriter", "AemoBidsError",
+           "BidUnits"]
 
 BIDDAYOFFER_COLUMNS = (
     "SETTLEMENTDATE", "DUID", "BIDTYPE", "BIDSETTLEMENTDATE", "OFFERDATE", "VERSIONNO",
@@ -108,6 +109,13 @@ def _pair(bid: Bid, day: str, floor: float, cap: float) -> BandBid:
     return BandBid(trading_day=day, generation_price_aud_per_mwh=prices,
                    generation_mw=zero + (gen,), max_generation_mw=gen,
                    load_price_aud_per_mwh=prices, load_mw=zero + (load,), max_load_mw=load)
+
+
+class AemoBidsError(ValueError):
+    """A part file a resumed run cannot continue from (the text says where and what to do)."""
+
+
+_FIX = "; move OUT/aemo_bids away to start its tables afresh"
 
 
 class AemoBidWriter:
@@ -209,28 +217,51 @@ class AemoBidWriter:
                         f.truncate(data.rfind(b"\n") + 1)
         if not self._day_parts.exists():
             return
-        with self._day_parts.open(newline="") as f:
-            rows = list(csv.reader(f))
-        per: dict[str, list[str]] = {}
-        if self._per_parts.exists():
-            with self._per_parts.open(newline="") as f:
-                for r in csv.reader(f):
-                    per[r[1]] = r
-        for r in rows:
-            duid, day = r[1], r[0][:10].replace("/", "-")
-            prices = tuple(float(x) for x in r[9:9 + N_BANDS])
-            offered = datetime.strptime(r[4], _MMS_TIME)
+        day = {c: i for i, c in enumerate(BIDDAYOFFER_COLUMNS)}
+        per_col = {c: i for i, c in enumerate(BIDPEROFFER_COLUMNS)}
+        band = day["PRICEBAND1"], per_col["BANDAVAIL1"]
+        per: dict[str, tuple[tuple[float, ...], float]] = {}
+        for n, r in self._rows(self._per_parts, len(BIDPEROFFER_COLUMNS)):
+            per[r[per_col["DUID"]]] = (tuple(self._float(x, self._per_parts, n)
+                                             for x in r[band[1]:band[1] + N_BANDS]),
+                                       self._float(r[per_col["MAXAVAIL"]], self._per_parts, n))
+        for n, r in self._rows(self._day_parts, len(BIDDAYOFFER_COLUMNS)):
+            duid = r[day["DUID"]]
+            trading = r[day["SETTLEMENTDATE"]][:10].replace("/", "-")
+            prices = tuple(self._float(x, self._day_parts, n)
+                           for x in r[band[0]:band[0] + N_BANDS])
+            try:
+                offered = datetime.strptime(r[day["OFFERDATE"]], _MMS_TIME)
+            except ValueError as exc:
+                raise AemoBidsError(f"{self._day_parts} line {n}: {exc}{_FIX}") from exc
             first = self._last.get(duid)
-            if r[-1] == "DAILY" or first is None or first[0] != day:
+            if r[day["ENTRYTYPE"]] == "DAILY" or first is None or first[0] != trading:
                 first_prices = prices
             else:
                 first_prices = first[1]
                 self.price_changes += prices != first_prices
             self.offers += 1
-            p = per.get(duid)
-            offer = (prices, tuple(float(x) for x in p[15:15 + N_BANDS]), float(p[7])) \
-                if p is not None else (prices, (), -1.0)
-            self._last[duid] = (day, first_prices, offer, offered)
+            mw, max_mw = per.get(duid, ((), -1.0))
+            self._last[duid] = (trading, first_prices, (prices, mw, max_mw), offered)
+
+    @staticmethod
+    def _rows(path: Path, width: int):
+        """(line, row) of a part file, each row of ``width`` fields."""
+        if not path.exists():
+            return
+        with path.open(newline="") as f:
+            for n, r in enumerate(csv.reader(f), start=1):
+                if len(r) != width:
+                    raise AemoBidsError(f"{path} line {n}: {len(r)} fields, not {width}{_FIX}")
+                yield n, r
+
+    @staticmethod
+    def _float(text: str, path: Path, line: int) -> float:
+        try:
+            return float(text)
+        except ValueError:
+            raise AemoBidsError(f"{path} line {line}: {text[:40]!r} is not a number{_FIX}") \
+                from None
 
     # ------------------------------------------------------------------ the files
     def finish(self) -> tuple[Path, Path]:

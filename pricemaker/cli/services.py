@@ -149,7 +149,13 @@ def emulator_command(args: argparse.Namespace) -> int:
     emulator = EmulatorService(config, stop=stop, journal=args.out / JOURNAL,
                                resume=args.resume, controller=args.controller,
                                aemo_bids=args.out if args.aemo_bids else None)
-    result = emulator.run()
+    from market_emulator.aemo_bids import AemoBidsError
+
+    try:
+        result = emulator.run()
+    except AemoBidsError as exc:
+        print(f"pricemaker emulator: error: {exc}", file=sys.stderr)
+        return 2
     if args.controller in SPECS:
         result.summary.update(describe(args.controller))
     # Also when stopped: what was cleared is written, marked incomplete.
@@ -311,7 +317,13 @@ def feed_command(args: argparse.Namespace) -> int:
     svc = FeedService(config, source, args.out, live=live, region=args.region, stop=stop,
                       max_intervals=args.max_intervals, poll_s=args.poll_s,
                       on_interval=trader_printer(args.every))
-    s = svc.run()
+    from market_emulator.aemo_bids import AemoBidsError
+
+    try:
+        s = svc.run()
+    except AemoBidsError as exc:
+        print(f"pricemaker feed: error: {exc}", file=sys.stderr)
+        return 2
     print(f"feed {svc.region}: {s.intervals} intervals settled in SHADOW (+{s.observed_only} "
           f"observed only), shadow revenue {s.shadow_revenue_aud:.2f} $; {s.files_read} "
           f"files, {len(s.files_rejected)} rejected, rows rejected {dict(s.rows_rejected)}, "

@@ -161,3 +161,25 @@ def test_a_purchase_at_the_cap_is_written_in_the_tenth_band(tmp_path) -> None:
     assert float(load["PRICEBAND10"]) == 14200.0 and float(load["PRICEBAND9"]) == 14199.99
     p = next(r for r in rows(table(pers, "BID.BIDPEROFFER_D")[1]) if r["DUID"] == "PMKRL1")
     assert (p["BANDAVAIL10"], p["MAXAVAIL"]) == ("300", "300")
+
+
+@pytest.mark.parametrize("part, line, says", [
+    ("biddayoffer_d.part", "2018/06/02 00:00:00,PMKRG1,ENERGY\n", "3 fields, not 28"),
+    ("bidperoffer_d.part", None, "'lots' is not a number"),
+])
+def test_a_forged_part_file_is_refused_with_where_and_what_to_do(tmp_path, part, line, says):
+    """A resumed run reads the part files back: a row of the wrong width or a number that
+    is not one is named (file, line) with how to go on, not a traceback."""
+    from market_emulator.aemo_bids import AemoBidsError
+
+    write(tmp_path, [(band_bid("2018-06-02", [100], []), datetime(2018, 6, 2, 4, 30))])
+    path = tmp_path / "aemo_bids" / part
+    if line is None:  # the first row's MAXAVAIL made absurd
+        rows = path.read_text().splitlines(keepends=True)
+        fields = rows[0].split(",")
+        fields[7] = "lots"
+        path.write_text(",".join(fields) + "".join(rows[1:]))
+    else:
+        path.write_text(path.read_text() + line)
+    with pytest.raises(AemoBidsError, match=f"{part} line \\d+: {says}.*move OUT/aemo_bids away"):
+        AemoBidWriter(tmp_path, UNITS, max_power_mw=300.0, resolution_min=30)
