@@ -52,6 +52,7 @@ from bidder.curve import (
 )
 from bidder.planner import DPPlan, DPPlanner
 from bidder.response import LearnedImpact, LearnedStack, ResponseModel
+from bidder.scenarios import ErrorScenarios
 from foundation.bands import trading_day
 from foundation.battery import dispatch_for
 from foundation.config import BatteryConfig
@@ -90,6 +91,15 @@ class DPMPCController(ModelLearner):
     shield's fallback)."""
     curve: Literal["value", "supply"] = "value"
     """:attr:`foundation.config.MPCConfig.curve`."""
+    uncertainty: Literal["none", "error_scenarios"] = "none"
+    """:attr:`foundation.config.MPCConfig.uncertainty`: plan on the point forecast, or on
+    its past errors' scenarios (:mod:`bidder.scenarios`)."""
+    scenario_days: int = 32
+    """:attr:`foundation.config.MPCConfig.scenario_days`."""
+    persistence: float = 1.0
+    """:attr:`foundation.config.MPCConfig.scenario_persistence`."""
+    horizon: int = 48
+    """The longest forecast it plans on (the scenarios' width)."""
     record: bool = False
     failures: int = 0
     """Kept for the summary (the planner cannot fail: idling is always a plan)."""
@@ -98,6 +108,10 @@ class DPMPCController(ModelLearner):
     """``bids: bands``: the trading day and its ten band prices."""
     _last: tuple[float, float, float, float] | None = field(default=None, init=False)
     """(demand forecast, soe before, bid MW, price forecast) of the previous interval."""
+    _last_id: int | None = field(default=None, init=False)
+    _scenarios: ErrorScenarios | None = field(default=None, init=False)
+    last_paths: np.ndarray | None = field(default=None, init=False)
+    """``uncertainty: error_scenarios``: the price scenarios of the last plan."""
 
     def __post_init__(self) -> None:
         self.planner = DPPlanner(self.battery, self.energy_hours, self.interval_hours,
@@ -169,19 +183,55 @@ class DPMPCController(ModelLearner):
         price = predicted - margin if q > 0 else predicted + margin
         return min(max(price, floor), cap)
 
+    def _no_battery_price(self, state: MarketState, telemetry: Telemetry) -> float | None:
+        """The last interval's price without this battery, as it estimates it: the clearing
+        price less the impact its response model gives its own dispatch (None: not the
+        interval just before, or no price)."""
+        if (self._last is None or self._last_id is None
+                or state.interval_id != self._last_id + 1
+                or state.last_clearing_price_aud_per_mwh is None):
+            return None
+        demand, soe_before, _, forecast = self._last
+        q = self.dispatched_mw(soe_before, telemetry.soe_mwh)
+        cap, floor = state.price_cap_aud_per_mwh, state.price_floor_aud_per_mwh
+        at = self.response.prices(np.array([demand - q, demand]), np.full(2, demand),
+                                  np.full(2, cap), np.full(2, floor), np.full(2, forecast))
+        return float(state.last_clearing_price_aud_per_mwh) - float(at[0] - at[1])
+
+    def _paths(self, state: MarketState, telemetry: Telemetry,
+               forecast: np.ndarray) -> np.ndarray:
+        """This gate's price scenarios (the forecast's past errors added to it)."""
+        if self._scenarios is None:
+            self._scenarios = ErrorScenarios(max(1, state.steps_per_day),
+                                             max(self.horizon, forecast.size),
+                                             self.scenario_days)
+        price = self._no_battery_price(state, telemetry)
+        if price is not None:
+            assert self._last_id is not None
+            self._scenarios.observe_price(self._last_id, price)
+        self._scenarios.observe_forecast(state.interval_id, forecast)
+        return self._scenarios.paths(state.interval_id, forecast,
+                                     floor_aud_per_mwh=state.price_floor_aud_per_mwh,
+                                     cap_aud_per_mwh=state.price_cap_aud_per_mwh)
+
     def supervise(self, state: MarketState, telemetry: Telemetry) -> tuple[Bid | None, DPPlan]:
         self._learn(state, telemetry)
         demand = np.asarray(state.demand_forecast_mw, float)
         forecast = np.asarray(state.price_forecast_aud_per_mwh, float)
         k = demand.size
+        paths = (self._paths(state, telemetry, forecast)
+                 if self.uncertainty == "error_scenarios" else None)
+        self.last_paths = paths
         plan = self.planner.plan(telemetry.soe_mwh, demand,
                                  np.full(k, state.price_cap_aud_per_mwh),
                                  np.full(k, state.price_floor_aud_per_mwh), self.response,
-                                 terminal=self.terminal, price_forecast=forecast)
+                                 terminal=self.terminal, price_forecast=forecast,
+                                 price_scenarios=paths, persistence=self.persistence)
         self.last_plan = plan
         price = self.price_for(plan, state, telemetry.soe_mwh)
         self._last = (float(demand[0]), telemetry.soe_mwh, plan.first_power_mw,
                       float(forecast[0]))
+        self._last_id = int(state.interval_id)
         bid = Bid(agent_id=self.agent_id, interval_id=state.interval_id,
                   price_aud_per_mwh=price, power_mw=plan.first_power_mw)
         return bid, plan

@@ -147,32 +147,77 @@ class DPPlanner:
              response: ResponseModel,
              terminal: Callable[[np.ndarray], np.ndarray] | None = None,
              first_step: Literal["fine", "grid"] = "fine",
-             price_forecast: np.ndarray | None = None) -> DPPlan:
+             price_forecast: np.ndarray | None = None,
+             price_scenarios: np.ndarray | None = None,
+             persistence: float = 1.0) -> DPPlan:
         """The best first step over the horizon ``demand_mw`` (index 0: this interval).
         ``first_step="grid"`` chooses it among the grid moves only (from a state on the
         grid, the plan is then the exact optimum over grid paths: the tests' brute force).
-        ``price_forecast``: the horizon's price forecast, for a response anchored on it."""
+        ``price_forecast``: the horizon's price forecast, for a response anchored on it.
+
+        ``price_scenarios`` (N, horizon), for a response anchored on the price: a
+        two-stage stochastic program. The first stage is this interval's dispatch; the
+        rest of the horizon is each scenario's recourse, planned on its own path, and V_1
+        is their mean:
+
+            V_k^w(s) = max_j [ r_k(p_j; scenario w) + V_k+1^w(s + j step) ]   per scenario
+            V_1(s)   = mean over w of V_1^w(s)
+
+        so the energy kept for a spike that comes in one scenario in ten is worth a tenth
+        of what that spike pays, which a plan on one path cannot see. (The recourse knows
+        its scenario's future: it overstates the value of flexibility a little; treating
+        each step's price as independent of the others instead overstates a spike's
+        value a lot, as a spike that lasts an hour on one day in sixteen becomes one
+        that may come at any interval: measured worse, docs/history.md.) The first step
+        maximises its expected revenue over the scenarios plus V_1. One scenario equal to
+        ``price_forecast`` is that plan, bit for bit."""
         b = self.battery
         K = len(demand_mw)
         n = self.grid.size
         lo, hi = self._pad
         V = np.zeros(n) if terminal is None else np.asarray(terminal(self.grid), float)
         pf = None if price_forecast is None else np.asarray(price_forecast, float)
-        if K > 1:
+        ps = None if price_scenarios is None else np.asarray(price_scenarios, float)
+        if ps is not None and (ps.ndim != 2 or ps.shape[1] < K):
+            raise ValueError(f"price_scenarios must be (scenarios, >= {K}), got {ps.shape}")
+        if K > 1 and ps is None:
             r = self.rewards(response, demand_mw[1:], cap[1:], floor[1:], self.powers,
                              None if pf is None else pf[1:])
             for k in range(K - 2, -1, -1):  # r[k] is step k + 1 of the horizon
                 self._padded[lo:lo + n] = V
                 np.add(self._windows, r[k], out=self._sum)
                 V = self._sum.max(axis=1)
+        elif K > 1:
+            assert ps is not None
+            m = ps.shape[0]
+            tile = (lambda x: np.tile(np.asarray(x, float)[1:K], m))
+            r = self.rewards(response, tile(demand_mw), tile(cap), tile(floor), self.powers,
+                             ps[:, 1:K].ravel()).reshape(m, K - 1, -1)
+            padded = np.full((m, self._padded.size), -np.inf)
+            windows = np.lib.stride_tricks.sliding_window_view(padded, self.offsets.size,
+                                                               axis=1)
+            total = np.empty(windows.shape)
+            Vs = np.broadcast_to(V, (m, n))
+            rho = float(persistence)
+            for k in range(K - 2, -1, -1):
+                padded[:, lo:lo + n] = (Vs if rho == 1.0
+                                        else rho * Vs + (1.0 - rho) * Vs.mean(axis=0))
+                np.add(windows, r[:, k, None, :], out=total)
+                Vs = total.max(axis=2)
+            V = Vs.mean(axis=0)
         # The first step, from the plant's own state of energy.
         cand = (self.powers if first_step == "grid"
                 else self.first_candidates(response, float(demand_mw[0]),
                                            None if pf is None else float(pf[0])))
         after = self.soe_after(soe_mwh, cand)
         ok = (after >= b.soe_min_mwh - _SOE_TOL) & (after <= b.energy_capacity_mwh + _SOE_TOL)
-        r0 = self.rewards(response, demand_mw[:1], cap[:1], floor[:1], cand,
-                          None if pf is None else pf[:1])[0]
+        if ps is None:
+            r0 = self.rewards(response, demand_mw[:1], cap[:1], floor[:1], cand,
+                              None if pf is None else pf[:1])[0]
+        else:
+            m = ps.shape[0]
+            r0 = self.rewards(response, np.full(m, demand_mw[0]), np.full(m, cap[0]),
+                              np.full(m, floor[0]), cand, ps[:, 0]).mean(axis=0)
         total = np.where(ok, r0 + np.interp(np.clip(after, self.grid[0], self.grid[-1]),
                                             self.grid, V), -np.inf)
         best = int(np.argmax(total))
@@ -180,9 +225,16 @@ class DPPlanner:
             best = int(np.flatnonzero(cand == 0.0)[0])
             total[best] = r0[best] + float(np.interp(soe_mwh, self.grid, V))
         p = float(cand[best])
-        price = float(response.prices(np.asarray([demand_mw[0] - p]), np.asarray([demand_mw[0]]),
-                                      np.asarray([cap[0]]), np.asarray([floor[0]]),
-                                      None if pf is None else pf[:1])[0])
+        if ps is None:
+            price = float(response.prices(np.asarray([demand_mw[0] - p]),
+                                          np.asarray([demand_mw[0]]), np.asarray([cap[0]]),
+                                          np.asarray([floor[0]]),
+                                          None if pf is None else pf[:1])[0])
+        else:  # the mean over the scenarios of the price it would clear at
+            m = ps.shape[0]
+            price = float(np.mean(response.prices(
+                np.full(m, demand_mw[0] - p), np.full(m, demand_mw[0]), np.full(m, cap[0]),
+                np.full(m, floor[0]), ps[:, 0])))
         return DPPlan(first_power_mw=p, predicted_price_aud_per_mwh=price,
                       predicted_revenue_aud=float(r0[best]), value_aud=float(total[best]),
                       grid_mwh=self.grid, value_next_aud=V)

@@ -263,6 +263,21 @@ class MPCConfig(_Section):
     in its stack); ``supply``, a price-maker's supply function through its best (price,
     MW) point against its modelled response at each price level the market may turn out
     at (needs ``response: anchored``, whose anchor is that level)."""
+    uncertainty: Literal["none", "error_scenarios"] = "none"
+    """What the exact MPC (``mpc_dp_*``) takes of the forecast's uncertainty: ``none``, the
+    point forecast is the future; ``error_scenarios``, its value of stored energy is the
+    expectation over price scenarios, the forecast plus its own errors on each of the
+    last ``scenario_days`` days at the same time of day and lead (:mod:`bidder.scenarios`,
+    :meth:`bidder.planner.DPPlanner.plan`): the option value of energy kept for a spike
+    a point forecast cannot see. Needs ``response: anchored`` (the scenario is the
+    response's anchor)."""
+    scenario_days: Annotated[int, Meta(ge=1, le=365)] = 32
+    """``uncertainty: error_scenarios``: past days of errors, one scenario each."""
+    scenario_persistence: Annotated[float, Meta(ge=0.0, le=1.0)] = 1.0
+    """``uncertainty: error_scenarios``: how much of a scenario's future its recourse
+    knows. 1, a two-stage program (each scenario's rest of the horizon planned on its own
+    path); 0, each step's price independent of the path so far (the next step's value
+    the mean over scenarios); between, the mix (:meth:`bidder.planner.DPPlanner.plan`)."""
     response: Literal["stack", "anchored"] = "stack"
     """How the price-maker MPCs model the market's response to their MW: ``stack``, one
     merit order in the MW the others serve (a market whose other players keep their offers:
@@ -478,6 +493,9 @@ class ScenarioConfig(_Section):
             raise ValueError(f"mpc.bids: {self.mpc.bids} needs market.battery_load_rule: demand_bid and "
                              "the corrected accounting (a curve buys only where the price "
                              "is at or below each step's price)")
+        if self.mpc.uncertainty != "none" and self.mpc.response != "anchored":
+            raise ValueError(f"mpc.uncertainty: {self.mpc.uncertainty} needs mpc.response: "
+                             "anchored (each price scenario is the anchor of the response)")
         if self.mpc.bids != "pair" and self.mpc.curve == "supply" and \
                 self.mpc.response != "anchored":
             raise ValueError("mpc.curve: supply needs mpc.response: anchored (its price "
@@ -552,7 +570,8 @@ def duplicate_keys(text: str) -> list[str]:
 
 
 def load_config(path: str | Path, **overrides: object) -> ScenarioConfig:
-    """Read, decode and validate a scenario YAML; ``overrides`` replace top-level fields.
+    """Read, decode and validate a scenario YAML; ``overrides`` replace top-level fields (a
+    mapping given for a section replaces only the fields it names).
     A key given twice in one section (or a section given twice) is an error naming both
     lines."""
     path = Path(path)
@@ -566,9 +585,15 @@ def load_config(path: str | Path, **overrides: object) -> ScenarioConfig:
     try:
         config = msgspec.yaml.decode(raw, type=ScenarioConfig)
         if overrides:
-            config = msgspec.structs.replace(config, **overrides)
-            # replace() skips validation: round-trip so overrides are checked like the file.
-            config = msgspec.convert(msgspec.to_builtins(config), ScenarioConfig)
+            # Through builtins, so that overrides are checked like the file; a mapping for a
+            # section updates its fields (the rest of the section stays as the file says).
+            fields = msgspec.to_builtins(config)
+            for key, value in overrides.items():
+                value = msgspec.to_builtins(value)
+                if isinstance(value, dict) and isinstance(fields.get(key), dict):
+                    value = {**fields[key], **value}
+                fields[key] = value
+            config = msgspec.convert(fields, ScenarioConfig)
     except (msgspec.ValidationError, msgspec.DecodeError) as exc:
         raise ConfigError(f"{path}: {exc}") from exc
     except ValueError as exc:  # an override a section's own rules refuse (replace() runs them)

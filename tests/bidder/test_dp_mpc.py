@@ -47,3 +47,35 @@ def test_offer_prices_by_hand(pricing, buy_at, sell_at):
     bid, plan = ctrl.supervise(_state([1_500.0, 500.0]), _tel(50.0))
     assert bid.power_mw == 100.0
     assert bid.price_aud_per_mwh == pytest.approx(sell_at, abs=1e-6)
+
+
+def test_error_scenarios_of_a_perfect_forecast_on_the_known_market_are_the_point_run():
+    """The price the bidder calls realised is the clearing price less its own modelled
+    impact: on the market it knows exactly, with a perfect forecast, every past error is 0,
+    every scenario is the forecast, and the run is the point run bit for bit. With a
+    forecast that misses, the scenarios differ and so does the run."""
+    from datetime import datetime
+
+    import msgspec
+
+    from foundation.config import load_config
+    from pricemaker.simulate import simulate
+    from tests.conftest import REPO
+
+    cfg = load_config(REPO / "configs" / "history.yaml")
+    cfg = msgspec.structs.replace(cfg, data=msgspec.structs.replace(cfg.data,
+                                                                    end=datetime(2018, 6, 5)))
+
+    def run(forecast: str, uncertainty: str):
+        c = msgspec.structs.replace(cfg, mpc=msgspec.structs.replace(
+            cfg.mpc, forecast=forecast, uncertainty=uncertainty, scenario_days=1))
+        r = simulate(c, "mpc_dp_known", None, figures=False)
+        return [(x.bid_power_mw, x.revenue_aud) for x in r.records], r.controller
+
+    point, _ = run("no_battery_clearing_price", "none")
+    scenarios, ctl = run("no_battery_clearing_price", "error_scenarios")
+    assert ctl.last_paths is not None and ctl.last_paths.shape == (1, 48)
+    assert scenarios == point
+    missed, _ = run("seasonal_day", "none")
+    missed_scenarios, ctl = run("seasonal_day", "error_scenarios")
+    assert missed_scenarios != missed

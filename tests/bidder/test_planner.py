@@ -118,3 +118,61 @@ def test_idle_is_always_a_plan() -> None:
     plan = planner.plan(0.0, np.array([500.0, 500.0]), np.full(2, CAP), np.full(2, FLOOR),
                         KnownStack(PRICE, MW))
     assert plan.first_power_mw == 0.0 and plan.value_aud == 0.0
+
+
+def _taker_plan(soe: float, forecast: list[float], scenarios: list[list[float]] | None,
+                persistence: float = 1.0, cells: int = 1):
+    """A 100 MWh / 100 MW lossless battery, hourly, planning as a price-taker (a learned
+    impact that has seen nothing: the price is the forecast, or the scenario)."""
+    from bidder.response import LearnedImpact
+
+    battery = BatteryConfig(energy_capacity_mwh=100.0, max_discharge_mw=100.0,
+                            max_charge_mw=100.0, initial_soe_mwh=soe)
+    planner = DPPlanner(battery, 1.0, 1.0, cells=cells)
+    k = len(forecast)
+    return planner.plan(soe, np.full(k, 1_000.0), np.full(k, CAP), np.full(k, FLOOR),
+                        LearnedImpact(), price_forecast=np.array(forecast),
+                        price_scenarios=None if scenarios is None else np.array(scenarios),
+                        persistence=persistence)
+
+
+def test_a_spike_in_one_scenario_of_ten_is_worth_a_tenth_of_it():
+    """Full, this interval at $50, the next at $40 in nine scenarios and $1,000 in one.
+    On the point forecast ($50, $40) it sells now (5,000 > 4,000). Over the scenarios
+    the energy kept is worth 0.9 x 4,000 + 0.1 x 100,000 = 13,600 AUD: it holds."""
+    point = _taker_plan(100.0, [50.0, 40.0], None)
+    assert point.first_power_mw == 100.0 and point.value_aud == pytest.approx(5_000.0)
+    paths = [[50.0, 40.0]] * 9 + [[50.0, 1_000.0]]
+    plan = _taker_plan(100.0, [50.0, 40.0], paths)
+    assert plan.first_power_mw == 0.0
+    np.testing.assert_allclose(plan.value_next_aud, [0.0, 13_600.0])
+    assert plan.value_aud == pytest.approx(13_600.0)
+
+
+def test_one_scenario_equal_to_the_forecast_is_the_point_plan_bit_for_bit():
+    rng = np.random.default_rng(3)
+    f = rng.uniform(-20.0, 300.0, 12)
+    a = _taker_plan(40.0, list(f), None, cells=20)
+    b = _taker_plan(40.0, list(f), [list(f)], cells=20)
+    assert a.first_power_mw == b.first_power_mw
+    assert a.value_aud == b.value_aud
+    assert a.predicted_price_aud_per_mwh == b.predicted_price_aud_per_mwh
+    np.testing.assert_array_equal(a.value_next_aud, b.value_next_aud)
+
+
+@pytest.mark.parametrize("persistence, value", [(1.0, 10_000.0), (0.5, 8_750.0),
+                                                (0.0, 7_500.0)])
+def test_persistence_by_hand(persistence, value):
+    """Full, $0 now; then scenario A $100, $0 and scenario B $0, $100. Two-stage
+    (persistence 1): each recourse sells at its own $100, V1(full) = 10,000. Stagewise
+    independent (0): after step 1 the energy is worth the mean, 5,000, whatever the path
+    so far; A sells at step 1 (10,000), B holds (5,000): 7,500. Half way (0.5): B holds
+    for 0.5 x 10,000 + 0.5 x 5,000 = 7,500, A sells (10,000): 8,750."""
+    plan = _taker_plan(100.0, [0.0, 50.0, 50.0], [[0.0, 100.0, 0.0], [0.0, 0.0, 100.0]],
+                       persistence)
+    assert plan.value_next_aud[-1] == pytest.approx(value)
+
+
+def test_scenarios_of_the_wrong_shape_are_refused():
+    with pytest.raises(ValueError, match="price_scenarios"):
+        _taker_plan(100.0, [0.0, 50.0, 50.0], [[0.0, 100.0]])

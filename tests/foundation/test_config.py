@@ -138,3 +138,17 @@ def test_nested_aliases_are_checked_once_not_expanded(tmp_path) -> None:
     assert time.perf_counter() - started < 5.0
     assert duplicate_keys("s: &s {x: 1, x: 2}\nt: *s") == [
         "`s.x` is given twice (lines 1 and 1): one of them would be ignored"]
+
+
+def test_price_scenarios_need_an_anchored_response_and_a_persistence_in_0_1(tmp_path) -> None:
+    """Each scenario is the anchor of the response: on the paper's fixed stack there is
+    nothing to anchor, so the config says so at load, not a run that ignores it."""
+    with pytest.raises(ConfigError, match="needs mpc.response: anchored"):
+        load_config(_with("horizon: 48", "horizon: 48\n  uncertainty: error_scenarios",
+                          tmp_path))
+    history = Path(__file__).parents[2] / "configs" / "history.yaml"
+    cfg = load_config(history, mpc={"uncertainty": "error_scenarios"})
+    assert cfg.mpc.uncertainty == "error_scenarios" and cfg.mpc.scenario_persistence == 1.0
+    with pytest.raises(ConfigError, match="scenario_persistence"):
+        load_config(history, mpc={"uncertainty": "error_scenarios",
+                                  "scenario_persistence": 1.5})
