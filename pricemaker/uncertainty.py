@@ -4,7 +4,8 @@
   against what happened, per region, over the config's span: the mean absolute error of
   the price ($/MWh) for the interval itself (``next``: forecast when its state is
   published) and over the whole horizon, the same on the intervals whose real price is in
-  the span's top 1 %, and the demand's (MW).
+  the span's top 1 %, and the demand's (MW); and the scenario ensemble built on it
+  (:mod:`bidder.scenarios`) scored by CRPS, pinball loss and its 10-90 % coverage.
 - :func:`price_impact` (``pricemaker impact``): how far the battery's own MW move the
   price, per region: for each power (+ selling at the floor, - buying at the cap, so that
   it is dispatched in full), the clearing price minus the no-battery price (the RRP) over
@@ -30,7 +31,13 @@ __all__ = ["FORECAST_COLUMNS", "IMPACT_COLUMNS", "forecast_errors", "forecast_ma
 FORECAST_COLUMNS = ("region", "forecast", "intervals", "price_mae_next_aud_per_mwh",
                     "price_mae_horizon_aud_per_mwh", "price_mae_top1pct_next_aud_per_mwh",
                     "price_mae_top1pct_horizon_aud_per_mwh", "demand_mae_next_mw",
-                    "demand_mae_horizon_mw")
+                    "demand_mae_horizon_mw", "ensemble_days", "ensemble_gates",
+                    "price_crps_next_aud_per_mwh", "price_crps_horizon_aud_per_mwh",
+                    "price_mae_ensemble_gates_next_aud_per_mwh",
+                    "price_mae_ensemble_gates_horizon_aud_per_mwh",
+                    "price_pinball_q10_next_aud_per_mwh", "price_pinball_q50_next_aud_per_mwh",
+                    "price_pinball_q90_next_aud_per_mwh", "price_coverage_10_90_next",
+                    "price_coverage_10_90_horizon")
 IMPACT_COLUMNS = ("region", "power_mw", "intervals", "median_change_aud_per_mwh",
                   "q25_change_aud_per_mwh", "q75_change_aud_per_mwh", "mean_change_aud_per_mwh",
                   "median_rrp_aud_per_mwh")
@@ -43,6 +50,56 @@ def _in_region(config: ScenarioConfig, region: str, forecast: str | None = None
                                                                       forecast=forecast)
     cfg = msgspec.structs.replace(config, data=data, mpc=mpc)
     return msgspec.convert(msgspec.to_builtins(cfg), ScenarioConfig)  # validated
+
+
+def _ensemble_scores(s, fp: np.ndarray, truth: np.ndarray, idx: np.ndarray) -> dict:
+    """The scenario ensemble the bidder plans on (``mpc.uncertainty: error_scenarios``,
+    :func:`bidder.scenarios.ensemble_matrix`) scored against what happened, on the gates
+    whose ensemble is whole (``mpc.scenario_days`` days of errors known; NaN where the span
+    has none): CRPS (the fair ensemble estimator, scoringrules; the point forecast's CRPS
+    is its absolute error, so CRPS below the same gates' MAE is the ensemble's worth),
+    pinball loss of its 10, 50 and 90 % quantiles, and how often the 10-90 % range holds
+    the price (calibrated: 0.8)."""
+    import scoringrules as sr
+
+    from bidder.scenarios import ensemble_matrix
+
+    rows, h = idx.shape
+    days = s.config.mpc.scenario_days
+    first = days * s.steps_per_day
+    out = {"ensemble_days": days, "ensemble_gates": max(0, rows - first)}
+    keys = ("price_crps_next_aud_per_mwh", "price_crps_horizon_aud_per_mwh",
+            "price_mae_ensemble_gates_next_aud_per_mwh",
+            "price_mae_ensemble_gates_horizon_aud_per_mwh",
+            "price_pinball_q10_next_aud_per_mwh", "price_pinball_q50_next_aud_per_mwh",
+            "price_pinball_q90_next_aud_per_mwh", "price_coverage_10_90_next",
+            "price_coverage_10_90_horizon")
+    if rows <= first:
+        return out | dict.fromkeys(keys, float("nan"))
+    ens = ensemble_matrix(fp[:rows], truth[:rows], steps_per_day=s.steps_per_day, days=days,
+                          floor_aud_per_mwh=s.floor_aud_per_mwh[:rows],
+                          cap_aud_per_mwh=s.cap_aud_per_mwh[:rows])[first:]
+    obs = truth[idx[first:]]  # (gates, H)
+    members = np.moveaxis(ens, 1, -1)  # (gates, H, days)
+    crps = np.asarray(sr.crps_ensemble(obs, members, estimator="fair"))
+    q10, q50, q90 = np.quantile(members, (0.1, 0.5, 0.9), axis=-1)
+    inside = (obs >= q10) & (obs <= q90)
+    forecast = np.isfinite(fp[first:rows])  # a run that ends early forecasts no more
+    mae = np.abs(fp[first:rows] - obs)
+    return out | {
+        "price_crps_next_aud_per_mwh": float(np.nanmean(crps[:, 0])),
+        "price_crps_horizon_aud_per_mwh": float(np.nanmean(crps)),
+        "price_mae_ensemble_gates_next_aud_per_mwh": float(np.nanmean(mae[:, 0])),
+        "price_mae_ensemble_gates_horizon_aud_per_mwh": float(np.nanmean(mae)),
+        "price_pinball_q10_next_aud_per_mwh": float(np.nanmean(
+            sr.quantile_score(obs[:, 0], q10[:, 0], 0.1))),
+        "price_pinball_q50_next_aud_per_mwh": float(np.nanmean(
+            sr.quantile_score(obs[:, 0], q50[:, 0], 0.5))),
+        "price_pinball_q90_next_aud_per_mwh": float(np.nanmean(
+            sr.quantile_score(obs[:, 0], q90[:, 0], 0.9))),
+        "price_coverage_10_90_next": float(inside[:, 0][forecast[:, 0]].mean()),
+        "price_coverage_10_90_horizon": float(inside[forecast].mean()),
+    }
 
 
 def _errors(s, name: str, region: str) -> dict:
@@ -71,7 +128,7 @@ def _errors(s, name: str, region: str) -> dict:
         "price_mae_top1pct_horizon_aud_per_mwh": float(np.nanmean(err_p[top_targets])),
         "demand_mae_next_mw": float(np.nanmean(err_d[:, 0])),
         "demand_mae_horizon_mw": float(np.nanmean(err_d)),
-    }
+    } | _ensemble_scores(s, fp, truth_p, idx)
 
 
 def forecast_mae(s) -> tuple[float, float]:
@@ -151,6 +208,31 @@ def write_forecast_report(config: ScenarioConfig, rows: list[dict], out_dir: Pat
             + text_table(["region", "forecast", "price $/MWh next", "horizon",
                           "top 1 % next", "top 1 % horizon", "demand MW next", "horizon"], body)
             + "\n```\n")
+    scored = [r for r in rows if r["ensemble_gates"] > 0]
+    days = rows[0]["ensemble_days"] if rows else config.mpc.scenario_days
+    text += (f"\n## The scenario ensemble (`mpc.uncertainty: error_scenarios`, {days} days)\n\n"
+             "Each forecast plus its own errors on each of the last days at the same time "
+             "of day and lead, as the bidder plans on it, on the gates with every day "
+             "known: CRPS (the point forecast's CRPS is its MAE on the same gates, beside "
+             "it), pinball loss of the 10/50/90 % quantiles, and the share of prices inside "
+             "the 10-90 % range (calibrated: 0.80).\n\n")
+    if scored:
+        body = [[r["region"], r["forecast"], f"{r['ensemble_gates']:,}",
+                 f"{r['price_crps_next_aud_per_mwh']:.1f}",
+                 f"{r['price_mae_ensemble_gates_next_aud_per_mwh']:.1f}",
+                 f"{r['price_crps_horizon_aud_per_mwh']:.1f}",
+                 f"{r['price_mae_ensemble_gates_horizon_aud_per_mwh']:.1f}",
+                 f"{r['price_pinball_q10_next_aud_per_mwh']:.1f}",
+                 f"{r['price_pinball_q50_next_aud_per_mwh']:.1f}",
+                 f"{r['price_pinball_q90_next_aud_per_mwh']:.1f}",
+                 f"{r['price_coverage_10_90_next']:.2f}",
+                 f"{r['price_coverage_10_90_horizon']:.2f}"] for r in scored]
+        text += ("```\n" + text_table(
+            ["region", "forecast", "gates", "CRPS next", "MAE next", "CRPS horizon",
+             "MAE horizon", "pinball 10 %", "50 %", "90 %", "in 10-90 % next", "horizon"],
+            body) + "\n```\n")
+    else:
+        text += (f"No gate: the span is not longer than {days} days (`mpc.scenario_days`).\n")
     (out_dir / "forecasts.md").write_text(text)
     return text
 

@@ -106,3 +106,27 @@ def test_sweep_has_a_forecast_axis(history_short, tmp_path):
     for r in (perfect, naive):
         assert r["violations_after_shield"] == 0 and r["worst_day_aud"] is not None
     assert (tmp_path / "sweep-SA1-seasonal_day.png").exists()
+
+
+def test_the_scenario_ensemble_is_scored_where_it_is_whole(history_short, tmp_path):
+    """Two days of errors on a one-week span: the perfect forecast's ensemble is the price
+    itself (CRPS 0, every price inside its range); another's scores are above 0. With
+    the default 32 days, a week has no whole ensemble: NaN, and the report says why."""
+    cfg = msgspec.structs.replace(history_short, mpc=msgspec.structs.replace(
+        history_short.mpc, scenario_days=2))
+    rows = forecast_errors(cfg, ("SA1",), ("no_battery_clearing_price", "seasonal_day"))
+    by = {r["forecast"]: r for r in rows}
+    perfect, seasonal = by["no_battery_clearing_price"], by["seasonal_day"]
+    assert perfect["ensemble_gates"] == perfect["intervals"] - 2 * 48  # every gate after two days
+    assert perfect["price_crps_horizon_aud_per_mwh"] == 0.0
+    assert perfect["price_coverage_10_90_horizon"] == 1.0
+    assert 0.0 < seasonal["price_crps_next_aud_per_mwh"]
+    assert 0.0 <= seasonal["price_coverage_10_90_next"] <= 1.0
+    assert seasonal["price_pinball_q50_next_aud_per_mwh"] > 0.0
+    text = write_forecast_report(cfg, rows, tmp_path)
+    assert "CRPS next" in text and "pinball 10 %" in text
+    header = (tmp_path / "forecasts.csv").read_text().splitlines()[0]
+    assert "price_crps_next_aud_per_mwh" in header
+    rows = forecast_errors(history_short, ("SA1",), ("seasonal_day",))
+    assert rows[0]["ensemble_gates"] == 0 and np.isnan(rows[0]["price_crps_next_aud_per_mwh"])
+    assert "not longer than 32 days" in write_forecast_report(history_short, rows, tmp_path)
