@@ -60,6 +60,9 @@ class ControllerSpec:
     bid_forms: tuple[str, ...] = ("pair",)
     """The bid forms it makes (:attr:`foundation.config.MPCConfig.bids`): a controller
     that makes ``pair`` only ignores the setting."""
+    uncertainty: tuple[str, ...] = ("none",)
+    """The :attr:`foundation.config.MPCConfig.uncertainty` it plans under: one that has
+    ``none`` only plans on the point forecast whatever the setting."""
 
 
 # ---------------------------------------------------------------------------- factories
@@ -161,6 +164,9 @@ def _dp_bands(cfg: ScenarioConfig, *, record: bool = False, stack: Stack | None 
 
 # ---------------------------------------------------------------------------- the table
 
+_UNCERTAINTY = ("none", "error_scenarios")
+"""What the exact MPC plans under (:class:`bidder.dp_mpc.DPMPCController`)."""
+
 SPECS: dict[str, ControllerSpec] = {}
 """Every controller by name, in the order ``--help`` lists them."""
 
@@ -193,10 +199,10 @@ for _spec in (
     ControllerSpec("mpc_dp_known", "none", _dp("mpc_dp_known", True),
                    "the exact price-maker MPC (dynamic programming on the merit order's "
                    "steps), given the other players' offers", knows_offers=True,
-                   bid_forms=("pair", "curve", "bands")),
+                   bid_forms=("pair", "curve", "bands"), uncertainty=_UNCERTAINTY),
     ControllerSpec("mpc_dp_learned", "model", _dp("mpc_dp_learned", False),
                    "the exact price-maker MPC on the stack it learns online",
-                   bid_forms=("pair", "curve", "bands")),
+                   bid_forms=("pair", "curve", "bands"), uncertainty=_UNCERTAINTY),
     ControllerSpec("mpc_dp_bands", "model", _dp_bands,
                    "mpc_dp_learned bidding as the NEM takes it: an offer curve in ten bands "
                    "priced for the trading day"),

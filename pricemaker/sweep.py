@@ -10,7 +10,9 @@ forecast's MAE, overall and on the top 1 % of prices, is in each row), and a fif
 ``bids``, under each bid form (``mpc.bids``: ``pair``; ``curve``, the curve at the value
 of stored energy with the config's ``mpc.curve``; ``supply``, the curve as a
 price-maker's supply function; ``bands``, the curve in the NEM's day bands): a
-controller runs only under the forms it makes.
+controller runs only under the forms it makes; and a sixth, ``uncertainty``, plans on the
+point forecast (``none``) or on its error scenarios (``error_scenarios``,
+:mod:`bidder.scenarios`): only the exact MPCs plan on them.
 
 Per point and controller: revenue per day, its share of the oracle's and its ratio to
 the best MPC of the point (``ratio_to_best_mpc``: what a learner must beat), the share
@@ -40,7 +42,7 @@ __all__ = ["COLUMNS", "sized", "sweep", "sweep_table"]
 
 log = logging.getLogger(__name__)
 
-COLUMNS = ("region", "power_mw", "duration_h", "energy_mwh", "forecast", "bids",
+COLUMNS = ("region", "power_mw", "duration_h", "energy_mwh", "forecast", "bids", "uncertainty",
            "forecast_mae_aud_per_mwh", "forecast_mae_top1pct_aud_per_mwh", "controller",
            "learns", "supervisor", "seed", "revenue_per_day_aud", "ratio_to_oracle",
            "ratio_to_supervisor", "ratio_to_best_mpc", "cleared_share",
@@ -56,9 +58,11 @@ BID_FORMS = ("pair", "curve", "supply", "bands")
 
 
 def sized(config: ScenarioConfig, region: str, power_mw: float, duration_h: float,
-          forecast: str | None = None, bids: str | None = None) -> ScenarioConfig:
+          forecast: str | None = None, bids: str | None = None,
+          uncertainty: str | None = None) -> ScenarioConfig:
     """The config with another region, a battery of ``power_mw`` x ``duration_h`` and
-    (given) another ``mpc.forecast`` and bid form (:data:`BID_FORMS`)."""
+    (given) another ``mpc.forecast``, bid form (:data:`BID_FORMS`) and
+    ``mpc.uncertainty``."""
     b = config.battery
     battery = msgspec.structs.replace(
         b, max_discharge_mw=power_mw, max_charge_mw=power_mw,
@@ -71,6 +75,8 @@ def sized(config: ScenarioConfig, region: str, power_mw: float, duration_h: floa
     if bids is not None:
         mpc = msgspec.structs.replace(mpc, bids="curve" if bids == "supply" else bids,
                                       **({"curve": "supply"} if bids == "supply" else {}))
+    if uncertainty is not None:
+        mpc = msgspec.structs.replace(mpc, uncertainty=uncertainty)
     cfg = msgspec.structs.replace(config, battery=battery, data=data, mpc=mpc)
     return msgspec.convert(msgspec.to_builtins(cfg), ScenarioConfig)  # validated
 
@@ -85,6 +91,7 @@ class _Point:
     seeds: int = 1
     forecast: str | None = None
     bids: str | None = None
+    uncertainty: str | None = None
 
 
 def _run_point(p: _Point) -> list[dict]:
@@ -95,7 +102,8 @@ def _run_point(p: _Point) -> list[dict]:
 
     from pricemaker.uncertainty import forecast_mae
 
-    cfg = sized(p.config, p.region, p.power_mw, p.duration_h, p.forecast, p.bids)
+    cfg = sized(p.config, p.region, p.power_mw, p.duration_h, p.forecast, p.bids,
+                p.uncertainty)
     form = ("supply" if cfg.mpc.bids == "curve" and cfg.mpc.curve == "supply"
             else cfg.mpc.bids)
     scenario = build_scenario(cfg)
@@ -107,7 +115,7 @@ def _run_point(p: _Point) -> list[dict]:
     mae, mae_top = forecast_mae(scenario)
     common = {"region": p.region, "power_mw": p.power_mw, "duration_h": p.duration_h,
               "energy_mwh": p.power_mw * p.duration_h, "forecast": cfg.mpc.forecast,
-              "bids": form,
+              "bids": form, "uncertainty": cfg.mpc.uncertainty,
               "forecast_mae_aud_per_mwh": mae, "forecast_mae_top1pct_aud_per_mwh": mae_top,
               "no_battery_unserved_share": unserved}
     revenue: dict[tuple[str, int], float] = {}
@@ -115,6 +123,8 @@ def _run_point(p: _Point) -> list[dict]:
     for c in p.controllers:
         if makes not in SPECS[c].bid_forms:
             continue  # (it makes no such bid: its row is under the pair)
+        if cfg.mpc.uncertainty not in SPECS[c].uncertainty:
+            continue  # (it plans on the point forecast: its row is under none)
         info = describe(c)
         # A policy learner explores with its seed; the others are deterministic: one run.
         seeds = range(cfg.seed, cfg.seed + (p.seeds if info["learns"] == "policy" else 1))
@@ -166,21 +176,25 @@ def sweep(config: ScenarioConfig, out_dir: Path, *, regions: tuple[str, ...],
           controllers: tuple[str, ...], workers: int | None = None,
           seeds: int = 1, forecasts: tuple[str, ...] | None = None,
           bids: tuple[str, ...] | None = None,
+          uncertainty: tuple[str, ...] | None = None,
           executor: Executor | None = None, progress: Progress | None = None) -> list[dict]:
     """Every grid point (its controllers, each learner's supervisor added) one task of
     ``executor`` (default: a local pool of ``workers`` spawned processes); ``seeds`` runs
     of each policy learner; ``forecasts``, an axis of ``mpc.forecast``, ``bids`` one of
-    bid forms (:data:`BID_FORMS`; None: the config's). A point that fails is left out of sweep.csv and reported: after writing
+    bid forms (:data:`BID_FORMS`; None: the config's), ``uncertainty`` one of
+    ``mpc.uncertainty``. A point that fails is left out of sweep.csv and reported: after writing
     the rest, :class:`~pricemaker.executor.TasksFailed` names it."""
     from bidder.registry import with_supervisors
 
     out_dir.mkdir(parents=True, exist_ok=True)
     controllers = with_supervisors(controllers)
-    points = [_Point(config, r, p, d, controllers, seeds, f, b) for r in regions
+    points = [_Point(config, r, p, d, controllers, seeds, f, b, u) for r in regions
               for f in (forecasts or (None,)) for b in (bids or (None,))
+              for u in (uncertainty or (None,))
               for p in powers_mw for d in durations_h]
     labels = [f"{p.region}{f' {p.forecast}' if p.forecast else ''}"
-              f"{f' {p.bids}' if p.bids else ''} {p.power_mw:g} MW x "
+              f"{f' {p.bids}' if p.bids else ''}"
+              f"{f' {p.uncertainty}' if p.uncertainty else ''} {p.power_mw:g} MW x "
               f"{p.duration_h:g} h" for p in points]
     results = (executor or LocalExecutor(workers)).run(_run_point, points, labels, progress)
     done, failures = split_failures(results)
@@ -192,9 +206,10 @@ def sweep(config: ScenarioConfig, out_dir: Path, *, regions: tuple[str, ...],
     axis = forecasts or (None,)
     for region in regions:
         for f in axis:  # one figure per forecast when there are several
-            # (with a bids axis, the figure is of its first form)
+            # (with a bids or uncertainty axis, the figure is of its first value)
             mine = [r for r in rows if r["region"] == region and (f is None or r["forecast"] == f)
-                    and (bids is None or r["bids"] == bids[0])]
+                    and (bids is None or r["bids"] == bids[0])
+                    and (uncertainty is None or r["uncertainty"] == uncertainty[0])]
             name = f"sweep-{region}.png" if len(axis) == 1 else f"sweep-{region}-{f}.png"
             if mine:
                 _plot(out_dir / name, region if len(axis) == 1 else f"{region}, forecast {f}",
@@ -245,7 +260,8 @@ def sweep_table(rows: list[dict]) -> str:
     groups: dict[tuple, list[dict]] = {}
     for r in rows:
         groups.setdefault((r["region"], r.get("forecast", ""), r.get("bids", ""),
-                           r["power_mw"], r["duration_h"], r["controller"]), []).append(r)
+                           r.get("uncertainty", ""), r["power_mw"], r["duration_h"],
+                           r["controller"]), []).append(r)
 
     def cell(vals: list, fmt: str) -> str:
         vals = [v for v in vals if v is not None]
@@ -254,7 +270,7 @@ def sweep_table(rows: list[dict]) -> str:
         d = spread(vals)
         return format(d["mean"], fmt) + (f" ± {format(d['std'], fmt)}" if d["n"] > 1 else "")
 
-    body = [[region, forecast, bids, f"{pw:g}", f"{dh:g}", c, str(len(g)),
+    body = [[region, forecast, bids, unc, f"{pw:g}", f"{dh:g}", c, str(len(g)),
              cell([r["revenue_per_day_aud"] for r in g], ",.0f"),
              cell([r["ratio_to_oracle"] for r in g], ".1%"),
              cell([r.get("ratio_to_best_mpc") for r in g], ".3f"),
@@ -262,7 +278,8 @@ def sweep_table(rows: list[dict]) -> str:
              cell([r.get("worst_day_aud") for r in g], ",.0f"),
              cell([r["cleared_share"] for r in g], ".0%"),
              str(sum(r["mpc_failures"] for r in g))]
-            for (region, forecast, bids, pw, dh, c), g in groups.items()]
-    return text_table(["region", "forecast", "bids", "MW", "hours", "controller", "runs", "$/day",
+            for (region, forecast, bids, unc, pw, dh, c), g in groups.items()]
+    return text_table(["region", "forecast", "bids", "uncertainty", "MW", "hours", "controller",
+                       "runs", "$/day",
                        "of oracle", "x best MPC", "x supervisor", "worst day $", "cleared",
                        "failed plans"], body)

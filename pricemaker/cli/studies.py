@@ -56,6 +56,10 @@ def register(sub) -> None:
                     help="bid forms at every point (mpc.bids; supply: the curve as a "
                          "price-maker's supply function); a controller runs under the "
                          "forms it makes (default: the config's)")
+    sw.add_argument("--uncertainty", nargs="+", default=None,
+                    choices=("none", "error_scenarios"),
+                    help="mpc.uncertainty at every point (error_scenarios: the exact MPCs "
+                         "plan on the forecast's past errors; needs mpc.response: anchored)")
     sw.add_argument("--workers", type=positive_int, default=None, help="processes (default: cores)")
     _executor_args(sw)
     sw.add_argument("--out", required=True, type=Path)
@@ -158,7 +162,9 @@ def sweep_command(args: argparse.Namespace) -> int:
                               controllers=tuple(args.controllers), workers=args.workers,
                               seeds=args.seeds,
                               forecasts=tuple(args.forecasts) if args.forecasts else None,
-                              bids=tuple(args.bids) if args.bids else None)
+                              bids=tuple(args.bids) if args.bids else None,
+                              uncertainty=(tuple(args.uncertainty) if args.uncertainty
+                                           else None))
     if rows:
         print(sweep_table(rows))
     print(f"sweep.csv and sweep-<region>.png in {args.out.resolve()}"

@@ -8,7 +8,7 @@ from datetime import datetime
 import msgspec
 import pytest
 
-from pricemaker.sweep import sized, sweep
+from pricemaker.sweep import sized, sweep, sweep_table
 
 
 def short(paper_config):
@@ -108,3 +108,29 @@ def test_the_bids_axis_runs_each_controller_under_the_forms_it_makes(tmp_path):
     assert all(got[(b, "mpc_dp_known")]["violations_after_shield"] == 0 for b in forms)
     saved = list(csv.DictReader((tmp_path / "sweep.csv").open()))
     assert {r["bids"] for r in saved} == set(forms)
+
+
+def test_the_uncertainty_axis_runs_only_the_planners_that_take_it(tmp_path):
+    """``--uncertainty none error_scenarios``: the exact MPC under both (a forecast that
+    misses: different runs), the price-taker MPC under ``none`` only, the same oracle."""
+    from foundation.config import load_config
+    from tests.conftest import REPO
+
+    cfg = load_config(REPO / "configs" / "history.yaml")
+    cfg = msgspec.structs.replace(
+        cfg, data=msgspec.structs.replace(cfg.data, start=datetime(2018, 6, 2),
+                                          end=datetime(2018, 6, 5)),
+        mpc=msgspec.structs.replace(cfg.mpc, forecast="seasonal_day"))
+    rows = sweep(cfg, tmp_path, regions=("SA1",), powers_mw=(300.0,), durations_h=(3.43,),
+                 controllers=("mpc", "mpc_dp_known"), workers=2,
+                 uncertainty=("none", "error_scenarios"))
+    got = {(r["uncertainty"], r["controller"]): r for r in rows}
+    assert set(got) == {("none", "mpc"), ("none", "mpc_dp_known"), ("none", "oracle"),
+                        ("error_scenarios", "mpc_dp_known"), ("error_scenarios", "oracle")}
+    assert (got[("none", "oracle")]["revenue_per_day_aud"]
+            == got[("error_scenarios", "oracle")]["revenue_per_day_aud"])
+    assert (got[("none", "mpc_dp_known")]["revenue_per_day_aud"]
+            != got[("error_scenarios", "mpc_dp_known")]["revenue_per_day_aud"])
+    saved = list(csv.DictReader((tmp_path / "sweep.csv").open()))
+    assert {r["uncertainty"] for r in saved} == {"none", "error_scenarios"}
+    assert "error_scenarios" in sweep_table(rows)
