@@ -11,11 +11,15 @@
    learner's update time (one transition: store, then a batched critic and actor step).
    The paper learner's update (``supervised_ac``, one transition: four batch-1 steps), and
    the same through the TensorDict modules and torch.optim it replaced, alternated.
+5. The offer curve at the value of stored energy, built from the plan each interval.
+6. The exact MPC's plan on 32 price scenarios (``mpc.uncertainty: error_scenarios``)
+   against its plan on the point forecast, alternated gate by gate.
 
 Targets on the 2-core machine: clearing >= 1,000x faster than nempy; MPC median <= 1 ms
 at H=48; at H=288 median <= 5 ms and p99 <= 10 ms (the five-minute configs' solver,
 PIQP); the paper MPC run <= 10 s; the exact MPC <= 5 ms per
-interval at H=48; the paper learner's update <= 1 ms. Section 2 runs twice: with the
+interval at H=48; the paper learner's update <= 1 ms; the curve <= 5 ms an interval; the
+plan on 32 scenarios <= 20 ms at H=48. Section 2 runs twice: with the
 portable solver builds the project uses (bit-reproducible) and with the solvers'
 vectorised builds.
 """
@@ -164,6 +168,47 @@ def bench_curve(q: bool) -> None:
               "counted)   (target <= 5 ms)")
 
 
+def bench_scenarios(q: bool) -> None:
+    """The exact MPC's plan on 32 price scenarios (``mpc.uncertainty: error_scenarios``)
+    against its plan on the point forecast, alternated gate by gate on the history
+    market's real ensembles (seasonal_day forecast, the gates after 32 days of errors)."""
+    from bidder.scenarios import ensemble_matrix
+
+    print("6. exact MPC on 32 price scenarios vs the point forecast, H=48, history market "
+          "(seasonal_day), alternated")
+    base = load_config(REPO / "configs" / "history.yaml")
+    cfg = msgspec.structs.replace(
+        base, data=msgspec.structs.replace(base.data, end=datetime(2018, 7, 20)),
+        mpc=msgspec.structs.replace(base.mpc, forecast="seasonal_day"))
+    scenario = build_scenario(cfg)
+    ctrl = controller_for("mpc_dp_known", scenario)
+    spd, h = scenario.steps_per_day, cfg.mpc.horizon
+    n = scenario.n_intervals
+    fp = scenario.price_forecast_aud_per_mwh[:n]
+    ens = ensemble_matrix(fp, scenario.no_battery_price_aud_per_mwh[:n], steps_per_day=spd,
+                          days=32, floor_aud_per_mwh=scenario.floor_aud_per_mwh[:n],
+                          cap_aud_per_mwh=scenario.cap_aud_per_mwh[:n])
+    b = cfg.battery
+    gates = range(32 * spd, min(n, 32 * spd + (100 if q else 400)))
+    times: dict[str, list[float]] = {"point": [], "32 scenarios": []}
+    for i, t in enumerate(gates):
+        demand = scenario.demand_forecast_mw[t]
+        cap, floor = np.full(h, scenario.cap_aud_per_mwh[t]), np.full(h, scenario.floor_aud_per_mwh[t])
+        soe = b.soe_min_mwh + (b.energy_capacity_mwh - b.soe_min_mwh) * ((i * 7) % 11) / 10
+        order = ("point", "32 scenarios") if i % 2 == 0 else ("32 scenarios", "point")
+        for which in order:
+            paths = ens[t] if which != "point" else None
+            t0 = time.perf_counter()
+            ctrl.planner.plan(soe, demand, cap, floor, ctrl.response, terminal=ctrl.terminal,
+                              price_forecast=fp[t], price_scenarios=paths)
+            times[which].append(time.perf_counter() - t0)
+    for which, ts in times.items():
+        ms = np.array(ts) * 1e3
+        print(f"   {which:12s}: per plan median {np.median(ms):6.2f} ms, p99 "
+              f"{np.percentile(ms, 99):6.2f} ms ({ms.size} gates)"
+              + ("   (target <= 20 ms)" if which != "point" else ""))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--quick", action="store_true", help="fewer samples")
@@ -171,6 +216,7 @@ def main() -> None:
     ap.add_argument("--exact-only", action="store_true", help="only section 4")
     ap.add_argument("--learner-only", action="store_true", help="only the paper learner's update")
     ap.add_argument("--curve-only", action="store_true", help="only section 5")
+    ap.add_argument("--scenarios-only", action="store_true", help="only section 6")
     args = ap.parse_args()
     q = args.quick
     paper = load_config(REPO / "configs" / "paper.yaml")
@@ -185,6 +231,9 @@ def main() -> None:
         return
     if args.curve_only:
         bench_curve(q)
+        return
+    if args.scenarios_only:
+        bench_scenarios(q)
         return
     bench_clearing(paper, 2000 if q else 20000, 10 if q else 50)
     bench_mpc_both(paper, q)
@@ -211,6 +260,7 @@ def main() -> None:
     bench_exact_mpc(paper, q)
     bench_supervised_ac(paper, q)
     bench_curve(q)
+    bench_scenarios(q)
 
 
 def bench_exact_mpc(paper, q: bool) -> None:
