@@ -37,7 +37,11 @@ FORECAST_COLUMNS = ("region", "forecast", "intervals", "price_mae_next_aud_per_m
                     "price_mae_ensemble_gates_horizon_aud_per_mwh",
                     "price_pinball_q10_next_aud_per_mwh", "price_pinball_q50_next_aud_per_mwh",
                     "price_pinball_q90_next_aud_per_mwh", "price_coverage_10_90_next",
-                    "price_coverage_10_90_horizon")
+                    "price_coverage_10_90_horizon", "spike_share_next",
+                    "spike_brier_next", "spike_brier_point_next")
+SPIKE_AUD_PER_MWH = 300.0
+"""A price above it is a spike, for the spike probability's Brier score (the level of the
+docs' price bands and of the NEM bands' first spike level)."""
 IMPACT_COLUMNS = ("region", "power_mw", "intervals", "median_change_aud_per_mwh",
                   "q25_change_aud_per_mwh", "q75_change_aud_per_mwh", "mean_change_aud_per_mwh",
                   "median_rrp_aud_per_mwh")
@@ -59,7 +63,8 @@ def _ensemble_scores(s, fp: np.ndarray, truth: np.ndarray, idx: np.ndarray) -> d
     has none): CRPS (the fair ensemble estimator, scoringrules; the point forecast's CRPS
     is its absolute error, so CRPS below the same gates' MAE is the ensemble's worth),
     pinball loss of its 10, 50 and 90 % quantiles, and how often the 10-90 % range holds
-    the price (calibrated: 0.8)."""
+    the price (calibrated: 0.8); the Brier score of its probability of a spike next
+    interval (the share of scenarios with one) beside the point forecast's (0 or 1)."""
     import scoringrules as sr
 
     from bidder.scenarios import ensemble_matrix
@@ -73,13 +78,15 @@ def _ensemble_scores(s, fp: np.ndarray, truth: np.ndarray, idx: np.ndarray) -> d
             "price_mae_ensemble_gates_horizon_aud_per_mwh",
             "price_pinball_q10_next_aud_per_mwh", "price_pinball_q50_next_aud_per_mwh",
             "price_pinball_q90_next_aud_per_mwh", "price_coverage_10_90_next",
-            "price_coverage_10_90_horizon")
+            "price_coverage_10_90_horizon", "spike_share_next", "spike_brier_next",
+            "spike_brier_point_next")
     if rows <= first:
         return out | dict.fromkeys(keys, float("nan"))
     ens = ensemble_matrix(fp[:rows], truth[:rows], steps_per_day=s.steps_per_day, days=days,
                           floor_aud_per_mwh=s.floor_aud_per_mwh[:rows],
                           cap_aud_per_mwh=s.cap_aud_per_mwh[:rows])[first:]
     obs = truth[idx[first:]]  # (gates, H)
+    spike = (obs[:, 0] > SPIKE_AUD_PER_MWH).astype(float)
     members = np.moveaxis(ens, 1, -1)  # (gates, H, days)
     crps = np.asarray(sr.crps_ensemble(obs, members, estimator="fair"))
     q10, q50, q90 = np.quantile(members, (0.1, 0.5, 0.9), axis=-1)
@@ -99,6 +106,13 @@ def _ensemble_scores(s, fp: np.ndarray, truth: np.ndarray, idx: np.ndarray) -> d
             sr.quantile_score(obs[:, 0], q90[:, 0], 0.9))),
         "price_coverage_10_90_next": float(inside[:, 0][forecast[:, 0]].mean()),
         "price_coverage_10_90_horizon": float(inside[forecast].mean()),
+        # A spike (above SPIKE_AUD_PER_MWH) next interval: the ensemble's share of scenarios
+        # with one is its probability; the point forecast says 0 or 1.
+        "spike_share_next": float(spike.mean()),
+        "spike_brier_next": float(np.mean(sr.brier_score(
+            spike, np.mean(members[:, 0] > SPIKE_AUD_PER_MWH, axis=-1)))),
+        "spike_brier_point_next": float(np.mean(sr.brier_score(
+            spike, (fp[first:rows, 0] > SPIKE_AUD_PER_MWH).astype(float)))),
     }
 
 
@@ -215,7 +229,10 @@ def write_forecast_report(config: ScenarioConfig, rows: list[dict], out_dir: Pat
              "of day and lead, as the bidder plans on it, on the gates with every day "
              "known: CRPS (the point forecast's CRPS is its MAE on the same gates, beside "
              "it), pinball loss of the 10/50/90 % quantiles, and the share of prices inside "
-             "the 10-90 % range (calibrated: 0.80).\n\n")
+             "the 10-90 % range (calibrated: 0.80); `spikes`, the share of next "
+             f"intervals above ${SPIKE_AUD_PER_MWH:,.0f}, and the Brier score of the "
+             "ensemble's probability of one (the share of its scenarios with one) beside "
+             "the point forecast's (0 or 1; lower is better).\n\n")
     if scored:
         body = [[r["region"], r["forecast"], f"{r['ensemble_gates']:,}",
                  f"{r['price_crps_next_aud_per_mwh']:.1f}",
@@ -226,10 +243,13 @@ def write_forecast_report(config: ScenarioConfig, rows: list[dict], out_dir: Pat
                  f"{r['price_pinball_q50_next_aud_per_mwh']:.1f}",
                  f"{r['price_pinball_q90_next_aud_per_mwh']:.1f}",
                  f"{r['price_coverage_10_90_next']:.2f}",
-                 f"{r['price_coverage_10_90_horizon']:.2f}"] for r in scored]
+                 f"{r['price_coverage_10_90_horizon']:.2f}",
+                 f"{r['spike_share_next']:.3f}", f"{r['spike_brier_next']:.4f}",
+                 f"{r['spike_brier_point_next']:.4f}"] for r in scored]
         text += ("```\n" + text_table(
             ["region", "forecast", "gates", "CRPS next", "MAE next", "CRPS horizon",
-             "MAE horizon", "pinball 10 %", "50 %", "90 %", "in 10-90 % next", "horizon"],
+             "MAE horizon", "pinball 10 %", "50 %", "90 %", "in 10-90 % next", "horizon",
+             "spikes", "spike Brier", "point's"],
             body) + "\n```\n")
     else:
         text += (f"No gate: the span is not longer than {days} days (`mpc.scenario_days`).\n")

@@ -120,6 +120,8 @@ def test_the_scenario_ensemble_is_scored_where_it_is_whole(history_short, tmp_pa
     assert perfect["ensemble_gates"] == perfect["intervals"] - 2 * 48  # every gate after two days
     assert perfect["price_crps_horizon_aud_per_mwh"] == 0.0
     assert perfect["price_coverage_10_90_horizon"] == 1.0
+    assert perfect["spike_brier_next"] == perfect["spike_brier_point_next"] == 0.0
+    assert 0.0 <= seasonal["spike_brier_next"] <= 1.0
     assert 0.0 < seasonal["price_crps_next_aud_per_mwh"]
     assert 0.0 <= seasonal["price_coverage_10_90_next"] <= 1.0
     assert seasonal["price_pinball_q50_next_aud_per_mwh"] > 0.0
