@@ -462,14 +462,19 @@ def test_curve_bids_over_zenoh_equal_the_in_process_run(tmp_path, controller, bi
     assert summary["violations_after_shield"] == 0 and summary["cleared_share"] > 0.1
 
 
-@pytest.mark.parametrize("bids", ["pair", "curve"])
-def test_aemos_predispatch_across_processes_equals_the_in_process_run(tmp_path, bids) -> None:
+@pytest.mark.parametrize(("bids", "uncertainty"), [("pair", "none"), ("curve", "none"),
+                                                   ("curve", "error_scenarios")])
+def test_aemos_predispatch_across_processes_equals_the_in_process_run(tmp_path, bids,
+                                                                      uncertainty) -> None:
     """January 2021 on AEMO's own pre-dispatch forecast (configs/history-2021-01.yaml,
-    prices without demand): the learned price-maker DP, as a schedule and as a curve,
-    gives the in-process run's intervals.csv bit for bit."""
+    prices without demand): the learned price-maker DP, as a schedule, as a curve and as a
+    curve on the forecast's error scenarios (built in the bidder from the prices it is
+    sent), gives the in-process run's intervals.csv bit for bit."""
     raw = msgspec.yaml.decode((REPO / "configs" / "history-2021-01.yaml").read_bytes())
     raw["data"]["end"] = datetime(2021, 1, 11, 0, 0)  # 144 intervals
     raw["mpc"]["bids"] = bids
+    raw["mpc"]["uncertainty"] = uncertainty
+    raw["mpc"]["scenario_days"] = 2
     cfg = tmp_path / "predispatch.yaml"
     cfg.write_bytes(msgspec.yaml.encode(raw))
     load_config(cfg)
