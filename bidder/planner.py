@@ -169,8 +169,9 @@ class DPPlanner:
         each step's price as independent of the others instead overstates a spike's
         value a lot, as a spike that lasts an hour on one day in sixteen becomes one
         that may come at any interval: measured worse, docs/history.md.) The first step
-        maximises its expected revenue over the scenarios plus V_1. One scenario equal to
-        ``price_forecast`` is that plan, bit for bit."""
+        maximises its expected revenue over the scenarios plus V_1. The recourse is in
+        float32 (for speed): one scenario equal to ``price_forecast`` is that plan to
+        float32's precision."""
         b = self.battery
         K = len(demand_mw)
         n = self.grid.size
@@ -193,18 +194,25 @@ class DPPlanner:
             tile = (lambda x: np.tile(np.asarray(x, float)[1:K], m))
             r = self.rewards(response, tile(demand_mw), tile(cap), tile(floor), self.powers,
                              ps[:, 1:K].ravel()).reshape(m, K - 1, -1)
-            padded = np.full((m, self._padded.size), -np.inf)
-            windows = np.lib.stride_tricks.sliding_window_view(padded, self.offsets.size,
-                                                               axis=1)
-            total = np.empty(windows.shape)
-            Vs = np.broadcast_to(V, (m, n))
+            # In float32, one grid move at a time: a (scenarios, states) add and max per
+            # move, half the memory traffic of float64 windows (values to about 0.1 AUD in
+            # a million; 33 ms -> 15 ms a plan at 32 scenarios, H = 48: make bench).
+            f32 = np.float32
+            r32 = r.astype(f32)
+            padded = np.full((m, self._padded.size), -np.inf, dtype=f32)
+            Vs = np.repeat(V.astype(f32)[None, :], m, axis=0)
+            out, tmp = np.empty((m, n), f32), np.empty((m, n), f32)
             rho = float(persistence)
             for k in range(K - 2, -1, -1):
                 padded[:, lo:lo + n] = (Vs if rho == 1.0
                                         else rho * Vs + (1.0 - rho) * Vs.mean(axis=0))
-                np.add(windows, r[:, k, None, :], out=total)
-                Vs = total.max(axis=2)
-            V = Vs.mean(axis=0)
+                rk = r32[:, k]
+                np.add(padded[:, :n], rk[:, :1], out=out)
+                for j in range(1, self.offsets.size):
+                    np.add(padded[:, j:j + n], rk[:, j:j + 1], out=tmp)
+                    np.maximum(out, tmp, out=out)
+                Vs, out = out, Vs
+            V = Vs.mean(axis=0, dtype=np.float64)
         # The first step, from the plant's own state of energy.
         cand = (self.powers if first_step == "grid"
                 else self.first_candidates(response, float(demand_mw[0]),

@@ -149,15 +149,17 @@ def test_a_spike_in_one_scenario_of_ten_is_worth_a_tenth_of_it():
     assert plan.value_aud == pytest.approx(13_600.0)
 
 
-def test_one_scenario_equal_to_the_forecast_is_the_point_plan_bit_for_bit():
-    rng = np.random.default_rng(3)
+@pytest.mark.parametrize("seed", range(4))
+def test_one_scenario_equal_to_the_forecast_is_the_point_plan(seed):
+    """The same decision and price; the values to float32's precision (the recourse's)."""
+    rng = np.random.default_rng(seed)
     f = rng.uniform(-20.0, 300.0, 12)
     a = _taker_plan(40.0, list(f), None, cells=20)
     b = _taker_plan(40.0, list(f), [list(f)], cells=20)
     assert a.first_power_mw == b.first_power_mw
-    assert a.value_aud == b.value_aud
     assert a.predicted_price_aud_per_mwh == b.predicted_price_aud_per_mwh
-    np.testing.assert_array_equal(a.value_next_aud, b.value_next_aud)
+    assert a.value_aud == pytest.approx(b.value_aud, rel=1e-6)
+    np.testing.assert_allclose(a.value_next_aud, b.value_next_aud, rtol=1e-6)
 
 
 @pytest.mark.parametrize("persistence, value", [(1.0, 10_000.0), (0.5, 8_750.0),
