@@ -172,8 +172,6 @@ def bench_scenarios(q: bool) -> None:
     """The exact MPC's plan on 32 price scenarios (``mpc.uncertainty: error_scenarios``)
     against its plan on the point forecast, alternated gate by gate on the history
     market's real ensembles (seasonal_day forecast, the gates after 32 days of errors)."""
-    from bidder.scenarios import ensemble_matrix
-
     print("6. exact MPC on 32 price scenarios vs the point forecast, H=48, history market "
           "(seasonal_day), alternated")
     base = load_config(REPO / "configs" / "history.yaml")
@@ -181,7 +179,16 @@ def bench_scenarios(q: bool) -> None:
         base, data=msgspec.structs.replace(base.data, end=datetime(2018, 7, 20)),
         mpc=msgspec.structs.replace(base.mpc, forecast="seasonal_day"))
     scenario = build_scenario(cfg)
-    ctrl = controller_for("mpc_dp_known", scenario)
+    for name in ("mpc_dp_known", "mpc_dp_learned"):
+        ctrl = controller_for(name, scenario)
+        if name == "mpc_dp_learned":  # its impact model learned over the span first
+            run_simulation(scenario, ctrl)
+        _time_scenario_plans(name, ctrl, scenario, cfg, q)
+
+
+def _time_scenario_plans(name, ctrl, scenario, cfg, q: bool) -> None:
+    from bidder.scenarios import ensemble_matrix
+
     spd, h = scenario.steps_per_day, cfg.mpc.horizon
     n = scenario.n_intervals
     fp = scenario.price_forecast_aud_per_mwh[:n]
@@ -204,7 +211,7 @@ def bench_scenarios(q: bool) -> None:
             times[which].append(time.perf_counter() - t0)
     for which, ts in times.items():
         ms = np.array(ts) * 1e3
-        print(f"   {which:12s}: per plan median {np.median(ms):6.2f} ms, p99 "
+        print(f"   {name:15s} {which:12s}: per plan median {np.median(ms):6.2f} ms, p99 "
               f"{np.percentile(ms, 99):6.2f} ms ({ms.size} gates)"
               + ("   (target <= 20 ms)" if which != "point" else ""))
 

@@ -288,7 +288,9 @@ def summarize(records: list[IntervalRecord], *, scenario: str, controller: str,
         "seed": seed,
         "definitions": {
             "revenue_aud": "sum of clearing price x dispatched MW x interval hours",
-            "cleared_share": "sum |dispatched MW| / sum |bid MW|",
+            "cleared_share": "sum |dispatched MW| / sum |bid MW| (for a curve or bands, "
+                             "bid MW is the intended point: above 1, the realised price "
+                             "dispatched more than was planned)",
             "generator_bid_share": "intervals with a generator bid / intervals with a bid",
             "violations_before_shield_share": "intervals whose proposed bid was unsafe / intervals",
             "violations_after_shield": "intervals whose applied bid was unsafe (must be 0)",

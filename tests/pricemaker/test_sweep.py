@@ -82,18 +82,22 @@ def test_sweep_on_the_five_minute_scenario(tmp_path):
         <= at["oracle"]["revenue_per_day_aud"] * 1.01
 
 
-def test_the_bids_axis_runs_each_controller_under_the_forms_it_makes(tmp_path):
-    """``--bids pair curve supply bands`` on the history market: the exact MPCs under every form
-    (the rows say which), the price-taker MPC under the pair only, the same oracle."""
+def _history_on_yesterdays_prices(end: datetime):
+    """The history market from 2018-06-02 to ``end`` on the seasonal_day forecast."""
     from foundation.config import load_config
     from tests.conftest import REPO
 
     cfg = load_config(REPO / "configs" / "history.yaml")
-    cfg = msgspec.structs.replace(
-        cfg, data=msgspec.structs.replace(cfg.data, start=datetime(2018, 6, 2),
-                                          end=datetime(2018, 6, 4)),
+    return msgspec.structs.replace(
+        cfg, data=msgspec.structs.replace(cfg.data, start=datetime(2018, 6, 2), end=end),
         mpc=msgspec.structs.replace(cfg.mpc, forecast="seasonal_day"))
-    rows = sweep(cfg, tmp_path, regions=("SA1",), powers_mw=(300.0,), durations_h=(3.43,),
+
+
+def test_the_bids_axis_runs_each_controller_under_the_forms_it_makes(tmp_path):
+    """``--bids pair curve supply bands`` on the history market: the exact MPCs under every form
+    (the rows say which), the price-taker MPC under the pair only, the same oracle."""
+    rows = sweep(_history_on_yesterdays_prices(datetime(2018, 6, 4)), tmp_path,
+                 regions=("SA1",), powers_mw=(300.0,), durations_h=(3.43,),
                  controllers=("mpc", "mpc_dp_known"), workers=2,
                  bids=("pair", "curve", "supply", "bands"))
     got = {(r["bids"], r["controller"]): r for r in rows}
@@ -113,15 +117,8 @@ def test_the_bids_axis_runs_each_controller_under_the_forms_it_makes(tmp_path):
 def test_the_uncertainty_axis_runs_only_the_planners_that_take_it(tmp_path):
     """``--uncertainty none error_scenarios``: the exact MPC under both (a forecast that
     misses: different runs), the price-taker MPC under ``none`` only, the same oracle."""
-    from foundation.config import load_config
-    from tests.conftest import REPO
-
-    cfg = load_config(REPO / "configs" / "history.yaml")
-    cfg = msgspec.structs.replace(
-        cfg, data=msgspec.structs.replace(cfg.data, start=datetime(2018, 6, 2),
-                                          end=datetime(2018, 6, 5)),
-        mpc=msgspec.structs.replace(cfg.mpc, forecast="seasonal_day"))
-    rows = sweep(cfg, tmp_path, regions=("SA1",), powers_mw=(300.0,), durations_h=(3.43,),
+    rows = sweep(_history_on_yesterdays_prices(datetime(2018, 6, 5)), tmp_path,
+                 regions=("SA1",), powers_mw=(300.0,), durations_h=(3.43,),
                  controllers=("mpc", "mpc_dp_known"), workers=2,
                  uncertainty=("none", "error_scenarios"))
     got = {(r["uncertainty"], r["controller"]): r for r in rows}
