@@ -76,7 +76,8 @@ beyond: $(STAMP)
 
 # Real prices, real uncertainty (docs/history.md): the history-anchored market's forecasts
 # and price impact, then every controller under each forecast in SA1 and under the learned
-# forecast in the four mainland regions (about an hour on 2 cores).
+# forecast in the four mainland regions, and the exact MPCs on price scenarios (about 80
+# minutes on 2 cores).
 ALL_CONTROLLERS := mpc supervised_ac mpc_pm_known mpc_pm_learned supervised_ac_pm \
 	mpc_dp_known mpc_dp_learned residual_ac
 uncertainty: $(STAMP)
@@ -90,6 +91,10 @@ uncertainty: $(STAMP)
 		--regions NSW1 QLD1 SA1 VIC1 --power-mw 300 --duration-h 3.43 --seeds 3 \
 		--forecasts learned \
 		--controllers mpc supervised_ac mpc_dp_known mpc_dp_learned residual_ac
+	$(BIN)/pricemaker sweep --config configs/history.yaml --out runs/uncertainty/scenarios \
+		--regions SA1 --power-mw 300 --duration-h 3.43 --forecasts learned seasonal_day \
+		--bids pair curve --uncertainty none error_scenarios \
+		--controllers mpc_dp_learned mpc_dp_known
 
 # January 2021 on AEMO's own pre-dispatch forecasts (docs/history.md#aemos-own-forecasts):
 # the forecasts' errors, then every controller under pre-dispatch, the learned and the
