@@ -1,7 +1,7 @@
 """The viewer's layout, built in code: one blueprint that opens ready.
 
 Rows: the market (prices, demand, merit order); the battery (power, state of energy,
-money); learning (risk factor, the learner's losses on a signed-log scale, the policy
+money, the offer curve of a curve or band bid); learning (risk factor, the learner's losses on a signed-log scale, the policy
 versions); health (which services are alive, rejections, latency, events). Every view
 names the entities it shows (the paths of :mod:`viewer.model`), so an entity that never
 arrives (no trainer, a real feed without a merit order) leaves its view empty and
@@ -24,7 +24,7 @@ from __future__ import annotations
 from foundation.config import BatteryConfig
 from gateway.keys import Keys
 
-__all__ = ["LEARNING_PANELS", "MERIT_ORDER", "PRICE", "TIMELINE", "blueprint", "view_contents"]
+__all__ = ["LEARNING_PANELS", "MERIT_ORDER", "OFFER_CURVE", "PRICE", "TIMELINE", "blueprint", "view_contents"]
 
 PRICE = "Market price ($/MWh; + beyond the panel, its value in Events)"
 LEARNING_PANELS = ("Risk factor k, or authority (0 = supervisor, 1 = learner)",
@@ -36,6 +36,9 @@ of it)."""
 
 MERIT_ORDER = ("Merit order around the demand, $/MWh by MW (orange battery, red demand, "
                "green learned; heights within the price panel's range)")
+OFFER_CURVE = ("Offer curve, $/MWh by MW (orange sell, blue buy; red: dispatched, as tall "
+               "as the price that cleared)")
+"""A curve or NEM band bid's bands for the newest dispatched interval (empty for a pair)."""
 TIMELINE = "interval"
 """The timeline the viewer opens on (``nem_time`` is the other)."""
 
@@ -62,6 +65,8 @@ def view_contents(keys: Keys, agent_id: str, label: str) -> dict[str, list[str]]
                                             f"{bid}/controller_failed"],
         "State of energy (MWh)": [f"{tel}/soe_mwh", f"{tel}/soe_min_mwh", f"{tel}/soe_max_mwh"],
         "Cumulative revenue ($)": [f"{disp}/cumulative_revenue_aud/**"],
+        OFFER_CURVE: [f"{bid}/offer_curve/sell", f"{bid}/offer_curve/buy",
+                      f"{bid}/offer_curve/cleared"],
         "Risk factor k, or authority (0 = supervisor, 1 = learner)": [f"{bid}/k"],
         "Learner vs its supervisor (AUD over the trust window)": [
             f"{bid}/trust_score_aud"],
@@ -130,7 +135,9 @@ def blueprint(keys: Keys, agent_id: str, label: str, *, battery: BatteryConfig |
                                         plot_legend=rrb.PlotLegend(visible=False))),
         rrb.Horizontal(series("Battery power (MW, + discharge)", power),
                        series("State of energy (MWh)", energy),
-                       series("Cumulative revenue ($)"))]
+                       series("Cumulative revenue ($)"),
+                       rrb.BarChartView(name=OFFER_CURVE, origin="/", contents=c[OFFER_CURVE],
+                                        plot_legend=rrb.PlotLegend(visible=False)))]
     if learning:
         rows.append(rrb.Horizontal(series(LEARNING_PANELS[0], (-0.02, 1.02)),
                                    *(series(n) for n in LEARNING_PANELS[1:])))

@@ -37,6 +37,7 @@ from typing import Literal
 
 from gateway.keys import Keys
 from gateway.messages import (
+    BandBid,
     Bid,
     Clearing,
     Dispatch,
@@ -50,9 +51,9 @@ from gateway.messages import (
     TrainingMetrics,
     decode,
 )
-from viewer.recap import BatchView, decode_batch
+from viewer.recap import BandBidView, BatchView, decode_batch
 
-__all__ = ["PRICE_RANGE", "price_range_for", "CurveSnapshot", "Series", "SeriesKind", "Snapshot", "TextRow", "ViewModel", "nem_time_ns",
+__all__ = ["PRICE_RANGE", "price_range_for", "CurveSnapshot", "OfferSnapshot", "Series", "SeriesKind", "Snapshot", "TextRow", "ViewModel", "nem_time_ns",
            "signed_log10"]
 
 log = logging.getLogger(__name__)
@@ -136,6 +137,18 @@ class CurveSnapshot:
     curve: ResponseCurve
 
 
+@dataclass(frozen=True)
+class OfferSnapshot:
+    """The curve (or NEM bands) the battery offered for one interval and where the market
+    dispatched it (drawn once per flush, the newest interval whose dispatch came)."""
+
+    path: str
+    interval_id: int
+    bands: BandBid | BandBidView
+    dispatched_power_mw: float
+    clearing_price_aud_per_mwh: float
+
+
 @dataclass
 class _Stream:
     """Gap accounting for one per-interval stream."""
@@ -186,6 +199,9 @@ class ViewModel:
         self._text: list[TextRow] = []
         self._snapshot: Snapshot | None = None
         self._curve: CurveSnapshot | None = None
+        self._offers: dict[int, tuple[str, BandBid | BandBidView]] = {}
+        """Band bids awaiting their dispatch, by interval (a few at most)."""
+        self._offer: OfferSnapshot | None = None
         self._times: dict[int, int] = {}
         self._t0: tuple[int, int] | None = None  # (interval, ns) of the first state seen
         self._step_ns = 0
@@ -299,6 +315,11 @@ class ViewModel:
         text, self._text = self._text, []
         snap, self._snapshot = self._snapshot, None
         return rows, text, snap
+
+    def take_offer(self) -> OfferSnapshot | None:
+        """The newest offer curve dispatched since the last take."""
+        offer, self._offer = self._offer, None
+        return offer
 
     def take_curve(self) -> CurveSnapshot | None:
         """The bidder's newest learned merit order since the last take."""
@@ -421,6 +442,10 @@ class ViewModel:
         self.latest_interval = max(self.latest_interval, t)
         if not b.abstain:
             self._add(f"{key}/price_aud_per_mwh", t, b.price_aud_per_mwh)
+            if b.bands is not None:
+                self._offers[t] = (f"{key}/offer_curve", b.bands)
+                if len(self._offers) > 64:  # a dispatch that never came
+                    del self._offers[next(iter(self._offers))]
         self._add(f"{key}/power_mw", t, 0.0 if b.abstain else b.power_mw)
         i = b.info
         self._authority[t] = i.k if i is not None else None
@@ -450,6 +475,10 @@ class ViewModel:
         if d.reason == "no bid":  # the gate closed without a valid bid from this agent
             self._no_bid[key] += 1
         self._add(f"{key}/intervals_without_bid", t, self._no_bid[key])
+        offered = self._offers.pop(t, None)
+        if offered is not None:
+            self._offer = OfferSnapshot(offered[0], t, offered[1], d.dispatched_power_mw,
+                                        d.clearing_price_aud_per_mwh)
 
     def _supervisor_line(self, key: str, d: Dispatch) -> None:
         """A learner's supervisor, on the same intervals: its revenue is the applied one

@@ -58,6 +58,17 @@ class BidInfoView(_Part):
     trust_score_aud: Finite | None = None
 
 
+class BandBidView(_Part):
+    """What the offer-curve panel draws of a band bid."""
+
+    generation_price_aud_per_mwh: tuple[Finite, ...]
+    generation_mw: tuple[Finite, ...]
+    max_generation_mw: Finite
+    load_price_aud_per_mwh: tuple[Finite, ...]
+    load_mw: tuple[Finite, ...]
+    max_load_mw: Finite
+
+
 class BidView(_Part):
     agent_id: Text
     interval_id: Annotated[int, msgspec.Meta(ge=0, le=MAX_INT)]
@@ -66,6 +77,7 @@ class BidView(_Part):
     epoch: Text = ""
     abstain: bool = False
     info: BidInfoView | None = None
+    bands: BandBidView | None = None
 
 
 class DispatchView(_Part):
@@ -73,6 +85,7 @@ class DispatchView(_Part):
     agent_id: Text
     interval_id: WireInt
     dispatched_power_mw: Finite
+    clearing_price_aud_per_mwh: Finite
     revenue_aud: Finite
     reason: str = ""
     shadow_dispatched_mw: Finite | None = None
@@ -115,6 +128,7 @@ class BatchView(_Part):
 
 PROJECTIONS = {
     "StateView": "MarketState", "BidInfoView": "BidInfo", "BidView": "Bid",
+    "BandBidView": "BandBid",
     "DispatchView": "Dispatch", "TelemetryView": "Telemetry", "ClearingView": "Clearing",
     "RecapView": "IntervalRecap", "BatchView": "RecapBatch",
 }

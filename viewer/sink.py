@@ -2,7 +2,8 @@
 
 ``rr.log`` costs ~0.2 ms per scalar here (a bar chart ~1 ms), more than a whole interval
 of the loop; rows are therefore sent as columns (``send_columns``) once per flush, and the
-merit order, a bar chart, is drawn for the latest interval of each flush only.
+merit order and the battery's offer curve, bar charts, are drawn for the latest interval
+of each flush only.
 """
 
 from __future__ import annotations
@@ -15,9 +16,12 @@ from typing import Literal
 
 import numpy as np
 
-from viewer.model import CurveSnapshot, Series, Snapshot, TextRow, ViewModel
+from gateway.messages import BandBid
+from viewer.model import CurveSnapshot, OfferSnapshot, Series, Snapshot, TextRow, ViewModel
+from viewer.recap import BandBidView
 
-__all__ = ["RerunSink", "RerunTarget", "TargetError", "default_target", "merit_window"]
+__all__ = ["RerunSink", "RerunTarget", "TargetError", "default_target", "merit_window",
+           "offer_bars"]
 
 log = logging.getLogger(__name__)
 
@@ -162,6 +166,7 @@ class RerunSink:
                 self.errors += 1
                 log.exception("view: cannot send %s", path)
         curve = model.take_curve()
+        offer = model.take_offer()
         try:
             for row in text:
                 self._text(row, model)
@@ -169,6 +174,8 @@ class RerunSink:
                 self._merit(snap, model)
             if curve is not None:
                 self._learned(curve, model)
+            if offer is not None:
+                self._offer_curve(offer, model)
         except Exception:  # noqa: BLE001
             self.errors += 1
             log.exception("view: cannot send text or merit order")
@@ -306,6 +313,28 @@ class RerunSink:
             color=(214, 39, 40)))
         self.rec.reset_time()
 
+    def _offer_curve(self, snap: OfferSnapshot, model: ViewModel) -> None:
+        """The offer curve of one interval by MW (+ sell, - buy): a bar per band at its
+        price, and a thin red bar where the market dispatched it, as tall as the price
+        that cleared (heights within the price panel's range)."""
+        rr = self.rr
+        (s_at, s_w, s_p), (b_at, b_w, b_p) = offer_bars(snap.bands)
+        self._at(snap.interval_id, model)
+        for name, at, w, p, colour in (("sell", s_at, s_w, s_p, (255, 127, 14)),
+                                       ("buy", b_at, b_w, b_p, (31, 119, 180))):
+            if at.size:
+                self.rec.log(f"{snap.path}/{name}", rr.BarChart(
+                    np.clip(p, *model.price_range), abscissa=at, widths=w, color=colour))
+            else:
+                self.rec.log(f"{snap.path}/{name}", rr.Clear(recursive=False))
+        reach = max(float(np.sum(s_w)), float(np.sum(b_w)), 1.0)
+        mark = 0.01 * reach
+        self.rec.log(f"{snap.path}/cleared", rr.BarChart(
+            np.clip([snap.clearing_price_aud_per_mwh], *model.price_range),
+            abscissa=np.asarray([snap.dispatched_power_mw - mark / 2]),
+            widths=np.asarray([mark]), color=(214, 39, 40)))
+        self.rec.reset_time()
+
     def _learned(self, snap: CurveSnapshot, model: ViewModel) -> None:
         """The bidder's learned merit order as translucent green bars: each step from its
         first MW to the next step's (within the drawn window, heights within the range)."""
@@ -327,6 +356,27 @@ class RerunSink:
             np.clip(price, *model.price_range), abscissa=left, widths=width,
             color=(44, 160, 44, 110)))
         self.rec.reset_time()
+
+
+def offer_bars(b: BandBid | BandBidView) -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray],
+                            tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """A band bid as bars of (abscissa MW, width MW, price): the sale's bands cheapest
+    first from 0 MW rightwards, the purchase's dearest first from 0 MW leftwards (the
+    order the price dispatches them in), each side cut at its maximum availability."""
+    def side(price, mw, most, sign):
+        price, mw = np.asarray(price, float), np.asarray(mw, float)
+        order = np.argsort(price if sign > 0 else -price, kind="stable")
+        price, mw = price[order], mw[order]
+        end = np.minimum(np.cumsum(mw), most)
+        width = np.diff(np.concatenate([[0.0], end]))
+        keep = width > 0
+        start = end - width
+        if sign > 0:
+            return start[keep], width[keep], price[keep]
+        return -end[keep], width[keep], price[keep]
+
+    return (side(b.generation_price_aud_per_mwh, b.generation_mw, b.max_generation_mw, 1),
+            side(b.load_price_aud_per_mwh, b.load_mw, b.max_load_mw, -1))
 
 
 def merit_window(demand_mw: float, stack_mw: float, battery_mw: float,

@@ -4,8 +4,9 @@ opened in a real headless Chromium (Debian's, driven by Playwright; WebGL on Swi
 What a program can check, it checks: the page runs without errors of its own (the viewer
 fetching its examples from the internet, closed here, is not one), the viewer holds every
 entity of the recording with every row (read back from the viewer's own store through its
-page API), and the merit order's first bar starts at 0 MW. Screenshots of the whole
-dashboard and of the merit order go to ``runs/browser/`` for a person to look at.
+page API), the merit order's first bar starts at 0 MW, and a curve's offer-curve bars
+sit on their side of 0 MW. Screenshots of the whole dashboard, of the merit order and of
+the offer curve go to ``runs/browser/`` for a person to look at.
 
 ``make test-browser`` installs what this needs (Debian's chromium, Playwright from PyPI)."""
 
@@ -58,36 +59,53 @@ def recordings(tmp_path_factory) -> Path:
     return tmp
 
 
-@pytest.fixture(scope="module")
-def history_week(tmp_path_factory) -> Path:
+def _history_week(tmp: Path, controllers: tuple[str, ...], **mpc: object) -> Path:
     """A week of the history-anchored market on SA1's real 2018 prices, the week of the
-    8,823.81 $/MWh interval (9 July 12:30): the exact price-maker MPC (it learns no
-    policy) and the residual learner on it, recorded as ``pricemaker run`` does."""
+    8,823.81 $/MWh interval (9 July 12:30), recorded as ``pricemaker run`` does."""
     import msgspec
 
     from foundation.config import load_config
 
-    tmp = tmp_path_factory.mktemp("browser-history")
     cfg = msgspec.to_builtins(load_config(REPO / "configs" / "history.yaml"),
                               builtin_types=(datetime,))
     cfg["name"] = "history-week"
     cfg["data"]["start"] = datetime(2018, 7, 6, 0, 0)
     cfg["data"]["end"] = datetime(2018, 7, 13, 0, 0)
     cfg["mpc"]["forecast"] = "seasonal_day"  # (the learned forecaster needs weeks of past)
+    cfg["mpc"].update(mpc)
     path = tmp / "history-week.yaml"
     path.write_bytes(msgspec.yaml.encode(cfg))
-    run = start("run", tmp, "run", "--config", str(path), "--controllers", "mpc_dp_learned",
-                "residual_ac", "--out", str(tmp / "o"), "--no-figures", "--no-report",
-                "--rerun", "save", str(tmp / "view.rrd"))
+    run = start("run", tmp, "run", "--config", str(path), "--controllers", *controllers,
+                "--out", str(tmp / "o"), "--no-figures", "--no-report",
+                "--rerun", "save",
+                # (one recording per loop: view-<controller>.rrd, as with several)
+                str(tmp / ("view.rrd" if len(controllers) > 1 else f"view-{controllers[0]}.rrd")))
     assert run.wait(600) == 0, run.output()[-3000:]
     return tmp
 
 
+@pytest.fixture(scope="module")
+def history_week(tmp_path_factory) -> Path:
+    """The exact price-maker MPC (it learns no policy) and the residual learner on it."""
+    return _history_week(tmp_path_factory.mktemp("browser-history"),
+                         ("mpc_dp_learned", "residual_ac"))
+
+
+@pytest.fixture(scope="module")
+def curve_week(tmp_path_factory) -> Path:
+    """The exact MPC offering a curve at the value of stored energy (the offer-curve
+    panel)."""
+    return _history_week(tmp_path_factory.mktemp("browser-curve"), ("mpc_dp_learned",),
+                         bids="curve")
+
+
 @pytest.fixture(params=["supervised_ac", "residual_ac", "history-mpc_dp_learned",
-                        "history-residual_ac"])
-def recording(request, recordings, history_week) -> Path:
+                        "history-residual_ac", "curve-mpc_dp_learned"])
+def recording(request, recordings, history_week, curve_week) -> Path:
     if request.param.startswith("history-"):
         return history_week / f"view-{request.param.removeprefix('history-')}.rrd"
+    if request.param.startswith("curve-"):
+        return curve_week / f"view-{request.param.removeprefix('curve-')}.rrd"
     return recordings / f"view-{request.param}.rrd"
 
 
@@ -176,16 +194,21 @@ def test_the_web_viewer_shows_the_recording(served, recording, tmp_path) -> None
             label = recording.stem.removeprefix("view-")
             if recording.parent.name.startswith("browser-history"):
                 label = f"history-{label}"
+            elif recording.parent.name.startswith("browser-curve"):
+                label = f"curve-{label}"
             page.page.screenshot(path=SHOTS / f"dashboard-{label}.png")
             # The merit order is the top-right panel of the layout's first row.
             page.page.screenshot(path=SHOTS / f"merit_order-{label}.png",
                                  clip={"x": 1200, "y": 35, "width": 600, "height": 265})
+            if label.startswith("curve-"):  # the offer curve: the second row's right panel
+                page.page.screenshot(path=SHOTS / f"offer_curve-{label}.png",
+                                     clip={"x": 1350, "y": 382, "width": 450, "height": 338})
             assert not page.page.evaluate("() => window._handle.has_panicked()")
             assert not page.own_errors(), page.own_errors()
         finally:
             browser.close()
     # Every entity of the recording is in the viewer, with every row.
-    assert len(expected.rows) > (25 if label == "history-mpc_dp_learned" else 40)
+    assert len(expected.rows) > (25 if label.endswith("-mpc_dp_learned") else 40)
     missing = {e: n for e, n in expected.rows.items() if seen.rows.get(e) != n}
     assert not missing, missing
     # The merit order's bars start where their offers start, each next one where the one
@@ -208,7 +231,16 @@ def test_the_web_viewer_shows_the_recording(served, recording, tmp_path) -> None
     assert offers["abscissa"][0] <= demand["abscissa"][0] <= ends[-1]
     assert (SHOTS / f"dashboard-{label}.png").stat().st_size > 50_000
     spikes = "pm/market/emulated/clearing/beyond_panel_aud_per_mwh"
-    if label.startswith("history-"):  # the week of 9 July 2018: its spikes are marked
+    if label.startswith("curve-"):  # the offer curve: sales from 0 MW right, purchases left
+        curve = "pm/market/emulated/bid/battery/offer_curve"
+        assert seen.rows[f"{curve}/cleared"] == expected.rows[f"{curve}/cleared"] >= 1
+        for side, sign in (("sell", 1.0), ("buy", -1.0)):
+            for bars in seen.bars.get(f"{curve}/{side}", []):
+                left, right = bars["abscissa"], bars["abscissa"] + bars["widths"]
+                assert (sign * np.where(sign > 0, left, right) >= -1e-3).all(), side
+                assert ((-100.0 <= bars["values"]) & (bars["values"] <= 500.0)).all()
+        assert seen.bars.get(f"{curve}/sell") or seen.bars.get(f"{curve}/buy")
+    if label.startswith(("history-", "curve-")):  # the week of 9 July 2018: spikes marked
         assert seen.rows[spikes] == expected.rows[spikes] >= 3
         assert max(seen.scalars[spikes]) == 500.0
     supervisor = ("pm/market/emulated/dispatch/battery/cumulative_revenue_aud/"

@@ -37,7 +37,8 @@ def _per_interval(label: str, learned: bool) -> list[str]:
     out = []
     for paths in view_contents(K, "battery", label).values():
         for p in paths:
-            if p.endswith("/**") or "merit_order/" in p or any(e in p for e in EVENTS + MODEL):
+            if p.endswith("/**") or "merit_order/" in p or "offer_curve/" in p \
+                    or any(e in p for e in EVENTS + MODEL):
                 continue
             if not learned and any(x in p for x in LEARNING):
                 continue

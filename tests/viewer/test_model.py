@@ -364,3 +364,35 @@ def test_the_price_panel_range_fits_the_market():
     assert (lo, hi) == (0.0, pytest.approx(97.0 * 1.1))
     assert price_range_for([]) == PRICE_RANGE == (-100.0, 500.0)
     assert price_range_for([-40.0, 300.0]) == (-40.0, pytest.approx(334.0))
+
+
+def test_a_curve_bid_in_a_recap_batch_is_drawn_once_dispatched():
+    """The live view reads bids from the market's recap batches: a curve bid's bands come
+    through the view's projection and pair with that interval's dispatch."""
+    from gateway.messages import BandBid, IntervalRecap, RecapBatch
+
+    bands = BandBid(trading_day="2018-06-01", generation_price_aud_per_mwh=(40.0, 120.0),
+                    generation_mw=(50.0, 100.0), max_generation_mw=150.0,
+                    load_price_aud_per_mwh=(20.0,), load_mw=(80.0,), max_load_mw=80.0,
+                    kind="curve")
+    st = MarketState(market_id="emulated", interval_id=0, interval_end=end(0),
+                     interval_hours=0.5, step_of_day=0, steps_per_day=48,
+                     price_forecast_aud_per_mwh=(50.0,), demand_forecast_mw=(1500.0,),
+                     last_clearing_price_aud_per_mwh=None, price_cap_aud_per_mwh=14200,
+                     price_floor_aud_per_mwh=-1000, epoch="e1")
+    bid = Bid(agent_id="battery", interval_id=0, price_aud_per_mwh=40.0, power_mw=50.0,
+              epoch="e1", bands=bands)
+    d = Dispatch(market_id="emulated", epoch="e1", agent_id="battery", interval_id=0,
+                 dispatched_power_mw=150.0, clearing_price_aud_per_mwh=130.0,
+                 revenue_aud=9750.0, accepted=True)
+    tel = Telemetry(agent_id="battery", interval_id=0, soe_mwh=10.0, soe_min_mwh=0.0,
+                    soe_max_mwh=100.0, max_discharge_mw=300.0, max_charge_mw=300.0, epoch="e1")
+    m = ViewModel(K, label="mpc")
+    m.ingest(K.recap, encode(RecapBatch(recaps=(IntervalRecap(state=st, bid=bid, dispatch=d,
+                                                              telemetry=tel),))))
+    offer = m.take_offer()
+    assert offer is not None and offer.interval_id == 0
+    assert offer.path == f"{K.bid('battery')}/offer_curve"
+    assert tuple(offer.bands.generation_mw) == (50.0, 100.0) and offer.bands.max_load_mw == 80.0
+    assert (offer.dispatched_power_mw, offer.clearing_price_aud_per_mwh) == (150.0, 130.0)
+    assert m.take_offer() is None  # drawn once

@@ -70,3 +70,63 @@ def test_a_saved_recording_reads_back_row_for_row(tmp_path):
     np.testing.assert_array_equal(learned["widths"], [700.0, 800.0])
     demand = rec.bars["pm/market/emulated/merit_order/demand"][-1]
     assert demand["abscissa"][0] + demand["widths"][0] / 2 == pytest.approx(1500.0)  # float32
+
+
+def _curve_bid(t: int):
+    """A curve: sell 50 MW at $40 and 100 MW more at $120 (at most 120 MW in all); buy
+    80 MW at $20 and 40 MW more at -$5 (bands given in no order)."""
+    from gateway.messages import BandBid, Bid
+
+    return Bid(agent_id="battery", interval_id=t, price_aud_per_mwh=40.0, power_mw=50.0,
+               epoch="e1", bands=BandBid(
+                   trading_day="2018-06-01", generation_price_aud_per_mwh=(120.0, 40.0),
+                   generation_mw=(100.0, 50.0), max_generation_mw=120.0,
+                   load_price_aud_per_mwh=(-5.0, 20.0), load_mw=(40.0, 80.0),
+                   max_load_mw=200.0, kind="curve"))
+
+
+def test_offer_bars_by_hand():
+    """Sales cheapest first from 0 MW, cut at their 120 MW maximum; purchases dearest
+    first leftwards from 0 MW ($20 for the first 80 MW, -$5 for the next 40)."""
+    from viewer.sink import offer_bars
+
+    (s_at, s_w, s_p), (b_at, b_w, b_p) = offer_bars(_curve_bid(0).bands)
+    np.testing.assert_array_equal(s_at, [0.0, 50.0])
+    np.testing.assert_array_equal(s_w, [50.0, 70.0])
+    np.testing.assert_array_equal(s_p, [40.0, 120.0])
+    np.testing.assert_array_equal(b_at, [-80.0, -120.0])
+    np.testing.assert_array_equal(b_w, [80.0, 40.0])
+    np.testing.assert_array_equal(b_p, [20.0, -5.0])
+
+
+def test_the_offer_curve_is_drawn_with_where_it_cleared(tmp_path):
+    """Curve bids and their dispatch: one offer curve per flush, the newest interval
+    dispatched since the last, with the red mark at the MW dispatched as tall as the
+    clearing price; a flush of pair bids draws none."""
+    from gateway.messages import Bid
+
+    path = tmp_path / "rec.rrd"
+    sink = RerunSink(RerunTarget("save", str(path)), recording_name="t",
+                     blueprint=blueprint(K, "battery", "mpc"), battery_mw=300.0)
+    m = ViewModel(K, label="mpc")
+    for t in range(5):
+        m.ingest(K.state, state(t))
+        bid = _curve_bid(t) if t < 3 else Bid(agent_id="battery", interval_id=t,
+                                               price_aud_per_mwh=40.0, power_mw=50.0,
+                                               epoch="e1")
+        m.ingest(K.bid("battery"), encode(bid))
+        m.ingest(K.clearing, clearing(t, 80.0))
+        m.ingest(K.dispatch("battery"), dispatch(t, 1.0))  # 100 MW at $80
+        if t in (1, 2, 4):  # the last flush holds pairs only
+            sink.write(m)
+    sink.close()
+    rec = read_recording(path)
+    base = f"{K.bid('battery')}/offer_curve"
+    assert rec.rows[f"{base}/sell"] == 2 and rec.rows[f"{base}/buy"] == 2
+    assert [b["interval"] for b in rec.bars[f"{base}/sell"]] == [1, 2]
+    sell = rec.bars[f"{base}/sell"][-1]
+    np.testing.assert_array_equal(sell["abscissa"], [0.0, 50.0])
+    np.testing.assert_array_equal(sell["values"], [40.0, 120.0])
+    cleared = rec.bars[f"{base}/cleared"][-1]
+    assert cleared["abscissa"][0] + cleared["widths"][0] / 2 == pytest.approx(100.0)
+    assert cleared["values"][0] == 80.0
