@@ -76,7 +76,7 @@ beyond: $(STAMP)
 
 # Real prices, real uncertainty (docs/history.md): the history-anchored market's forecasts
 # and price impact, then every controller under each forecast in SA1 and under the learned
-# forecast in the four mainland regions, and the exact MPCs on price scenarios (about 80
+# forecast in the four mainland regions, and the exact MPCs on price scenarios (about 110
 # minutes on 2 cores).
 ALL_CONTROLLERS := mpc supervised_ac mpc_pm_known mpc_pm_learned supervised_ac_pm \
 	mpc_dp_known mpc_dp_learned residual_ac
@@ -93,6 +93,10 @@ uncertainty: $(STAMP)
 		--controllers mpc supervised_ac mpc_dp_known mpc_dp_learned residual_ac
 	$(BIN)/pricemaker sweep --config configs/history.yaml --out runs/uncertainty/scenarios \
 		--regions SA1 --power-mw 300 --duration-h 3.43 --forecasts learned seasonal_day \
+		--bids pair curve --uncertainty none error_scenarios \
+		--controllers mpc_dp_learned mpc_dp_known
+	$(BIN)/pricemaker sweep --config configs/history.yaml --out runs/uncertainty/scenario-regions \
+		--regions NSW1 QLD1 VIC1 --power-mw 300 --duration-h 3.43 --forecasts learned \
 		--bids pair curve --uncertainty none error_scenarios \
 		--controllers mpc_dp_learned mpc_dp_known
 
