@@ -196,7 +196,7 @@ class DPPlanner:
                              ps[:, 1:K].ravel()).reshape(m, K - 1, -1)
             # In float32, one grid move at a time: a (scenarios, states) add and max per
             # move, half the memory traffic of float64 windows (values to about 0.1 AUD in
-            # a million; 33 ms -> 15 ms a plan at 32 scenarios, H = 48: make bench).
+            # a million; 33 ms -> 18 ms a plan at 32 scenarios, H = 48: make bench).
             f32 = np.float32
             r32 = r.astype(f32)
             padded = np.full((m, self._padded.size), -np.inf, dtype=f32)
@@ -219,13 +219,12 @@ class DPPlanner:
                                            None if pf is None else float(pf[0])))
         after = self.soe_after(soe_mwh, cand)
         ok = (after >= b.soe_min_mwh - _SOE_TOL) & (after <= b.energy_capacity_mwh + _SOE_TOL)
-        if ps is None:
-            r0 = self.rewards(response, demand_mw[:1], cap[:1], floor[:1], cand,
-                              None if pf is None else pf[:1])[0]
-        else:
-            m = ps.shape[0]
-            r0 = self.rewards(response, np.full(m, demand_mw[0]), np.full(m, cap[0]),
-                              np.full(m, floor[0]), cand, ps[:, 0]).mean(axis=0)
+        # This interval's price anchor: each scenario's (its expectation is what counts),
+        # or the forecast's alone (a mean over one row is that row, bit for bit).
+        anchor = ps[:, 0] if ps is not None else (None if pf is None else pf[:1])
+        m0 = 1 if anchor is None else anchor.size
+        d0, cap0, floor0 = (np.full(m0, x[0]) for x in (demand_mw, cap, floor))
+        r0 = self.rewards(response, d0, cap0, floor0, cand, anchor).mean(axis=0)
         total = np.where(ok, r0 + np.interp(np.clip(after, self.grid[0], self.grid[-1]),
                                             self.grid, V), -np.inf)
         best = int(np.argmax(total))
@@ -233,16 +232,8 @@ class DPPlanner:
             best = int(np.flatnonzero(cand == 0.0)[0])
             total[best] = r0[best] + float(np.interp(soe_mwh, self.grid, V))
         p = float(cand[best])
-        if ps is None:
-            price = float(response.prices(np.asarray([demand_mw[0] - p]),
-                                          np.asarray([demand_mw[0]]), np.asarray([cap[0]]),
-                                          np.asarray([floor[0]]),
-                                          None if pf is None else pf[:1])[0])
-        else:  # the mean over the scenarios of the price it would clear at
-            m = ps.shape[0]
-            price = float(np.mean(response.prices(
-                np.full(m, demand_mw[0] - p), np.full(m, demand_mw[0]), np.full(m, cap[0]),
-                np.full(m, floor[0]), ps[:, 0])))
+        # The price it would clear at (over scenarios, their mean).
+        price = float(np.mean(response.prices(d0 - p, d0, cap0, floor0, anchor)))
         return DPPlan(first_power_mw=p, predicted_price_aud_per_mwh=price,
                       predicted_revenue_aud=float(r0[best]), value_aud=float(total[best]),
                       grid_mwh=self.grid, value_next_aud=V)

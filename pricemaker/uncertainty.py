@@ -28,17 +28,19 @@ from foundation.config import ScenarioConfig
 __all__ = ["FORECAST_COLUMNS", "IMPACT_COLUMNS", "forecast_errors", "forecast_mae", "price_impact",
            "write_forecast_report", "write_impact_report"]
 
-FORECAST_COLUMNS = ("region", "forecast", "intervals", "price_mae_next_aud_per_mwh",
-                    "price_mae_horizon_aud_per_mwh", "price_mae_top1pct_next_aud_per_mwh",
-                    "price_mae_top1pct_horizon_aud_per_mwh", "demand_mae_next_mw",
-                    "demand_mae_horizon_mw", "ensemble_days", "ensemble_gates",
-                    "price_crps_next_aud_per_mwh", "price_crps_horizon_aud_per_mwh",
+_ENSEMBLE_SCORES = ("price_crps_next_aud_per_mwh", "price_crps_horizon_aud_per_mwh",
                     "price_mae_ensemble_gates_next_aud_per_mwh",
                     "price_mae_ensemble_gates_horizon_aud_per_mwh",
                     "price_pinball_q10_next_aud_per_mwh", "price_pinball_q50_next_aud_per_mwh",
                     "price_pinball_q90_next_aud_per_mwh", "price_coverage_10_90_next",
-                    "price_coverage_10_90_horizon", "spike_share_next",
-                    "spike_brier_next", "spike_brier_point_next")
+                    "price_coverage_10_90_horizon", "spike_share_next", "spike_brier_next",
+                    "spike_brier_point_next")
+"""The scenario ensemble's scores (NaN where the span has no whole ensemble)."""
+FORECAST_COLUMNS = ("region", "forecast", "intervals", "price_mae_next_aud_per_mwh",
+                    "price_mae_horizon_aud_per_mwh", "price_mae_top1pct_next_aud_per_mwh",
+                    "price_mae_top1pct_horizon_aud_per_mwh", "demand_mae_next_mw",
+                    "demand_mae_horizon_mw", "ensemble_days", "ensemble_gates",
+                    *_ENSEMBLE_SCORES)
 SPIKE_AUD_PER_MWH = 300.0
 """A price above it is a spike, for the spike probability's Brier score (the level of the
 docs' price bands and of the NEM bands' first spike level)."""
@@ -69,19 +71,12 @@ def _ensemble_scores(s, fp: np.ndarray, truth: np.ndarray, idx: np.ndarray) -> d
 
     from bidder.scenarios import ensemble_matrix
 
-    rows, h = idx.shape
+    rows = idx.shape[0]
     days = s.config.mpc.scenario_days
     first = days * s.steps_per_day
     out = {"ensemble_days": days, "ensemble_gates": max(0, rows - first)}
-    keys = ("price_crps_next_aud_per_mwh", "price_crps_horizon_aud_per_mwh",
-            "price_mae_ensemble_gates_next_aud_per_mwh",
-            "price_mae_ensemble_gates_horizon_aud_per_mwh",
-            "price_pinball_q10_next_aud_per_mwh", "price_pinball_q50_next_aud_per_mwh",
-            "price_pinball_q90_next_aud_per_mwh", "price_coverage_10_90_next",
-            "price_coverage_10_90_horizon", "spike_share_next", "spike_brier_next",
-            "spike_brier_point_next")
     if rows <= first:
-        return out | dict.fromkeys(keys, float("nan"))
+        return out | dict.fromkeys(_ENSEMBLE_SCORES, float("nan"))
     ens = ensemble_matrix(fp[:rows], truth[:rows], steps_per_day=s.steps_per_day, days=days,
                           floor_aud_per_mwh=s.floor_aud_per_mwh[:rows],
                           cap_aud_per_mwh=s.cap_aud_per_mwh[:rows])[first:]
