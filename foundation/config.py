@@ -400,9 +400,12 @@ class FeedConfig(_Section):
 
     base_url: str = "https://nemweb.com.au"
     """NEMWEB's address (live source); a test points it at a loopback server."""
-    report: Literal["PUBLIC_DISPATCHIS_", "PUBLIC_PRICES_"] = "PUBLIC_DISPATCHIS_"
-    """Which report to follow live: DISPATCHIS (one 5-minute interval per file) or the
-    daily PUBLIC_PRICES (5-minute DREGION and 30-minute TREGION)."""
+    report: Literal["PUBLIC_DISPATCHIS_", "PUBLIC_PRICES_", "PUBLIC_TRADINGIS_"] = \
+        "PUBLIC_DISPATCHIS_"
+    """Which report to follow live: DISPATCHIS (one 5-minute interval per file), the
+    daily PUBLIC_PRICES (5-minute DREGION and 30-minute TREGION), or TRADINGIS (the
+    trading price: 30-minute before five-minute settlement; no demand, so with
+    ``demand: shape``)."""
     poll_s: PositiveFloat = 15.0
     """Live: how often the listing is polled when nothing new came."""
     timeout_s: PositiveFloat = 10.0
@@ -434,11 +437,28 @@ class FeedConfig(_Section):
     this long in a row although a price-taker offering the same MW at the floor (buying
     at the cap) would have cleared: bids priced where the market never goes, or planned
     for another load rule."""
-    forecast: Literal["persistence", "seasonal_day", "seasonal_week", "learned"] = \
-        "seasonal_day"
-    """The price and demand forecast the adapter publishes, made from the stream itself by
+    forecast: Literal["persistence", "seasonal_day", "seasonal_week", "learned",
+                      "predispatch"] = "seasonal_day"
+    """The price and demand forecast the adapter publishes: made from the stream itself by
     the emulator's forecasters known at bid time (:mod:`market_emulator.forecast`; never
-    from an interval not yet reported). The paper's perfect forecast has no meaning here."""
+    from an interval not yet reported), or ``predispatch``, AEMO's own, read from its
+    PUBLIC_PREDISPATCHIS reports (:mod:`market_emulator.predispatch`: the latest run
+    published at or before the interval's gate, as the emulator's ``mpc.forecast:
+    predispatch``; 30-minute intervals only). The paper's perfect forecast has no meaning
+    here."""
+    forecast_fallback: Literal["persistence", "seasonal_day", "seasonal_week", "learned"] = \
+        "seasonal_day"
+    """``forecast: predispatch``: what is published for an interval no pre-dispatch run
+    forecasts (none received, or the newest too old); ``forecast_source`` says so."""
+    predispatch_max_age_min: PositiveFloat = 90.0
+    """``forecast: predispatch``: a run published longer than this before the gate is
+    too old to use (AEMO publishes one every 30 minutes: 90 lets two go missing)."""
+    demand: Literal["reported", "shape"] = "reported"
+    """The demand the adapter publishes: ``reported``, AEMO's TOTALDEMAND (a report
+    without it yields no interval); ``shape``, the MW the market's fleet shape serves at
+    the published price (``market.other_players: history``), the history-anchored
+    market's convention for prices without demand: price-only reports (TRADINGIS) then
+    yield intervals, as AEMO's monthly price tables drive the emulator."""
 
 
 class ServicesConfig(_Section):
@@ -496,6 +516,13 @@ class ScenarioConfig(_Section):
         if self.mpc.uncertainty != "none" and self.mpc.response != "anchored":
             raise ValueError(f"mpc.uncertainty: {self.mpc.uncertainty} needs mpc.response: "
                              "anchored (each price scenario is the anchor of the response)")
+        if self.feed.forecast == "predispatch" and self.data.resolution_min != 30:
+            raise ValueError("feed.forecast: predispatch forecasts half-hours: it needs "
+                             "data.resolution_min: 30 (P5MIN, the five-minute pre-dispatch, "
+                             "is not read)")
+        if self.feed.demand == "shape" and self.market.other_players != "history":
+            raise ValueError("feed.demand: shape needs market.other_players: history (the "
+                             "demand is the MW the fleet shape serves at the price)")
         if self.mpc.bids != "pair" and self.mpc.curve == "supply" and \
                 self.mpc.response != "anchored":
             raise ValueError("mpc.curve: supply needs mpc.response: anchored (its price "

@@ -122,9 +122,13 @@ def _rows(table: MmsTable, region: str, value: str, source: str,
     return out
 
 
-def intervals_of_report(report: MmsReport, region: str, resolution_min: int
+def intervals_of_report(report: MmsReport, region: str, resolution_min: int, *,
+                        demand_of_price: Callable[[float], float] | None = None
                         ) -> tuple[list[FeedInterval], list[RowRejection]]:
-    """The region's intervals at ``resolution_min`` in one report, and what was rejected."""
+    """The region's intervals at ``resolution_min`` in one report, and what was rejected.
+    ``demand_of_price``: the demand is not read but made from the price
+    (``feed.demand: shape``), so a price table without demand (TRADINGIS) yields
+    intervals too."""
     rejected = [RowRejection(p.source, p.line, p.reason) for p in report.problems]
     out: list[FeedInterval] = []
     have = {t.key for t in report.tables}
@@ -134,6 +138,10 @@ def intervals_of_report(report: MmsReport, region: str, resolution_min: int
         price = _rows(report.table(price_key), region, "RRP", report.source, rejected)
         price = {end: p for end, p in price.items()
                  if _resolution_of(price_key, end) == resolution_min}
+        if demand_of_price is not None:
+            out += [FeedInterval(end, region, p, float(demand_of_price(p)), resolution_min,
+                                 report.source) for end, p in sorted(price.items())]
+            continue
         if price and demand_key is not None and demand_key not in have:
             continue  # no demand in this report: why_no_interval says so
         if demand_key is None:
@@ -206,9 +214,12 @@ class FileIntervals:
 
 
 def intervals_of_file(name: str, data: bytes, region: str, resolution_min: int,
-                      limits: Callable[[datetime], tuple[float, float]]) -> FileIntervals:
+                      limits: Callable[[datetime], tuple[float, float]], *,
+                      demand_of_price: Callable[[float], float] | None = None
+                      ) -> FileIntervals:
     """One file's intervals for ``region`` (a zip of reports or one CSV), each price within
-    ``limits(interval_end)`` (floor, cap) and each demand within 0 to ``MAX_DEMAND_MW``."""
+    ``limits(interval_end)`` (floor, cap) and each demand within 0 to ``MAX_DEMAND_MW``
+    (``demand_of_price``: see :func:`intervals_of_report`)."""
     try:
         reports = reports_from_bytes(name, data)
     except MmsFormatError as exc:
@@ -220,7 +231,8 @@ def intervals_of_file(name: str, data: bytes, region: str, resolution_min: int,
             return FileIntervals([], [("file", f"{r.source}: "
                                        f"{why_no_interval(r, region, resolution_min)}")],
                                  truncated=True)
-        got, bad = intervals_of_report(r, region, resolution_min)
+        got, bad = intervals_of_report(r, region, resolution_min,
+                                       demand_of_price=demand_of_price)
         kept = len(items)
         for it in got:
             floor, cap = limits(it.interval_end)

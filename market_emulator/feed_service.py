@@ -43,6 +43,7 @@ from dataclasses import dataclass, field
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
+import numpy as np
 
 from foundation.config import ScenarioConfig
 from gateway.keys import Keys
@@ -61,6 +62,7 @@ from market_emulator.feed import FeedInterval, IntervalSequencer, intervals_of_f
 from market_emulator.forecast import Forecaster
 from market_emulator.gate import LATE_MOST_S, LATE_QUIET_S, BidGate
 from market_emulator.nemweb import FetchError, ReportSource
+from market_emulator.predispatch import PredispatchBook, PredispatchForecaster
 from market_emulator.publisher import MarketPublisher, market_zenoh, open_market_session
 from market_emulator.service import new_epoch
 from market_emulator.shadow import COLUMNS, ShadowMarket, record_figures
@@ -158,7 +160,8 @@ class FeedService:
                  live: bool, region: str | None = None, zenoh: ZenohConfig | None = None,
                  stop: threading.Event | None = None, max_intervals: int | None = None,
                  poll_s: float | None = None,
-                 on_interval: Callable[[dict, float, str], None] | None = None) -> None:
+                 on_interval: Callable[[dict, float, str], None] | None = None,
+                 forecast_source: ReportSource | None = None) -> None:
         self.config = config
         svc = config.services
         self.zenoh = market_zenoh(zenoh or svc.zenoh)
@@ -192,6 +195,16 @@ class FeedService:
         self.shadow = ShadowMarket(config, market_id=self.keys.market_id,
                                    agent_id=self.agent_id, epoch=self.epoch)
         self._lockstep = self.clock_cfg.mode == "lockstep"
+        self.forecast_source = forecast_source
+        """``feed.forecast: predispatch``: where the PUBLIC_PREDISPATCHIS reports come from
+        (a replay reads them all before the first gate, since the gate rule never lets a
+        run published later count; live, they are polled as each gate opens)."""
+        self.book: PredispatchBook | None = None
+        if config.feed.forecast == "predispatch":
+            if forecast_source is None:
+                raise ValueError("feed.forecast: predispatch needs a source of "
+                                 "PUBLIC_PREDISPATCHIS reports")
+            self.book = PredispatchBook(self.region)
 
     # ------------------------------------------------------------ the source thread
     def _read_source(self) -> None:
@@ -227,11 +240,32 @@ class FeedService:
         truncated file publishes nothing: it is kept aside, and read again if its source
         can fetch it again."""
         got = intervals_of_file(name, data, self.region, self.resolution_min,
-                                self.shadow.limits)
+                                self.shadow.limits, demand_of_price=self.shadow.demand)
         if got.truncated and self.source.retry(name):
             return name, [], [(kind, why + "; kept aside, fetched again")
                               for kind, why in got.rejected]
         return name, got.items, got.rejected
+
+    def _add_forecasts(self, files) -> None:
+        """Pre-dispatch report files into the book (a truncated one is fetched again if
+        its source can)."""
+        assert self.book is not None and self.forecast_source is not None
+        for name, data in files:
+            got = self.book.add_file(name, data)
+            if got.truncated and self.forecast_source.retry(name):
+                self.book.files_rejected[name] += "; kept aside, fetched again"
+
+    def _poll_forecasts(self, end: datetime) -> None:
+        """Live, as interval ``end``'s gate opens: the pre-dispatch runs published since
+        the last gate (one listing, in the loop, so that every run published before the
+        gate is in the book when the forecast is made); runs over a day old forgotten."""
+        assert self.book is not None and self.forecast_source is not None
+        try:
+            self._add_forecasts(self.forecast_source.poll())
+        except FetchError as exc:
+            log.warning("feed pre-dispatch source: %s", exc)
+            self._source_errors["forecast_source"] += 1
+        self.book.prune(np.datetime64(end - timedelta(days=1), "s"))
 
     # ------------------------------------------------------------ state file
     def _load_state(self) -> dict | None:
@@ -305,6 +339,12 @@ class FeedService:
         if new_csv:
             self._writer.writeheader()
         self._csv_file = csv_file
+        if self.book is not None and not self.live:
+            try:  # every run of the archive: the gate rule lets none count before its time
+                self._add_forecasts(self.forecast_source.poll())  # type: ignore[union-attr]
+            except FetchError as exc:
+                log.warning("feed pre-dispatch source: %s", exc)
+                self._source_errors["forecast_source"] += 1
         reader = threading.Thread(target=self._read_source, name="feed-source", daemon=True)
         reader.start()
         self._window_s = self.hours * 3600.0 / self.clock_cfg.speed
@@ -316,7 +356,7 @@ class FeedService:
             self._next_t = 0
             if state is not None:
                 self._next_t = self._interval_id(self._last) + 1  # type: ignore[arg-type]
-                self._fc = self.shadow.forecaster(self._first_end)  # type: ignore[arg-type]
+                self._fc = self.shadow.forecaster(self._first_end, self.book)  # type: ignore[arg-type]
                 self._warm(self._fc, csv_path)
             if self.feed_cfg.impact_aud_per_mwh_per_mw == 0:
                 log.warning("feed: bids are settled as a price-taker at the published price "
@@ -364,7 +404,7 @@ class FeedService:
         if self._first_end is None:
             self._first_end = ready[0].interval_end
         if self._fc is None:
-            self._fc = self.shadow.forecaster(self._first_end)
+            self._fc = self.shadow.forecaster(self._first_end, self.book)
         if not self._fc.history.ready:
             self._observe_first(ready.popleft())
             return True
@@ -467,6 +507,8 @@ class FeedService:
         """Interval ``t``'s Telemetry and MarketState (the forecast made from the stream so
         far) out, its gate open."""
         assert self._fc is not None
+        if self.live and self.book is not None:
+            self._poll_forecasts(end)
         st, tel = self.shadow.open(
             t, end, self._fc,
             gate_closure_unix_s=None if self._lockstep or self.live else
@@ -603,6 +645,9 @@ class FeedService:
             "controllers": dict(self._controllers),
             "uncleared": self.shadow.uncleared(),
             "load_rule": self.config.market.battery_load_rule,
+            "demand": self.feed_cfg.demand,
+            "forecast_reports": (self._fc.figures() if isinstance(self._fc, PredispatchForecaster)
+                                 else self.book.figures() if self.book is not None else None),
             **record_figures(self._rows_on_record(), self.shadow),
             "aemo_bids": None if self._aemo is None else {
                 "directory": str(self._aemo.dir), "offers": self._aemo.offers,

@@ -41,8 +41,9 @@ import pandas as pd
 from market_emulator.dataset import PROVENANCE_SUFFIX, read_table_file, sha256_of
 from market_emulator.mms import MmsFormatError, read_reports
 
-__all__ = ["MMS_KEYS", "MonthlyTable", "MonthlyTableError", "dispatch_prices", "predispatch_runs",
-           "read_table", "trading_prices"]
+__all__ = ["MMS_KEYS", "MonthlyTable", "MonthlyTableError", "Predispatch", "dispatch_prices",
+           "load_predispatch", "predispatch_runs", "read_table", "run_end_of_seqno",
+           "trading_prices"]
 
 log = logging.getLogger(__name__)
 
@@ -183,13 +184,35 @@ def trading_prices(five_min: pd.DataFrame) -> pd.DataFrame:
     return mean.reset_index()
 
 
+def run_end_of_seqno(t: MonthlyTable) -> np.ndarray:
+    """The end of each row's run's first period from ``PREDISPATCHSEQNO``, AEMO's run id
+    ``YYYYMMDDPP``: period ``PP`` (1 to 48) of the trading day ``YYYYMMDD``, which begins
+    at 04:00 NEM time, so that period 01 ends at 04:30. The report tables
+    (PUBLIC_PREDISPATCHIS) carry only this; the monthly table also has it written out as
+    PREDISPATCH_RUN_DATETIME (the two agree on every row of January 2021: tested)."""
+    raw = _column(t, "PREDISPATCHSEQNO").astype(str).str.strip().str.strip('"')
+    ok = raw.str.fullmatch(r"\d{10}").to_numpy()
+    period = np.where(ok, pd.to_numeric(raw.str[8:], errors="coerce").fillna(0), 0)
+    day = pd.to_datetime(raw.where(ok).str[:8], format="%Y%m%d", errors="coerce")
+    bad = np.flatnonzero(~ok | (period < 1) | (period > 48) | day.isna().to_numpy())
+    if bad.size:
+        raise MonthlyTableError(f"{t.provenance['name']}: row {bad[0] + 1}: PREDISPATCHSEQNO = "
+                                f"{raw.iloc[bad[0]]!r} is not YYYYMMDDPP (PP 01 to 48)")
+    return (day.to_numpy().astype("datetime64[s]") + np.timedelta64(4, "h")
+            + period.astype(np.int64) * np.timedelta64(30, "m"))
+
+
 def predispatch_runs(t: MonthlyTable) -> pd.DataFrame:
-    """PREDISPATCHPRICE as a table: ``run_end`` (PREDISPATCH_RUN_DATETIME: the end of the
-    run's first period), ``published`` (LASTCHANGED), ``region``, ``period_end``
-    (DATETIME), ``rrp_aud_per_mwh``; ``INTERVENTION = 0``; one row per key."""
+    """PREDISPATCHPRICE (the monthly table, or a PUBLIC_PREDISPATCHIS report's
+    PREDISPATCH.REGION_PRICES) as a table: ``run_end`` (PREDISPATCH_RUN_DATETIME, or from
+    PREDISPATCHSEQNO where the table has no such column: :func:`run_end_of_seqno`; the
+    end of the run's first period), ``published`` (LASTCHANGED), ``region``,
+    ``period_end`` (DATETIME), ``rrp_aud_per_mwh``; ``INTERVENTION = 0``; one row per
+    key."""
     keep = _numbers(t, "INTERVENTION") == 0
     frame = pd.DataFrame({
-        "run_end": _times(t, "PREDISPATCH_RUN_DATETIME"),
+        "run_end": (_times(t, "PREDISPATCH_RUN_DATETIME")
+                    if "PREDISPATCH_RUN_DATETIME" in t.frame.columns else run_end_of_seqno(t)),
         "published": _times(t, "LASTCHANGED"),
         "region": _column(t, "REGIONID").astype(str).str.strip().to_numpy(),
         "period_end": _times(t, "DATETIME"),
@@ -291,6 +314,49 @@ class Predispatch:
     """Per run, its periods' ends (increasing, 30 minutes apart)."""
     rrp_aud_per_mwh: list[np.ndarray]
 
+    @classmethod
+    def from_rows(cls, region: str, run: np.ndarray, published: np.ndarray,
+                  period: np.ndarray, rrp: np.ndarray, *, name: str) -> "Predispatch":
+        """Runs from one row per (run, period), in any order, checked: each run's periods
+        start at the run's end, 30 minutes apart, under one publication time, published
+        before its first period ends (:class:`MonthlyTableError` naming the run)."""
+        order = np.lexsort((period, run))
+        run, pub, per, rrp = run[order], published[order], period[order], rrp[order]
+        starts = np.flatnonzero(np.r_[True, run[1:] != run[:-1]]) if run.size else \
+            np.zeros(0, dtype=np.int64)
+        stops = np.r_[starts[1:], run.size]
+        periods, prices = [], []
+        half = np.timedelta64(30, "m")
+        for a, b in zip(starts, stops, strict=True):
+            p = per[a:b]
+            if p[0] != run[a] or np.any(np.diff(p) != half) or np.any(pub[a:b] != pub[a]) \
+                    or pub[a] > run[a]:
+                raise MonthlyTableError(f"{name}: run {run[a]} ({region}): its periods must "
+                                        "start at the run's end, 30 minutes apart, one "
+                                        "publication time, before the first period ends")
+            periods.append(p)
+            prices.append(rrp[a:b])
+        return cls(region, run[starts], pub[starts], periods, prices)
+
+    def forecast_for(self, gate: np.datetime64, end: np.datetime64, horizon: int
+                     ) -> tuple[int, np.ndarray] | str:
+        """The forecast known at ``gate`` for the interval ending ``end`` and after: the
+        latest run published at or before the gate (LASTCHANGED <= gate), its periods
+        from ``end`` on, at most ``horizon`` of them; ``(run index, prices)``, or why
+        there is none (no run published yet, or the latest does not forecast ``end``).
+        The one rule of the emulator (:mod:`market_emulator.scenario`) and the feed
+        (:mod:`market_emulator.predispatch`)."""
+        r = int(np.searchsorted(self.published, np.datetime64(gate, "s"), side="right")) - 1
+        if r < 0:
+            return f"no {self.region} run was published by {gate}"
+        periods = self.period_end[r]
+        e = np.datetime64(end, "s")
+        j = int(np.searchsorted(periods, e))
+        if j >= periods.size or periods[j] != e:
+            return (f"the latest {self.region} run published by {gate} (ending "
+                    f"{self.run_end[r]}) does not forecast the interval ending {end}")
+        return r, self.rrp_aud_per_mwh[r][j:j + horizon]
+
 
 def load_predispatch(path: str | Path, region: str, *,
                      check_provenance: bool = True) -> Predispatch:
@@ -309,19 +375,4 @@ def load_predispatch(path: str | Path, region: str, *,
     run, pub, per = (_times(t, c) for c in ("run_end", "published", "period_end"))
     rrp = _numbers(t, "rrp_aud_per_mwh")
     _unique(t, t.frame, ["run_end", "period_end"])
-    order = np.lexsort((per, run))
-    run, pub, per, rrp = run[order], pub[order], per[order], rrp[order]
-    starts = np.flatnonzero(np.r_[True, run[1:] != run[:-1]])
-    stops = np.r_[starts[1:], run.size]
-    periods, prices = [], []
-    half = np.timedelta64(30, "m")
-    for a, b in zip(starts, stops, strict=True):
-        p = per[a:b]
-        if p[0] != run[a] or np.any(np.diff(p) != half) or np.any(pub[a:b] != pub[a]) \
-                or pub[a] > run[a]:
-            raise MonthlyTableError(f"{path.name}: run {run[a]} ({region}): its periods must "
-                                    "start at the run's end, 30 minutes apart, one publication "
-                                    "time, before the first period ends")
-        periods.append(p)
-        prices.append(rrp[a:b])
-    return Predispatch(region, run[starts], pub[starts], periods, prices)
+    return Predispatch.from_rows(region, run, pub, per, rrp, name=path.name)

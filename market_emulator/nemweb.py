@@ -46,6 +46,8 @@ DIRECTORIES = {
     # report prefix -> NEMWEB directory (Reports/Current/...)
     "PUBLIC_DISPATCHIS_": "Reports/Current/DispatchIS_Reports/",
     "PUBLIC_PRICES_": "Reports/Current/Public_Prices/",
+    "PUBLIC_TRADINGIS_": "Reports/Current/TradingIS_Reports/",
+    "PUBLIC_PREDISPATCHIS_": "Reports/Current/PredispatchIS_Reports/",
 }
 _HREF = re.compile(r'href\s*=\s*"([^"]+)"', re.IGNORECASE)
 
@@ -84,13 +86,16 @@ class DirectorySource:
     directory: Path
     prefix: str = "PUBLIC_"
     done: set[str] = field(default_factory=set)
+    exclude: tuple[str, ...] = ()
+    """Prefixes read by another source (the pre-dispatch reports beside the prices)."""
 
     def poll(self) -> list[tuple[str, bytes]]:
         if not self.directory.is_dir():
             raise FetchError(f"{self.directory} is not a directory")
         out = []
         for p in sorted(self.directory.iterdir()):
-            if p.name in self.done or not p.name.upper().startswith(self.prefix):
+            if p.name in self.done or not p.name.upper().startswith(self.prefix) or \
+                    p.name.upper().startswith(self.exclude):
                 continue
             if p.suffix.lower() not in (".zip", ".csv"):
                 continue

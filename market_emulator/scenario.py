@@ -211,21 +211,13 @@ def _predispatch(config: ScenarioConfig, ends: np.ndarray, offer_price: np.ndarr
     n = len(ends)
     price = np.full((n, horizon), np.nan)
     gates = (ends - np.timedelta64(d.resolution_min, "m")).astype("datetime64[s]")
-    runs = np.searchsorted(pd_.published, gates, side="right") - 1
     shape = sorted_shape(offer_price, offer_mw)
     for i in range(n):
-        r = int(runs[i])
-        if r < 0:
-            raise DatasetError(f"mpc.forecast: predispatch: no {d.region} run was published "
-                               f"before the bid for the interval ending {ends[i]} was due")
-        periods = pd_.period_end[r]
-        j = int(np.searchsorted(periods, ends[i].astype("datetime64[s]")))
-        if j >= periods.size or periods[j] != ends[i]:
-            raise DatasetError(f"mpc.forecast: predispatch: the {d.region} run ending "
-                               f"{pd_.run_end[r]} does not forecast the interval ending "
-                               f"{ends[i]}")
-        k = min(horizon, periods.size - j)
-        price[i, :k] = pd_.rrp_aud_per_mwh[r][j:j + k]
+        got = pd_.forecast_for(gates[i], ends[i], horizon)
+        if isinstance(got, str):
+            raise DatasetError(f"mpc.forecast: predispatch: {got} (the bid for the interval "
+                               f"ending {ends[i]} is due at {gates[i]})")
+        price[i, :got[1].size] = got[1]
     how = config.mpc.forecast
     if how == "predispatch_corrected":
         price = corrected_by_level(price, np.asarray(realised, float),

@@ -32,9 +32,11 @@ from foundation.feasibility import check_bid
 from foundation.price_limits import nem_price_limits
 from foundation.records import risk_of
 from gateway.messages import Bid, MarketState, Telemetry
+from foundation.stack import anchor, other_offers, sorted_shape
 from market_emulator.feed import FeedInterval, ShadowResult, shadow_settle
 from market_emulator.forecast import Forecaster, make_forecaster
 from market_emulator.plant import BatteryPlant
+from market_emulator.predispatch import PredispatchBook, PredispatchForecaster
 
 __all__ = ["COLUMNS", "Settled", "ShadowMarket", "bands_summary", "record_figures",
            "trader_line"]
@@ -157,13 +159,36 @@ class ShadowMarket:
         self.uncleared_warnings = 0
         self.uncleared_warn_after = max(1, math.ceil(
             config.feed.uncleared_warning_hours * 60 / self.resolution_min))
+        self._shape = (sorted_shape(*other_offers(config))
+                       if config.feed.demand == "shape" else None)
+        """The fleet shape (sorted prices, cumulative MW) ``feed.demand: shape`` reads."""
+        self.demand = self.demand_of_price if self._shape is not None else None
+        """How each interval's demand is made from its price (None: AEMO's reported)."""
 
-    def forecaster(self, first_end: datetime) -> Forecaster:
+    def forecaster(self, first_end: datetime, book: PredispatchBook | None = None
+                   ) -> Forecaster:
         """The configured forecaster (``feed.forecast``), its interval 0 ending at
-        ``first_end``."""
+        ``first_end``; ``predispatch`` reads ``book`` (the runs received) and falls back
+        to ``feed.forecast_fallback``."""
+        f = self.config.feed
         first_start = first_end - self.step
-        return make_forecaster(self.config.feed.forecast, self.steps_per_day,
-                               weekday_of_first=first_start.weekday())
+        if f.forecast != "predispatch":
+            return make_forecaster(f.forecast, self.steps_per_day,
+                                   weekday_of_first=first_start.weekday())
+        if book is None:
+            raise ValueError("feed.forecast: predispatch needs the pre-dispatch reports")
+        shape = self._shape
+        return PredispatchForecaster(
+            book, make_forecaster(f.forecast_fallback, self.steps_per_day,
+                                  weekday_of_first=first_start.weekday()),
+            end_of=lambda t: first_end + t * self.step, step=self.step,
+            max_age=timedelta(minutes=f.predispatch_max_age_min),
+            demand_of_price=None if shape is None else (lambda p: anchor(*shape, p)[0]))
+
+    def demand_of_price(self, price_aud_per_mwh: float) -> float:
+        """``feed.demand: shape``: the MW the fleet shape serves at the price."""
+        assert self._shape is not None
+        return float(anchor(*self._shape, price_aud_per_mwh)[0])
 
     def limits(self, end: datetime) -> tuple[float, float]:
         """(floor, cap) in force for the interval ending ``end``."""

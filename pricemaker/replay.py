@@ -30,6 +30,7 @@ from bidder.shield import Shield
 from foundation.config import ScenarioConfig
 from market_emulator.feed import FeedInterval, IntervalSequencer, intervals_of_file
 from market_emulator.nemweb import DirectorySource
+from market_emulator.predispatch import FORECAST_PREFIX, PredispatchBook, PredispatchForecaster
 from market_emulator.shadow import COLUMNS, ShadowMarket, record_figures
 
 __all__ = ["FEED_CONTROLLERS", "FeedControllerError", "ReplayResult",
@@ -66,9 +67,12 @@ class ReplayResult:
 def replay(config: ScenarioConfig, source: Path, controller: str, *,
            region: str | None = None, max_intervals: int | None = None,
            out: Path | None = None,
-           on_interval: Callable[[dict, float, str], None] | None = None) -> ReplayResult:
+           on_interval: Callable[[dict, float, str], None] | None = None,
+           forecast_source: Path | None = None) -> ReplayResult:
     """``controller`` on every interval of the reports in ``source`` (a directory), as the
-    feed adapter and a bidder service run it; ``intervals.csv`` into ``out`` when given."""
+    feed adapter and a bidder service run it; ``intervals.csv`` into ``out`` when given.
+    ``feed.forecast: predispatch`` reads the PUBLIC_PREDISPATCHIS reports in
+    ``forecast_source`` (default: ``source``)."""
     check_feed_controller(controller)
     region = region or config.data.region
     res_min = config.data.resolution_min
@@ -79,8 +83,17 @@ def replay(config: ScenarioConfig, source: Path, controller: str, *,
     seq = IntervalSequencer(res_min, max_fill_intervals=config.feed.max_fill_intervals)
     ready: list[FeedInterval] = []
     result = ReplayResult([], 0.0)
-    for name, data in DirectorySource(Path(source)).poll():
-        got = intervals_of_file(name, data, region, res_min, market.limits)
+    book = None
+    exclude: tuple[str, ...] = ()
+    if config.feed.forecast == "predispatch":
+        book = PredispatchBook(region)
+        for name, data in DirectorySource(Path(forecast_source or source),
+                                          prefix=FORECAST_PREFIX).poll():
+            book.add_file(name, data)
+        exclude = (FORECAST_PREFIX,)
+    for name, data in DirectorySource(Path(source), exclude=exclude).poll():
+        got = intervals_of_file(name, data, region, res_min, market.limits,
+                                demand_of_price=market.demand)
         result.rejected.update(kind for kind, _ in got.rejected)
         seq.push(got.items)
         ready += seq.pop()
@@ -88,7 +101,7 @@ def replay(config: ScenarioConfig, source: Path, controller: str, *,
     if not ready:
         return result
     first_end = ready[0].interval_end
-    fc = market.forecaster(first_end)
+    fc = market.forecaster(first_end, book)
     fc.observe(0, ready[0].price_aud_per_mwh, ready[0].demand_mw)  # observed only
     result.observed_only = 1
     t, k = 1, 1
@@ -132,6 +145,8 @@ def replay(config: ScenarioConfig, source: Path, controller: str, *,
         "shadow_cleared_share": (sum(r["shadow_dispatched_power_mw"] != 0.0
                                      for r in result.rows) / n if n else 0.0),
         "uncleared": market.uncleared(), "rows_rejected": dict(result.rejected),
+        "demand": config.feed.demand,
+        "forecast_reports": (fc.figures() if isinstance(fc, PredispatchForecaster) else None),
         **record_figures(result.rows, market),
         **core.summary()}
     if out is not None:

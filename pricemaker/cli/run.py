@@ -64,10 +64,11 @@ def register(sub) -> None:
                       help="continue the run whose state is in --out (without it, an --out "
                            "that holds one is refused)")
     for flag, kw in (("--region", {}), ("--report", {"choices": ("PUBLIC_DISPATCHIS_",
-                                                                 "PUBLIC_PRICES_")}),
+                                                                 "PUBLIC_PRICES_",
+                                                                 "PUBLIC_TRADINGIS_")}),
                      ("--backfill", {"type": positive_int}),
                      ("--max-intervals", {"type": positive_int}),
-                     ("--poll-s", {"type": float})):
+                     ("--poll-s", {"type": float}), ("--forecast-source", {})):
         live.add_argument(flag, default=None, help="as `pricemaker feed`", **kw)
     add_every_arg(live)
     add_rerun_args(live)
@@ -174,7 +175,7 @@ def live_command(args: argparse.Namespace) -> int:
     if not args.resume:
         (args.out / "trainer.ckpt").unlink(missing_ok=True)  # a new run learns afresh
     feed_args = ["--every", str(args.every)]
-    for flag in ("region", "report", "backfill", "max_intervals", "poll_s"):
+    for flag in ("region", "report", "backfill", "max_intervals", "poll_s", "forecast_source"):
         value = getattr(args, flag)
         if value is not None:
             feed_args += [f"--{flag.replace('_', '-')}", str(value)]

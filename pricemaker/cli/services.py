@@ -108,10 +108,14 @@ def register(sub) -> None:
     feed.add_argument("--source", required=True,
                       help="a NEMWEB base URL (live, e.g. https://nemweb.com.au) or a directory "
                            "of archived reports (replay)")
+    feed.add_argument("--forecast-source", default=None,
+                      help="feed.forecast: predispatch: where the PUBLIC_PREDISPATCHIS reports "
+                           "come from, a NEMWEB base URL or a directory (default: --source)")
     feed.add_argument("--out", required=True, type=Path,
                       help="intervals.csv, summary.json and the restart state")
     feed.add_argument("--region", default=None, help="NEM region (default: the config's)")
-    feed.add_argument("--report", choices=("PUBLIC_DISPATCHIS_", "PUBLIC_PRICES_"),
+    feed.add_argument("--report",
+                      choices=("PUBLIC_DISPATCHIS_", "PUBLIC_PRICES_", "PUBLIC_TRADINGIS_"),
                       default=None, help="live: which report to follow (default: the config's)")
     feed.add_argument("--backfill", type=int, default=12,
                       help="live, first start: take only the newest N listed reports")
@@ -288,6 +292,7 @@ def feed_command(args: argparse.Namespace) -> int:
         load_feed_state,
     )
     from market_emulator.nemweb import DirectorySource, NemwebClient
+    from market_emulator.predispatch import FORECAST_PREFIX
 
     config = service_config(args)
     f = config.feed
@@ -312,11 +317,27 @@ def feed_command(args: argparse.Namespace) -> int:
             print(f"pricemaker feed: error: {directory} is neither a URL nor a directory",
                   file=sys.stderr)
             return 2
-        source = DirectorySource(directory)
+        source = DirectorySource(directory, exclude=(FORECAST_PREFIX,) if f.forecast ==
+                                 "predispatch" else ())
+    forecasts = None
+    if f.forecast == "predispatch":
+        where = args.forecast_source or args.source
+        if where.startswith(("http://", "https://")):
+            # The newest runs only: a bid uses the latest run published before its gate.
+            forecasts = NemwebClient(base_url=where, prefix=FORECAST_PREFIX,
+                                     timeout_s=f.timeout_s, attempts=f.attempts,
+                                     backoff_s=f.backoff_s, seed=config.seed, backfill=4,
+                                     min_stamp=min_stamp if live else None)
+        elif Path(where).is_dir():
+            forecasts = DirectorySource(Path(where), prefix=FORECAST_PREFIX)
+        else:
+            print(f"pricemaker feed: error: --forecast-source {where} is neither a URL nor a "
+                  "directory", file=sys.stderr)
+            return 2
     stop = install_stop_handlers()
     svc = FeedService(config, source, args.out, live=live, region=args.region, stop=stop,
                       max_intervals=args.max_intervals, poll_s=args.poll_s,
-                      on_interval=trader_printer(args.every))
+                      on_interval=trader_printer(args.every), forecast_source=forecasts)
     from market_emulator.aemo_bids import AemoBidsError
 
     try:
@@ -329,6 +350,13 @@ def feed_command(args: argparse.Namespace) -> int:
           f"files, {len(s.files_rejected)} rejected, rows rejected {dict(s.rows_rejected)}, "
           f"{s.duplicates} duplicates, {s.late} late, {len(s.gaps)} gaps; outputs in "
           f"{args.out.resolve()}")
+    fc = getattr(svc, "_fc", None)
+    if svc.book is not None:
+        b = svc.book
+        fell = getattr(fc, "fallbacks", 0)
+        print(f"pre-dispatch: {b.files_read} files, {len(b.files_rejected)} rejected, "
+              f"{len(b.runs)} runs kept, {b.duplicate_runs} duplicates; {fell} intervals "
+              f"forecast by the fallback ({config.feed.forecast_fallback}) for want of a run")
     return stop.exit_code if stop.is_set() else 0
 
 

@@ -32,6 +32,9 @@ def register(sub) -> None:
                      choices=CONTROLLERS, metavar="CONTROLLER",
                      help="one or more; with several, each into OUT/<controller>/ and a "
                           "table of them all")
+    rep.add_argument("--forecast-source", type=Path, default=None,
+                     help="feed.forecast: predispatch: a directory of PUBLIC_PREDISPATCHIS "
+                          "reports (default: --source)")
     rep.add_argument("--out", required=True, type=Path,
                      help="intervals.csv (the feed's columns) and summary.json")
     rep.add_argument("--region", default=None, help="NEM region (default: the config's)")
@@ -96,6 +99,7 @@ def replay_command(args: argparse.Namespace) -> int:
         out = args.out / name if several else args.out
         got = replay(config, args.source, name, region=args.region,
                      max_intervals=args.max_intervals, out=out,
+                     forecast_source=args.forecast_source,
                      on_interval=None if several else trader_printer(args.every))
         (out / "summary.json").write_text(json.dumps(got.summary, indent=2) + "\n")
         s = got.summary
