@@ -76,3 +76,10 @@ mpc:
   # of energy): with a forecast that misses, its offers clear when the price still pays for
   # the energy, not only when the price lands on the forecast's side (step; docs/history.md).
   offer_pricing: value
+
+feed:
+  # On the real-market feed (`pricemaker feed`, `replay`, `live`; docs/feed.md): AEMO's
+  # pre-dispatch from its PUBLIC_PREDISPATCHIS reports by the same gate rule as above, and
+  # the shape's demand (TRADINGIS and the monthly tables carry no demand).
+  forecast: predispatch
+  demand: shape
