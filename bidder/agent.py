@@ -72,6 +72,8 @@ class BidderCore:
             shadow_power_mw=out.shadow.power_mw if out.shadow is not None else None,
             shadow_price_aud_per_mwh=(out.shadow.price_aud_per_mwh if out.shadow is not None
                                       else None),
+            shadow_bands=out.shadow.bands if out.shadow is not None else None,
+            shadow_soe_mwh=out.shadow_soe_mwh,
             predicted_price_aud_per_mwh=out.predicted_price_aud_per_mwh,
             trust_score_aud=out.trust_score_aud,
             controller=self.controller.name,

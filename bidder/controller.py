@@ -49,6 +49,9 @@ class ControllerOutput:
     """A bid for the market to clear in shadow, alone and not applied: a learner's
     counterfactual (the residual learner's other bid; the paper learner's supervisor under
     its adaptive risk rule). Its outcome comes back in :attr:`Outcome.shadow`."""
+    shadow_soe_mwh: float | None = None
+    """The state of energy ``shadow`` is made from (None: the plant's): a shadow
+    trajectory's (the value learner's trust rule)."""
     predicted_price_aud_per_mwh: float | None = None
     trust_score_aud: float | None = None
 

@@ -39,10 +39,11 @@ class ControllerSpec:
     """One controller: its name, what it is (as its outputs say it) and how it is built."""
 
     name: str
-    learns: Literal["policy", "model", "none"]
+    learns: Literal["policy", "value", "model", "none"]
     """``policy``: a learned policy acts (with a supervisor; a trainer in the distributed
-    run); ``model``: a model-based controller that learns its model of the market online;
-    ``none``: fixed."""
+    run); ``value``: a learned value of stored energy is the offer curve (with a
+    supervisor; learned in the bidder); ``model``: a model-based controller that learns
+    its model of the market online; ``none``: fixed."""
     factory: Factory
     doc: str
     """One line for ``--help`` and the docs."""
@@ -96,6 +97,20 @@ def _residual_ac(cfg: ScenarioConfig, *, record: bool = False, stack: Stack | No
     return ResidualController(cfg.battery, cfg.energy_hours, cfg.residual, supervisor,  # type: ignore[arg-type]
                               seed=cfg.seed, agent_id=cfg.services.agent_id, name="residual_ac",
                               **learner)  # type: ignore[arg-type]
+
+
+def _value(cfg: ScenarioConfig, *, record: bool = False, stack: Stack | None = None,
+           **_: object) -> Controller:
+    import msgspec
+
+    from bidder.value import ValueController
+
+    # A value is offered as a curve: the supervisor bids one too (bands when told).
+    bids = cfg.mpc.bids if cfg.mpc.bids != "pair" else "curve"
+    sup_cfg = msgspec.structs.replace(cfg, mpc=msgspec.structs.replace(cfg.mpc, bids=bids))
+    supervisor = make_controller("mpc_dp_learned", sup_cfg, record=record)
+    return ValueController(cfg.battery, cfg.energy_hours, cfg.value, supervisor,  # type: ignore[arg-type]
+                           agent_id=cfg.services.agent_id)
 
 
 def _given(cfg: ScenarioConfig, stack: Stack | None) -> Stack:
@@ -209,6 +224,10 @@ for _spec in (
     ControllerSpec("residual_ac", "policy", _residual_ac,
                    "a residual learner on mpc_dp_learned that acts only while it beats it",
                    supervisor="mpc_dp_learned", policy="residual"),
+    ControllerSpec("mpc_dp_value", "value", _value,
+                   "a learned value of stored energy offered as the curve of mpc_dp_learned, "
+                   "while that curve beats the plan's", supervisor="mpc_dp_learned",
+                   bid_forms=("curve", "bands"), uncertainty=_UNCERTAINTY),
 ):
     register(_spec)
 del _spec

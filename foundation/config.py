@@ -30,6 +30,7 @@ __all__ = [
     "ScenarioConfig",
     "ServicesConfig",
     "SupervisedACConfig",
+    "ValueConfig",
     "ZenohConfig",
     "load_config",
 ]
@@ -376,6 +377,48 @@ class ResidualConfig(_Section):
     """$/MWh of one unit of the learner's price features."""
 
 
+class ValueConfig(_Section):
+    """The learner of the value of stored energy (``mpc_dp_value``, :mod:`bidder.value`):
+    a value function of the state of energy and the features known at bid time, fitted
+    by value iteration on the prices the market actually cleared at, offered as the curve
+    in place of its supervisor's plan value while its curve beats the supervisor's in
+    shadow. Every quantity is relative to the battery or the market."""
+
+    gamma: Annotated[float, Meta(gt=0, lt=1)] = 0.998
+    """Discount per interval of the value (0.998 at 30 minutes: a horizon of about ten
+    days; chosen on June 2018 among 0.98 to 0.999)."""
+    lam: Annotated[float, Meta(ge=0, le=1)] = 0.9
+    """TD(lambda) along the replayed days: 0, each interval's target is the next
+    interval's cleared price and the fitted value after it (fitted value iteration, no
+    hindsight); 1, the best path through the cleared prices that followed (perfect
+    hindsight, which overvalues flexibility). 0.9 chosen on June 2018 (0, 0.5, 0.9, 1)."""
+    knots: Annotated[int, Meta(ge=1, le=20)] = 6
+    """Pieces of the value's piecewise-linear shape in the state of energy."""
+    ridge: NonNegativeFloat = 1e-4
+    """Ridge penalty of the fit, relative to the scale of the features."""
+    replay_days: Annotated[int, Meta(ge=1)] = 28
+    """Days of settled intervals the fit uses (the oldest go first)."""
+    warmup_days: Annotated[int, Meta(ge=1)] = 7
+    """Days of settled intervals before the first fit."""
+    refit_every: Annotated[int, Meta(ge=1)] = 48
+    """Intervals between fits."""
+    sweeps: Annotated[int, Meta(ge=1)] = 20
+    """Value-iteration sweeps per fit (each starts from the last fit's values)."""
+    trust_days: Annotated[int, Meta(ge=1)] = 7
+    """Days over which the learner's curve is compared with its supervisor's (each day
+    both start from the plant's state of energy, one applied and one cleared in shadow)."""
+    trust_z: NonNegativeFloat = 1.0
+    """The learner acts while its daily advantage over the last ``trust_days`` is above
+    zero by this many standard errors."""
+    price_scale_aud_per_mwh: PositiveFloat = 100.0
+    """$/MWh of one unit of the forecast features (their asinh of price / this)."""
+    terminal: bool = False
+    """Also give the supervisor's planner the learned value as the value of the energy
+    left at its horizon's end (the features of this gate standing in for the horizon's
+    end, a day later at the same time of day); the supervisor the learner is judged
+    against then plans with it too."""
+
+
 class ClockConfig(_Section):
     """How the emulator service paces the intervals."""
 
@@ -501,6 +544,8 @@ class ScenarioConfig(_Section):
     """The paper's learner (``--controller supervised_ac``, ``supervised_ac_pm``)."""
     residual: ResidualConfig = ResidualConfig()
     """The residual learner (``--controller residual_ac``)."""
+    value: ValueConfig = ValueConfig()
+    """The learner of the value of stored energy (``--controller mpc_dp_value``)."""
     services: ServicesConfig = ServicesConfig()
     """The services' names, network and clock (only the distributed run reads it)."""
     feed: FeedConfig = FeedConfig()

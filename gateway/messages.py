@@ -150,6 +150,13 @@ class BidInfo(_Message):
     result comes back in :class:`Dispatch`): the counterfactual a learner's trust rule
     compares with. None: no such request."""
     shadow_price_aud_per_mwh: Finite | None = None
+    shadow_bands: BandBid | None = None
+    """The shadow request is this curve or band bid (its price and MW above are its
+    intended point, as :attr:`Bid.bands`): a value learner's or its supervisor's curve."""
+    shadow_soe_mwh: Finite | None = None
+    """The state of energy the shadow request is made from (None: the plant's): the
+    market checks it against the battery's limits from there (a learner's shadow
+    trajectory)."""
     predicted_price_aud_per_mwh: Finite | None = None
     """A model-based controller: the clearing price its model predicts for the bid."""
     trust_score_aud: Finite | None = None

@@ -22,6 +22,7 @@ services.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -132,8 +133,9 @@ class MarketEnv(gym.Env):
                          soe_max_mwh=b.energy_capacity_mwh, max_discharge_mw=b.max_discharge_mw,
                          max_charge_mw=b.max_charge_mw)
 
-    def _reject_reason(self, bid: Bid) -> str | None:
+    def _reject_reason(self, bid: Bid, plant: BatteryPlant | None = None) -> str | None:
         s, t = self.scenario, self._t
+        plant = plant or self._plant
         if bid.interval_id != t:
             return f"bid for interval {bid.interval_id}, the market is at {t}"
         if not (math.isfinite(bid.price_aud_per_mwh) and math.isfinite(bid.power_mw)):
@@ -142,10 +144,10 @@ class MarketEnv(gym.Env):
         if not floor <= bid.price_aud_per_mwh <= cap:
             return f"bid price {bid.price_aud_per_mwh} outside [{floor}, {cap}]"
         if bid.bands is not None:
-            return self._band_reason(bid)
-        return self._plant.check(bid.power_mw)
+            return self._band_reason(bid, plant)
+        return plant.check(bid.power_mw)
 
-    def _band_reason(self, bid: Bid) -> str | None:
+    def _band_reason(self, bid: Bid, plant: BatteryPlant) -> str | None:
         s, t, b = self.scenario, self._t, bid.bands
         assert b is not None
         if s.faithful:
@@ -157,7 +159,7 @@ class MarketEnv(gym.Env):
                                load_rule=s.config.market.battery_load_rule)
         if why is not None:
             return f"{why.kind}: {why.reason}"
-        return self._plant.check(most_sold(b)) or self._plant.check(-most_bought(b))
+        return plant.check(most_sold(b)) or plant.check(-most_bought(b))
 
     def _clear(self, bid: Bid | None) -> ClearingResult:
         """The interval cleared with a valid bid (None: without the battery)."""
@@ -172,11 +174,19 @@ class MarketEnv(gym.Env):
                      bid_power_mw=bid.power_mw if bid else 0.0,
                      replace_last_offer=s.faithful, **limits)
 
-    def preview(self, bid: Bid | None) -> tuple[float, float]:
+    def preview(self, bid: Bid | None, soe_mwh: float | None = None) -> tuple[float, float]:
         """What the current interval would do with ``bid`` alone, the plant untouched:
         ``(dispatched MW, revenue AUD)`` (a rejected bid: nothing). The counterfactual a
-        learner is compared with; the market's own rules, as :meth:`step_bid`."""
-        if (self.done or bid is None or self._reject_reason(bid) is not None
+        learner is compared with; the market's own rules, as :meth:`step_bid`, the
+        battery's limits from ``soe_mwh`` when given (a shadow trajectory's state; one
+        outside the battery's limits: nothing)."""
+        plant = self._plant
+        if soe_mwh is not None:
+            b = self.battery
+            if not b.soe_min_mwh <= soe_mwh <= b.energy_capacity_mwh:
+                return 0.0, 0.0
+            plant = dataclasses.replace(self._plant, soe_mwh=float(soe_mwh))
+        if (self.done or bid is None or self._reject_reason(bid, plant) is not None
                 or (bid.power_mw == 0 and bid.bands is None)):
             return 0.0, 0.0
         r = self._clear(bid)
@@ -191,7 +201,8 @@ class MarketEnv(gym.Env):
             return None
         return self.preview(Bid(agent_id=bid.agent_id, interval_id=bid.interval_id,
                                 price_aud_per_mwh=info.shadow_price_aud_per_mwh,
-                                power_mw=info.shadow_power_mw))
+                                power_mw=info.shadow_power_mw, bands=info.shadow_bands),
+                            soe_mwh=info.shadow_soe_mwh)
 
     def resume_at(self, interval_id: int, soe_mwh: float, last_price_aud_per_mwh: float | None
                   ) -> None:

@@ -20,13 +20,14 @@ for it, so settling its bids by the other would clear nothing it meant to buy.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from datetime import datetime, timedelta
 
 import numpy as np
 
-from foundation.bands import generation_steps, load_steps
+from foundation.bands import generation_steps, load_steps, most_bought, most_sold
 from foundation.config import ScenarioConfig
 from foundation.feasibility import check_bid
 from foundation.price_limits import nem_price_limits
@@ -234,10 +235,18 @@ class ShadowMarket:
                              floor_aud_per_mwh=floor, cap_aud_per_mwh=cap, bands=bands,
                              load_rule=self.config.market.battery_load_rule)
 
-    def _refusal(self, it: FeedInterval, power_mw: float, price: float) -> str | None:
-        """Why the plant or the price limits refuse a bid (None: they do not)."""
+    def _refusal(self, it: FeedInterval, power_mw: float, price: float,
+                 soe_mwh: float | None = None) -> str | None:
+        """Why the plant (from ``soe_mwh`` when given: a shadow trajectory's state) or the
+        price limits refuse a bid (None: they do not)."""
         floor, cap = self.limits(it.interval_end)
-        problem = self.plant.check(power_mw)
+        plant = self.plant
+        if soe_mwh is not None:
+            b = self.config.battery
+            if not b.soe_min_mwh <= soe_mwh <= b.energy_capacity_mwh:
+                return f"shadow state of energy {soe_mwh} MWh outside the battery's limits"
+            plant = dataclasses.replace(self.plant, soe_mwh=float(soe_mwh))
+        problem = plant.check(power_mw)
         if problem is None and not floor <= price <= cap:
             problem = f"bid price {price} outside [{floor}, {cap}]"
         return problem
@@ -251,9 +260,17 @@ class ShadowMarket:
         info = bid.info if bid is not None else None
         if info is not None and info.shadow_power_mw is not None and \
                 info.shadow_price_aud_per_mwh is not None:
-            other = (self._settle(it, None, 0.0) if self._refusal(
-                it, info.shadow_power_mw, info.shadow_price_aud_per_mwh) is not None else
-                self._settle(it, info.shadow_price_aud_per_mwh, info.shadow_power_mw))
+            bands = info.shadow_bands
+            refused = self._refusal(it, info.shadow_power_mw, info.shadow_price_aud_per_mwh,
+                                    info.shadow_soe_mwh)
+            if bands is not None and refused is None:  # the bands' extremes, as the gate's
+                price = info.shadow_price_aud_per_mwh
+                refused = (self._refusal(it, most_sold(bands), price, info.shadow_soe_mwh)
+                           or self._refusal(it, -most_bought(bands), price,
+                                            info.shadow_soe_mwh))
+            other = (self._settle(it, None, 0.0) if refused is not None else
+                     self._settle(it, info.shadow_price_aud_per_mwh, info.shadow_power_mw,
+                                  bands))
         refused = None if offer is None else self._refusal(it, offer.power_mw,
                                                            offer.price_aud_per_mwh)
         if offer is None or refused is not None:

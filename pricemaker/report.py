@@ -311,7 +311,8 @@ def _markdown(config: ScenarioConfig, comparison: dict, summaries: dict) -> str:
                       + ("still beats" if r > 1 else "does not beat")
                       + " a supervisor that knows its own price impact."]
     for c, e in comparison.items():
-        if isinstance(e, dict) and e.get("learns") == "policy" and e.get("ratio_to_supervisor"):
+        if isinstance(e, dict) and e.get("learns") in ("policy", "value") \
+                and e.get("ratio_to_supervisor"):
             r = e["ratio_to_supervisor"]
             lines += ["", f"`{c}` earns {r:.4f} x its supervisor `{e['supervisor']}` ("
                       + ("above it" if r > 1 else "equal to it" if r == 1 else "below it")

@@ -153,7 +153,7 @@ def _run_point(p: _Point) -> list[dict]:
                          **{k: s["risk"].get(k) for k in _RISK}})
     # The best MPC at this point (no policy learner; the same forecast): what a learner
     # must beat to earn its keep.
-    mpcs = [r["revenue_per_day_aud"] for r in rows if r["learns"] != "policy"]
+    mpcs = [r["revenue_per_day_aud"] for r in rows if r["learns"] not in ("policy", "value")]
     best = max(mpcs) if mpcs else None
     for r in rows:
         r["ratio_to_best_mpc"] = r["revenue_per_day_aud"] / best if best and best > 0 else None

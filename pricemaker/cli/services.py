@@ -93,7 +93,8 @@ def register(sub) -> None:
                       help="the price panel's range, $/MWh (default: the fixed offers' "
                            "span, or -100 500 on real prices): a price beyond it is marked "
                            "at the edge and its value told in Events")
-    view.add_argument("--learns", choices=("none", "model", "policy"), default="policy",
+    view.add_argument("--learns", choices=("none", "model", "value", "policy"),
+                      default="policy",
                       help="what the running controller learns: the learning panels are "
                            "shown for a policy learner only")
     view.add_argument("--supervisor", default="",

@@ -487,3 +487,28 @@ def test_aemos_predispatch_across_processes_equals_the_in_process_run(tmp_path, 
     assert len(rows) == 144
     assert {r["forecast_price_aud_per_mwh"] for r in rows} != {r["no_battery_price_aud_per_mwh"]
                                                               for r in rows}
+
+
+def test_the_value_learner_across_processes_equals_the_in_process_run(tmp_path) -> None:
+    """``mpc_dp_value`` (its value fitted after a day, judged daily against its
+    supervisor with the other curve cleared in shadow from its own state of energy): the
+    shadow curve crosses the wire with its state, the emulator clears it as in one
+    process, and intervals.csv and the learner's figures are bit for bit the same."""
+    raw = msgspec.yaml.decode((REPO / "configs" / "history.yaml").read_bytes())
+    raw["data"]["end"] = datetime(2018, 6, 7, 0, 0)  # 240 intervals
+    raw["mpc"]["bids"] = "curve"
+    raw["value"] = {"warmup_days": 1, "trust_days": 2, "trust_z": 0.0, "sweeps": 4}
+    cfg = tmp_path / "value.yaml"
+    cfg.write_bytes(msgspec.yaml.encode(raw))
+    load_config(cfg)
+    run = start("run", tmp_path, "run", "--config", str(cfg), "--controllers", "mpc_dp_value",
+                "--out", str(tmp_path / "run"), "--no-figures", "--no-report", "--no-view")
+    assert run.wait(600) == 0, run.output()
+    got = (tmp_path / "run" / "mpc_dp_value" / "intervals.csv").read_text()
+    assert got == simulate_csv_controller(cfg, tmp_path / "sim", "mpc_dp_value")
+    ran = json.loads((tmp_path / "run" / "mpc_dp_value" / "summary.json").read_text())
+    assert ran["violations_after_shield"] == 0
+    # The learner fitted, was judged, and bid with authority on some day: the rows above
+    # hold its curves and depend on every shadow clearing that judged it.
+    v = json.loads((tmp_path / "sim" / "summary.json").read_text())["value_learner"]
+    assert v["fits"] >= 3 and v["days_judged"] >= 3 and v["authority_share"] > 0
