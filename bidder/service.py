@@ -361,7 +361,10 @@ class BidderService:
             d = self._decode(stream, payload, Dispatch)
             if d is not None and d.epoch == self._epoch and d.interval_id > self._last_dispatch:
                 self._last_dispatch = d.interval_id  # (a queried one may repeat the last)
-                if self._holder is not None:  # a learner's reward needs the outcome
+                if self._holder is not None or (self._core is not None
+                                                and self._core.awaiting == d.interval_id):
+                    # a learner's reward (a policy's, or the day ledger of a value learner
+                    # that waits for this one) needs the outcome
                     self._revenue[(d.epoch, d.interval_id)] = d
                 if d.accepted:
                     self.stats.dispatch_accepted += 1
