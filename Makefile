@@ -7,7 +7,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 RUN_DIR ?= runs/paper
 
-.PHONY: run test test-browser test-slow bench soak scale beyond uncertainty predispatch replay data clean
+.PHONY: run test test-browser test-slow bench soak scale beyond uncertainty value predispatch replay data clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -116,6 +116,21 @@ replay: $(STAMP)
 		--controllers $(FEED_CONTROLLERS) --out runs/replay-2018/impact --impact 0.067
 	$(BIN)/pricemaker replay --config configs/paper.yaml --source $(REPORTS) \
 		--controllers mpc mpc_dp_learned --out runs/replay-2018/paper-config --impact 0
+
+# The learner of the value of stored energy against its supervisor (docs/history.md), SA1
+# and the other mainland regions, about 45 minutes.
+value: $(STAMP)
+	$(BIN)/pricemaker sweep --config configs/history.yaml --out runs/value/sa1 \
+		--regions SA1 --power-mw 300 --duration-h 3.43 \
+		--forecasts learned seasonal_day no_battery_clearing_price --bids pair curve bands \
+		--controllers mpc_dp_learned mpc_dp_value
+	$(BIN)/pricemaker sweep --config configs/history.yaml --out runs/value/sa1-scenarios \
+		--regions SA1 --power-mw 300 --duration-h 3.43 --forecasts learned seasonal_day \
+		--bids curve bands --uncertainty error_scenarios \
+		--controllers mpc_dp_learned mpc_dp_value
+	$(BIN)/pricemaker sweep --config configs/history.yaml --out runs/value/regions \
+		--regions NSW1 QLD1 VIC1 --power-mw 300 --duration-h 3.43 --forecasts learned \
+		--bids curve --controllers mpc_dp_learned mpc_dp_value
 
 predispatch: $(STAMP)
 	$(BIN)/pricemaker forecasts --config configs/history-2021-01.yaml \
