@@ -183,7 +183,7 @@ class DPMPCController(ModelLearner):
         price = predicted - margin if q > 0 else predicted + margin
         return min(max(price, floor), cap)
 
-    def _no_battery_price(self, state: MarketState, telemetry: Telemetry) -> float | None:
+    def no_battery_price(self, state: MarketState, telemetry: Telemetry) -> float | None:
         """The last interval's price without this battery, as it estimates it: the clearing
         price less the impact its response model gives its own dispatch (None: not the
         interval just before, or no price)."""
@@ -205,7 +205,7 @@ class DPMPCController(ModelLearner):
             self._scenarios = ErrorScenarios(max(1, state.steps_per_day),
                                              max(self.horizon, forecast.size),
                                              self.scenario_days)
-        price = self._no_battery_price(state, telemetry)
+        price = self.no_battery_price(state, telemetry)
         if price is not None:
             assert self._last_id is not None
             self._scenarios.observe_price(self._last_id, price)

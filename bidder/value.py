@@ -226,7 +226,7 @@ class ValueController(Learner):
         price of the interval just cleared (its price without the battery, as the
         supervisor estimates it); a fit when it is due."""
         t = int(state.interval_id)
-        price = self.supervisor._no_battery_price(state, telemetry)
+        price = self.supervisor.no_battery_price(state, telemetry)
         if price is not None and not self.frozen:
             done = self._gates.get(t - 1)  # the interval just cleared: its demand, limits
             before = self._gates.get(t - 2)  # the post-decision state it follows
