@@ -498,8 +498,8 @@ class FeedConfig(_Section):
     too old to use (AEMO publishes one every 30 minutes: 90 lets two go missing)."""
     demand: Literal["reported", "shape"] = "reported"
     """The demand the adapter publishes: ``reported``, AEMO's TOTALDEMAND (a report
-    without it yields no interval); ``shape``, the MW the market's fleet shape serves at
-    the published price (``market.other_players: history``), the history-anchored
+    without it yields no interval); ``shape``, the MW the config's other players' offers
+    (sorted, as the history-anchored market's shape) serve at the published price, that
     market's convention for prices without demand: price-only reports (TRADINGIS) then
     yield intervals, as AEMO's monthly price tables drive the emulator."""
 
@@ -565,9 +565,6 @@ class ScenarioConfig(_Section):
             raise ValueError("feed.forecast: predispatch forecasts half-hours: it needs "
                              "data.resolution_min: 30 (P5MIN, the five-minute pre-dispatch, "
                              "is not read)")
-        if self.feed.demand == "shape" and self.market.other_players != "history":
-            raise ValueError("feed.demand: shape needs market.other_players: history (the "
-                             "demand is the MW the fleet shape serves at the price)")
         if self.mpc.bids != "pair" and self.mpc.curve == "supply" and \
                 self.mpc.response != "anchored":
             raise ValueError("mpc.curve: supply needs mpc.response: anchored (its price "

@@ -246,11 +246,9 @@ def test_every_bad_file_is_rejected_with_its_reason_and_gives_no_run() -> None:
 
 
 def test_the_config_refuses_what_the_feed_cannot_do() -> None:
-    """Pre-dispatch forecasts half-hours; the shape's demand needs the fleet shape."""
+    """Pre-dispatch forecasts half-hours: a five-minute feed on it is refused at load."""
     with pytest.raises(Exception, match="feed.forecast: predispatch forecasts half-hours"):
         load_config(REPO / "configs" / "nemweb-sa1-5min.yaml", feed={"forecast": "predispatch"})
-    with pytest.raises(Exception, match="feed.demand: shape needs market.other_players"):
-        load_config(REPO / "configs" / "paper.yaml", feed={"demand": "shape"})
 
 
 def test_the_fallback_learns_from_the_stream_while_runs_come() -> None:
