@@ -22,7 +22,6 @@ services.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -133,9 +132,9 @@ class MarketEnv(gym.Env):
                          soe_max_mwh=b.energy_capacity_mwh, max_discharge_mw=b.max_discharge_mw,
                          max_charge_mw=b.max_charge_mw)
 
-    def _reject_reason(self, bid: Bid, plant: BatteryPlant | None = None) -> str | None:
+    def _reject_reason(self, bid: Bid, soe_mwh: float | None = None) -> str | None:
+        """Why the market refuses ``bid`` (the plant's limits from ``soe_mwh`` when given)."""
         s, t = self.scenario, self._t
-        plant = plant or self._plant
         if bid.interval_id != t:
             return f"bid for interval {bid.interval_id}, the market is at {t}"
         if not (math.isfinite(bid.price_aud_per_mwh) and math.isfinite(bid.power_mw)):
@@ -144,10 +143,10 @@ class MarketEnv(gym.Env):
         if not floor <= bid.price_aud_per_mwh <= cap:
             return f"bid price {bid.price_aud_per_mwh} outside [{floor}, {cap}]"
         if bid.bands is not None:
-            return self._band_reason(bid, plant)
-        return plant.check(bid.power_mw)
+            return self._band_reason(bid, soe_mwh)
+        return self._plant.check(bid.power_mw, soe_mwh)
 
-    def _band_reason(self, bid: Bid, plant: BatteryPlant) -> str | None:
+    def _band_reason(self, bid: Bid, soe_mwh: float | None) -> str | None:
         s, t, b = self.scenario, self._t, bid.bands
         assert b is not None
         if s.faithful:
@@ -159,7 +158,8 @@ class MarketEnv(gym.Env):
                                load_rule=s.config.market.battery_load_rule)
         if why is not None:
             return f"{why.kind}: {why.reason}"
-        return plant.check(most_sold(b)) or plant.check(-most_bought(b))
+        return (self._plant.check(most_sold(b), soe_mwh)
+                or self._plant.check(-most_bought(b), soe_mwh))
 
     def _clear(self, bid: Bid | None) -> ClearingResult:
         """The interval cleared with a valid bid (None: without the battery)."""
@@ -180,13 +180,7 @@ class MarketEnv(gym.Env):
         learner is compared with; the market's own rules, as :meth:`step_bid`, the
         battery's limits from ``soe_mwh`` when given (a shadow trajectory's state; one
         outside the battery's limits: nothing)."""
-        plant = self._plant
-        if soe_mwh is not None:
-            b = self.battery
-            if not b.soe_min_mwh <= soe_mwh <= b.energy_capacity_mwh:
-                return 0.0, 0.0
-            plant = dataclasses.replace(self._plant, soe_mwh=float(soe_mwh))
-        if (self.done or bid is None or self._reject_reason(bid, plant) is not None
+        if (self.done or bid is None or self._reject_reason(bid, soe_mwh) is not None
                 or (bid.power_mw == 0 and bid.bands is None)):
             return 0.0, 0.0
         r = self._clear(bid)

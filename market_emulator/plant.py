@@ -45,9 +45,16 @@ class BatteryPlant:
         return cls(spec=spec, energy_hours=energy_hours, soe_mwh=spec.initial_soe_mwh,
                    clip_soe=clip_soe)
 
-    def check(self, power_mw: float) -> str | None:
-        """Why ``power_mw`` is infeasible now, or None when the plant can follow it."""
+    def check(self, power_mw: float, soe_mwh: float | None = None) -> str | None:
+        """Why ``power_mw`` is infeasible now (from ``soe_mwh`` when given: a shadow
+        trajectory's state, itself checked against the limits), or None when the plant can
+        follow it."""
         s = self.spec
+        soe = self.soe_mwh if soe_mwh is None else float(soe_mwh)
+        if soe_mwh is not None and not (math.isfinite(soe)
+                                        and s.soe_min_mwh <= soe <= s.energy_capacity_mwh):
+            return (f"state of energy {soe_mwh} MWh outside [{s.soe_min_mwh}, "
+                    f"{s.energy_capacity_mwh}] MWh")
         if not math.isfinite(power_mw):
             return f"dispatch {power_mw} MW is not finite"
         if power_mw > s.max_discharge_mw + POWER_TOLERANCE_MW:
@@ -56,12 +63,12 @@ class BatteryPlant:
             return f"charge {-power_mw} MW exceeds the limit {s.max_charge_mw} MW"
         if self.clip_soe:
             return None
-        after = soe_after(s, self.soe_mwh, power_mw, self.energy_hours)
+        after = soe_after(s, soe, power_mw, self.energy_hours)
         if after < s.soe_min_mwh - SOE_TOLERANCE_MWH:
-            return (f"discharge {power_mw} MW from {self.soe_mwh:.6f} MWh would leave "
+            return (f"discharge {power_mw} MW from {soe:.6f} MWh would leave "
                     f"{after:.6f} MWh, below the minimum {s.soe_min_mwh} MWh")
         if after > s.energy_capacity_mwh + SOE_TOLERANCE_MWH:
-            return (f"charge {-power_mw} MW from {self.soe_mwh:.6f} MWh would reach "
+            return (f"charge {-power_mw} MW from {soe:.6f} MWh would reach "
                     f"{after:.6f} MWh, above the capacity {s.energy_capacity_mwh} MWh")
         return None
 

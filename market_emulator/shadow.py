@@ -20,7 +20,6 @@ for it, so settling its bids by the other would clear nothing it meant to buy.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 from datetime import datetime, timedelta
@@ -163,8 +162,9 @@ class ShadowMarket:
         self._shape = (sorted_shape(*other_offers(config))
                        if config.feed.demand == "shape" else None)
         """The fleet shape (sorted prices, cumulative MW) ``feed.demand: shape`` reads."""
-        self.demand = self.demand_of_price if self._shape is not None else None
-        """How each interval's demand is made from its price (None: AEMO's reported)."""
+        self.demand = self.served_mw if self._shape is not None else None
+        """How each interval's demand (and a pre-dispatch run's demand forecast) is made
+        from its price (None: AEMO's reported)."""
 
     def forecaster(self, first_end: datetime, book: PredispatchBook | None = None
                    ) -> Forecaster:
@@ -178,18 +178,17 @@ class ShadowMarket:
                                    weekday_of_first=first_start.weekday())
         if book is None:
             raise ValueError("feed.forecast: predispatch needs the pre-dispatch reports")
-        shape = self._shape
         return PredispatchForecaster(
             book, make_forecaster(f.forecast_fallback, self.steps_per_day,
                                   weekday_of_first=first_start.weekday()),
             end_of=lambda t: first_end + t * self.step, step=self.step,
             max_age=timedelta(minutes=f.predispatch_max_age_min),
-            demand_of_price=None if shape is None else (lambda p: anchor(*shape, p)[0]))
+            demand_of_price=self.demand)
 
-    def demand_of_price(self, price_aud_per_mwh: float) -> float:
-        """``feed.demand: shape``: the MW the fleet shape serves at the price."""
+    def served_mw(self, price_aud_per_mwh: float | np.ndarray) -> np.ndarray:
+        """``feed.demand: shape``: the MW the fleet shape serves at each price."""
         assert self._shape is not None
-        return float(anchor(*self._shape, price_aud_per_mwh)[0])
+        return anchor(*self._shape, price_aud_per_mwh)[0]
 
     def limits(self, end: datetime) -> tuple[float, float]:
         """(floor, cap) in force for the interval ending ``end``."""
@@ -240,13 +239,7 @@ class ShadowMarket:
         """Why the plant (from ``soe_mwh`` when given: a shadow trajectory's state) or the
         price limits refuse a bid (None: they do not)."""
         floor, cap = self.limits(it.interval_end)
-        plant = self.plant
-        if soe_mwh is not None:
-            b = self.config.battery
-            if not b.soe_min_mwh <= soe_mwh <= b.energy_capacity_mwh:
-                return f"shadow state of energy {soe_mwh} MWh outside the battery's limits"
-            plant = dataclasses.replace(self.plant, soe_mwh=float(soe_mwh))
-        problem = plant.check(power_mw)
+        problem = self.plant.check(power_mw, soe_mwh)
         if problem is None and not floor <= price <= cap:
             problem = f"bid price {price} outside [{floor}, {cap}]"
         return problem
