@@ -168,10 +168,7 @@ def why_no_interval(report: MmsReport, region: str, resolution_min: int) -> str:
     have = {t.key for t in report.tables}
     tables = ", ".join(sorted(f"{t.key} v{t.version}" for t in report.tables)) or "none"
     if not report.complete:
-        cut = ('no "END OF REPORT" footer' if report.footer_line_count is None else
-               f"its footer declares {report.footer_line_count} lines, it has "
-               f"{report.line_count}")
-        return f"truncated ({cut}): nothing of it is published"
+        return f"truncated ({report.cut}): nothing of it is published"
     read = [k for k in READ_TABLES if k in have]
     if not read:
         return (f"no table this adapter reads (it has {tables}; the adapter reads "

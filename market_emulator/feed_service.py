@@ -200,6 +200,7 @@ class FeedService:
         (a replay reads them all before the first gate, since the gate rule never lets a
         run published later count; live, they are polled as each gate opens)."""
         self.book: PredispatchBook | None = None
+        self._fc: Forecaster | None = None  # made once the first interval's end is known
         if config.feed.forecast == "predispatch":
             if forecast_source is None:
                 raise ValueError("feed.forecast: predispatch needs a source of "
@@ -246,26 +247,31 @@ class FeedService:
                               for kind, why in got.rejected]
         return name, got.items, got.rejected
 
-    def _add_forecasts(self, files) -> None:
-        """Pre-dispatch report files into the book (a truncated one is fetched again if
-        its source can)."""
+    def _poll_forecasts(self, end: datetime | None = None) -> None:
+        """The pre-dispatch report files not read yet into the book (a truncated one is
+        fetched again if its source can): a replay's all at once before the first gate,
+        live the runs published since the last gate as interval ``end``'s opens (one
+        listing, in the loop, so every run published before the gate is in the book when
+        the forecast is made; runs over a day old are then forgotten)."""
         assert self.book is not None and self.forecast_source is not None
+        try:
+            files = self.forecast_source.poll()
+        except FetchError as exc:
+            log.warning("feed pre-dispatch source: %s", exc)
+            self._source_errors["forecast_source"] += 1
+            files = []
         for name, data in files:
             got = self.book.add_file(name, data)
             if got.truncated and self.forecast_source.retry(name):
                 self.book.files_rejected[name] += "; kept aside, fetched again"
+        if end is not None:
+            self.book.prune(np.datetime64(end - timedelta(days=1), "s"))
 
-    def _poll_forecasts(self, end: datetime) -> None:
-        """Live, as interval ``end``'s gate opens: the pre-dispatch runs published since
-        the last gate (one listing, in the loop, so that every run published before the
-        gate is in the book when the forecast is made); runs over a day old forgotten."""
-        assert self.book is not None and self.forecast_source is not None
-        try:
-            self._add_forecasts(self.forecast_source.poll())
-        except FetchError as exc:
-            log.warning("feed pre-dispatch source: %s", exc)
-            self._source_errors["forecast_source"] += 1
-        self.book.prune(np.datetime64(end - timedelta(days=1), "s"))
+    def forecast_reports(self) -> dict[str, object] | None:
+        """``summary.json``'s ``forecast_reports`` (None: no pre-dispatch)."""
+        if isinstance(self._fc, PredispatchForecaster):
+            return self._fc.figures()
+        return self.book.figures() if self.book is not None else None
 
     # ------------------------------------------------------------ state file
     def _load_state(self) -> dict | None:
@@ -340,11 +346,7 @@ class FeedService:
             self._writer.writeheader()
         self._csv_file = csv_file
         if self.book is not None and not self.live:
-            try:  # every run of the archive: the gate rule lets none count before its time
-                self._add_forecasts(self.forecast_source.poll())  # type: ignore[union-attr]
-            except FetchError as exc:
-                log.warning("feed pre-dispatch source: %s", exc)
-                self._source_errors["forecast_source"] += 1
+            self._poll_forecasts()  # the whole archive: the gate rule counts each in time
         reader = threading.Thread(target=self._read_source, name="feed-source", daemon=True)
         reader.start()
         self._window_s = self.hours * 3600.0 / self.clock_cfg.speed
@@ -646,8 +648,7 @@ class FeedService:
             "uncleared": self.shadow.uncleared(),
             "load_rule": self.config.market.battery_load_rule,
             "demand": self.feed_cfg.demand,
-            "forecast_reports": (self._fc.figures() if isinstance(self._fc, PredispatchForecaster)
-                                 else self.book.figures() if self.book is not None else None),
+            "forecast_reports": self.forecast_reports(),
             **record_figures(self._rows_on_record(), self.shadow),
             "aemo_bids": None if self._aemo is None else {
                 "directory": str(self._aemo.dir), "offers": self._aemo.offers,

@@ -106,6 +106,15 @@ class MmsReport:
         declares: a file cut short (a partial download, a copy interrupted) is not."""
         return self.footer_line_count is not None and self.footer_line_count == self.line_count
 
+    @property
+    def cut(self) -> str:
+        """How a file that is not :attr:`complete` was cut short ("" for a whole one)."""
+        if self.complete:
+            return ""
+        return ('no "END OF REPORT" footer' if self.footer_line_count is None else
+                f"its footer declares {self.footer_line_count} lines, it has "
+                f"{self.line_count}")
+
     def versions(self, key: str) -> list[MmsTable]:
         """Every version of the table ``key`` (``NAME`` or ``NAME.SUB``), oldest first."""
         found = [t for t in self.tables if t.key == key.upper()]

@@ -61,6 +61,8 @@ class RunsOfFile:
     rows: pd.DataFrame | None
     rejected: str | None = None
     truncated: bool = False
+    runs: Predispatch | None = None
+    """The same rows as checked runs (each whole, its periods in order)."""
 
 
 def runs_of_file(name: str, data: bytes, region: str) -> RunsOfFile:
@@ -72,11 +74,8 @@ def runs_of_file(name: str, data: bytes, region: str) -> RunsOfFile:
     parts = []
     for report in reports:
         if not report.complete:
-            cut = ('no "END OF REPORT" footer' if report.footer_line_count is None else
-                   f"its footer declares {report.footer_line_count} lines, it has "
-                   f"{report.line_count}")
-            return RunsOfFile(None, f"{report.source}: truncated ({cut}): nothing of it is "
-                              "used", truncated=True)
+            return RunsOfFile(None, f"{report.source}: truncated ({report.cut}): nothing of "
+                              "it is used", truncated=True)
         if report.problems:
             p = report.problems[0]
             return RunsOfFile(None, f"{report.source} line {p.line}: {p.reason} (a run is "
@@ -96,12 +95,13 @@ def runs_of_file(name: str, data: bytes, region: str) -> RunsOfFile:
     if rows.empty:
         return RunsOfFile(None, f"{name}: no {region} pre-dispatch row in it")
     try:  # each run whole: every half-hour from its first, one publication time
-        Predispatch.from_rows(region, *(rows[c].to_numpy().astype("datetime64[s]")
-                                        for c in ("run_end", "published", "period_end")),
-                              rows["rrp_aud_per_mwh"].to_numpy(float), name=name)
+        runs = Predispatch.from_rows(region, *(rows[c].to_numpy().astype("datetime64[s]")
+                                               for c in ("run_end", "published", "period_end")),
+                                     rows["rrp_aud_per_mwh"].to_numpy(float), name=name)
     except MonthlyTableError as exc:
         return RunsOfFile(None, f"{exc} (a run is used whole or not at all)")
-    return RunsOfFile(rows[["run_end", "published", "period_end", "rrp_aud_per_mwh"]])
+    return RunsOfFile(rows[["run_end", "published", "period_end", "rrp_aud_per_mwh"]],
+                      runs=runs)
 
 
 @dataclass
@@ -128,13 +128,10 @@ class PredispatchBook:
             self.files_rejected[name] = got.rejected or "rejected"
             log.warning("feed: pre-dispatch file rejected: %s", got.rejected)
             return got
-        for run_end, g in got.rows.groupby("run_end", sort=True):
-            key = np.datetime64(run_end, "s")
-            pub = np.datetime64(g["published"].iloc[0], "s")
-            per = g["period_end"].to_numpy().astype("datetime64[s]")
-            rrp = g["rrp_aud_per_mwh"].to_numpy(float)
-            order = np.argsort(per)
-            per, rrp = per[order], rrp[order]
+        runs = got.runs
+        assert runs is not None
+        for key, pub, per, rrp in zip(runs.run_end, runs.published, runs.period_end,
+                                      runs.rrp_aud_per_mwh, strict=True):
             if key in self.runs:
                 self.duplicate_runs += 1
                 kept = self.runs[key]

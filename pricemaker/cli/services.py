@@ -351,13 +351,12 @@ def feed_command(args: argparse.Namespace) -> int:
           f"files, {len(s.files_rejected)} rejected, rows rejected {dict(s.rows_rejected)}, "
           f"{s.duplicates} duplicates, {s.late} late, {len(s.gaps)} gaps; outputs in "
           f"{args.out.resolve()}")
-    fc = getattr(svc, "_fc", None)
-    if svc.book is not None:
-        b = svc.book
-        fell = getattr(fc, "fallbacks", 0)
-        print(f"pre-dispatch: {b.files_read} files, {len(b.files_rejected)} rejected, "
-              f"{len(b.runs)} runs kept, {b.duplicate_runs} duplicates; {fell} intervals "
-              f"forecast by the fallback ({config.feed.forecast_fallback}) for want of a run")
+    fr = svc.forecast_reports()
+    if fr is not None:
+        print(f"pre-dispatch: {fr['files_read']} files, {len(fr['files_rejected'])} rejected, "
+              f"{fr['runs']} runs kept, {fr['duplicate_runs']} duplicates; "
+              f"{fr.get('fallback_intervals', 0)} intervals forecast by the fallback "
+              f"({config.feed.forecast_fallback}) for want of a run")
     return stop.exit_code if stop.is_set() else 0
 
 
