@@ -172,7 +172,6 @@ class DPPlanner:
         maximises its expected revenue over the scenarios plus V_1. The recourse is in
         float32 (for speed): one scenario equal to ``price_forecast`` is that plan to
         float32's precision."""
-        b = self.battery
         K = len(demand_mw)
         n = self.grid.size
         lo, hi = self._pad
@@ -217,13 +216,23 @@ class DPPlanner:
         cand = (self.powers if first_step == "grid"
                 else self.first_candidates(response, float(demand_mw[0]),
                                            None if pf is None else float(pf[0])))
-        after = self.soe_after(soe_mwh, cand)
-        ok = (after >= b.soe_min_mwh - _SOE_TOL) & (after <= b.energy_capacity_mwh + _SOE_TOL)
         # This interval's price anchor: each scenario's (its expectation is what counts),
         # or the forecast's alone (a mean over one row is that row, bit for bit).
         anchor = ps[:, 0] if ps is not None else (None if pf is None else pf[:1])
+        return self.first_step(V, soe_mwh, response, float(demand_mw[0]), float(cap[0]),
+                               float(floor[0]), anchor, cand)
+
+    def first_step(self, value_next_aud: np.ndarray, soe_mwh: float,
+                   response: ResponseModel, demand_mw: float, cap: float, floor: float,
+                   anchor: np.ndarray | None, candidates: np.ndarray) -> DPPlan:
+        """The best of ``candidates`` (MW) this interval from ``soe_mwh``: its expected
+        revenue over the ``anchor`` prices (None: the response's own) plus
+        ``value_next_aud`` (V1 on the grid) of the state it leads to."""
+        b, V, cand = self.battery, value_next_aud, candidates
+        after = self.soe_after(soe_mwh, cand)
+        ok = (after >= b.soe_min_mwh - _SOE_TOL) & (after <= b.energy_capacity_mwh + _SOE_TOL)
         m0 = 1 if anchor is None else anchor.size
-        d0, cap0, floor0 = (np.full(m0, x[0]) for x in (demand_mw, cap, floor))
+        d0, cap0, floor0 = (np.full(m0, x) for x in (demand_mw, cap, floor))
         r0 = self.rewards(response, d0, cap0, floor0, cand, anchor).mean(axis=0)
         total = np.where(ok, r0 + np.interp(np.clip(after, self.grid[0], self.grid[-1]),
                                             self.grid, V), -np.inf)

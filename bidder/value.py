@@ -271,18 +271,12 @@ class ValueController(Learner):
         """A curve from ``plan``'s value after this interval, from ``soe_mwh``; its intended
         point the best move at the forecast price."""
         sup = self.supervisor
-        p, resp = sup.planner, sup.response
         d0 = float(state.demand_forecast_mw[0])
         f0 = float(state.price_forecast_aud_per_mwh[0])
-        cap, floor = state.price_cap_aud_per_mwh, state.price_floor_aud_per_mwh
-        cand = p.first_candidates(resp, d0, f0)
-        q, v = p.values_after(plan, soe_mwh, cand)
-        r0 = p.rewards(resp, np.array([d0]), np.array([cap]), np.array([floor]), q,
-                       np.array([f0]))[0]
-        best = int(np.argmax(np.where(np.isfinite(v), r0 + v, -np.inf)))
-        price = float(resp.prices(np.array([d0 - q[best]]), np.array([d0]), np.array([cap]),
-                                  np.array([floor]), np.array([f0]))[0])
-        point = replace(plan, first_power_mw=float(q[best]), predicted_price_aud_per_mwh=price)
+        point = sup.planner.first_step(
+            plan.value_next_aud, soe_mwh, sup.response, d0, state.price_cap_aud_per_mwh,
+            state.price_floor_aud_per_mwh, np.array([f0]),
+            sup.planner.first_candidates(sup.response, d0, f0))
         tel = Telemetry(agent_id=self.agent_id, interval_id=state.interval_id - 1,
                         soe_mwh=soe_mwh, soe_min_mwh=self.battery.soe_min_mwh,
                         soe_max_mwh=self.battery.energy_capacity_mwh,
@@ -290,7 +284,7 @@ class ValueController(Learner):
                         max_charge_mw=self.battery.max_charge_mw)
         pair = Bid(agent_id=self.agent_id, interval_id=state.interval_id,
                    price_aud_per_mwh=sup.price_for(point, state, soe_mwh),
-                   power_mw=float(q[best]))
+                   power_mw=point.first_power_mw)
         return sup.curve_bid(pair, point, state, tel)
 
     # ------------------------------------------------------------------ acting
