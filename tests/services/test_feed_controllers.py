@@ -44,6 +44,25 @@ def config_file(tmp_path: Path, base: Path) -> Path:
     return path
 
 
+def feed_with_bidder(tmp_path: Path, cfg: Path, src: Path, controller: str):
+    """``pricemaker feed`` replaying ``src`` and a bidder service running ``controller``,
+    as processes over Zenoh, to the feed's end: (the feed's output directory, its
+    service, for its terminal output)."""
+    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    out = tmp_path / "feed"
+    feed = start("feed", tmp_path, "feed", "--config", str(cfg), "--source", str(src),
+                 "--out", str(out), "--listen", ep)
+    bidder = start("bidder", tmp_path, "bidder", "--config", str(cfg), "--connect", ep,
+                   "--controller", controller, "--exit-on-finish")
+    try:
+        assert feed.wait(180) == 0, feed.output()[-3000:]
+        assert bidder.wait(30) == 0, bidder.output()[-3000:]
+    finally:
+        for p in (feed, bidder):
+            p.stop()
+    return out, feed
+
+
 def as_csv(rows: list[dict]) -> str:
     from market_emulator.shadow import COLUMNS
 
@@ -146,18 +165,7 @@ def test_the_feed_over_zenoh_settles_what_the_replay_settles(tmp_path, controlle
     the controller that bid."""
     cfg = config_file(tmp_path, HISTORY)
     src = reports(tmp_path, DAYS[:1])
-    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
-    out = tmp_path / "feed"
-    feed = start("feed", tmp_path, "feed", "--config", str(cfg), "--source", str(src),
-                 "--out", str(out), "--listen", ep)
-    bidder = start("bidder", tmp_path, "bidder", "--config", str(cfg), "--connect", ep,
-                   "--controller", controller, "--exit-on-finish")
-    try:
-        assert feed.wait(180) == 0, feed.output()[-3000:]
-        assert bidder.wait(30) == 0, bidder.output()[-3000:]
-    finally:
-        for p in (feed, bidder):
-            p.stop()
+    out, feed = feed_with_bidder(tmp_path, cfg, src, controller)
     alone = replay(load_config(cfg), src, controller)
     assert (out / "intervals.csv").read_bytes().decode() == as_csv(alone.rows)
     summary = json.loads((out / "summary.json").read_text())

@@ -15,7 +15,7 @@ from foundation.config import ScenarioConfig, load_config
 from gateway.session import free_tcp_port
 from pricemaker.replay import replay
 from tests.services.helpers import REPO, start
-from tests.services.test_feed_controllers import as_csv
+from tests.services.test_feed_controllers import as_csv, feed_with_bidder
 
 REPORTS = REPO / "tests" / "data" / "predispatch_reports"
 
@@ -57,18 +57,7 @@ def test_the_feed_on_predispatch_over_zenoh_settles_what_the_replay_settles(tmp_
         z.writestr(member, text[: len(text) // 2])
     cut.write_bytes(buf.getvalue())
     cfg = config_file(tmp_path)
-    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
-    out = tmp_path / "feed"
-    feed = start("feed", tmp_path, "feed", "--config", str(cfg), "--source", str(src),
-                 "--out", str(out), "--listen", ep)
-    bidder = start("bidder", tmp_path, "bidder", "--config", str(cfg), "--connect", ep,
-                   "--controller", "mpc_dp_learned", "--exit-on-finish")
-    try:
-        assert feed.wait(180) == 0, feed.output()[-3000:]
-        assert bidder.wait(30) == 0, bidder.output()[-3000:]
-    finally:
-        for p in (feed, bidder):
-            p.stop()
+    out, _ = feed_with_bidder(tmp_path, cfg, src, "mpc_dp_learned")
     alone = replay(load_config(cfg), src, "mpc_dp_learned")
     assert len(alone.rows) == 24
     assert (out / "intervals.csv").read_bytes().decode() == as_csv(alone.rows)
