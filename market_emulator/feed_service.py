@@ -205,7 +205,7 @@ class FeedService:
             if forecast_source is None:
                 raise ValueError("feed.forecast: predispatch needs a source of "
                                  "PUBLIC_PREDISPATCHIS reports")
-            self.book = PredispatchBook(self.region)
+            self.book = PredispatchBook(self.region, limits=self.shadow.limits)
 
     # ------------------------------------------------------------ the source thread
     def _read_source(self) -> None:

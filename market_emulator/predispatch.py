@@ -65,8 +65,12 @@ class RunsOfFile:
     """The same rows as checked runs (each whole, its periods in order)."""
 
 
-def runs_of_file(name: str, data: bytes, region: str) -> RunsOfFile:
-    """The region's pre-dispatch runs in one report file, checked as a whole."""
+def runs_of_file(name: str, data: bytes, region: str,
+                 limits: Callable[[datetime], tuple[float, float]] | None = None
+                 ) -> RunsOfFile:
+    """The region's pre-dispatch runs in one report file, checked as a whole; with
+    ``limits`` (the floor and cap in force for the period ending at a time) every price
+    within them."""
     try:
         reports = reports_from_bytes(name, data)
     except MmsFormatError as exc:
@@ -100,6 +104,16 @@ def runs_of_file(name: str, data: bytes, region: str) -> RunsOfFile:
                                      rows["rrp_aud_per_mwh"].to_numpy(float), name=name)
     except MonthlyTableError as exc:
         return RunsOfFile(None, f"{exc} (a run is used whole or not at all)")
+    if limits is not None:
+        for run_end, periods, prices in zip(runs.run_end, runs.period_end,
+                                            runs.rrp_aud_per_mwh, strict=True):
+            for end, price in zip(periods, prices, strict=True):
+                floor, cap = limits(pd.Timestamp(end).to_pydatetime())
+                if not floor <= price <= cap:
+                    return RunsOfFile(None, f"{name}: run ending {run_end} ({region}): RRP "
+                                      f"{price} $/MWh for the period ending {end} is outside "
+                                      f"the floor and cap in force [{floor}, {cap}] (a run "
+                                      "is used whole or not at all)")
     return RunsOfFile(rows[["run_end", "published", "period_end", "rrp_aud_per_mwh"]],
                       runs=runs)
 
@@ -109,6 +123,9 @@ class PredispatchBook:
     """The pre-dispatch runs of one region received so far."""
 
     region: str
+    limits: Callable[[datetime], tuple[float, float]] | None = None
+    """The floor and cap in force for the period ending at a time: a run with a price
+    outside them is rejected (None: not checked)."""
     runs: dict[np.datetime64, tuple[np.datetime64, np.ndarray, np.ndarray, str]] = \
         field(default_factory=dict)
     """run end -> (published, period ends, prices, the file it came from)."""
@@ -122,7 +139,7 @@ class PredispatchBook:
 
     def add_file(self, name: str, data: bytes) -> RunsOfFile:
         """One report file: its runs kept, or the file rejected with its reason."""
-        got = runs_of_file(name, data, self.region)
+        got = runs_of_file(name, data, self.region, self.limits)
         self.files_read += 1
         if got.rows is None:
             self.files_rejected[name] = got.rejected or "rejected"

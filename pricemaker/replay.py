@@ -86,7 +86,7 @@ def replay(config: ScenarioConfig, source: Path, controller: str, *,
     book = None
     exclude: tuple[str, ...] = ()
     if config.feed.forecast == "predispatch":
-        book = PredispatchBook(region)
+        book = PredispatchBook(region, limits=market.limits)
         for name, data in DirectorySource(Path(forecast_source or source),
                                           prefix=FORECAST_PREFIX).poll():
             book.add_file(name, data)

@@ -240,6 +240,22 @@ def test_every_bad_file_is_rejected_with_its_reason_and_gives_no_run() -> None:
     cells[9] = "999"
     dearer[d[0]] = ",".join(cells)
     book.add_file("dearer.zip", zipped(member, "\n".join(dearer) + "\n"))
+    # A price beyond the cap in force (a forged run): rejected whole, with its reason.
+    from market_emulator.shadow import ShadowMarket
+
+    market = ShadowMarket(load_config(REPO / "configs" / "history-2021-01.yaml"),
+                          market_id="m", agent_id="a", epoch="e")
+    capped = PredispatchBook("SA1", limits=market.limits)
+    absurd = list(lines)
+    cells = absurd[d[2]].split(",")
+    cells[9] = "1e9"
+    absurd[d[2]] = ",".join(cells)
+    capped.add_file("absurd.zip", zipped(member, "\n".join(absurd) + "\n"))
+    assert "RRP 1000000000.0 $/MWh" in capped.files_rejected["absurd.zip"]
+    assert "outside the floor and cap in force [-1000.0, 15000.0]" in \
+        capped.files_rejected["absurd.zip"] and capped.runs == {}
+    capped.add_file(name, data)
+    assert len(capped.runs) == 1  # the real run is within them
     assert book.duplicate_runs == 2 and len(book.conflicts) == 1
     assert book.conflicts[0].startswith("run ending 2021-01-08T00:00:00: " + name)
     assert "dearer.zip's (published 2021-01-07T23:31:27) not" in book.conflicts[0]
