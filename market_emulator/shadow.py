@@ -26,7 +26,13 @@ from datetime import datetime, timedelta
 
 import numpy as np
 
-from foundation.bands import generation_steps, load_steps, most_bought, most_sold
+from foundation.bands import (
+    check_bands,
+    generation_steps,
+    load_steps,
+    most_bought,
+    most_sold,
+)
 from foundation.config import ScenarioConfig
 from foundation.feasibility import check_bid
 from foundation.price_limits import nem_price_limits
@@ -256,9 +262,16 @@ class ShadowMarket:
             bands = info.shadow_bands
             refused = self._refusal(it, info.shadow_power_mw, info.shadow_price_aud_per_mwh,
                                     info.shadow_soe_mwh)
-            if bands is not None and refused is None:  # the bands' extremes, as the gate's
+            if bands is not None and refused is None:  # a bid's own rules, as the gate's
                 price = info.shadow_price_aud_per_mwh
-                refused = (self._refusal(it, most_sold(bands), price, info.shadow_soe_mwh)
+                floor, cap = self.limits(it.interval_end)
+                b = self.config.battery
+                why = check_bands(bands, floor_aud_per_mwh=floor, cap_aud_per_mwh=cap,
+                                  max_discharge_mw=b.max_discharge_mw,
+                                  max_charge_mw=b.max_charge_mw,
+                                  load_rule=self.config.market.battery_load_rule)
+                refused = (f"{why.kind}: {why.reason}" if why is not None else
+                           self._refusal(it, most_sold(bands), price, info.shadow_soe_mwh)
                            or self._refusal(it, -most_bought(bands), price,
                                             info.shadow_soe_mwh))
             other = (self._settle(it, None, 0.0) if refused is not None else

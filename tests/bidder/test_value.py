@@ -200,3 +200,37 @@ def test_the_market_clears_a_shadow_curve_from_the_shadow_state() -> None:
     assert mw == pytest.approx(300.0) and aud != 0.0
     assert env.shadow(with_shadow(2000.0)) == (0.0, 0.0)
     assert env.plant.soe_mwh == 0.0  # the plant untouched
+
+
+def test_the_feed_settles_a_shadow_curve_by_a_bids_own_rules() -> None:
+    """The feed's shadow settlement of a curve from a shadow state: a whole curve is
+    settled from that state; a forged one (its prices not increasing) settles nothing."""
+    from bidder.curve import ValueCurve, curve_bands
+    from gateway.messages import Bid, BidInfo, MarketState, Telemetry
+    from market_emulator.feed import FeedInterval
+    from market_emulator.shadow import ShadowMarket
+
+    cfg = short_history()
+    market = ShadowMarket(cfg, market_id="m", agent_id="battery", epoch="e")
+    end = datetime(2018, 6, 2, 0, 30)
+    good = curve_bands(ValueCurve(np.array([0.0, 300.0]), np.array([-1000.0])), "2018-06-01",
+                       floor_aud_per_mwh=-1000.0, cap_aud_per_mwh=14200.0)
+    forged = msgspec.structs.replace(good, generation_price_aud_per_mwh=(50.0, 40.0),
+                                     generation_mw=(100.0, 100.0))
+    st = MarketState(market_id="m", interval_id=1, interval_end=end.isoformat(),
+                     interval_hours=0.5, step_of_day=0, steps_per_day=48,
+                     price_forecast_aud_per_mwh=(60.0,), demand_forecast_mw=(1000.0,),
+                     last_clearing_price_aud_per_mwh=60.0, price_cap_aud_per_mwh=14200.0,
+                     price_floor_aud_per_mwh=-1000.0)
+    tel = Telemetry(agent_id="battery", interval_id=0, soe_mwh=0.0, soe_min_mwh=0.0,
+                    soe_max_mwh=1029.0, max_discharge_mw=300.0, max_charge_mw=300.0)
+    it = FeedInterval(end, "SA1", 60.0, 1000.0, 30, "test")
+
+    def shadow_of(bands):
+        bid = Bid(agent_id="battery", interval_id=1, price_aud_per_mwh=0.0, power_mw=0.0,
+                  info=BidInfo(shadow_power_mw=300.0, shadow_price_aud_per_mwh=-1000.0,
+                               shadow_bands=bands, shadow_soe_mwh=1029.0))
+        return market.settle(st, tel, bid, it, 1).other
+
+    assert shadow_of(good).dispatched_power_mw == pytest.approx(300.0)
+    assert shadow_of(forged).dispatched_power_mw == 0.0
