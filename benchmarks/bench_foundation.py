@@ -14,12 +14,18 @@
 5. The offer curve at the value of stored energy, built from the plan each interval.
 6. The exact MPC's plan on 32 price scenarios (``mpc.uncertainty: error_scenarios``)
    against its plan on the point forecast, alternated gate by gate.
+7. The learner of the value of stored energy (``mpc_dp_value``): its decision time per
+   interval in the closed loop of the history market, and at the gates where it refits
+   its value (daily, over up to 28 days of samples): a decision slower than the lockstep
+   clock's gate timeout (``clock.gate_timeout_s``, 2 s) is a bid the market no longer
+   takes.
 
 Targets on the 2-core machine: clearing >= 1,000x faster than nempy; MPC median <= 1 ms
 at H=48; at H=288 median <= 5 ms and p99 <= 10 ms (the five-minute configs' solver,
 PIQP); the paper MPC run <= 10 s; the exact MPC <= 5 ms per
 interval at H=48; the paper learner's update <= 1 ms; the curve <= 5 ms an interval; the
-plan on 32 scenarios <= 20 ms at H=48. Section 2 runs twice: with the
+plan on 32 scenarios <= 20 ms at H=48; the value learner's slowest decision (a refit)
+well under the 2 s gate timeout. Section 2 runs twice: with the
 portable solver builds the project uses (bit-reproducible) and with the solvers'
 vectorised builds.
 """
@@ -224,6 +230,7 @@ def main() -> None:
     ap.add_argument("--learner-only", action="store_true", help="only the paper learner's update")
     ap.add_argument("--curve-only", action="store_true", help="only section 5")
     ap.add_argument("--scenarios-only", action="store_true", help="only section 6")
+    ap.add_argument("--value-only", action="store_true", help="only section 7")
     args = ap.parse_args()
     q = args.quick
     paper = load_config(REPO / "configs" / "paper.yaml")
@@ -241,6 +248,9 @@ def main() -> None:
         return
     if args.scenarios_only:
         bench_scenarios(q)
+        return
+    if args.value_only:
+        bench_value(q)
         return
     bench_clearing(paper, 2000 if q else 20000, 10 if q else 50)
     bench_mpc_both(paper, q)
@@ -268,6 +278,43 @@ def main() -> None:
     bench_supervised_ac(paper, q)
     bench_curve(q)
     bench_scenarios(q)
+    bench_value(q)
+
+
+def bench_value(q: bool) -> None:
+    """``mpc_dp_value``'s decision time in the closed loop on the history market: every
+    gate, and the gates where it fits its value."""
+    from foundation.config import ClockConfig
+
+    print("7. the value learner (mpc_dp_value), H=48, history market (learned forecast), "
+          "closed loop")
+    base = load_config(REPO / "configs" / "history.yaml")
+    end = datetime(2018, 6, 12) if q else datetime(2018, 7, 8)  # 10 or 36 days
+    cfg = msgspec.structs.replace(base, data=msgspec.structs.replace(base.data, end=end))
+    scenario = build_scenario(cfg)
+    ctrl = controller_for("mpc_dp_value", scenario)
+    times: list[float] = []
+    fitted: list[float] = []
+    decide = ctrl.decide
+
+    def timed(state, telemetry):
+        fits = ctrl.value.fits
+        t0 = time.perf_counter()
+        out = decide(state, telemetry)
+        dt = time.perf_counter() - t0
+        (fitted if ctrl.value.fits != fits else times).append(dt)
+        return out
+
+    ctrl.decide = timed  # type: ignore[method-assign]
+    run_simulation(scenario, ctrl)
+    ms = np.array(times) * 1e3
+    fit = np.array(fitted) * 1e3
+    print(f"   without a fit : median {np.median(ms):6.2f} ms, p99 {np.percentile(ms, 99):6.2f} "
+          f"ms ({ms.size} gates)")
+    if fit.size:
+        print(f"   with a fit    : median {np.median(fit):6.0f} ms, max {fit.max():6.0f} ms "
+              f"({fit.size} fits, the first from nothing with 5x the sweeps)   "
+              f"(gate timeout {ClockConfig().gate_timeout_s * 1e3:,.0f} ms)")
 
 
 def bench_exact_mpc(paper, q: bool) -> None:

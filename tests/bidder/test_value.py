@@ -234,3 +234,28 @@ def test_the_feed_settles_a_shadow_curve_by_a_bids_own_rules() -> None:
 
     assert shadow_of(good).dispatched_power_mw == pytest.approx(300.0)
     assert shadow_of(forged).dispatched_power_mw == 0.0
+
+
+def test_the_td_lambda_targets_are_the_one_row_backups_chained_bit_for_bit() -> None:
+    """The recursion's fast path (one preallocated window, written into) gives exactly
+    the targets of its definition: newest first, y_i = backup(r_i, (1 - λ) V(x'_i) +
+    λ y_{i+1}) where sample i + 1 follows i, else backup(r_i, V(x'_i))."""
+    grid = np.linspace(0.0, 40.0, 41)
+    offsets = np.arange(-6, 7)
+    rng = np.random.default_rng(3)
+    n = 60
+    x, x_next = rng.normal(size=(n, 4)), rng.normal(size=(n, 4))
+    rewards = rng.normal(size=(n, offsets.size)) * 30.0
+    chained = rng.random(n) > 0.2
+    chained[-1] = False
+    v = ValueFunction(grid, offsets, gamma=0.99, lam=0.7, knots=4)
+    v.theta = rng.normal(size=(v.basis.shape[1], 4))
+    v_next = v.values(x_next)
+    want = np.empty_like(v_next)
+    for i in range(n - 1, -1, -1):
+        after = (v_next[i] if not chained[i]
+                 else (1 - v.lam) * v_next[i] + v.lam * want[i + 1])
+        want[i] = v.backup(rewards[i:i + 1], after[None, :])[0]
+    got = v.targets(x, rewards, x_next, chained)
+    assert np.array_equal(got, want)
+    assert np.isfinite(got).all()
