@@ -23,17 +23,49 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["BAND_EDGES_AUD_PER_MWH", "COLUMNS", "oracle_gap", "write_oracle_gap"]
+__all__ = ["BAND_EDGES_AUD_PER_MWH", "COLUMNS", "SPIKE_AUD_PER_MWH", "band_names",
+           "gap_by_price_band", "oracle_gap", "write_oracle_gap"]
 
 BAND_EDGES_AUD_PER_MWH = (0.0, 30.0, 50.0, 70.0, 90.0, 300.0)
 """Edges of the no-battery price bands ($/MWh): below 0, 0-30, ..., 300 and above."""
+SPIKE_AUD_PER_MWH = BAND_EDGES_AUD_PER_MWH[-1]
+"""A spike: an interval whose no-battery price is at least this ($/MWh), the last band,
+reported apart (few intervals, much of the money)."""
 COLUMNS = ("controller", "grouping", "group", "intervals", "oracle_aud_per_day",
            "controller_aud_per_day", "gap_aud_per_day", "share_of_gap")
 
 
-def _band_names() -> list[str]:
+def band_names() -> list[str]:
+    """The bands' labels, lowest first (the last is the spikes')."""
     e = BAND_EDGES_AUD_PER_MWH
     return [f"< {e[0]:g}", *(f"{a:g}-{b:g}" for a, b in zip(e, e[1:], strict=False)), f">= {e[-1]:g}"]
+
+
+def _grouped(oracle: np.ndarray, mine: np.ndarray, keys: np.ndarray, labels: list[str],
+             days: float) -> dict[str, dict[str, float]]:
+    """Per group ``g`` (intervals whose key is ``g``, labelled ``labels[g]``; only groups
+    with intervals): the two revenues and their gap, per day of the run."""
+    out = {}
+    for g, label in enumerate(labels):
+        sel = keys == g
+        if sel.any():
+            out[label] = {"intervals": int(sel.sum()),
+                          "oracle_aud_per_day": float(oracle[sel].sum() / days),
+                          "controller_aud_per_day": float(mine[sel].sum() / days),
+                          "gap_aud_per_day": float((oracle[sel] - mine[sel]).sum() / days)}
+    return out
+
+
+def gap_by_price_band(oracle_aud: np.ndarray, controller_aud: np.ndarray,
+                      no_battery_price_aud_per_mwh: np.ndarray, *,
+                      days: float) -> dict[str, dict[str, float]]:
+    """Per band of the no-battery price (:func:`band_names`, only bands with intervals):
+    ``intervals``, ``oracle_aud_per_day``, ``controller_aud_per_day`` and
+    ``gap_aud_per_day`` (oracle minus controller), from the two revenues per interval."""
+    band = np.searchsorted(BAND_EDGES_AUD_PER_MWH,
+                           np.asarray(no_battery_price_aud_per_mwh, float), side="right")
+    return _grouped(np.asarray(oracle_aud, float), np.asarray(controller_aud, float), band,
+                    band_names(), days)
 
 
 def oracle_gap(oracle_revenue_aud: np.ndarray, runs: Mapping[str, Sequence[Mapping[str, str]]],
@@ -41,7 +73,6 @@ def oracle_gap(oracle_revenue_aud: np.ndarray, runs: Mapping[str, Sequence[Mappi
     """The rows of ``oracle_gap.csv`` from the oracle's revenue per interval and each
     controller's ``intervals.csv`` rows (same intervals, same order)."""
     rows: list[dict] = []
-    bands = _band_names()
     for name, recs in runs.items():
         n = len(recs)
         if n != len(oracle_revenue_aud):
@@ -55,23 +86,14 @@ def oracle_gap(oracle_revenue_aud: np.ndarray, runs: Mapping[str, Sequence[Mappi
                  .astype(int))
         price = np.array([float(r.get("no_battery_price_aud_per_mwh")
                                 or r["forecast_price_aud_per_mwh"]) for r in recs])
-        band = np.searchsorted(BAND_EDGES_AUD_PER_MWH, price, side="right")
-        total_gap = float((oracle - mine).sum())
-        for grouping, keys, labels in (("hour", hours, [str(h) for h in range(24)]),
-                                       ("price_band", band, bands)):
-            for g, label in enumerate(labels):
-                sel = keys == g
-                if not sel.any():
-                    continue
-                gap = float((oracle[sel] - mine[sel]).sum())
-                rows.append({
-                    "controller": name, "grouping": grouping, "group": label,
-                    "intervals": int(sel.sum()),
-                    "oracle_aud_per_day": float(oracle[sel].sum() / days),
-                    "controller_aud_per_day": float(mine[sel].sum() / days),
-                    "gap_aud_per_day": gap / days,
-                    "share_of_gap": gap / total_gap if total_gap else 0.0,
-                })
+        total_gap = float((oracle - mine).sum()) / days
+        for grouping, groups in (
+                ("hour", _grouped(oracle, mine, hours, [str(h) for h in range(24)], days)),
+                ("price_band", gap_by_price_band(oracle, mine, price, days=days))):
+            for label, g in groups.items():
+                rows.append({"controller": name, "grouping": grouping, "group": label, **g,
+                             "share_of_gap": g["gap_aud_per_day"] / total_gap
+                             if total_gap else 0.0})
     return rows
 
 
@@ -101,7 +123,7 @@ def _figure(path: Path, rows: list[dict]) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     controllers = list(dict.fromkeys(r["controller"] for r in rows))
     fig, (by_hour, by_band) = plt.subplots(1, 2, figsize=(14, 4.2))
-    bands = _band_names()
+    bands = band_names()
     width = 0.8 / max(len(controllers), 1)
     for i, c in enumerate(controllers):
         hour = [r for r in rows if r["controller"] == c and r["grouping"] == "hour"]

@@ -20,7 +20,8 @@ from foundation.records import daily_revenue
 from market_emulator.oracle import solve_oracle
 from market_emulator.scenario import build_scenario
 
-__all__ = ["PAPER_TABLE_II", "comparison_table", "cumulative_revenue_figure", "spread",
+__all__ = ["PAPER_TABLE_II", "comparison_table", "cumulative_revenue_figure", "gap_table",
+           "spread",
            "summary_table", "text_table",
            "write_report", "write_seeds_report"]
 
@@ -134,10 +135,11 @@ def write_report(config: ScenarioConfig, out_dir: Path, controllers: list[str], 
 
     first = next(iter(runs.values()))
     comparison["forecast"] = forecast_error(config.mpc.forecast, first)
+    gap: list[dict] = []
     if len(first) == len(oracle.revenue_path_aud):  # a complete run: the same intervals
-        write_oracle_gap(out_dir, oracle, runs, interval_hours=config.interval_hours,
-                         interval_end=[r["interval_end"] for r in first])
-    (out_dir / "report.md").write_text(_markdown(config, comparison, summaries))
+        gap = write_oracle_gap(out_dir, oracle, runs, interval_hours=config.interval_hours,
+                               interval_end=[r["interval_end"] for r in first])
+    (out_dir / "report.md").write_text(_markdown(config, comparison, summaries, gap))
     return comparison
 
 
@@ -228,7 +230,38 @@ def forecast_error(name: str, rows: list[dict[str, str]]) -> dict[str, object]:
             "mae_top1pct_aud_per_mwh": float(err[top].mean()) if top.any() else 0.0}
 
 
-def _markdown(config: ScenarioConfig, comparison: dict, summaries: dict) -> str:
+def gap_table(gap_rows: list[dict], controllers: list[str]) -> list[str]:
+    """Markdown lines: by band of the no-battery price, its intervals, the oracle's revenue
+    and what each controller loses against it (AUD per day), spikes apart (the last band,
+    :data:`pricemaker.diagnostics.SPIKE_AUD_PER_MWH`), and the total."""
+    from pricemaker.diagnostics import band_names
+
+    by = {(r["controller"], r["group"]): r for r in gap_rows if r["grouping"] == "price_band"}
+    bands = [b for b in band_names() if any((c, b) in by for c in controllers)]
+    if not bands:
+        return []
+    spike = band_names()[-1]
+    # The band's intervals and the oracle's revenue are the same in every controller's rows.
+    ref = {b: next(by[(c, b)] for c in controllers if (c, b) in by) for b in bands}
+    lines = ["| no-battery price ($/MWh) | intervals | oracle (AUD/day) | "
+             + " | ".join(f"{c} loses" for c in controllers) + " |",
+             "|---|---|---|" + "---|" * len(controllers)]
+    for b in bands:
+        label = f"**{b} (spikes)**" if b == spike else b
+        lines.append(f"| {label} | {ref[b]['intervals']:,} | "
+                     f"{ref[b]['oracle_aud_per_day']:,.0f} | "
+                     + " | ".join(f"{by[(c, b)]['gap_aud_per_day']:,.0f}" if (c, b) in by
+                                  else "–" for c in controllers) + " |")
+    total = [sum(by[(c, b)]["gap_aud_per_day"] for b in bands if (c, b) in by)
+             for c in controllers]
+    lines.append(f"| all | {sum(r['intervals'] for r in ref.values()):,} | "
+                 f"{sum(r['oracle_aud_per_day'] for r in ref.values()):,.0f} | "
+                 + " | ".join(f"{t:,.0f}" for t in total) + " |")
+    return lines
+
+
+def _markdown(config: ScenarioConfig, comparison: dict, summaries: dict,
+              gap_rows: list[dict] | None = None) -> str:
     oracle = comparison["oracle"]
     lines = [
         f"# {config.name}: the learned bidder against the MPC",
@@ -318,6 +351,12 @@ def _markdown(config: ScenarioConfig, comparison: dict, summaries: dict) -> str:
                       + ("above it" if r > 1 else "equal to it" if r == 1 else "below it")
                       + ")."]
     lines += ["", *best_controllers(comparison)]
+    table = gap_table(gap_rows or [], list(summaries))
+    if table:
+        lines += ["", "Where each controller loses against the oracle, by the price without "
+                  "the battery (the oracle's revenue minus the controller's, AUD per day of "
+                  "the run; a negative figure: the controller earned more there):", "",
+                  *table]
     h = comparison.get("other_players_against_history")
     if h and h["stack"] != "history":  # the history-anchored market is the RRP by design
         lines += ["", f"The other players (`{h['stack']}` stack) against history, "

@@ -18,8 +18,14 @@ Per point and controller: revenue per day, its share of the oracle's and its rat
 the best MPC of the point (``ratio_to_best_mpc``: what a learner must beat), the share
 of bid MW cleared, the price impact: the mean of |clearing price - no-battery price| over
 the intervals where the battery was dispatched ($/MWh); the intervals where the MPC found
-no plan (no bid was made: proxsuite hit its iteration limit); and the risk figures of
-:func:`foundation.records.risk` (worst day, 10th percentile of daily revenue, bad trades). Writes ``sweep.csv`` (one row per point and controller)
+no plan (no bid was made: proxsuite hit its iteration limit); the risk figures of
+:func:`foundation.records.risk` (worst day, 10th percentile of daily revenue, bad trades);
+and the gap to the oracle (its revenue minus the controller's, AUD per day) split at the
+spikes: ``gap_in_spikes_aud_per_day`` over the intervals whose no-battery price is at
+least $300/MWh (:data:`pricemaker.diagnostics.SPIKE_AUD_PER_MWH`; their share of the
+span is ``spike_intervals_share``), ``gap_outside_spikes_aud_per_day`` over the rest
+(the two add up to the oracle's revenue per day minus the controller's; by every price
+band: ``pricemaker run``'s report and ``oracle_gap.csv``). Writes ``sweep.csv`` (one row per point and controller)
 and ``sweep-<region>.png`` (the three against power, one line per controller and
 duration).
 """
@@ -49,7 +55,8 @@ COLUMNS = ("region", "power_mw", "duration_h", "energy_mwh", "forecast", "bids",
            "price_impact_aud_per_mwh", "no_battery_unserved_share",
            "violations_before_shield_share", "violations_after_shield", "mpc_failures",
            "worst_day_aud", "daily_revenue_p10_aud", "bought_above_tenth_cap_share",
-           "sold_below_zero_share")
+           "sold_below_zero_share", "spike_intervals_share", "gap_in_spikes_aud_per_day",
+           "gap_outside_spikes_aud_per_day")
 
 
 BID_FORMS = ("pair", "curve", "supply", "bands")
@@ -100,6 +107,7 @@ def _run_point(p: _Point) -> list[dict]:
     from market_emulator.scenario import build_scenario
     from pricemaker.simulate import controller_for, run_simulation
 
+    from pricemaker.diagnostics import SPIKE_AUD_PER_MWH
     from pricemaker.uncertainty import forecast_mae
 
     cfg = sized(p.config, p.region, p.power_mw, p.duration_h, p.forecast, p.bids,
@@ -110,14 +118,24 @@ def _run_point(p: _Point) -> list[dict]:
     n = scenario.n_intervals
     base = scenario.no_battery_price_aud_per_mwh[:n]
     unserved = float(np.mean(scenario.no_battery_unserved_mw[:n] > 0))
-    oracle = solve_oracle(scenario).revenue_per_day_aud
+    solved = solve_oracle(scenario)
+    oracle = solved.revenue_per_day_aud
+    spikes = base >= SPIKE_AUD_PER_MWH
+    days = n * cfg.interval_hours / 24.0
+
+    def gaps(revenue_aud: np.ndarray) -> dict[str, float]:
+        gap = (np.asarray(solved.revenue_path_aud, float) - revenue_aud) / days
+        return {"gap_in_spikes_aud_per_day": float(gap[spikes].sum()),
+                "gap_outside_spikes_aud_per_day": float(gap[~spikes].sum())}
+
     rows = []
     mae, mae_top = forecast_mae(scenario)
     common = {"region": p.region, "power_mw": p.power_mw, "duration_h": p.duration_h,
               "energy_mwh": p.power_mw * p.duration_h, "forecast": cfg.mpc.forecast,
               "bids": form, "uncertainty": cfg.mpc.uncertainty,
               "forecast_mae_aud_per_mwh": mae, "forecast_mae_top1pct_aud_per_mwh": mae_top,
-              "no_battery_unserved_share": unserved}
+              "no_battery_unserved_share": unserved,
+              "spike_intervals_share": float(spikes.mean()) if n else 0.0}
     revenue: dict[tuple[str, int], float] = {}
     makes = cfg.mpc.bids
     for c in p.controllers:
@@ -150,7 +168,8 @@ def _run_point(p: _Point) -> list[dict]:
                          "violations_before_shield_share": s["violations_before_shield_share"],
                          "violations_after_shield": s["violations_after_shield"],
                          "mpc_failures": s.get("mpc_failures", 0),
-                         **{k: s["risk"].get(k) for k in _RISK}})
+                         **{k: s["risk"].get(k) for k in _RISK},
+                         **gaps(np.array([r.revenue_aud for r in result.records]))})
     # The best MPC at this point (no policy learner; the same forecast): what a learner
     # must beat to earn its keep.
     mpcs = [r["revenue_per_day_aud"] for r in rows if r["learns"] not in ("policy", "value")]
@@ -163,7 +182,8 @@ def _run_point(p: _Point) -> list[dict]:
                  "ratio_to_best_mpc": oracle / best if best and best > 0 else None,
                  "cleared_share": None, "price_impact_aud_per_mwh": None,
                  "violations_before_shield_share": None, "violations_after_shield": 0,
-                 "mpc_failures": 0, **dict.fromkeys(_RISK)})
+                 "mpc_failures": 0, **dict.fromkeys(_RISK),
+                 "gap_in_spikes_aud_per_day": 0.0, "gap_outside_spikes_aud_per_day": 0.0})
     return rows
 
 
@@ -276,10 +296,13 @@ def sweep_table(rows: list[dict]) -> str:
              cell([r.get("ratio_to_best_mpc") for r in g], ".3f"),
              cell([r["ratio_to_supervisor"] for r in g], ".3f"),
              cell([r.get("worst_day_aud") for r in g], ",.0f"),
+             cell([r.get("gap_in_spikes_aud_per_day") for r in g], ",.0f"),
+             cell([r.get("gap_outside_spikes_aud_per_day") for r in g], ",.0f"),
              cell([r["cleared_share"] for r in g], ".0%"),
              str(sum(r["mpc_failures"] for r in g))]
             for (region, forecast, bids, unc, pw, dh, c), g in groups.items()]
     return text_table(["region", "forecast", "bids", "uncertainty", "MW", "hours", "controller",
                        "runs", "$/day",
-                       "of oracle", "x best MPC", "x supervisor", "worst day $", "cleared",
+                       "of oracle", "x best MPC", "x supervisor", "worst day $", "lost in spikes $/day",
+                       "lost elsewhere $/day", "cleared",
                        "failed plans"], body)

@@ -131,3 +131,27 @@ def test_the_uncertainty_axis_runs_only_the_planners_that_take_it(tmp_path):
     saved = list(csv.DictReader((tmp_path / "sweep.csv").open()))
     assert {r["uncertainty"] for r in saved} == {"none", "error_scenarios"}
     assert "error_scenarios" in sweep_table(rows)
+
+
+def test_the_gap_to_the_oracle_is_split_at_the_spikes(tmp_path):
+    """Each row's gap in the spikes (no-battery price at least $300) and outside them add
+    up to the oracle's revenue per day minus the row's; the spikes' share of the span is
+    the point's, from the no-battery prices."""
+    import numpy as np
+
+    from market_emulator.scenario import build_scenario
+
+    cfg = _history_on_yesterdays_prices(datetime(2018, 6, 5))
+    rows = sweep(cfg, tmp_path, regions=("SA1",), powers_mw=(300.0,), durations_h=(3.43,),
+                 controllers=("mpc_dp_known",), workers=1, bids=("pair", "curve"))
+    scenario = build_scenario(cfg)
+    spikes = scenario.no_battery_price_aud_per_mwh[:scenario.n_intervals] >= 300.0
+    assert spikes.any() and not spikes.all()  # (the span has spikes, and other intervals)
+    oracle = next(r for r in rows if r["controller"] == "oracle")["revenue_per_day_aud"]
+    for r in rows:
+        assert r["spike_intervals_share"] == pytest.approx(float(np.mean(spikes)))
+        assert (r["gap_in_spikes_aud_per_day"] + r["gap_outside_spikes_aud_per_day"]
+                == pytest.approx(oracle - r["revenue_per_day_aud"], abs=1e-6))
+    dp = [r for r in rows if r["controller"] == "mpc_dp_known"]
+    assert len({r["gap_in_spikes_aud_per_day"] for r in dp}) == 2  # two bids, two gaps
+    assert "lost in spikes" in sweep_table(rows)
