@@ -193,23 +193,27 @@ class DPPlanner:
             tile = (lambda x: np.tile(np.asarray(x, float)[1:K], m))
             r = self.rewards(response, tile(demand_mw), tile(cap), tile(floor), self.powers,
                              ps[:, 1:K].ravel()).reshape(m, K - 1, -1)
-            # In float32, one grid move at a time: a (scenarios, states) add and max per
-            # move, half the memory traffic of float64 windows (values to about 0.1 AUD in
-            # a million; 33 ms -> 18 ms a plan at 32 scenarios, H = 48: make bench).
+            # In float32 (half the memory traffic of float64: values to about 0.1 AUD in
+            # a million; 33 ms -> 18 ms a plan at 32 scenarios, H = 48: make bench), every
+            # move at once through one (scenario, move, state) view of the padded values
+            # (a 59-call loop over the moves before: the same sums and an exact max, the
+            # same bits, tested).
             f32 = np.float32
             r32 = r.astype(f32)
             padded = np.full((m, self._padded.size), -np.inf, dtype=f32)
+            s0, s1 = padded.strides
+            moves = np.lib.stride_tricks.as_strided(
+                padded, shape=(m, self.offsets.size, n), strides=(s0, s1, s1),
+                writeable=False)  # moves[w, j, s] = padded[w, s + j]
+            summed = np.empty((m, self.offsets.size, n), f32)
             Vs = np.repeat(V.astype(f32)[None, :], m, axis=0)
-            out, tmp = np.empty((m, n), f32), np.empty((m, n), f32)
+            out = np.empty((m, n), f32)
             rho = float(persistence)
             for k in range(K - 2, -1, -1):
                 padded[:, lo:lo + n] = (Vs if rho == 1.0
                                         else rho * Vs + (1.0 - rho) * Vs.mean(axis=0))
-                rk = r32[:, k]
-                np.add(padded[:, :n], rk[:, :1], out=out)
-                for j in range(1, self.offsets.size):
-                    np.add(padded[:, j:j + n], rk[:, j:j + 1], out=tmp)
-                    np.maximum(out, tmp, out=out)
+                np.add(moves, r32[:, k][:, :, None], out=summed)
+                np.maximum.reduce(summed, axis=1, out=out)
                 Vs, out = out, Vs
             V = Vs.mean(axis=0, dtype=np.float64)
         # The first step, from the plant's own state of energy.

@@ -302,19 +302,34 @@ class LearnedImpact:
         if forecast_price_aud_per_mwh is None:
             raise ValueError("a learned impact needs the interval's price forecast")
         x = np.asarray(x_mw, float)
+        f_in = np.asarray(forecast_price_aud_per_mwh, float)
         d = np.broadcast_to(np.asarray(demand_mw, float), np.broadcast_shapes(
-            np.shape(x), np.shape(demand_mw)))
+            np.shape(x), np.shape(demand_mw), f_in.shape))
         x = np.broadcast_to(x, d.shape)
-        f = np.broadcast_to(np.asarray(forecast_price_aud_per_mwh, float), d.shape)
-        bands = np.searchsorted(self.band_edges_aud_per_mwh, f, side="right")
+        f = np.broadcast_to(f_in, d.shape)
         change = np.zeros(d.shape)
-        for b in np.unique(bands):
-            m = self._bands.get(int(b))
-            if m is None or m.n_points == 0:
-                continue  # nothing seen at this price level: no impact assumed
-            sel = bands == b
-            # x - d = -q: a sale (q > 0) is x' < 0 = the model's "demand".
-            change[sel] = m.prices(x[sel] - d[sel], np.zeros(int(sel.sum())), np.inf, -np.inf)
+        # x - d = -q: a sale (q > 0) is x' < 0 = the model's "demand".
+        if d.ndim == 2 and f_in.shape == (d.shape[0], 1):
+            # One forecast a row (the planner's rewards: a row per step, a column per
+            # power): the rows of each band at once, the same numbers as element by
+            # element, without a mask over every element for every band.
+            bands = np.searchsorted(self.band_edges_aud_per_mwh, f_in[:, 0], side="right")
+            for b in np.unique(bands):
+                m = self._bands.get(int(b))
+                if m is None or m.n_points == 0:
+                    continue  # nothing seen at this price level: no impact assumed
+                rows = np.flatnonzero(bands == b)
+                dx = x[rows] - d[rows]
+                change[rows] = m.prices(dx, np.zeros(dx.shape), np.inf, -np.inf)
+        else:
+            bands = np.searchsorted(self.band_edges_aud_per_mwh, f, side="right")
+            for b in np.unique(bands):
+                m = self._bands.get(int(b))
+                if m is None or m.n_points == 0:
+                    continue
+                sel = bands == b
+                change[sel] = m.prices(x[sel] - d[sel], np.zeros(int(sel.sum())), np.inf,
+                                       -np.inf)
         return np.clip(f + change, floor_aud_per_mwh, cap_aud_per_mwh)
 
     def breakpoints(self, demand_mw=None, forecast_price_aud_per_mwh=None

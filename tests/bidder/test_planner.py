@@ -178,3 +178,68 @@ def test_persistence_by_hand(persistence, value):
 def test_scenarios_of_the_wrong_shape_are_refused():
     with pytest.raises(ValueError, match="price_scenarios"):
         _taker_plan(100.0, [0.0, 50.0, 50.0], [[0.0, 100.0]])
+
+
+def _seen_impact(rng):
+    """A learned impact that has seen itself move the price in several bands."""
+    from bidder.response import LearnedImpact
+
+    impact = LearnedImpact()
+    for _ in range(400):
+        q = float(rng.choice([-100.0, -50.0, -12.5, 0.0, 12.5, 50.0, 100.0]))
+        f = float(rng.uniform(-60.0, 400.0))
+        impact.observe(q, f - 0.1 * q + float(rng.normal(0.0, 3.0)), f)
+    return impact
+
+
+def test_a_learned_impact_gives_the_same_prices_row_by_row_as_element_by_element():
+    """The planner's rewards ask one forecast per row (a column of them): answered a
+    band's rows at a time, they are the prices asked element by element, bit for bit."""
+    rng = np.random.default_rng(7)
+    impact = _seen_impact(rng)
+    powers = np.linspace(-100.0, 100.0, 33)
+    d = rng.uniform(800.0, 1_500.0, 200)[:, None]
+    f = rng.uniform(-80.0, 600.0, 200)[:, None]
+    x = d - powers[None, :]
+    by_row = impact.prices(x, d, CAP, FLOOR, f)
+    by_element = impact.prices(x, d, CAP, FLOOR, np.broadcast_to(f, x.shape).copy())
+    assert np.array_equal(by_row, by_element)
+    assert len({int(b) for b in np.searchsorted(impact.band_edges_aud_per_mwh, f[:, 0])}) > 5
+
+
+def test_the_scenario_recourse_is_the_move_by_move_backup_bit_for_bit():
+    """The recourse takes every move at once through one strided view: the same float32
+    sums and an exact max as a backup written move by move for each scenario."""
+    from bidder.response import LearnedImpact
+
+    rng = np.random.default_rng(11)
+    battery = BatteryConfig(energy_capacity_mwh=100.0, max_discharge_mw=50.0,
+                            max_charge_mw=50.0)
+    planner = DPPlanner(battery, 1.0, 0.5, cells=40)
+    impact = _seen_impact(rng)
+    k, m = 10, 6
+    demand = rng.uniform(900.0, 1_200.0, k)
+    paths = rng.uniform(-50.0, 500.0, (m, k))
+    cap, floor = np.full(k, CAP), np.full(k, FLOOR)
+    plan = planner.plan(30.0, demand, cap, floor, impact, price_forecast=paths.mean(axis=0),
+                        price_scenarios=paths)
+    # By hand, scenario by scenario and move by move.
+    n, off = planner.grid.size, planner.offsets
+    values = []
+    for w in range(m):
+        r = planner.rewards(impact, demand[1:], cap[1:], floor[1:], planner.powers,
+                            paths[w, 1:]).astype(np.float32)
+        V = np.zeros(n, np.float32)
+        for step in range(k - 2, -1, -1):
+            new = np.full(n, -np.inf, np.float32)
+            for a, o in enumerate(off):
+                src = np.arange(n) + int(o)
+                ok = (src >= 0) & (src < n)
+                cand = np.full(n, -np.inf, np.float32)
+                cand[ok] = V[src[ok]] + r[step, a]
+                new = np.maximum(new, cand)
+            V = new
+        values.append(V)
+    want = np.mean(np.array(values), axis=0, dtype=np.float64)
+    assert np.array_equal(plan.value_next_aud, want)
+    assert np.isfinite(plan.value_next_aud).all()
