@@ -117,12 +117,15 @@ class ValueFunction:
         """b(s) on the grid: (grid, knots + 1)."""
         self._down = -int(self.offsets[0])
 
-    def values(self, x: np.ndarray) -> np.ndarray:
-        """V on the grid for each row of ``x`` (samples, features): (samples, grid)."""
+    def values(self, x: np.ndarray, base: np.ndarray | None = None) -> np.ndarray:
+        """V on the grid for each row of ``x`` (samples, features): (samples, grid); with
+        ``base`` (samples or one row, grid), the fitted function is a correction to it."""
         x = np.atleast_2d(np.asarray(x, float))
         if self.theta is None:
-            return np.zeros((x.shape[0], self.basis.shape[0]))
-        return x @ self.theta.T @ self.basis.T
+            v = np.zeros((x.shape[0], self.basis.shape[0]))
+        else:
+            v = x @ self.theta.T @ self.basis.T
+        return v if base is None else v + np.atleast_2d(base)
 
     def backup(self, rewards: np.ndarray, after: np.ndarray) -> np.ndarray:
         """max over moves a of rewards[:, a] + γ after[:, s + offsets[a]], for every
@@ -139,10 +142,11 @@ class ValueFunction:
         return out
 
     def targets(self, x: np.ndarray, rewards: np.ndarray, x_next: np.ndarray,
-                chained: np.ndarray) -> np.ndarray:
+                chained: np.ndarray, base_next: np.ndarray | None = None) -> np.ndarray:
         """Each sample's target on the grid. ``chained[i]``: sample i + 1 is the gate after
-        sample i's (its target may be mixed in, by ``lam``)."""
-        v_next = self.values(x_next)
+        sample i's (its target may be mixed in, by ``lam``); ``base_next``: the base
+        under the next gate's values (:meth:`values`)."""
+        v_next = self.values(x_next, base_next)
         if self.lam == 0.0:
             return self.backup(rewards, v_next)
         # The recursion runs sample by sample, newest first (each target is the next
@@ -171,9 +175,11 @@ class ValueFunction:
         return y
 
     def fit(self, x: np.ndarray, rewards: np.ndarray, x_next: np.ndarray,
-            chained: np.ndarray, sweeps: int) -> None:
+            chained: np.ndarray, sweeps: int, base: np.ndarray | None = None,
+            base_next: np.ndarray | None = None) -> None:
         """``sweeps`` rounds of: targets with the current values, then Θ by ridge least
-        squares over every (sample, grid state)."""
+        squares over every (sample, grid state); with ``base`` and ``base_next`` (each
+        sample's, and its next gate's, on the grid), Θ fits the targets less ``base``."""
         x = np.asarray(x, float)
         B = self.basis
         lb, U = np.linalg.eigh(B.T @ B)
@@ -181,7 +187,9 @@ class ValueFunction:
         alpha = self.ridge * float(lb.mean()) * float(ls.mean()) + 1e-12
         denom = np.outer(lb, ls) + alpha
         for _ in range(sweeps):
-            y = self.targets(x, rewards, x_next, chained)
+            y = self.targets(x, rewards, x_next, chained, base_next)
+            if base is not None:
+                y = y - base
             C = B.T @ y.T @ x  # (knots + 1, features)
             self.theta = U @ ((U.T @ C @ W) / denom) @ W.T
         self.fits += 1
@@ -196,6 +204,8 @@ class _Gate:
     demand_mw: float
     cap: float
     floor: float
+    v1: np.ndarray | None = None
+    """The supervisor's plan value after this interval (``value.base: plan``)."""
 
 
 @dataclass
@@ -251,7 +261,8 @@ class ValueController(Learner):
                     self.supervisor.response, np.array([done.demand_mw]),
                     np.array([done.cap]), np.array([done.floor]),
                     self.supervisor.planner.powers, np.array([price]))[0]
-                self._samples.append((before.interval_id, before.x, r, done.x))
+                self._samples.append((before.interval_id, before.x, r, done.x, before.v1,
+                                      done.v1))
                 keep = self.config.replay_days * max(1, state.steps_per_day)
                 while len(self._samples) > keep:
                     self._samples.popleft()
@@ -274,14 +285,19 @@ class ValueController(Learner):
         x_next = np.array([s[3] for s in self._samples])
         chained = np.append(ids[1:] == ids[:-1] + 1, False)
         sweeps = self.config.sweeps * (5 if self.value.theta is None else 1)
-        self.value.fit(x, r, x_next, chained, sweeps)
+        base = base_next = None
+        if self.config.base == "plan":
+            base = np.array([s[4] for s in self._samples])
+            base_next = np.array([s[5] for s in self._samples])
+        self.value.fit(x, r, x_next, chained, sweeps, base, base_next)
         self._since_fit = 0
 
     # ------------------------------------------------------------------ the curves
     def learned_plan(self, plan: DPPlan, state: MarketState) -> DPPlan:
         """The supervisor's plan with the learned value after this interval."""
         x = self._gates[int(state.interval_id)].x
-        return replace(plan, value_next_aud=self.value.values(x)[0])
+        base = plan.value_next_aud if self.config.base == "plan" else None
+        return replace(plan, value_next_aud=self.value.values(x, base)[0])
 
     def _bid(self, plan: DPPlan, state: MarketState, soe_mwh: float) -> Bid:
         """A curve from ``plan``'s value after this interval, from ``soe_mwh``; its intended
@@ -314,6 +330,8 @@ class ValueController(Learner):
             self.supervisor.terminal = lambda grid: self.value.values(x)[0]
         sup_pair, plan = self.supervisor.supervise(state, telemetry)
         assert sup_pair is not None
+        if self.config.base == "plan":  # (a sample's base: its gate's plan value)
+            self._gates[int(state.interval_id)].v1 = np.array(plan.value_next_aud, float)
         real, other = telemetry.soe_mwh, self._shadow_soe
         assert other is not None
         if self.value.theta is None:  # nothing learned yet: the supervisor, no shadow

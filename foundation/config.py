@@ -417,6 +417,19 @@ class ValueConfig(_Section):
     left at its horizon's end (the features of this gate standing in for the horizon's
     end, a day later at the same time of day); the supervisor the learner is judged
     against then plans with it too."""
+    base: Literal["none", "plan"] = "none"
+    """What the learned function is: ``none``, the value itself (V = b(s)ᵀ Θ x);
+    ``plan``, a correction to the supervisor's plan value at the same gate (V = V1 of
+    its plan + b(s)ᵀ Θ x): the plan keeps what the forecast's whole shape says, the fit
+    learns what the plan gets wrong (its horizon's end, how often the forecast misses).
+    Measured on June 2018 (curve): 0.91 x ``none`` with the learned forecast, 1.03 x with
+    yesterday's prices; ``none`` kept (docs/history.md)."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.terminal and self.base == "plan":
+            raise ValueError("value.terminal with value.base: plan would value the plan's "
+                             "horizon's end by the plan itself: choose one")
 
 
 class ClockConfig(_Section):

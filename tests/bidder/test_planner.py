@@ -210,8 +210,6 @@ def test_a_learned_impact_gives_the_same_prices_row_by_row_as_element_by_element
 def test_the_scenario_recourse_is_the_move_by_move_backup_bit_for_bit():
     """The recourse takes every move at once through one strided view: the same float32
     sums and an exact max as a backup written move by move for each scenario."""
-    from bidder.response import LearnedImpact
-
     rng = np.random.default_rng(11)
     battery = BatteryConfig(energy_capacity_mwh=100.0, max_discharge_mw=50.0,
                             max_charge_mw=50.0)

@@ -67,6 +67,30 @@ def test_the_fit_is_value_iteration_where_the_features_can_say_it() -> None:
     assert np.all(np.diff(got[3]) > 0)  # after the dear hour energy is bought cheap next
 
 
+def test_a_correction_to_a_base_value_reaches_the_same_value() -> None:
+    """``value.base: plan``: the fitted function corrects a given value per sample. From
+    a base that is half the exact value (wrong in level and in shape) the base plus its
+    correction reaches the exact value again; from the exact value the correction is
+    nothing."""
+    cells = 4
+    grid = np.linspace(0.0, 4.0, cells + 1)
+    offsets, powers = grid_moves(BATTERY, 1.0, 1.0)
+    gamma = 0.9
+    exact = periodic_value(grid, offsets, powers, gamma)
+    days, k = 30, PRICES.size
+    tau = np.arange(days * k) % k
+    x, x_next = np.eye(k)[tau], np.eye(k)[(tau + 1) % k]
+    rewards = PRICES[(tau + 1) % k][:, None] * powers[None, :]
+    for scale, want_zero in ((0.5, False), (1.0, True)):
+        base, base_next = scale * exact[tau], scale * exact[(tau + 1) % k]
+        vf = ValueFunction(grid, offsets, gamma=gamma, knots=cells, ridge=0.0)
+        vf.fit(x, rewards, x_next, np.ones(tau.size, bool), sweeps=400, base=base,
+               base_next=base_next)
+        np.testing.assert_allclose(vf.values(x[:k], base[:k]), exact, rtol=1e-6, atol=1e-6)
+        correction = np.abs(vf.values(np.eye(k))).max()
+        assert (correction < 1e-6) if want_zero else (correction > 10.0)
+
+
 def test_lambda_one_on_one_day_is_the_best_path_in_hindsight() -> None:
     """``lam = 1`` mixes in every later target: on a single day whose last sample's
     after-value is zero, the target of the first state is the best path through the
@@ -99,11 +123,13 @@ def short_history(days: int = 4, **value):
                               "sweeps": 4, **value})
 
 
-def test_a_sample_joins_once_its_next_interval_has_cleared() -> None:
+@pytest.mark.parametrize("base", ["none", "plan"])
+def test_a_sample_joins_once_its_next_interval_has_cleared(base: str) -> None:
     """Each sample is the post-decision state of gate g (its features), the interval
     after it (g + 1, its cleared price) and the next gate's features; it joins at gate
     g + 2, the first gate that knows that price: never earlier (that would read a price
-    not yet cleared), never paired with another gate's features."""
+    not yet cleared), never paired with another gate's features. With ``value.base:
+    plan`` it carries the plan values made at gates g and g + 1, and only those."""
     from bidder.agent import BidderCore
     from bidder.controller import Outcome
     from bidder.shield import Shield
@@ -112,13 +138,22 @@ def test_a_sample_joins_once_its_next_interval_has_cleared() -> None:
     from market_emulator.scenario import build_scenario
     from pricemaker.simulate import controller_for
 
-    cfg = short_history(days=2)
+    cfg = short_history(days=2, base=base)
     scenario = build_scenario(cfg)
     ctl = controller_for("mpc_dp_value", scenario)
     env = MarketEnv(scenario, market_id="m", agent_id="battery")
     env.reset(seed=0)
     core = BidderCore(ctl, Shield(cfg.battery, scenario.energy_hours), "battery")
     features = {}
+    plans = {}
+    supervise = ctl.supervisor.supervise
+
+    def recorded(state, telemetry):
+        pair, plan = supervise(state, telemetry)
+        plans[state.interval_id] = plan.value_next_aud.copy()
+        return pair, plan
+
+    ctl.supervisor.supervise = recorded
     joined = []
     for _ in range(scenario.n_intervals):
         state, tel = env.market_state(), env.telemetry()
@@ -132,10 +167,15 @@ def test_a_sample_joins_once_its_next_interval_has_cleared() -> None:
         core.observe(Outcome(out.interval_id, out.revenue_aud,
                              out.clearing.battery_dispatch_mw, shadow))
     assert len(joined) == scenario.n_intervals - 2
-    for t, (g, x, r, x_next) in joined:
+    for t, (g, x, r, x_next, v1, v1_next) in joined:
         assert g == t - 2
         np.testing.assert_array_equal(x, features[g])
         np.testing.assert_array_equal(x_next, features[g + 1])
+        if base == "plan":
+            np.testing.assert_array_equal(v1, plans[g])
+            np.testing.assert_array_equal(v1_next, plans[g + 1])
+        else:
+            assert v1 is None and v1_next is None
         idle = int(np.flatnonzero(ctl.supervisor.planner.powers == 0.0)[0])
         assert r[idle] == 0.0 and np.all(np.isfinite(r))
     assert ctl.value.fits >= 1 and ctl.days_judged >= 0
@@ -259,3 +299,10 @@ def test_the_td_lambda_targets_are_the_one_row_backups_chained_bit_for_bit() -> 
     got = v.targets(x, rewards, x_next, chained)
     assert np.array_equal(got, want)
     assert np.isfinite(got).all()
+
+
+def test_a_plan_based_value_as_the_plans_own_terminal_is_refused() -> None:
+    from foundation.config import ConfigError
+
+    with pytest.raises(ConfigError, match="value.terminal with value.base: plan"):
+        load_config(REPO / "configs" / "history.yaml", value={"terminal": True, "base": "plan"})
