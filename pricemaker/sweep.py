@@ -27,7 +27,8 @@ span is ``spike_intervals_share``), ``gap_outside_spikes_aud_per_day`` over the 
 (the two add up to the oracle's revenue per day minus the controller's; by every price
 band: ``pricemaker run``'s report and ``oracle_gap.csv``). Writes ``sweep.csv`` (one row per point and controller)
 and ``sweep-<region>.png`` (the three against power, one line per controller and
-duration).
+duration; for a sweep of one battery, each controller by bid form instead: its share of
+the oracle, and what it loses in the spikes and elsewhere).
 """
 
 from __future__ import annotations
@@ -231,9 +232,16 @@ def sweep(config: ScenarioConfig, out_dir: Path, *, regions: tuple[str, ...],
                     and (bids is None or r["bids"] == bids[0])
                     and (uncertainty is None or r["uncertainty"] == uncertainty[0])]
             name = f"sweep-{region}.png" if len(axis) == 1 else f"sweep-{region}-{f}.png"
-            if mine:
-                _plot(out_dir / name, region if len(axis) == 1 else f"{region}, forecast {f}",
-                      mine, durations_h)
+            title = region if len(axis) == 1 else f"{region}, forecast {f}"
+            if len(powers_mw) == 1 and len(durations_h) == 1:
+                # One battery: nothing to draw against power; every bid form and
+                # uncertainty side by side instead.
+                at = [r for r in rows if r["region"] == region
+                      and (f is None or r["forecast"] == f)]
+                if at:
+                    _bars(out_dir / name, title, at)
+            elif mine:
+                _plot(out_dir / name, title, mine, durations_h)
     if failures:
         raise TasksFailed(failures, rows)
     return rows
@@ -267,6 +275,59 @@ def _plot(path: Path, region: str, rows: list[dict], durations_h: tuple[float, .
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=7)
     fig.suptitle(f"{region}: market power sweep")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _bars(path: Path, title: str, rows: list[dict]) -> None:
+    """One battery's sweep: per bid form (and uncertainty), each controller's share of
+    the oracle (mean over seeds), and what it loses against the oracle in the spikes and
+    elsewhere (AUD per day)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    forms = list(dict.fromkeys((r["bids"], r["uncertainty"]) for r in rows))
+    controllers = list(dict.fromkeys(r["controller"] for r in rows if r["controller"] != "oracle"))
+
+    def mean(c: str, form: tuple, key: str) -> float | None:
+        v = [r[key] for r in rows if r["controller"] == c and (r["bids"], r["uncertainty"]) == form
+             and r[key] is not None]
+        return float(np.mean(v)) if v else None
+
+    fig, (share, lost) = plt.subplots(1, 2, figsize=(15, 5.2))
+    width = 0.8 / max(len(controllers), 1)
+    x = np.arange(len(forms))
+    for i, c in enumerate(controllers):
+        ys = [mean(c, fm, "ratio_to_oracle") for fm in forms]
+        pos = x + (i - (len(controllers) - 1) / 2) * width
+        bars = share.bar(pos, [100 * y if y is not None else 0.0 for y in ys], width,
+                         label=c, color=f"C{i}")
+        for b, y in zip(bars, ys, strict=True):
+            if y is not None:
+                share.annotate(f"{100 * y:.1f}", (b.get_x() + b.get_width() / 2, b.get_height()),
+                               ha="center", va="bottom", fontsize=7)
+        spikes = [mean(c, fm, "gap_in_spikes_aud_per_day") or 0.0 for fm in forms]
+        other = [mean(c, fm, "gap_outside_spikes_aud_per_day") or 0.0 for fm in forms]
+        lost.bar(pos, np.array(spikes) / 1e3, width, color=f"C{i}", label=f"{c}: spikes")
+        lost.bar(pos, np.array(other) / 1e3, width, bottom=np.array(spikes) / 1e3,
+                 color=f"C{i}", alpha=0.45, label=f"{c}: elsewhere")
+    labels = [b if u in ("none", "") else f"{b}\n{u}" for b, u in forms]
+    for ax in (share, lost):
+        ax.set_xticks(x, labels)
+        ax.set_xlabel("bid form")
+        ax.grid(alpha=0.3, axis="y")
+    share.set_ylabel("share of the oracle (%)")
+    share.legend(fontsize=7)
+    lost.set_ylabel("lost against the oracle (k AUD per day)")
+    lost.set_title("in the spikes (no-battery price >= $300/MWh, solid) and elsewhere (light)",
+                   fontsize=9)
+    lost.axhline(0, color="grey", linewidth=0.6)
+    lost.legend(fontsize=7, ncol=len(controllers), loc="upper center",
+                bbox_to_anchor=(0.5, -0.28))
+    fig.suptitle(f"{title}: each controller by bid form")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -155,3 +155,5 @@ def test_the_gap_to_the_oracle_is_split_at_the_spikes(tmp_path):
     dp = [r for r in rows if r["controller"] == "mpc_dp_known"]
     assert len({r["gap_in_spikes_aud_per_day"] for r in dp}) == 2  # two bids, two gaps
     assert "lost in spikes" in sweep_table(rows)
+    # One battery: its figure is each controller by bid form (nothing to draw against power).
+    assert (tmp_path / "sweep-SA1.png").stat().st_size > 10_000
