@@ -43,21 +43,26 @@ def periodic_value(grid, offsets, powers, gamma):
     return V
 
 
+def periodic_samples(cells: int = 4, gamma: float = 0.9, days: int = 30):
+    """Thirty days of the periodic market as samples, one feature per time of day, and
+    its exact value: (cells, gamma, grid, offsets, exact, tau, x, x_next, rewards)."""
+    grid = np.linspace(0.0, 4.0, cells + 1)
+    offsets, powers = grid_moves(BATTERY, 1.0, 1.0)
+    exact = periodic_value(grid, offsets, powers, gamma)
+    k = PRICES.size
+    tau = np.arange(days * k) % k
+    x, x_next = np.eye(k)[tau], np.eye(k)[(tau + 1) % k]
+    rewards = PRICES[(tau + 1) % k][:, None] * powers[None, :]
+    return cells, gamma, grid, offsets, exact, tau, x, x_next, rewards
+
+
 def test_the_fit_is_value_iteration_where_the_features_can_say_it() -> None:
     """With one feature per time of day and a piece per grid cell the fitted value can be
     any value on the grid, so fitted value iteration on thirty days of the periodic
     market's cleared prices must reach the exact value of each state of energy at each
     time of day (computed independently above), constants and all."""
-    cells = 4
-    grid = np.linspace(0.0, 4.0, cells + 1)
-    offsets, powers = grid_moves(BATTERY, 1.0, 1.0)
-    gamma = 0.9
-    exact = periodic_value(grid, offsets, powers, gamma)
-    days, k = 30, PRICES.size
-    tau = np.arange(days * k) % k
-    x = np.eye(k)[tau]
-    x_next = np.eye(k)[(tau + 1) % k]
-    rewards = PRICES[(tau + 1) % k][:, None] * powers[None, :]
+    cells, gamma, grid, offsets, exact, tau, x, x_next, rewards = periodic_samples()
+    k = PRICES.size
     vf = ValueFunction(grid, offsets, gamma=gamma, knots=cells, ridge=0.0)
     vf.fit(x, rewards, x_next, np.ones(tau.size, bool), sweeps=400)
     got = vf.values(np.eye(k))
@@ -72,15 +77,8 @@ def test_a_correction_to_a_base_value_reaches_the_same_value() -> None:
     a base that is half the exact value (wrong in level and in shape) the base plus its
     correction reaches the exact value again; from the exact value the correction is
     nothing."""
-    cells = 4
-    grid = np.linspace(0.0, 4.0, cells + 1)
-    offsets, powers = grid_moves(BATTERY, 1.0, 1.0)
-    gamma = 0.9
-    exact = periodic_value(grid, offsets, powers, gamma)
-    days, k = 30, PRICES.size
-    tau = np.arange(days * k) % k
-    x, x_next = np.eye(k)[tau], np.eye(k)[(tau + 1) % k]
-    rewards = PRICES[(tau + 1) % k][:, None] * powers[None, :]
+    cells, gamma, grid, offsets, exact, tau, x, x_next, rewards = periodic_samples()
+    k = PRICES.size
     for scale, want_zero in ((0.5, False), (1.0, True)):
         base, base_next = scale * exact[tau], scale * exact[(tau + 1) % k]
         vf = ValueFunction(grid, offsets, gamma=gamma, knots=cells, ridge=0.0)
