@@ -41,6 +41,7 @@ from foundation.bands import MAX_CURVE_STEPS, N_BANDS
 from gateway.messages import BandBid
 
 __all__ = ["LEVELS_AUD_PER_MWH", "SPIKE_LEVELS_AUD_PER_MWH", "TICK_AUD_PER_MWH", "ValueCurve",
+           "limit_purchases",
            "curve_bands", "day_ladder", "nem_bands", "supply_curve", "value_curve"]
 
 SPIKE_LEVELS_AUD_PER_MWH = (300.0, 1000.0, 5000.0)
@@ -104,6 +105,23 @@ def value_curve(power_mw: np.ndarray, value_after_aud: np.ndarray,
             break
         hull.append(j)
     return ValueCurve(q[hull], np.asarray(cross, float))
+
+
+def limit_purchases(curve: ValueCurve, limit_aud_per_mwh: float) -> ValueCurve:
+    """The curve buying nothing at a price above ``limit_aud_per_mwh``: below it
+    unchanged; from it on max(q(p), 0), still non-decreasing in price (as bands, its last
+    purchase step is at the limit: bought while the price is at or below it)."""
+    limit = float(limit_aud_per_mwh)
+    prices, power = curve.price_aud_per_mwh, curve.power_mw
+    k = int(np.searchsorted(prices, limit, side="left"))  # breakpoints below the limit
+    if power[k] >= 0.0:  # it buys nothing at the limit already (nor above: monotone)
+        return curve
+    above = [(float(x), float(q)) for x, q in zip(prices[k:], power[k + 1:], strict=True)
+             if q > 0.0]
+    if not above or above[0][0] > limit:
+        above = [(limit, 0.0), *above]  # from the limit on: idle until a sale takes over
+    return ValueCurve(np.array([*power[:k + 1], *(q for _, q in above)]),
+                      np.array([*prices[:k], *(x for x, _ in above)]))
 
 
 def supply_curve(power_mw: np.ndarray, price_aud_per_mwh: np.ndarray,

@@ -46,6 +46,7 @@ from bidder.curve import (
     LEVELS_AUD_PER_MWH,
     curve_bands,
     day_ladder,
+    limit_purchases,
     nem_bands,
     supply_curve,
     value_curve,
@@ -91,6 +92,8 @@ class DPMPCController(ModelLearner):
     shield's fallback)."""
     curve: Literal["value", "supply"] = "value"
     """:attr:`foundation.config.MPCConfig.curve`."""
+    curve_purchase_limit: float | None = None
+    """:attr:`foundation.config.MPCConfig.curve_purchase_limit` (a share of the cap)."""
     uncertainty: Literal["none", "error_scenarios"] = "none"
     """:attr:`foundation.config.MPCConfig.uncertainty`: plan on the point forecast, or on
     its past errors' scenarios (:mod:`bidder.scenarios`)."""
@@ -259,6 +262,8 @@ class DPMPCController(ModelLearner):
             curve = value_curve(q, v, self.interval_hours)
         day = trading_day(state.interval_end)
         floor, cap = state.price_floor_aud_per_mwh, state.price_cap_aud_per_mwh
+        if self.curve_purchase_limit is not None:
+            curve = limit_purchases(curve, self.curve_purchase_limit * cap)
         if self.bids == "curve":
             bands = curve_bands(curve, day, floor_aud_per_mwh=floor, cap_aud_per_mwh=cap)
             return msgspec.structs.replace(pair, bands=bands)

@@ -161,7 +161,8 @@ def _dp(name: str, known: bool) -> Factory:
                                cells=m.grid_cells, first_step_mw=m.first_step_mw,
                                offer_pricing=m.offer_pricing,
                                margin_aud_per_mwh=m.offer_margin_aud_per_mwh, bids=m.bids,
-                               curve=m.curve, uncertainty=m.uncertainty,
+                               curve=m.curve, curve_purchase_limit=m.curve_purchase_limit,
+                               uncertainty=m.uncertainty,
                                scenario_days=m.scenario_days,
                                persistence=m.scenario_persistence, horizon=m.horizon)
     return build

@@ -264,6 +264,12 @@ class MPCConfig(_Section):
     in its stack); ``supply``, a price-maker's supply function through its best (price,
     MW) point against its modelled response at each price level the market may turn out
     at (needs ``response: anchored``, whose anchor is that level)."""
+    curve_purchase_limit: Annotated[float, Meta(gt=0, le=1)] | None = None
+    """A risk limit on a curve's (or bands') purchase side, as a share of the market's
+    price cap: never buy at a price above it (0.1: a tenth of the cap, the threshold of
+    the report's risk row ``bought_above_tenth_cap_share``). A curve at a value of stored
+    energy that expects a spike buys up to that spike's price, and a 300 MW purchase is
+    then the marginal bid of a steep merit order: it pays its own bid. None: no limit."""
     uncertainty: Literal["none", "error_scenarios"] = "none"
     """What the exact MPC (``mpc_dp_*``) takes of the forecast's uncertainty: ``none``, the
     point forecast is the future; ``error_scenarios``, its value of stored energy is the

@@ -57,7 +57,7 @@ COLUMNS = ("region", "power_mw", "duration_h", "energy_mwh", "forecast", "bids",
            "violations_before_shield_share", "violations_after_shield", "mpc_failures",
            "worst_day_aud", "daily_revenue_p10_aud", "bought_above_tenth_cap_share",
            "sold_below_zero_share", "spike_intervals_share", "gap_in_spikes_aud_per_day",
-           "gap_outside_spikes_aud_per_day")
+           "gap_outside_spikes_aud_per_day", "curve_purchase_limit")
 
 
 BID_FORMS = ("pair", "curve", "supply", "bands")
@@ -136,7 +136,8 @@ def _run_point(p: _Point) -> list[dict]:
               "bids": form, "uncertainty": cfg.mpc.uncertainty,
               "forecast_mae_aud_per_mwh": mae, "forecast_mae_top1pct_aud_per_mwh": mae_top,
               "no_battery_unserved_share": unserved,
-              "spike_intervals_share": float(spikes.mean()) if n else 0.0}
+              "spike_intervals_share": float(spikes.mean()) if n else 0.0,
+              "curve_purchase_limit": cfg.mpc.curve_purchase_limit}
     revenue: dict[tuple[str, int], float] = {}
     makes = cfg.mpc.bids
     for c in p.controllers:

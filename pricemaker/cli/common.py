@@ -14,8 +14,9 @@ import msgspec
 from foundation.config import ConfigError, ScenarioConfig, load_config
 
 __all__ = ["add_clock_args", "add_credential_args", "add_network_args", "add_rerun_args",
-           "non_negative_float", "non_negative_int", "password",
-           "peak_rss_mb", "positive_float", "positive_int", "service_config"]
+           "config_setting", "non_negative_float", "non_negative_int", "password",
+           "peak_rss_mb", "positive_float", "positive_int", "service_config",
+           "settings_overrides"]
 
 
 def _number(kind: type, test, what: str):
@@ -35,6 +36,31 @@ positive_int = _number(int, lambda v: v >= 1, "a whole number of at least 1")
 non_negative_int = _number(int, lambda v: 0 <= v < 2**32, "a whole number from 0 to 2^32 - 1")
 positive_float = _number(float, lambda v: v > 0, "a positive number")
 non_negative_float = _number(float, lambda v: v >= 0, "zero or a positive number")
+
+
+def config_setting(text: str) -> tuple[str, str, object]:
+    """``--set SECTION.FIELD=VALUE`` (the value read as YAML): (section, field, value)."""
+    key, eq, value = text.partition("=")
+    section, dot, name = key.partition(".")
+    if not (eq and dot and section and name) or "." in name:
+        raise argparse.ArgumentTypeError(f"{text!r} is not SECTION.FIELD=VALUE "
+                                         "(for example mpc.curve_purchase_limit=0.1)")
+    try:
+        decoded = msgspec.yaml.decode(value.encode()) if value.strip() else None
+    except msgspec.DecodeError as exc:
+        raise argparse.ArgumentTypeError(f"{text!r}: the value is not YAML ({exc})") from None
+    return section, name, decoded
+
+
+def settings_overrides(settings: list[tuple[str, str, object]] | None) -> dict[str, dict]:
+    """The ``--set`` settings as :func:`foundation.config.load_config`'s overrides (a
+    setting given twice is refused)."""
+    out: dict[str, dict] = {}
+    for section, name, value in settings or ():
+        if name in out.setdefault(section, {}):
+            raise ConfigError(f"--set {section}.{name} given twice")
+        out[section][name] = value
+    return out
 
 
 def add_network_args(p: argparse.ArgumentParser, *, controller: bool = True) -> None:

@@ -13,7 +13,7 @@ from datetime import datetime
 from pathlib import Path
 
 from bidder.registry import CONTROLLERS
-from pricemaker.cli.common import positive_float, positive_int
+from pricemaker.cli.common import config_setting, positive_float, positive_int
 
 REGIONS = ("NSW1", "QLD1", "SA1", "TAS1", "VIC1")
 MAINLAND = ("NSW1", "QLD1", "SA1", "VIC1")
@@ -60,6 +60,10 @@ def register(sub) -> None:
                     choices=("none", "error_scenarios"),
                     help="mpc.uncertainty at every point (error_scenarios: the exact MPCs "
                          "plan on the forecast's past errors; needs mpc.response: anchored)")
+    sw.add_argument("--set", dest="settings", action="append", type=config_setting,
+                    metavar="SECTION.FIELD=VALUE",
+                    help="a config field changed at every point, for example "
+                         "mpc.curve_purchase_limit=0.1 (repeatable; checked like the file)")
     sw.add_argument("--workers", type=positive_int, default=None, help="processes (default: cores)")
     _executor_args(sw)
     sw.add_argument("--out", required=True, type=Path)
@@ -153,9 +157,10 @@ def heldout_command(args: argparse.Namespace) -> int:
 
 def sweep_command(args: argparse.Namespace) -> int:
     from foundation.config import load_config
+    from pricemaker.cli.common import settings_overrides
     from pricemaker.sweep import sweep, sweep_table
 
-    config = load_config(args.config)
+    config = load_config(args.config, **settings_overrides(args.settings))
     rows, failed = _run_tasks(args, sweep, config, args.out, regions=tuple(args.regions),
                               powers_mw=tuple(args.power_mw),
                               durations_h=tuple(args.duration_h),

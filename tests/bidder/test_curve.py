@@ -259,3 +259,85 @@ def test_the_nem_bands_keep_the_rules_and_never_move_more_than_the_curve(seed: i
         want = c.at(float(p))
         # The same side as the curve, and never more of it.
         assert got * want >= 0 and abs(got) <= abs(want) + 1e-9, (p, got, want)
+
+
+def test_a_purchase_limit_by_hand() -> None:
+    """Buying 100 MW below $10, 50 MW to $200, idle to $500, selling 50 MW to $2,000, then
+    100 MW; limited at $100 it buys 50 MW below $100 and nothing from there on; limited
+    at $1,000 (above every purchase) it is the same curve; a curve that buys up to a
+    sale's own step keeps that step."""
+    from bidder.curve import limit_purchases
+
+    c = ValueCurve(np.array([-100.0, -50.0, 0.0, 50.0, 100.0]),
+                   np.array([10.0, 200.0, 500.0, 2_000.0]))
+    got = limit_purchases(c, 100.0)
+    np.testing.assert_array_equal(got.power_mw, [-100.0, -50.0, 0.0, 50.0, 100.0])
+    np.testing.assert_array_equal(got.price_aud_per_mwh, [10.0, 100.0, 500.0, 2_000.0])
+    assert (got.at(99.0), got.at(100.0), got.at(150.0), got.at(600.0)) == (-50.0, 0.0, 0.0,
+                                                                           50.0)
+    assert limit_purchases(c, 1_000.0) is c
+    buys_on = ValueCurve(np.array([-300.0, 50.0]), np.array([3_000.0]))
+    got = limit_purchases(buys_on, 1_420.0)
+    np.testing.assert_array_equal(got.power_mw, [-300.0, 0.0, 50.0])
+    np.testing.assert_array_equal(got.price_aud_per_mwh, [1_420.0, 3_000.0])
+    at_the_step = ValueCurve(np.array([-300.0, 50.0]), np.array([1_420.0]))
+    got = limit_purchases(at_the_step, 1_420.0)
+    np.testing.assert_array_equal(got.power_mw, [-300.0, 50.0])
+    np.testing.assert_array_equal(got.price_aud_per_mwh, [1_420.0])
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_a_limited_curve_never_buys_above_its_limit_and_keeps_every_rule(seed: int) -> None:
+    """At every realised price the market dispatches the limited curve at the curve's
+    argmax below the limit and at max(argmax, 0) from it on; its bands keep the rules."""
+    from bidder.curve import limit_purchases
+
+    rng = np.random.default_rng(300 + seed)
+    q = np.arange(-300.0, 300.5, 10.0)
+    s = -q * H
+    v = -0.002 * s**2 + rng.normal(2_000, 300) * s  # energy worth about $2,000 a MWh
+    c = value_curve(q, v, H)
+    limit = 0.1 * CAP
+    assert c.at(limit + 1.0) < 0  # (unlimited, it buys above the limit)
+    bands = curve_bands(limit_purchases(c, limit), "2018-06-02", floor_aud_per_mwh=FLOOR,
+                        cap_aud_per_mwh=CAP)
+    assert check_bands(bands, floor_aud_per_mwh=FLOOR, cap_aud_per_mwh=CAP,
+                       max_discharge_mw=300.0, max_charge_mw=300.0,
+                       load_rule="demand_bid") is None
+    assert max(p for p, mw in zip(bands.load_price_aud_per_mwh, bands.load_mw, strict=True)
+               if mw > 0) <= limit  # (a band buys at or below its price)
+    steps = set(bands.generation_price_aud_per_mwh) | set(bands.load_price_aud_per_mwh)
+    for p in rng.uniform(0.0, 4_000.0, 300):
+        if any(abs(p - x) < 1e-6 for x in steps):
+            continue
+        dispatch, price = _cleared(bands, float(p))
+        want = c.at(float(p)) if p < limit else max(c.at(float(p)), 0.0)
+        assert dispatch == pytest.approx(want, abs=1e-9), p
+
+
+def test_a_purchase_limit_keeps_the_curve_out_of_buying_into_a_spike() -> None:
+    """SA1, 2 to 10 July 2018 on the learned forecast (9 July: prices of $900 to $8,800
+    from 10:00 to 16:00). The exact MPC's curve at its plan's value of stored energy buys
+    up to the spike its forecast expects, as the marginal bid of a steep merit order (it
+    pays its own bid); limited at a tenth of the cap it never buys above it, and earns
+    more on that span."""
+    from foundation.config import load_config
+    from market_emulator.scenario import build_scenario
+    from pricemaker.simulate import controller_for, run_simulation
+    from tests.conftest import REPO
+
+    got = {}
+    for limit in (None, 0.1):
+        cfg = load_config(REPO / "configs" / "history.yaml",
+                          data={"start": datetime(2018, 7, 2), "end": datetime(2018, 7, 10)},
+                          mpc={"bids": "curve", "curve_purchase_limit": limit})
+        scenario = build_scenario(cfg)
+        got[limit] = run_simulation(scenario, controller_for("mpc_dp_learned", scenario))
+    free, limited = got[None], got[0.1]
+    assert free.summary["risk"]["bought_above_tenth_cap_share"] > 0.0
+    assert limited.summary["risk"]["bought_above_tenth_cap_share"] == 0.0
+    caps = scenario.cap_aud_per_mwh[:scenario.n_intervals]  # (the cap in force)
+    assert all(r.clearing_price_aud_per_mwh <= 0.1 * cap + 1e-6
+               for r, cap in zip(limited.records, caps, strict=True) if r.dispatched_power_mw < 0)
+    assert limited.summary["violations_after_shield"] == 0
+    assert limited.summary["revenue_per_day_aud"] > free.summary["revenue_per_day_aud"]

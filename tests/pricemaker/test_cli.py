@@ -59,3 +59,36 @@ def test_simulate_help_lists_every_controller_with_its_line():
     lines = out.split("controllers:\n", 1)[1].splitlines()
     assert [line.split()[0] for line in lines if line.strip()] == list(SPECS)
     assert all(spec.doc in out for spec in SPECS.values())
+
+
+def test_a_sweep_setting_is_read_as_yaml_and_checked_like_the_file():
+    """``sweep --set SECTION.FIELD=VALUE``: the value as YAML, into the config's overrides;
+    a malformed setting, one given twice, or a value the config refuses is a one-line
+    error naming it."""
+    import argparse
+
+    import pytest
+
+    from foundation.config import ConfigError, load_config
+    from pricemaker.cli.common import config_setting, settings_overrides
+
+    got = settings_overrides([config_setting("mpc.curve_purchase_limit=0.1"),
+                              config_setting("mpc.bids=curve"),
+                              config_setting("value.terminal=true")])
+    assert got == {"mpc": {"curve_purchase_limit": 0.1, "bids": "curve"},
+                   "value": {"terminal": True}}
+    cfg = load_config(ROOT / "configs" / "history.yaml", **got)
+    assert (cfg.mpc.curve_purchase_limit, cfg.mpc.bids, cfg.value.terminal) == (0.1, "curve",
+                                                                               True)
+    for bad in ("mpc.curve_purchase_limit", "curve_purchase_limit=0.1", "mpc.=1",
+                "mpc.a.b=1", "mpc.bids=[unclosed"):
+        with pytest.raises(argparse.ArgumentTypeError):
+            config_setting(bad)
+    with pytest.raises(ConfigError, match="given twice"):
+        settings_overrides([config_setting("mpc.bids=curve"), config_setting("mpc.bids=pair")])
+    r = subprocess.run([sys.executable, "-m", "pricemaker.cli", "sweep", "--config",
+                        "configs/history.yaml", "--set", "mpc.curve_purchase_limit=2",
+                        "--out", "/nonexistent/never-written"], cwd=ROOT,
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode != 0 and "curve_purchase_limit" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
