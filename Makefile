@@ -118,7 +118,7 @@ replay: $(STAMP)
 		--controllers mpc mpc_dp_learned --out runs/replay-2018/paper-config --impact 0
 
 # The learner of the value of stored energy against its supervisor (docs/history.md), SA1
-# and the other mainland regions, and both again with the curve's purchase limit, about 70
+# and the other mainland regions, and all three again with the curve's purchase limit, about 90
 # minutes.
 value: $(STAMP)
 	$(BIN)/pricemaker sweep --config configs/history.yaml --out runs/value/sa1 \
@@ -135,6 +135,10 @@ value: $(STAMP)
 	$(BIN)/pricemaker sweep --config configs/history.yaml --out runs/value/sa1-limited \
 		--regions SA1 --power-mw 300 --duration-h 3.43 \
 		--forecasts learned seasonal_day no_battery_clearing_price --bids curve bands \
+		--set mpc.curve_purchase_limit=0.1 --controllers mpc_dp_learned mpc_dp_value
+	$(BIN)/pricemaker sweep --config configs/history.yaml \
+		--out runs/value/sa1-scenarios-limited --regions SA1 --power-mw 300 --duration-h 3.43 \
+		--forecasts learned seasonal_day --bids curve bands --uncertainty error_scenarios \
 		--set mpc.curve_purchase_limit=0.1 --controllers mpc_dp_learned mpc_dp_value
 	$(BIN)/pricemaker sweep --config configs/history.yaml --out runs/value/regions-limited \
 		--regions NSW1 QLD1 VIC1 --power-mw 300 --duration-h 3.43 --forecasts learned \
