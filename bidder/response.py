@@ -307,29 +307,24 @@ class LearnedImpact:
             np.shape(x), np.shape(demand_mw), f_in.shape))
         x = np.broadcast_to(x, d.shape)
         f = np.broadcast_to(f_in, d.shape)
-        change = np.zeros(d.shape)
-        # x - d = -q: a sale (q > 0) is x' < 0 = the model's "demand".
+        # One forecast a row (the planner's rewards: a row per step, a column per power):
+        # a band's rows are asked at once. Otherwise every element is its own row. The
+        # same numbers either way, without a mask over every element for every band.
         if d.ndim == 2 and f_in.shape == (d.shape[0], 1):
-            # One forecast a row (the planner's rewards: a row per step, a column per
-            # power): the rows of each band at once, the same numbers as element by
-            # element, without a mask over every element for every band.
-            bands = np.searchsorted(self.band_edges_aud_per_mwh, f_in[:, 0], side="right")
-            for b in np.unique(bands):
-                m = self._bands.get(int(b))
-                if m is None or m.n_points == 0:
-                    continue  # nothing seen at this price level: no impact assumed
-                rows = np.flatnonzero(bands == b)
-                dx = x[rows] - d[rows]
-                change[rows] = m.prices(dx, np.zeros(dx.shape), np.inf, -np.inf)
+            xs, ds, fs = x, d, f_in[:, 0]
         else:
-            bands = np.searchsorted(self.band_edges_aud_per_mwh, f, side="right")
-            for b in np.unique(bands):
-                m = self._bands.get(int(b))
-                if m is None or m.n_points == 0:
-                    continue
-                sel = bands == b
-                change[sel] = m.prices(x[sel] - d[sel], np.zeros(int(sel.sum())), np.inf,
-                                       -np.inf)
+            xs, ds, fs = x.reshape(-1, 1), d.reshape(-1, 1), f.reshape(-1)
+        bands = np.searchsorted(self.band_edges_aud_per_mwh, fs, side="right")
+        change = np.zeros(xs.shape)
+        for b in np.unique(bands):
+            m = self._bands.get(int(b))
+            if m is None or m.n_points == 0:
+                continue  # nothing seen at this price level: no impact assumed
+            rows = np.flatnonzero(bands == b)
+            # x - d = -q: a sale (q > 0) is x' < 0 = the model's "demand".
+            dx = xs[rows] - ds[rows]
+            change[rows] = m.prices(dx, np.zeros(dx.shape), np.inf, -np.inf)
+        change = change.reshape(d.shape)
         return np.clip(f + change, floor_aud_per_mwh, cap_aud_per_mwh)
 
     def breakpoints(self, demand_mw=None, forecast_price_aud_per_mwh=None
