@@ -213,12 +213,7 @@ class FeedService:
         reading never runs far ahead of publishing)."""
         try:
             while not self.stop.is_set():
-                try:
-                    files = self.source.poll()
-                except FetchError as exc:
-                    log.warning("feed source: %s", exc)
-                    self._source_errors["source"] += 1
-                    files = []
+                files = self._poll(self.source, "source", "feed source")
                 for name, data in files:
                     self._put(self._parse(name, data))
                 if not files:
@@ -227,6 +222,16 @@ class FeedService:
                     self.stop.wait(self.poll_s)
         finally:
             self._put(_END)
+
+    def _poll(self, source, key: str, label: str) -> list[tuple[str, bytes]]:
+        """The files ``source`` has now; a failed fetch is logged and counted under
+        ``key`` (the next poll tries again), and gives none."""
+        try:
+            return source.poll()
+        except FetchError as exc:
+            log.warning("%s: %s", label, exc)
+            self._source_errors[key] += 1
+            return []
 
     def _put(self, item) -> None:
         while not self.stop.is_set():
@@ -254,12 +259,7 @@ class FeedService:
         listing, in the loop, so every run published before the gate is in the book when
         the forecast is made; runs over a day old are then forgotten)."""
         assert self.book is not None and self.forecast_source is not None
-        try:
-            files = self.forecast_source.poll()
-        except FetchError as exc:
-            log.warning("feed pre-dispatch source: %s", exc)
-            self._source_errors["forecast_source"] += 1
-            files = []
+        files = self._poll(self.forecast_source, "forecast_source", "feed pre-dispatch source")
         for name, data in files:
             got = self.book.add_file(name, data)
             if got.truncated and self.forecast_source.retry(name):
