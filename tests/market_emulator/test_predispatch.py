@@ -203,6 +203,15 @@ def test_a_missing_run_uses_the_last_one_then_falls_back_and_says_so() -> None:
     assert st.price_forecast_aud_per_mwh == tuple(run[2][j:j + 48].tolist())
 
 
+def with_rrp(lines: list[str], row: int, rrp: str) -> str:
+    """The report's text with line ``row``'s RRP (its tenth cell) replaced by ``rrp``."""
+    out = list(lines)
+    cells = out[row].split(",")
+    cells[9] = rrp
+    out[row] = ",".join(cells)
+    return "\n".join(out) + "\n"
+
+
 def test_every_bad_file_is_rejected_with_its_reason_and_gives_no_run() -> None:
     """A file cut short, a row that does not parse, a run missing a period, a file with
     no REGION_PRICES, a region absent: each rejected with its reason, nothing of it used;
@@ -214,11 +223,7 @@ def test_every_bad_file_is_rejected_with_its_reason_and_gives_no_run() -> None:
     cut = book.add_file("cut.zip", zipped(member, "\n".join(lines[:-5]) + "\n"))
     assert cut.truncated and "truncated" in book.files_rejected["cut.zip"]
     d = [i for i, x in enumerate(lines) if x.startswith("D,") and ",SA1," in x]
-    bad = list(lines)
-    cells = bad[d[3]].split(",")
-    cells[9] = "abc"
-    bad[d[3]] = ",".join(cells)
-    book.add_file("bad.zip", zipped(member, "\n".join(bad) + "\n"))
+    book.add_file("bad.zip", zipped(member, with_rrp(lines, d[3], "abc")))
     assert "is not a finite number" in book.files_rejected["bad.zip"]
     assert "whole or not at all" in book.files_rejected["bad.zip"]
     hole = [x for i, x in enumerate(lines) if i != d[5]]
@@ -235,22 +240,14 @@ def test_every_bad_file_is_rejected_with_its_reason_and_gives_no_run() -> None:
     book.add_file(name, data)
     book.add_file(name.replace(".zip", "_again.zip"), data)
     assert len(book.runs) == 1 and book.duplicate_runs == 1 and not book.conflicts
-    dearer = list(lines)
-    cells = dearer[d[0]].split(",")
-    cells[9] = "999"
-    dearer[d[0]] = ",".join(cells)
-    book.add_file("dearer.zip", zipped(member, "\n".join(dearer) + "\n"))
+    book.add_file("dearer.zip", zipped(member, with_rrp(lines, d[0], "999")))
     # A price beyond the cap in force (a forged run): rejected whole, with its reason.
     from market_emulator.shadow import ShadowMarket
 
     market = ShadowMarket(load_config(REPO / "configs" / "history-2021-01.yaml"),
                           market_id="m", agent_id="a", epoch="e")
     capped = PredispatchBook("SA1", limits=market.limits)
-    absurd = list(lines)
-    cells = absurd[d[2]].split(",")
-    cells[9] = "1e9"
-    absurd[d[2]] = ",".join(cells)
-    capped.add_file("absurd.zip", zipped(member, "\n".join(absurd) + "\n"))
+    capped.add_file("absurd.zip", zipped(member, with_rrp(lines, d[2], "1e9")))
     assert "RRP 1000000000.0 $/MWh" in capped.files_rejected["absurd.zip"]
     assert "outside the floor and cap in force [-1000.0, 15000.0]" in \
         capped.files_rejected["absurd.zip"] and capped.runs == {}
